@@ -1,0 +1,35 @@
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# torch is pinned in the same pip command as the rest so pip takes the CPU build
+# that ships on the CI/dev machines instead of pulling a CUDA build.
+TORCH ?= torch>=2.3,<2.14
+
+.PHONY: run test install install-dev perf clean
+
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+
+$(VENV)/.installed: $(VENV)/bin/python pyproject.toml
+	$(PY) -m pip install -q "$(TORCH)" -e .
+	touch $@
+
+$(VENV)/.installed-dev: $(VENV)/bin/python pyproject.toml
+	$(PY) -m pip install -q "$(TORCH)" -e ".[dev]"
+	touch $@ $(VENV)/.installed
+
+install: $(VENV)/.installed
+install-dev: $(VENV)/.installed-dev
+
+run: install
+	$(PY) -m bench run --matcher orb --transform gray
+
+test: install-dev
+	$(PY) -m pytest -q
+
+perf: install
+	$(PY) -m bench perf --matcher orb --matcher sift
+
+clean:
+	rm -rf $(VENV) build *.egg-info

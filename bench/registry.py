@@ -1,0 +1,174 @@
+"""One registry mechanism for matchers, transforms and dataset kinds.
+
+Plugins are found three ways, all ending in the same table:
+
+* entry points in the groups ``bench.matchers``, ``bench.transforms`` and
+  ``bench.datasets`` (built-ins are declared in this project's ``pyproject.toml``
+  exactly as a third-party package would declare its own);
+* the :func:`register` decorator, for code imported by hand (notebooks, tests);
+* :func:`load_plugin` (``--plugin my_module`` or ``--plugin path/to/file.py``),
+  which imports a module whose decorators then register its classes.
+
+Entry points are resolved lazily: listing names costs nothing, and a plugin's
+module is imported only when its class is asked for. Plugin modules keep heavy
+imports (numba, kornia) inside functions so ``bench list`` stays light.
+"""
+
+from __future__ import annotations
+
+import difflib
+import fnmatch
+import importlib
+import importlib.util
+import sys
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+KINDS = ("matcher", "transform", "dataset")
+_GROUPS = {kind: f"bench.{kind}s" for kind in KINDS}
+
+
+class UnknownNameError(KeyError):
+    """Raised for a name that no plugin registered; the message suggests close names."""
+
+    def __str__(self) -> str:  # KeyError would otherwise quote the message
+        return str(self.args[0])
+
+
+@dataclass
+class _Entry:
+    name: str
+    kind: str
+    source: str  # "entry point <value>", "decorator", "plugin <path>"
+    loader: Callable[[], Any] | None = None
+    obj: Any = None
+    error: BaseException | None = None
+
+    def load(self) -> Any:
+        if self.obj is None:
+            if self.error is not None:
+                raise self.error
+            try:
+                self.obj = self.loader()
+            except Exception as exc:  # keep it, so `bench list` can say why
+                self.error = exc
+                raise
+        return self.obj
+
+
+@dataclass
+class _Registry:
+    entries: dict[str, dict[str, _Entry]] = field(
+        default_factory=lambda: {kind: {} for kind in KINDS}
+    )
+    entry_points_loaded: bool = False
+
+    def scan_entry_points(self) -> None:
+        if self.entry_points_loaded:
+            return
+        self.entry_points_loaded = True
+        for kind, group in _GROUPS.items():
+            for ep in entry_points(group=group):
+                # A decorator registration (e.g. from --plugin) wins over a stale
+                # entry point of the same name.
+                self.entries[kind].setdefault(
+                    ep.name, _Entry(ep.name, kind, f"entry point {ep.value}", loader=ep.load)
+                )
+
+
+_REGISTRY = _Registry()
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in KINDS:
+        raise ValueError(f"unknown plugin kind {kind!r}; expected one of {KINDS}")
+
+
+def register(kind: str, name: str | None = None) -> Callable[[type], type]:
+    """Class decorator: ``@register("matcher", "orb")``.
+
+    The class's ``name`` attribute is used when ``name`` is not given. Registering
+    the same name twice replaces the earlier class (the last import wins), which is
+    what a user expects when reloading a plugin file.
+    """
+    _check_kind(kind)
+
+    def decorate(cls: type) -> type:
+        key = name or getattr(cls, "name", None)
+        if not key:
+            raise ValueError(f"{cls.__qualname__} has no 'name'; pass one to register()")
+        cls.name = key
+        _REGISTRY.entries[kind][key] = _Entry(key, kind, "decorator", obj=cls)
+        return cls
+
+    return decorate
+
+
+def names(kind: str, pattern: str = "*") -> list[str]:
+    """Registered names of ``kind`` matching the ``fnmatch`` ``pattern``, sorted."""
+    _check_kind(kind)
+    _REGISTRY.scan_entry_points()
+    return sorted(n for n in _REGISTRY.entries[kind] if fnmatch.fnmatch(n, pattern))
+
+
+def get(kind: str, name: str) -> Any:
+    """The class registered as ``name``; unknown names fail with close suggestions."""
+    _check_kind(kind)
+    _REGISTRY.scan_entry_points()
+    table = _REGISTRY.entries[kind]
+    if name not in table:
+        close = difflib.get_close_matches(name, table, n=3, cutoff=0.4)
+        hint = f" Did you mean: {', '.join(close)}?" if close else ""
+        raise UnknownNameError(
+            f"unknown {kind} {name!r}.{hint} Known {kind}s: {', '.join(sorted(table))}. "
+            f"`python -m bench list` shows them all; a plugin is added with --plugin."
+        )
+    return table[name].load()
+
+
+def try_get(kind: str, name: str) -> tuple[Any | None, str | None]:
+    """``(class, None)`` or ``(None, reason)`` when the plugin's module fails to import."""
+    try:
+        return get(kind, name), None
+    except UnknownNameError:
+        raise
+    except Exception as exc:  # an optional dependency missing, a broken plugin
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def source(kind: str, name: str) -> str:
+    _REGISTRY.scan_entry_points()
+    return _REGISTRY.entries[kind][name].source
+
+
+def load_plugin(spec: str) -> None:
+    """Import a plugin given as a module path (``my_pkg.matcher``) or a ``.py`` file.
+
+    The module registers its classes with :func:`register` when imported.
+    """
+    path = Path(spec)
+    if spec.endswith(".py") or path.is_file():
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"plugin file {spec!r} does not exist; pass a .py file or an importable module path"
+            )
+        module_name = f"bench_plugin_{path.stem}"
+        mod_spec = importlib.util.spec_from_file_location(module_name, path.resolve())
+        module = importlib.util.module_from_spec(mod_spec)
+        sys.modules[module_name] = module
+        mod_spec.loader.exec_module(module)
+    else:
+        try:
+            importlib.import_module(spec)
+        except ModuleNotFoundError as exc:
+            raise ModuleNotFoundError(
+                f"plugin module {spec!r} cannot be imported ({exc}); is it on PYTHONPATH "
+                f"or installed? A file path must end in .py"
+            ) from exc
+
+
+def load_plugins(specs: Iterable[str]) -> None:
+    for spec in specs:
+        load_plugin(spec)

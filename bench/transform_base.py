@@ -1,0 +1,130 @@
+"""The transform contract: RGB pairs in, gray pairs out, as torch modules.
+
+A transform is a ``torch.nn.Module`` with
+``forward(rgb1, rgb2) -> (gray1, gray2)`` on batches ``(B, 3, H, W)`` float in
+``[0, 1]`` returning ``(B, 1, H, W)`` in ``[0, 1]``. It sees both images of a pair
+because pairwise transforms (the "-E" variants, Eq. 6's joint rescaling) need them.
+
+Helpers shared by all transforms live here: the pair-joint rescaling of Eq. 6,
+the clamped log of Eq. 4, and the one conversion to ``uint8`` used before any
+non-differentiable front end.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from bench.config import merge_conf
+
+LOG_FLOOR = 1e-3  # the paper's code clamps image values below at 1e-3 before the log
+
+
+class Transform(nn.Module):
+    """Base class of every RGB-to-gray transform.
+
+    Class attributes a plugin sets:
+        name, description: registry name and one line for ``bench list``.
+        default_conf: options with defaults; user options merge over them.
+        trainable: it has parameters learned by ``bench train``.
+        pairwise: its output for one image depends on the other image of the pair
+            through a context encoder (not merely through the Eq. 6 rescaling).
+        differentiable: gradients flow from output to input and parameters.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    default_conf: ClassVar[dict[str, Any]] = {}
+    trainable: ClassVar[bool] = False
+    pairwise: ClassVar[bool] = False
+    differentiable: ClassVar[bool] = True
+    input_kind: ClassVar[str] = "rgb float (B, 3, H, W) in [0, 1]"
+
+    def __init__(self, **conf: Any) -> None:
+        super().__init__()
+        self.conf = merge_conf(self.default_conf, conf, f"transform {self.name!r}")
+
+    @classmethod
+    def availability(cls) -> str | None:
+        return None
+
+    def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v!r}" for k, v in self.conf.items())
+
+
+def check_rgb_batch(x: torch.Tensor, who: str) -> None:
+    """Raise a clear error unless ``x`` is ``(B, 3, H, W)`` floating point."""
+    if not torch.is_tensor(x) or x.ndim != 4 or x.shape[1] != 3 or not x.is_floating_point():
+        shape = tuple(x.shape) if torch.is_tensor(x) else type(x).__name__
+        raise ValueError(
+            f"transform {who!r} expects RGB batches (B, 3, H, W) float in [0, 1], got {shape}"
+            f"{'' if not torch.is_tensor(x) else ' ' + str(x.dtype)}; a gray image cannot be "
+            "given to an RGB transform (load it as RGB, or use a dataset with colour images)"
+        )
+
+
+def safe_log(x: torch.Tensor, floor: float = LOG_FLOOR) -> torch.Tensor:
+    """``log(max(x, floor))``: Eq. 4's log-responses, finite for black pixels."""
+    return torch.log(torch.clamp(x, min=floor))
+
+
+def srgb_to_linear(x: torch.Tensor) -> torch.Tensor:
+    """Inverse sRGB transfer function (IEC 61966-2-1) on values in [0, 1]."""
+    return torch.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def pair_rescale(
+    y1: torch.Tensor, y2: torch.Tensor, eps: float = 1e-8
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 6: rescale by the pair's joint mean and std, clamp at 3 sigma, map to [0, 1].
+
+    Args:
+        y1, y2: ``(B, 1, H, W)`` unbounded responses of the two images of each pair.
+
+    Returns:
+        ``(B, 1, H, W)`` tensors ``0.5 * clamp((y - mu) / (3 sigma), -1, 1) + 0.5``
+        where ``mu`` and ``sigma`` are computed per pair over both images together.
+        A constant pair (sigma = 0) maps to 0.5.
+    """
+    both = torch.cat([y1.flatten(1), y2.flatten(1)], dim=1)
+    mu = both.mean(dim=1).view(-1, 1, 1, 1)
+    sigma = both.std(dim=1, unbiased=False).view(-1, 1, 1, 1)
+    scale = 3.0 * sigma + eps
+    out1 = 0.5 * torch.clamp((y1 - mu) / scale, -1.0, 1.0) + 0.5
+    out2 = 0.5 * torch.clamp((y2 - mu) / scale, -1.0, 1.0) + 0.5
+    return out1, out2
+
+
+def to_uint8(gray: torch.Tensor) -> np.ndarray:
+    """The one conversion from transform output to a front end's input.
+
+    Args:
+        gray: ``(B, 1, H, W)``, ``(1, H, W)`` or ``(H, W)`` in [0, 1].
+
+    Returns:
+        ``(B, H, W)`` or ``(H, W)`` uint8, rounded to nearest (``x * 255 + 0.5``
+        truncated, as Pillow rounds), values outside [0, 1] clipped.
+    """
+    g = gray.detach()
+    if g.ndim == 4:
+        g = g[:, 0]
+    elif g.ndim == 3:
+        g = g[0]
+    g = torch.clamp(g, 0.0, 1.0).mul(255.0).add(0.5).floor().to(torch.uint8)
+    return g.cpu().numpy()
+
+
+def from_uint8_rgb(img: np.ndarray) -> torch.Tensor:
+    """``(H, W, 3)`` uint8 RGB array -> ``(1, 3, H, W)`` float32 tensor in [0, 1]."""
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(
+            f"expected an RGB image (H, W, 3), got shape {img.shape}; a gray image cannot be "
+            "given to an RGB transform"
+        )
+    return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
