@@ -1,0 +1,171 @@
+"""``python -m bench``: list, run, table, train, data, perf.
+
+Each subcommand lives in its own module exposing ``configure_parser(parser)`` and
+``main(args) -> int``; modules are imported only for the subcommand that runs, except
+to build ``--help``, so their top levels stay light.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from bench.config import ConfigError
+
+SUBCOMMANDS = {
+    "list": ("bench.cli", "list registered matchers, transforms and datasets"),
+    "run": ("bench.cli", "evaluate a transform x matcher on a dataset"),
+    "table": ("bench.report", "merge run folders into the paper's Tables I and II"),
+    "train": ("bench.train", "train a proxy and a learned transform for a matcher"),
+    "data": ("bench.synth.cli", "render the synthetic routes (data synth) or show a frame (data show)"),
+    "perf": ("bench.perf", "speed benchmarks of matchers, the harness and the renderer"),
+}
+
+
+# ----------------------------------------------------------------------------- list
+
+
+def configure_list(p: argparse.ArgumentParser) -> None:
+    p.add_argument("pattern", nargs="?", default="*", help="fnmatch pattern on names, e.g. 's*'")
+    p.add_argument("--plugin", action="append", default=[], help="module path or .py file to load first")
+
+
+def main_list(args: argparse.Namespace) -> int:
+    from bench import registry
+    from bench.datasets import spec_paths
+    from bench.config import load_toml
+
+    registry.load_plugins(args.plugin)
+    avail: dict[tuple[str, str], str | None] = {}
+    print("Matchers")
+    for name in registry.names("matcher", args.pattern):
+        cls, err = registry.try_get("matcher", name)
+        reason = err or cls.availability()
+        avail[("matcher", name)] = reason
+        if cls is None:
+            print(f"  {name:14s} unavailable: {reason}")
+            continue
+        flags = [f"input: {cls.input_kind}", "differentiable" if cls.differentiable else "not differentiable"]
+        if cls.needs_gpu:
+            flags.append("needs GPU")
+        print(f"  {name:14s} {cls.description}")
+        print(f"  {'':14s} [{'; '.join(flags)}] {'available' if not reason else 'UNAVAILABLE: ' + reason}")
+    print("\nTransforms")
+    for name in registry.names("transform", args.pattern):
+        cls, err = registry.try_get("transform", name)
+        reason = err or (cls.availability() if cls else None)
+        avail[("transform", name)] = reason
+        if cls is None:
+            print(f"  {name:14s} unavailable: {reason}")
+            continue
+        flags = ["trainable" if cls.trainable else "fixed", "pairwise" if cls.pairwise else "per-image",
+                 "differentiable" if cls.differentiable else "not differentiable"]
+        print(f"  {name:14s} {cls.description}")
+        print(f"  {'':14s} [{'; '.join(flags)}] {'available' if not reason else 'UNAVAILABLE: ' + reason}")
+    print("\nDataset kinds")
+    for name in registry.names("dataset", args.pattern):
+        cls, err = registry.try_get("dataset", name)
+        print(f"  {name:14s} {cls.description if cls else 'unavailable: ' + str(err)}")
+    print("\nDatasets (specs)")
+    import fnmatch
+
+    for name, path in spec_paths().items():
+        if not fnmatch.fnmatch(name, args.pattern):
+            continue
+        try:
+            spec = load_toml(path)
+            print(f"  {name:14s} [{spec.get('kind', '?')}] {spec.get('description', '')}"
+                  + (f" (licence: {spec['licence']})" if spec.get("licence") else ""))
+        except ConfigError as exc:
+            print(f"  {name:14s} broken spec: {exc}")
+    ms = [n for (k, n) in avail if k == "matcher"]
+    ts = [n for (k, n) in avail if k == "transform"]
+    if ms and ts:
+        print("\nValid transform x matcher pairs (every transform outputs gray uint8 for every matcher;"
+              " '-' = one of the two is unavailable here)")
+        width = max(len(t) for t in ts) + 2
+        print(" " * width + " ".join(f"{m:>7s}" for m in ms))
+        for t in ts:
+            cells = ["yes" if not avail[("matcher", m)] and not avail[("transform", t)] else "-" for m in ms]
+            print(f"{t:{width}s}" + " ".join(f"{c:>7s}" for c in cells))
+    return 0
+
+
+# ----------------------------------------------------------------------------- run
+
+
+def configure_run(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--matcher", default="orb")
+    p.add_argument("--transform", default="gray")
+    p.add_argument("--dataset", default=None, help="spec name or path (default: the synthetic routes, 'synth')")
+    p.add_argument("--split", default="test")
+    p.add_argument("--map-condition")
+    p.add_argument("--query-condition")
+    p.add_argument("--query-offset", type=int, help="query frame = map frame + offset (routes; spec default 1)")
+    p.add_argument("--matcher-opt", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--transform-opt", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--weights", help="checkpoint of a trainable transform")
+    p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="results", help="results folder (default: results/)")
+    p.add_argument("--data-root", help="folder that relative dataset roots resolve against")
+    p.add_argument("--resize", help="HxW: resize every image to exactly this size")
+    p.add_argument("--height", type=int, help="resize to this height keeping the aspect ratio")
+    p.add_argument("--limit", type=int, help="evaluate only the first N pairs (smoke tests)")
+    p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def main_run(args: argparse.Namespace) -> int:
+    from bench.config import parse_options
+    from bench.evaluate import run
+    from bench.images import ResizePolicy
+
+    run(
+        args.matcher, args.transform, args.dataset, split=args.split, map_condition=args.map_condition,
+        query_condition=args.query_condition, query_offset=args.query_offset,
+        matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
+        transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
+        no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
+        resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
+        plugins=tuple(args.plugin), progress=not args.quiet,
+    )
+    return 0
+
+
+LOCAL = {"list": (configure_list, main_list), "run": (configure_run, main_run)}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name in LOCAL:
+            LOCAL[name][0](p)
+        else:
+            try:
+                importlib.import_module(module).configure_parser(p)
+            except (ImportError, AttributeError) as exc:
+                p.set_defaults(_unavailable=f"'{name}' is not available in this build ({exc})")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "_unavailable", None):
+        print(f"error: {args._unavailable}", file=sys.stderr)
+        return 2
+    handler = LOCAL[args.command][1] if args.command in LOCAL else importlib.import_module(SUBCOMMANDS[args.command][0]).main
+    try:
+        return int(handler(args) or 0)
+    except KeyboardInterrupt:
+        print("\ninterrupted: finished pairs are kept; rerun the same command to resume", file=sys.stderr)
+        return 130
+    except (ConfigError, FileNotFoundError, KeyError, ValueError, RuntimeError) as exc:
+        if isinstance(exc, KeyError) and type(exc).__name__ != "UnknownNameError":
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,82 @@
+"""The executor interface: map a function over items on a local process pool.
+
+Evaluation grids and label generation both go through :func:`parallel_imap`, so a
+different backend (Ray, a cluster) replaces one function. Workers are started with
+``spawn`` (safe with torch and OpenMP threads in the parent), run single-threaded
+OpenCV and torch so N workers use N cores, and call an initializer once to build
+their heavy state (matcher, transform, dataset) instead of receiving it per item.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def single_thread() -> None:
+    """One thread per process for OpenCV and torch (their pools would oversubscribe cores)."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def _worker_init(initializer: Callable | None, initargs: tuple) -> None:
+    single_thread()
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def parallel_imap(
+    fn: Callable[[Any], Any],
+    items: Sequence[Any] | Iterable[Any],
+    workers: int | None = None,
+    initializer: Callable | None = None,
+    initargs: tuple = (),
+    desc: str | None = None,
+    progress: bool = True,
+    chunksize: int = 1,
+) -> Iterator[Any]:
+    """Yield ``fn(item)`` for each item, in order, computed by ``workers`` processes.
+
+    ``workers`` <= 1 runs in this process (after calling ``initializer`` here), which
+    is what tests and debuggers want. ``fn`` and ``initializer`` must be importable
+    module-level functions.
+    """
+    from tqdm.auto import tqdm
+
+    items = list(items)
+    workers = default_workers() if workers is None else int(workers)
+    bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
+    try:
+        if workers <= 1 or len(items) <= 1:
+            if initializer is not None:
+                initializer(*initargs)
+            for item in items:
+                yield fn(item)
+                bar.update()
+            return
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx, initializer=_worker_init,
+                                 initargs=(initializer, initargs)) as pool:
+            for result in pool.map(fn, items, chunksize=max(1, chunksize)):
+                yield result
+                bar.update()
+    finally:
+        bar.close()
+
+
+def parallel_map(fn, items, workers=None, initializer=None, initargs=(), desc=None, progress=True, chunksize=1) -> list:
+    """List form of :func:`parallel_imap`."""
+    return list(parallel_imap(fn, items, workers, initializer, initargs, desc, progress, chunksize))

@@ -1,0 +1,170 @@
+"""Tables in the paper's layouts, from run folders alone.
+
+Table I: inlier mean (std) per test sequence and condition pair, one column per
+transform (best bold). Table II: maximum distance on dead reckoning at >= 10, 20, 30
+inliers, one column per transform per threshold (best = smallest, bold).
+Rendered as markdown, CSV or booktabs LaTeX.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.config import load_toml
+from bench.metrics import DEFAULT_THRESHOLDS, dead_reckoning_table, summarize
+
+KEYS = ["sequence", "conditions"]
+
+
+def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
+    """``(column label, config, pairs)`` of a finished run folder."""
+    run_dir = Path(run_dir)
+    pairs_csv = run_dir / "pairs.csv"
+    if not pairs_csv.is_file():
+        raise FileNotFoundError(f"{run_dir}: no pairs.csv; is this a finished run folder (results/<run-id>/)?")
+    config = load_toml(run_dir / "config.toml")
+    return run_label(config), config, pd.read_csv(pairs_csv, keep_default_na=False, na_values=[""])
+
+
+def run_label(config: dict) -> str:
+    return config["transform"]["name"]
+
+
+def _labels(configs: list[dict]) -> list[str]:
+    """Transform names, prefixed by the matcher when runs mix matchers."""
+    matchers = {c["matcher"]["name"] for c in configs}
+    out = [c["transform"]["name"] if len(matchers) == 1 else f"{c['matcher']['name']}/{c['transform']['name']}" for c in configs]
+    seen: dict[str, int] = {}
+    for i, lab in enumerate(out):  # same label twice (e.g. two confs): number them
+        seen[lab] = seen.get(lab, 0) + 1
+        if seen[lab] > 1:
+            out[i] = f"{lab} ({seen[lab]})"
+    return out
+
+
+def table_one(runs: list[tuple[str, pd.DataFrame]]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(means, stds)`` indexed by (sequence, conditions), one column per run label."""
+    means, stds = {}, {}
+    for label, pairs in runs:
+        s = summarize(pairs).set_index(KEYS)
+        means[label], stds[label] = s["mean"], s["std"]
+    return pd.DataFrame(means), pd.DataFrame(stds)
+
+
+def table_two(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOLDS) -> pd.DataFrame:
+    """Columns ``(threshold, label)`` of maximum dead-reckoning distance (m)."""
+    cols = {}
+    for label, pairs in runs:
+        dr = dead_reckoning_table(pairs, thresholds)
+        if dr.empty:
+            continue
+        dr = dr.set_index(KEYS)
+        for t in thresholds:
+            cols[(t, label)] = dr[f"max_dr_{t}"]
+    if not cols:
+        return pd.DataFrame()
+    df = pd.DataFrame(cols)
+    df.columns = pd.MultiIndex.from_tuples(df.columns, names=["threshold", "transform"])
+    return df.sort_index(axis=1, level=0, sort_remaining=False)
+
+
+def _best(values: pd.DataFrame, larger_is_better: bool) -> pd.DataFrame:
+    best = values.max(axis=1) if larger_is_better else values.min(axis=1)
+    return values.eq(best, axis=0) & values.notna()
+
+
+def _cells_one(means: pd.DataFrame, stds: pd.DataFrame) -> pd.DataFrame:
+    text = means.round(0).astype("Int64").astype(str) + " (" + stds.round(0).astype("Int64").astype(str) + ")"
+    return text.where(means.notna(), "-")
+
+
+def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str) -> str:
+    """Render a table of strings with a parallel bold mask as md, csv or tex."""
+    if fmt == "csv":
+        return cells.to_csv()
+    wrap = (lambda s: f"**{s}**") if fmt == "md" else (lambda s: f"\\textbf{{{s}}}")
+    shown = cells.copy()
+    for c in shown.columns:
+        shown[c] = [wrap(v) if b else v for v, b in zip(cells[c], bold[c])]
+    flat_cols = [" ".join(str(x) for x in c) if isinstance(c, tuple) else str(c) for c in shown.columns]
+    rows = [(" / ".join(str(i) for i in (idx if isinstance(idx, tuple) else (idx,))), list(r)) for idx, r in zip(shown.index, shown.values)]
+    if fmt == "md":
+        head = "| Test sequence | " + " | ".join(flat_cols) + " |"
+        sep = "|---|" + "---|" * len(flat_cols)
+        body = [f"| {name} | " + " | ".join(vals) + " |" for name, vals in rows]
+        return f"{caption}\n\n" + "\n".join([head, sep, *body]) + "\n"
+    if fmt == "tex":
+        esc = lambda s: str(s).replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
+        lines = [r"\begin{table}[t]", r"\centering", f"\\caption{{{esc(caption)}}}",
+                 r"\begin{tabular}{@{}l" + "c" * len(flat_cols) + "@{}}", r"\toprule",
+                 "Test sequence & " + " & ".join(esc(c) for c in flat_cols) + r" \\", r"\midrule"]
+        lines += [esc(name) + " & " + " & ".join(v if v.startswith("\\textbf") else esc(v) for v in vals) + r" \\" for name, vals in rows]
+        lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+        return "\n".join(lines) + "\n"
+    raise ValueError(f"unknown table format {fmt!r}; use md, csv or tex")
+
+
+def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEFAULT_THRESHOLDS) -> str:
+    """Table I and (when positions exist) Table II for ``runs`` as one text."""
+    means, stds = table_one(runs)
+    out = [render(_cells_one(means, stds), _best(means, True), fmt, "Table I: inlier feature matches, mean (std)")]
+    dr = table_two(runs, thresholds)
+    if not dr.empty:
+        cells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
+        out.append(render(cells, _best_per_threshold(dr), fmt, "Table II: maximum distance on dead reckoning (m) at >= N inliers"))
+    return "\n".join(out)
+
+
+def _best_per_threshold(dr: pd.DataFrame) -> pd.DataFrame:
+    mask = pd.DataFrame(False, index=dr.index, columns=dr.columns)
+    for t in dr.columns.get_level_values(0).unique():
+        sub = dr[t]
+        best = _best(sub.round(1), larger_is_better=False)
+        for c in sub.columns:
+            mask[(t, c)] = best[c].values
+    return mask
+
+
+def write_run_summaries(store, pairs: pd.DataFrame, config: dict) -> None:
+    """pairs.csv, summary.csv, summary.md, summary.tex of one run; prints the markdown."""
+    store.write("pairs.csv", pairs.to_csv(index=False))
+    summary = summarize(pairs)
+    dr = dead_reckoning_table(pairs)
+    if not dr.empty:
+        summary = summary.merge(dr, on=KEYS, how="left")
+    store.write("summary.csv", summary.to_csv(index=False))
+    label = run_label(config)
+    runs = [(label, pairs)]
+    head = f"Run {store.run_id}: matcher {config['matcher']['name']}, transform {label}, dataset {config['dataset']['name']}\n\n"
+    md = tables(runs, "md")
+    store.write("summary.md", head + md)
+    store.write("summary.tex", tables(runs, "tex"))
+    print(head + md)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", help="run folders (results/<run-id>)")
+    p.add_argument("--format", choices=["md", "csv", "tex"], default="md")
+    p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS))
+    p.add_argument("--output", help="write to this file instead of stdout")
+
+
+def main(args: argparse.Namespace) -> int:
+    loaded = [load_run(r) for r in args.runs]
+    labels = _labels([cfg for _, cfg, _ in loaded])
+    text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds))
+    if args.output:
+        from bench.store import atomic_write
+
+        atomic_write(Path(args.output), text)
+    else:
+        sys.stdout.write(text)
+    return 0

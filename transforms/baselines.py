@@ -1,0 +1,48 @@
+"""Plain contrast baselines users compare learned transforms against (OpenCV, not differentiable)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from bench.registry import register
+from bench.transform_base import Transform, check_rgb_batch, to_uint8
+from transforms.gray import luma
+
+
+class _GrayThenOpenCV(Transform):
+    differentiable = False
+
+    def apply_uint8(self, gray: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _one(self, rgb: torch.Tensor) -> torch.Tensor:
+        check_rgb_batch(rgb, self.name)
+        out = [self.apply_uint8(g) for g in to_uint8(luma(rgb))]
+        return torch.from_numpy(np.stack(out)).unsqueeze(1).to(rgb.dtype).div(255.0).to(rgb.device)
+
+    def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._one(rgb1), self._one(rgb2)
+
+
+@register("transform", "clahe")
+class CLAHE(_GrayThenOpenCV):
+    """Gray followed by OpenCV's contrast-limited adaptive histogram equalisation."""
+
+    description = "Gray then CLAHE (cv2.createCLAHE), per image"
+    default_conf = {"clip_limit": 2.0, "tile_grid": 8}
+
+    def apply_uint8(self, gray: np.ndarray) -> np.ndarray:
+        tiles = int(self.conf["tile_grid"])
+        return cv2.createCLAHE(clipLimit=float(self.conf["clip_limit"]), tileGridSize=(tiles, tiles)).apply(gray)
+
+
+@register("transform", "equalize")
+class Equalize(_GrayThenOpenCV):
+    """Gray followed by global histogram equalisation."""
+
+    description = "Gray then global histogram equalisation (cv2.equalizeHist), per image"
+
+    def apply_uint8(self, gray: np.ndarray) -> np.ndarray:
+        return cv2.equalizeHist(gray)
