@@ -1,0 +1,71 @@
+"""MLP and MLP-E: learned per-pixel nonlinear RGB-to-gray maps (paper Sec. III-C, Eq. 8).
+
+``MLP`` is a stack of 1x1 convolutions with PReLU (5 hidden layers of 16
+channels) applied to every pixel independently. ``MLP-E`` additionally feeds each
+pixel the 3 L1-normalised context values of the pairwise encoder (the same one
+SumLog-E uses), so the mapping can adapt to the pair. Both rescale the pair's
+responses jointly with Eq. 6.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from bench.nn import ENCODER_CONF, LearnedTransform, PixelMLP, l1_normalize, make_encoder, to_signed
+from bench.registry import register
+from bench.transform_base import check_rgb_batch, pair_rescale
+
+MLP_CONF = {"channels": 16, "layers": 5, "image_size": [192, 640]}
+
+
+@register("transform", "mlp")
+class MLP(LearnedTransform):
+    """Per-pixel MLP ``(r, g, b) -> y``, pair-rescaled.
+
+    Forward shapes: ``(B, 3, H, W)`` x 2 in [0, 1] -> ``(B, 1, H, W)`` x 2 in [0, 1].
+    """
+
+    description = "per-pixel MLP (1x1 convs + PReLU, 5x16) from RGB to gray, pair-rescaled"
+    pairwise = False
+    default_conf = dict(MLP_CONF)
+    context_channels = 0
+
+    def __init__(self, **conf):
+        super().__init__(**conf)
+        self.mlp = PixelMLP(3 + self.context_channels, 1, int(self.conf["channels"]), int(self.conf["layers"]))
+
+    def context(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> torch.Tensor | None:
+        return None
+
+    def _pixels(self, rgb: torch.Tensor, ctx: torch.Tensor | None) -> torch.Tensor:
+        x = to_signed(rgb)
+        if ctx is not None:
+            x = torch.cat([x, ctx.view(-1, ctx.shape[1], 1, 1).expand(-1, -1, *x.shape[-2:])], dim=1)
+        return self.mlp(x)
+
+    def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        check_rgb_batch(rgb1, self.name)
+        check_rgb_batch(rgb2, self.name)
+        ctx = self.context(rgb1, rgb2)
+        return pair_rescale(self._pixels(rgb1, ctx), self._pixels(rgb2, ctx))
+
+
+@register("transform", "mlp-e")
+class MLPE(MLP):
+    """MLP whose input is ``(r, g, b, c1, c2, c3)`` with ``c = E(I1, I2)``, L1-normalised.
+
+    Forward shapes as :class:`MLP`.
+    """
+
+    description = "per-pixel MLP with 3 pairwise context values from a siamese encoder, pair-rescaled"
+    pairwise = True
+    default_conf = {**MLP_CONF, **ENCODER_CONF}
+    context_channels = 3
+
+    def __init__(self, **conf):
+        super().__init__(**conf)
+        self.encoder = make_encoder(self.conf, 3)
+
+    def context(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> torch.Tensor:
+        """``(B, 3)`` L1-normalised context values of each pair."""
+        return l1_normalize(self.encoder(to_signed(rgb1), to_signed(rgb2)))
