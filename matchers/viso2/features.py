@@ -5,7 +5,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-MARGIN = 6  # descriptor reach 5, plus 1
+from .params import MARGIN, sparse_nms_n  # noqa: F401  (re-exported)
 
 # (du, dv) offsets of the 16 main-descriptor samples; each gives a du then a dv byte.
 DESC_OFFSETS = np.array(
@@ -13,12 +13,6 @@ DESC_OFFSETS = np.array(
      (-1, -5), (-1, 5), (1, -5), (1, 5), (-5, -3), (-5, 3), (5, -3), (5, 3)],
     np.int64,
 )
-
-
-def sparse_nms_n(nms_n: int) -> int:
-    """Block parameter of the sparse NMS pass: ``3 * nms_n``, capped at ``max(nms_n, 10)``."""
-    n = 3 * nms_n
-    return max(nms_n, 10) if n > 10 else n
 
 
 @nb.njit(cache=True)

@@ -1,0 +1,137 @@
+"""``viso2``: clean-room port of libviso2's flow matcher with monocular 8-point RANSAC.
+
+Written from the behavioural spec ``shared/specs/libviso2-matcher.md`` and the
+reference figures in ``shared/reference/viso2/`` only (see README.md here).
+This module imports numpy only; the numba stages load on first use.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.config import ConfigError
+from bench.matching import Matcher, MatchResult
+
+from .params import min_image_side
+
+#: Reference image pairs timed by :meth:`Viso2.perf_suite` (192x636 and 192x256).
+PERF_PAIRS = (
+    ("636x192 rot2", "images/texA_636x192.png", "images/texA_636x192_rot2.png"),
+    ("636x192 affine", "images/astronaut_636x192.png", "images/astronaut_636x192_aff.png"),
+    ("256x192 ishift", "images/texC_256x192.png", "images/texC_256x192_ishift3_4.png"),
+    ("256x192 rot3", "images/texC_256x192.png", "images/texC_256x192_rot3.png"),
+)
+
+
+def reference_dir() -> Path | None:
+    """``shared/reference/viso2`` beside the repository (or under ``$BENCH_SHARED_DIR``)."""
+    env = os.environ.get("BENCH_SHARED_DIR")
+    root = Path(env) if env else Path(__file__).resolve().parents[3] / "shared"
+    path = root / "reference" / "viso2"
+    return path if path.is_dir() else None
+
+
+class Viso2(Matcher):
+    """libviso2 flow matching (half resolution, sparse + dense pass) and F-RANSAC inliers.
+
+    ``rng="reference"`` restarts an emulation of glibc ``rand()`` from ``srand(0)`` for
+    every pair, as a fresh libviso2 object would, so counts equal the reference's.
+    ``rng="numpy"`` draws the samples from ``np.random.default_rng(seed)`` instead
+    (a new generator per pair, so results do not depend on call history).
+    """
+
+    name = "viso2"
+    description = "libviso2 flow matcher + normalised 8-point F-RANSAC (clean-room numba port)"
+    default_conf = {
+        "nms_n": 3,
+        "nms_tau": 50,
+        "match_binsize": 50,
+        "match_radius": 200,
+        "outlier_flow_tolerance": 5,
+        "multi_stage": True,
+        "half_resolution": True,
+        "refinement": 1,
+        "ransac_iters": 400,
+        "inlier_threshold": 1e-5,
+        "rng": "reference",
+    }
+
+    def __init__(self, seed: int = 0, **conf: Any) -> None:
+        super().__init__(seed, **conf)
+        c = self.conf
+        if c["rng"] not in ("reference", "numpy"):
+            raise ConfigError(f"matcher 'viso2' option 'rng': expected 'reference' or 'numpy', got {c['rng']!r}")
+        if c["refinement"] not in (0, 1):
+            raise ConfigError(
+                "matcher 'viso2' option 'refinement': 0 (off) or 1 (integer relocation) are ported; "
+                f"got {c['refinement']!r} (sub-pixel mode 2 is not)"
+            )
+        for key in ("nms_n", "match_binsize", "ransac_iters"):
+            if c[key] < 1:
+                raise ConfigError(f"matcher 'viso2' option {key!r} must be >= 1, got {c[key]!r}")
+        side = min_image_side(c["nms_n"], c["multi_stage"], c["half_resolution"])
+        self.min_size = (side, side)
+
+    def _rng(self):
+        return "reference" if self.conf["rng"] == "reference" else np.random.default_rng(self.seed)
+
+    def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
+        return self._run(img1, img2, None)
+
+    def _run(self, img1: np.ndarray, img2: np.ndarray, times: dict[str, float] | None) -> MatchResult:
+        from .pipeline import run_pair
+
+        img1 = np.ascontiguousarray(img1)
+        img2 = np.ascontiguousarray(img2)
+        res = run_pair(img1, img2, self.conf, self._rng(), times)
+        info: dict[str, Any] = dict(res.counts)
+        if not res.counts["matching_ran"]:
+            # libviso2 would reuse the previous call's match list here (spec §13.1).
+            info["warning"] = "no features in one of the images; 0 matches (libviso2 would report a stale count)"
+        return MatchResult.from_point_matches(
+            res.matches[:, 0:2], res.matches[:, 3:5], res.inliers, res.model, **info
+        )
+
+    # ---- performance hooks used by ``python -m bench perf`` -------------------------
+
+    @classmethod
+    def warmup(cls) -> float:
+        """Compile (or load from numba's disk cache) every kernel; returns the seconds taken."""
+        t0 = time.perf_counter()
+        rng = np.random.default_rng(0)
+        img = (rng.random((96, 128)) * 255).astype(np.uint8)
+        cls().match(img, np.roll(img, 2, axis=1))
+        return time.perf_counter() - t0
+
+    @classmethod
+    def perf_suite(cls) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Labelled ``(H, W)`` uint8 pairs to time: reference pairs if present, else noise."""
+        ref = reference_dir()
+        if ref is not None:
+            from PIL import Image
+
+            load = lambda p: np.asarray(Image.open(ref / p).convert("L"), np.uint8)  # noqa: E731
+            pairs = [(label, load(a), load(b)) for label, a, b in PERF_PAIRS if (ref / a).exists() and (ref / b).exists()]
+            if pairs:
+                return pairs
+        rng = np.random.default_rng(0)
+        out = []
+        for w in (636, 256):
+            base = rng.normal(128, 40, (96, w // 2 + 8)).clip(0, 255).astype(np.uint8)
+            big = np.kron(base, np.ones((2, 2), np.uint8))
+            out.append((f"{w}x192 synthetic shift", big[:192, :w].copy(), big[2:194, 3 : w + 3].copy()))
+        return out
+
+    def profile_stages(self, img1: np.ndarray, img2: np.ndarray) -> dict[str, float]:
+        """Seconds per stage for one pair (both images' feature stages summed)."""
+        times: dict[str, float] = {}
+        self.match(img1, img2)  # make sure nothing below includes compilation
+        t0 = time.perf_counter()
+        self._run(img1, img2, times)
+        times["total"] = time.perf_counter() - t0
+        return times

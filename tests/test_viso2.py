@@ -1,0 +1,273 @@
+"""The viso2 port against the reference figures in shared/reference/viso2."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.config import ConfigError
+from bench.matching import InputError
+
+# Pairs whose final match list differs from the reference because Qhull and Triangle
+# split co-circular point sets differently in the Delaunay outlier step (spec §14).
+KNOWN_DELAUNAY_TIES: set[str] = {
+    "P04_texA636_rot2", "P07_texA636_scale0.96", "P25_coffee636_ishift", "P42_hp_dogman_1_3_636",
+}
+
+
+def _shared_dir() -> Path:
+    env = os.environ.get("BENCH_SHARED_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared"
+
+
+REF = _shared_dir() / "reference" / "viso2"
+
+
+@pytest.fixture(scope="module")
+def ref() -> Path:
+    if not (REF / "pairs.csv").is_file():
+        pytest.skip(f"reference figures not found at {REF} (set BENCH_SHARED_DIR to the shared/ folder)")
+    return REF
+
+
+def _load(ref: Path, rel: str) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(ref / rel).convert("L"), np.uint8)
+
+
+def _rows(ref: Path, name: str) -> list[dict[str, str]]:
+    with open(ref / name, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def conf():
+    from matchers.viso2 import Viso2
+
+    return Viso2().conf
+
+
+@pytest.mark.slow
+def test_every_reference_pair_exact(ref):
+    """Inlier and match counts of all pairs in pairs.csv equal the reference's."""
+    from matchers.viso2 import Viso2
+
+    matcher = Viso2()
+    wrong = {}
+    for row in _rows(ref, "pairs.csv"):
+        with pytest.warns(UserWarning) if int(row["width"]) < 62 or int(row["height"]) < 62 else contextlib.nullcontext():
+            res = matcher.match(_load(ref, row["image1"]), _load(ref, row["image2"]))
+        got = (res.num_inliers, res.num_matches)
+        want = (int(row["inliers"]), int(row["matches"]))
+        if got != want:
+            wrong[row["pair_id"]] = (got, want)
+    unexpected = {k: v for k, v in wrong.items() if k not in KNOWN_DELAUNAY_TIES}
+    assert not unexpected, f"(inliers, matches) got vs reference: {unexpected}"
+    if wrong:
+        pytest.xfail(f"Delaunay co-circular ties differ from Triangle on {sorted(wrong)}")
+
+
+def test_stage_counts(ref, conf):
+    """Every per-stage count of stages.csv, for every pair (tiny images included)."""
+    from matchers.viso2.pipeline import run_pair
+
+    pairs = {r["pair_id"]: r for r in _rows(ref, "pairs.csv")}
+    wrong = []
+    for row in _rows(ref, "stages.csv"):
+        pid = row["pair_id"]
+        p = pairs[pid]
+        counts = run_pair(_load(ref, p["image1"]), _load(ref, p["image2"]), conf).counts
+        for key, value in row.items():
+            if key in ("pair_id", "padding_sensitive"):
+                continue
+            if counts[key] != int(value) and pid not in KNOWN_DELAUNAY_TIES:
+                wrong.append((pid, key, counts[key], int(value)))
+    assert not wrong, f"(pair, stage, got, reference): {wrong}"
+
+
+def _dumps(ref: Path) -> list[Path]:
+    return sorted((ref / "stages").glob("*.npz"))
+
+
+def _pair_images(ref, stem):
+    row = {r["pair_id"]: r for r in _rows(ref, "pairs.csv")}[stem]
+    return _load(ref, row["image1"]), _load(ref, row["image2"])
+
+
+def test_stage_dumps_images(ref):
+    """Half image, Sobel (half and full), blob and corner filters."""
+    from matchers.viso2.filters import blob_checker, half_resolution, sobel5
+
+    for path in _dumps(ref):
+        d = np.load(path)
+        for name, img in zip(("prev", "cur"), _pair_images(ref, path.stem)):
+            half = half_resolution(img)
+            np.testing.assert_array_equal(half, d[f"{name}_half"], err_msg=f"{path.stem} {name} half")
+            for suffix, src in (("half", half), ("full", img)):
+                du, dv = sobel5(src)
+                for key, got in ((f"{name}_du_{suffix}", du), (f"{name}_dv_{suffix}", dv)):
+                    # The first and last two samples of the flat buffer are never produced.
+                    g, w = got.ravel()[2:-2], d[key].ravel()[2:-2]
+                    np.testing.assert_array_equal(g, w, err_msg=f"{path.stem} {key}")
+            f1, f2 = blob_checker(half)
+            h2, w2 = half.shape
+            win = (slice(6, h2 - 6), slice(6, w2 - 6))  # the only region ever read
+            np.testing.assert_array_equal(f1[win], d[f"{name}_blob"][win], err_msg=f"{path.stem} blob")
+            np.testing.assert_array_equal(f2[win], d[f"{name}_checker"][win], err_msg=f"{path.stem} checker")
+
+
+def test_stage_dumps_features(ref, conf):
+    """NMS positions and classes, and 32-byte descriptors, sparse and dense."""
+    from matchers.viso2.pipeline import extract_features
+
+    for path in _dumps(ref):
+        d = np.load(path)
+        for name, img in zip(("prev", "cur"), _pair_images(ref, path.stem)):
+            feats = extract_features(img, conf)
+            for kind in ("sparse", "dense"):
+                pos, desc = getattr(feats, kind)
+                np.testing.assert_array_equal(pos, d[f"{name}_{kind}_pos"], err_msg=f"{path.stem} {name} {kind}")
+                np.testing.assert_array_equal(desc, d[f"{name}_{kind}_desc"], err_msg=f"{path.stem} {name} {kind}")
+
+
+def test_stage_dumps_matching(ref, conf):
+    """Match lists after each step, prior ranges, and the final inlier set."""
+    from matchers.viso2.pipeline import run_pair
+
+    for path in _dumps(ref):
+        if path.stem in KNOWN_DELAUNAY_TIES:
+            continue
+        d = np.load(path)
+        res = run_pair(*_pair_images(ref, path.stem), conf)
+        for key in [f"matches_stage{i}" for i in range(5)] + ["prior_ranges"]:
+            np.testing.assert_array_equal(res.stages[key].astype(np.float32), d[key], err_msg=f"{path.stem} {key}")
+        np.testing.assert_array_equal(np.flatnonzero(res.inliers), d["final_inliers"], err_msg=path.stem)
+
+
+def test_stage_functions_from_dump_inputs(ref):
+    """Matching stages fed with the dump's own inputs reproduce the dump's outputs."""
+    from matchers.viso2.flow import match_pass, refine_integer, search_prior
+    from matchers.viso2.outliers import remove_outliers
+
+    for path in _dumps(ref):
+        d = np.load(path)
+        img1, img2 = _pair_images(ref, path.stem)
+        h, w = img1.shape
+        feats = {(n, k): (d[f"{n}_{k}_pos"].astype(np.int32), d[f"{n}_{k}_desc"])
+                 for n in ("prev", "cur") for k in ("sparse", "dense")}
+        m = lambda key: d[key].astype(np.int32)  # noqa: E731
+        np.testing.assert_array_equal(match_pass(feats["prev", "sparse"], feats["cur", "sparse"], w, h, 50, 100),
+                                      m("matches_stage0"), err_msg=path.stem)
+        prior, _ = search_prior(m("matches_stage1"), w, h, 50, 100)
+        np.testing.assert_array_equal(prior, m("prior_ranges"), err_msg=path.stem)
+        np.testing.assert_array_equal(match_pass(feats["prev", "dense"], feats["cur", "dense"], w, h, 50, 100,
+                                                 m("prior_ranges")), m("matches_stage2"), err_msg=path.stem)
+        sob = lambda n: (d[f"{n}_du_full"], d[f"{n}_dv_full"])  # noqa: E731
+        refined, _ = refine_integer(m("matches_stage2"), sob("prev"), sob("cur"))
+        np.testing.assert_array_equal(refined, m("matches_stage3"), err_msg=path.stem)
+        if path.stem not in KNOWN_DELAUNAY_TIES:
+            np.testing.assert_array_equal(remove_outliers(m("matches_stage0")), m("matches_stage1"), err_msg=path.stem)
+            np.testing.assert_array_equal(remove_outliers(m("matches_stage3")), m("matches_stage4"), err_msg=path.stem)
+
+
+def test_ransac_from_dump_matches(ref):
+    """RANSAC on the dump's final match list gives the dump's inlier set."""
+    from matchers.viso2.ransac import ransac_inliers
+
+    for path in _dumps(ref):
+        d = np.load(path)
+        m = d["matches_stage4"]
+        mask, _ = ransac_inliers(m[:, 0:2], m[:, 3:5], 400, 1e-5)
+        np.testing.assert_array_equal(np.flatnonzero(mask), d["final_inliers"], err_msg=path.stem)
+        assert mask.sum() == int(d["inliers"])
+
+
+def test_glibc_rand_sequence():
+    from matchers.viso2.ransac import glibc_rand
+
+    assert glibc_rand(5).tolist() == [1804289383, 846930886, 1681692777, 1714636915, 1957747793]
+
+
+def test_pool_sampling_without_replacement():
+    from matchers.viso2.ransac import pool_positions, pool_to_indices
+
+    idx = pool_to_indices(pool_positions(12, 50), 12)
+    assert idx.shape == (50, 8)
+    assert all(len(set(row)) == 8 for row in idx.tolist()) and idx.min() >= 0 and idx.max() < 12
+
+
+def _texture(h=192, w=256, seed=0):
+    rng = np.random.default_rng(seed)
+    small = rng.normal(128, 45, (h // 4 + 4, w // 4 + 4)).clip(0, 255)
+    return np.kron(small, np.ones((4, 4)))[:h, :w].astype(np.uint8)
+
+
+def test_numpy_rng_mode_is_seeded():
+    from matchers.viso2 import Viso2
+
+    img1 = _texture()
+    img2 = np.roll(_texture(), (1, 2), axis=(0, 1))
+    a = Viso2(seed=3, rng="numpy").match(img1, img2)
+    b = Viso2(seed=3, rng="numpy").match(img1, img2)
+    assert a.num_matches > 50 and a.num_inliers > 0
+    np.testing.assert_array_equal(a.inlier_mask, b.inlier_mask)
+
+
+def test_self_pair_all_inliers():
+    from matchers.viso2 import Viso2
+
+    img = _texture()
+    res = Viso2().match(img, img)
+    assert res.num_matches > 100 and res.num_inliers == res.num_matches
+    assert res.keypoints1.dtype == np.float32 and res.matches.shape == (res.num_matches, 2)
+
+
+def test_input_errors():
+    from matchers.viso2 import Viso2
+
+    m = Viso2()
+    img = _texture()
+    with pytest.raises(InputError, match="2-D uint8"):
+        m.match(img.astype(np.float32), img)
+    with pytest.raises(InputError, match="2-D uint8"):
+        m.match(np.stack([img] * 3, -1), img)
+    with pytest.raises(InputError, match="differ in size"):
+        m.match(img, img[:, :200])
+    with pytest.warns(UserWarning, match="smaller than the minimum"):
+        res = m.match(img[:48], img[:48])
+    assert res.num_inliers == 0
+
+
+def test_featureless_image_gives_zero_not_stale():
+    from matchers.viso2 import Viso2
+
+    m = Viso2()
+    img = _texture()
+    assert m.match(img, np.roll(img, 2, axis=1)).num_inliers > 0
+    res = m.match(img, np.full_like(img, 128))  # libviso2 would reuse the previous list here
+    assert res.num_inliers == 0 and res.num_matches == 0 and "warning" in res.info
+
+
+def test_conf_errors():
+    from matchers.viso2 import Viso2
+
+    with pytest.raises(ConfigError):
+        Viso2(rng="mt19937")
+    with pytest.raises(ConfigError):
+        Viso2(refinement=2)
+    with pytest.raises(ConfigError, match="unknown option"):
+        Viso2(bucketing=True)
+
+
+def test_import_does_not_load_numba():
+    code = "import sys, matchers.viso2; assert 'numba' not in sys.modules"
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
