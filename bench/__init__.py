@@ -37,11 +37,11 @@ def matcher(name: str, seed: int = 0, **conf: Any):
     return make_matcher(name, seed, conf)
 
 
-def transform(name: str, weights: str | None = None, **conf: Any):
-    """A ready transform from the registry (trainable ones from a checkpoint ``weights``)."""
+def transform(name: str, checkpoint: str | None = None, **conf: Any):
+    """A ready transform from the registry (trainable ones loaded from ``checkpoint``)."""
     from bench.evaluate import make_transform
 
-    return make_transform(name, conf, weights)
+    return make_transform(name, conf, checkpoint)
 
 
 def dataset(name_or_spec: str, data_root: str | None = None, resize: str | None = None, height: int | None = None):

@@ -179,14 +179,9 @@ def run(
               f"{ds.name} split {kwargs.get('split', 'test')}, resize {ds.resize.describe()}", file=sys.stderr)
     t0 = time.perf_counter()
     fresh: list[dict] = []
-    batch: list[dict] = []
     for rec in parallel_imap(evaluate_pair, todo, workers, init_worker, (job,), desc=run_id, progress=progress):
-        batch.append(rec)
+        store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
         fresh.append(rec)
-        if len(batch) >= 16:
-            store.append(batch)
-            batch = []
-    store.append(batch)
     done.update({r["pair_id"]: r for r in fresh})
     table = pd.DataFrame([done[p.pair_id] for p in pairs])
     store.write("provenance.json", _json(provenance(kwargs.get("seed", 0), {

@@ -26,9 +26,9 @@ def max_dead_reckoning(inliers: np.ndarray, positions: np.ndarray, threshold: in
         threshold: minimum inliers for a frame to localize.
     """
     inliers = np.asarray(inliers)
-    positions = np.asarray(positions, float).reshape(len(inliers), -1)
     if len(inliers) == 0:
         return 0.0
+    positions = np.asarray(positions, float).reshape(len(inliers), -1)
     step = np.linalg.norm(np.diff(positions, axis=0), axis=1)
     along = np.concatenate([[0.0], np.cumsum(step)])  # arc length at each frame
     ok = inliers >= threshold

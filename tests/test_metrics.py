@@ -1,0 +1,57 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench.metrics import dead_reckoning_table, max_dead_reckoning, summarize
+
+# Frames 1 m apart along a straight line: distances are differences of indices.
+LINE = np.c_[np.arange(8.0), np.zeros(8), np.zeros(8)]
+
+
+class TestMaxDeadReckoning:
+    def test_all_localize_is_zero(self):
+        assert max_dead_reckoning(np.full(8, 50), LINE, 10) == 0.0
+
+    def test_run_in_the_middle_measured_from_last_success(self):
+        inl = np.array([50, 50, 5, 5, 5, 50, 50, 50])  # frames 2-4 fail; last success at 1
+        assert max_dead_reckoning(inl, LINE, 10) == pytest.approx(3.0)
+
+    def test_run_at_start_measured_from_first_frame(self):
+        inl = np.array([5, 5, 5, 50, 50, 50, 50, 50])  # frames 0-2 fail
+        assert max_dead_reckoning(inl, LINE, 10) == pytest.approx(2.0)
+
+    def test_run_at_end(self):
+        inl = np.array([50, 50, 50, 50, 50, 5, 5, 5])  # last success at 4, run ends at 7
+        assert max_dead_reckoning(inl, LINE, 10) == pytest.approx(3.0)
+
+    def test_all_failing_is_route_length(self):
+        assert max_dead_reckoning(np.zeros(8), LINE, 10) == pytest.approx(7.0)
+
+    def test_exactly_at_threshold_localizes(self):
+        inl = np.array([50, 10, 10, 9, 50, 50, 50, 50])
+        assert max_dead_reckoning(inl, LINE, 10) == pytest.approx(1.0)  # only frame 3 fails
+
+    def test_maximum_over_runs_along_curved_path(self):
+        pos = np.array([[0, 0], [3, 4], [3, 4], [6, 8], [6, 8], [6, 9]], float)  # steps 5, 0, 5, 0, 1
+        inl = np.array([50, 0, 50, 0, 0, 0])
+        # run 1: frame 1 from frame 0 -> 5 m; run 2: frames 3-5 from frame 2 -> 5 + 0 + 1 = 6 m
+        assert max_dead_reckoning(inl, pos, 10) == pytest.approx(6.0)
+
+    def test_empty(self):
+        assert max_dead_reckoning(np.zeros(0), np.zeros((0, 3)), 10) == 0.0
+
+
+def test_summary_and_table_two_group_by_sequence_and_conditions():
+    df = pd.DataFrame({
+        "sequence": ["r"] * 8 + ["s"] * 2, "conditions": ["a-b"] * 8 + ["a-a"] * 2,
+        "inliers": [50, 50, 5, 5, 5, 50, 50, 50, 4, 8], "matches": [60] * 10,
+        "query_index": list(range(8)) + [1, 0],
+        "qx": list(range(8)) + [0.0, 2.0], "qy": [0.0] * 10, "qz": [0.0] * 10,
+    })
+    s = summarize(df).set_index(["sequence", "conditions"])
+    assert s.loc[("r", "a-b"), "mean"] == pytest.approx(np.mean([50, 50, 5, 5, 5, 50, 50, 50]))
+    assert s.loc[("s", "a-a"), "std"] == pytest.approx(2.0)
+    dr = dead_reckoning_table(df, (10, 20)).set_index(["sequence", "conditions"])
+    assert dr.loc[("r", "a-b"), "max_dr_10"] == pytest.approx(3.0)
+    # group s is sorted by query_index: frame 0 at x=2, frame 1 at x=0, both fail -> 2 m
+    assert dr.loc[("s", "a-a"), "max_dr_10"] == pytest.approx(2.0)

@@ -1,0 +1,270 @@
+"""End to end: specs -> pairs -> run -> run store -> tables, plugins, resume, bad input."""
+
+import json
+import textwrap
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+import bench
+from bench.cli import main
+from bench.config import ConfigError
+from bench.images import ImageError
+from tests.conftest import textured_rgb
+
+FRAMES = 6
+
+
+def write_routes(root: Path, conditions=("day", "dusk"), frames=FRAMES) -> Path:
+    """A tiny routes dataset: one big texture, each frame a crop 4 px further along x."""
+    big = textured_rgb(96, 128 + 4 * frames, seed=3)
+    for route in ("r0", "r1"):
+        for ci, cond in enumerate(conditions):
+            d = root / route / cond
+            d.mkdir(parents=True)
+            for k in range(frames):
+                crop = big[:, 4 * k: 4 * k + 128].astype(np.float32) * (1.0 - 0.25 * ci)
+                cv2.imwrite(str(d / f"{k:03d}.png"), cv2.cvtColor(crop.astype(np.uint8), cv2.COLOR_RGB2BGR))
+        np.savetxt(root / route / "xyz.txt", np.c_[np.arange(frames) * 2.0, np.zeros(frames), np.zeros(frames)])
+    spec = root / "tiny.toml"
+    spec.write_text(textwrap.dedent(f"""
+        name = "tiny"
+        kind = "routes"
+        description = "test fixture"
+        root = "."
+        routes = ["r0", "r1"]
+        conditions = {list(conditions)!r}
+        [layout]
+        image = "{{route}}/{{condition}}/{{frame:03d}}.png"
+        poses = "{{route}}/xyz.txt"
+        poses_format = "xyz"
+        [splits]
+        train = ["r0"]
+        test = ["r1"]
+        [protocol]
+        condition_pairs = [["day", "day"], ["day", "dusk"]]
+        query_offset = 1
+    """).replace("'", '"'))
+    return spec
+
+
+@pytest.fixture
+def routes_spec(tmp_path):
+    return write_routes(tmp_path / "data")
+
+
+def test_pairs_follow_protocol(routes_spec):
+    from bench.pairs import test_pairs, training_pairs
+
+    ds = bench.dataset(str(routes_spec))
+    pairs = test_pairs(ds)
+    assert len(pairs) == 2 * (FRAMES - 1)  # two condition pairs, offset 1
+    p = pairs[0]
+    assert (p.map_index, p.query_index, p.conditions) == (0, 1, "day-day")
+    assert p.image1.endswith("r1/day/000.png") and p.image2.endswith("r1/day/001.png")
+    assert p.query_position == (2.0, 0.0, 0.0)
+    train = training_pairs(ds, window=1, condition_pairs=[("day", "dusk")])
+    # each query frame with map frames within +/-1: 2 + 3*(FRAMES-2) + 2
+    assert len(train) == 2 + 3 * (FRAMES - 2) + 2
+    assert all(p.sequence == "r0" for p in train)
+
+
+def test_run_writes_store_and_resumes(routes_spec, tmp_path, capsys):
+    out = tmp_path / "results"
+    df = bench.run("orb", "gray", str(routes_spec), workers=1, out=out, progress=False)
+    run_dir = Path(df.attrs["run_dir"])
+    assert run_dir.name.startswith("tiny-orb-gray-")
+    assert {"config.toml", "provenance.json", "pairs.csv", "summary.csv", "summary.md", "summary.tex"} <= {
+        p.name for p in run_dir.iterdir()}
+    assert len(df) == 2 * (FRAMES - 1) and (df.loc[df["conditions"] == "day-day", "inliers"] > 20).all()
+    prov = json.loads((run_dir / "provenance.json").read_text())
+    assert prov["seed"] == 0 and prov["versions"]["numpy"] and "commit" in prov["git"]
+    assert "Table I" in capsys.readouterr().out
+    # same config: every pair reused, same numbers
+    again = bench.run("orb", "gray", str(routes_spec), workers=1, out=out, progress=False)
+    assert json.loads((run_dir / "provenance.json").read_text())["pairs_reused"] == len(df)
+    pd.testing.assert_frame_equal(df.drop(columns="seconds"), again.drop(columns="seconds"))
+    # changed config: another run folder, not stale results
+    other = bench.run("orb", "gray", str(routes_spec), workers=1, out=out, progress=False,
+                      matcher_conf={"max_features": 100})
+    assert other.attrs["run_dir"] != df.attrs["run_dir"]
+
+
+def test_results_do_not_depend_on_worker_count(routes_spec, tmp_path):
+    one = bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path / "a", progress=False)
+    two = bench.run("orb", "gray", str(routes_spec), workers=2, out=tmp_path / "b", progress=False)
+    assert one["inliers"].tolist() == two["inliers"].tolist()
+
+
+def test_interrupted_run_resumes_and_leaves_no_summary(routes_spec, tmp_path, monkeypatch):
+    import bench.evaluate as ev
+
+    calls = {"n": 0}
+    real = ev.evaluate_pair
+
+    def flaky(pair):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(pair)
+
+    monkeypatch.setattr(ev, "evaluate_pair", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path, progress=False)
+    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir() and p.name.startswith("tiny")]
+    assert not any((run_dir / f).exists() for f in ("summary.csv", "summary.md", "summary.tex", "pairs.csv"))
+    monkeypatch.setattr(ev, "evaluate_pair", real)
+    bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path, progress=False)
+    prov = json.loads((run_dir / "provenance.json").read_text())
+    assert prov["pairs_reused"] == 3 and prov["pairs_evaluated"] == 2 * (FRAMES - 1) - 3
+
+
+def test_table_command_merges_runs(routes_spec, tmp_path, capsys):
+    dirs = [bench.run("orb", t, str(routes_spec), workers=1, out=tmp_path, progress=False, verbose=False).attrs["run_dir"]
+            for t in ("gray", "clahe")]
+    capsys.readouterr()
+    assert main(["table", *dirs, "--format", "md"]) == 0
+    md = capsys.readouterr().out
+    assert "| Test sequence | gray | clahe |" in md and "**" in md and "Table II" in md
+    assert main(["table", *dirs, "--format", "tex"]) == 0
+    tex = capsys.readouterr().out
+    assert "\\toprule" in tex and "\\textbf{" in tex
+    assert main(["table", *dirs, "--format", "csv"]) == 0
+    csv = capsys.readouterr().out
+    assert csv.splitlines()[0].startswith("sequence,conditions,gray,clahe")
+
+
+def test_table_two_from_a_run(routes_spec, tmp_path):
+    from bench.report import table_two
+
+    df = bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path, progress=False, verbose=False)
+    df.loc[df["query_index"] <= 2, "inliers"] = 0  # frames 1, 2 fail: from frame 1 (x=2) to frame 2 (x=4)
+    dr = table_two([("gray", df)], (10,))
+    assert dr.loc[("r1", "day-day"), (10, "gray")] == pytest.approx(2.0)
+
+
+PLUGIN = '''
+import numpy as np
+from bench.matching import Matcher, MatchResult
+from bench.registry import register
+
+@register("matcher", "count-bright")
+class CountBright(Matcher):
+    """Counts pixels brighter than a threshold in both images as 'inliers'."""
+    description = "toy plugin"
+    default_conf = {"threshold": 128}
+
+    def _match(self, img1, img2):
+        n = int(min((img1 > self.conf["threshold"]).sum(), (img2 > self.conf["threshold"]).sum()))
+        pts = np.zeros((n, 2), np.float32)
+        return MatchResult.from_point_matches(pts, pts, np.ones(n, bool))
+'''
+
+
+def test_plugin_file_runs_through_bench_run(routes_spec, tmp_path, capsys):
+    plugin = tmp_path / "plugins" / "my_matcher.py"
+    plugin.parent.mkdir()
+    plugin.write_text(PLUGIN)
+    rc = main(["run", "--plugin", str(plugin), "--matcher", "count-bright", "--matcher-opt", "threshold=170",
+               "--dataset", str(routes_spec), "--workers", "2", "--out", str(tmp_path / "res"), "--quiet"])
+    assert rc == 0
+    (run_dir,) = (tmp_path / "res").iterdir()
+    df = pd.read_csv(run_dir / "pairs.csv")
+    from PIL import Image
+
+    bright = [int((np.asarray(Image.open(routes_spec.parent / f"r1/day/00{k}.png").convert("L")) > 170).sum()) for k in (0, 1)]
+    assert df["inliers"].iloc[0] == min(bright) > 0
+    assert main(["list", "--plugin", str(plugin), "count-*"]) == 0
+    assert "toy plugin" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def test_missing_image_names_the_file(routes_spec, tmp_path):
+    (routes_spec.parent / "r1/dusk/003.png").unlink()
+    with pytest.raises(ImageError, match=r"r1/dusk/003.png: image file not found"):
+        bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path / "o", progress=False)
+    assert not list((tmp_path / "o").glob("*/summary.*")) if (tmp_path / "o").exists() else True
+
+
+def _pairs_spec(root: Path, img1: str, img2: str, extra: str = "") -> Path:
+    spec = root / "p.toml"
+    spec.write_text(f'name = "p"\nkind = "pairs"\nroot = "."\n{extra}\n[[pairs]]\nimage1 = "{img1}"\nimage2 = "{img2}"\n')
+    return spec
+
+
+def test_corrupt_16bit_and_gray_images(tmp_path):
+    good = textured_rgb(64, 64)
+    cv2.imwrite(str(tmp_path / "good.png"), good)
+    (tmp_path / "bad.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    cv2.imwrite(str(tmp_path / "deep.png"), (good.astype(np.uint16) * 257))
+    cv2.imwrite(str(tmp_path / "gray.png"), good[..., 0])
+    for name, msg in (("bad.jpg", "cannot decode"), ("deep.png", "uint16 image"), ("gray.png", "single-channel")):
+        with pytest.raises(ImageError, match=msg):
+            bench.run("orb", "gray", str(_pairs_spec(tmp_path, "good.png", name)), workers=1, out=tmp_path / "o",
+                      progress=False)
+    assert not list((tmp_path / "o").glob("*/summary.md"))
+
+
+def test_different_sizes_need_a_resize_policy(tmp_path):
+    cv2.imwrite(str(tmp_path / "a.png"), textured_rgb(64, 64))
+    cv2.imwrite(str(tmp_path / "b.png"), textured_rgb(64, 80))
+    with pytest.raises(ImageError, match="differ in size.*resize"):
+        bench.run("orb", "gray", str(_pairs_spec(tmp_path, "a.png", "b.png")), workers=1, out=tmp_path, progress=False)
+    df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "a.png", "b.png", '[images]\nresize = "64x64"')),
+                   workers=1, out=tmp_path, progress=False, verbose=False)
+    assert (df["width"] == 64).all()
+
+
+def test_small_and_black_images_give_zero_not_a_crash(tmp_path):
+    cv2.imwrite(str(tmp_path / "tiny.png"), textured_rgb(64, 64)[:10, :10])
+    cv2.imwrite(str(tmp_path / "black.png"), np.zeros((64, 64, 3), np.uint8))
+    df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "tiny.png", "tiny.png")), workers=1, out=tmp_path,
+                   progress=False, verbose=False)
+    assert df["inliers"].iloc[0] == 0 and "smaller than the minimum" in df["warning"].iloc[0]
+    df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "black.png", "black.png")), workers=1, out=tmp_path,
+                   progress=False, verbose=False)
+    assert df["inliers"].iloc[0] == 0
+
+
+@pytest.mark.parametrize("body, message", [
+    ('name = "x"\nroot = "."\n', "missing field 'kind'"),
+    ('name = "x"\nkind = "pairs"\nroot = "."\npairs = 3\n', "field 'pairs' must be a list, got int"),
+    ('name = "x"\nkind = "pairs"\nroot = "."\ndescripton = "typo"\n[[pairs]]\nimage1 = "a"\nimage2 = "b"\n',
+     "unknown field 'descripton' \\(did you mean 'description'\\?\\)"),
+    ('name = "x"\nkind = "pairz"\nroot = "."\n', "Did you mean: pairs"),
+    ('name = "x"\nkind = "pairs"\nroot = "."\n[[pairs]]\nimage1 = "a"\n', "missing field 'image2'"),
+    ('name = "x"\nkind = "routes"\nroot = "."\nroutes = ["a"]\nconditions = ["c"]\n[layout]\nimage = 5\nposes = "p"\n',
+     "field 'layout.image' must be a string"),
+])
+def test_bad_specs_name_file_and_field(tmp_path, body, message):
+    spec = tmp_path / "bad.toml"
+    spec.write_text(body)
+    with pytest.raises(ConfigError, match=message) as err:
+        bench.dataset(str(spec))
+    assert str(spec) in str(err.value)
+
+
+def test_cli_errors_are_clear(tmp_path, capsys):
+    assert main(["run", "--matcher", "sfit", "--dataset", "robotcar-pairs", "--out", str(tmp_path)]) == 2
+    assert "Did you mean: sift" in capsys.readouterr().err
+    assert main(["run", "--matcher", "orb", "--matcher-opt", "nfeatures=5", "--dataset", "robotcar-pairs",
+                 "--out", str(tmp_path)]) == 2
+    assert "Valid options: max_features" in capsys.readouterr().err
+
+
+def test_shipped_robotcar_pairs_run(tmp_path):
+    df = bench.run("orb", "gray", "robotcar-pairs", workers=1, out=tmp_path, progress=False, verbose=False, limit=1)
+    assert df["height"].iloc[0] == 384 and df["matches"].iloc[0] > 0
+
+
+def test_shipped_hpatches_has_ground_truth_metrics(tmp_path):
+    df = bench.run("sift", "gray", "hpatches-pairs", workers=1, out=tmp_path, progress=False, verbose=False)
+    dog = df[df["sequence"] == "v_dogman"].set_index("pair_id")
+    # the easiest viewpoint pair agrees with its real homography; a wrong H scaling would not
+    assert dog.loc["v_dogman/1-2", "gt_consistent"] > 0.7
+    assert dog.loc["v_dogman/1-2", "gt_median_error_px"] < 1.5

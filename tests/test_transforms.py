@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+import bench
+from bench.transform_base import from_uint8_rgb, pair_rescale, to_uint8
+from transforms.sumlog import sumlog_response, theory_weights
+
+
+def rgb_batch(seed=0, b=2, h=8, w=10):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(b, 3, h, w, generator=g), torch.rand(b, 3, h, w, generator=g)
+
+
+class TestGray:
+    def test_shape_and_range(self):
+        a, b = rgb_batch()
+        g1, g2 = bench.transform("gray")(a, b)
+        assert g1.shape == (2, 1, 8, 10) and g2.shape == (2, 1, 8, 10)
+        assert 0 <= float(g1.min()) and float(g1.max()) <= 1
+
+    def test_equals_pillow_byte_for_byte(self):
+        rng = np.random.default_rng(1)
+        img = rng.integers(0, 256, (64, 97, 3), dtype=np.uint8)
+        ours = to_uint8(bench.transform("gray")(from_uint8_rgb(img), from_uint8_rgb(img))[0])[0]
+        theirs = np.asarray(Image.fromarray(img).convert("L"))
+        np.testing.assert_array_equal(ours, theirs)
+
+    def test_gray_input_rejected_with_clear_error(self):
+        with pytest.raises(ValueError, match="RGB"):
+            bench.transform("gray")(torch.rand(1, 1, 4, 4), torch.rand(1, 1, 4, 4))
+        with pytest.raises(ValueError, match="gray image cannot be given"):
+            from_uint8_rgb(np.zeros((4, 4), np.uint8))
+
+
+class TestPairRescale:
+    def test_known_answer(self):
+        y1 = torch.tensor([0.0, 1.0, 2.0, 3.0]).view(1, 1, 1, 4)
+        y2 = torch.tensor([4.0, 5.0, 6.0, 7.0]).view(1, 1, 1, 4)
+        o1, o2 = pair_rescale(y1, y2)
+        mu, sd = 3.5, float(np.std(np.arange(8.0)))
+        expect = 0.5 * np.clip((np.arange(8.0) - mu) / (3 * sd), -1, 1) + 0.5
+        np.testing.assert_allclose(torch.cat([o1.flatten(), o2.flatten()]).numpy(), expect, atol=1e-6)
+
+    def test_clamps_outliers_at_three_sigma(self):
+        y = torch.zeros(1, 1, 10, 10)
+        y[0, 0, 0, 0] = 1000.0
+        o1, _ = pair_rescale(y, torch.zeros_like(y))
+        both = np.r_[y.flatten().numpy(), np.zeros(100)]
+        zero_maps_to = 0.5 * (0 - both.mean()) / (3 * both.std()) + 0.5
+        assert float(o1.max()) == 1.0  # 1000 is ~14 sigma out: clamped
+        assert float(o1[0, 0, 5, 5]) == pytest.approx(zero_maps_to, abs=1e-6)
+
+    def test_per_pair_statistics(self):
+        y1 = torch.stack([torch.arange(4.0), 100 * torch.arange(4.0)]).view(2, 1, 1, 4)
+        o1, _ = pair_rescale(y1, y1.clone())
+        np.testing.assert_allclose(o1[0].numpy(), o1[1].numpy(), atol=1e-6)  # scale-free per pair
+
+    def test_gradient_flows(self):
+        y1 = torch.randn(1, 1, 4, 4, dtype=torch.float64, requires_grad=True)
+        y2 = torch.randn(1, 1, 4, 4, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(lambda a, b: pair_rescale(a, b)[0], (y1, y2), atol=1e-6)
+
+
+class TestSumLog:
+    def test_theory_weights_satisfy_eq2(self):
+        lr, lg, lb = 600.0, 540.0, 460.0
+        wr, wg, wb = theory_weights((lr, lg, lb))
+        alpha, beta = -wr, -wb
+        assert wg == 1.0 and alpha + beta == pytest.approx(1.0)
+        assert 1 / lg == pytest.approx(alpha / lr + beta / lb)
+
+    def test_theory_invariant_to_planck_illuminant(self):
+        """Narrow-band sensors under Wien-approximated black bodies: the output is the
+        same whatever the illuminant's temperature and intensity."""
+        lam = np.array([600e-9, 540e-9, 460e-9])
+        c2 = 1.4388e-2
+        rng = np.random.default_rng(0)
+        refl = rng.uniform(0.05, 0.9, (1, 3, 6, 6))
+
+        def render(temp, intensity):
+            e = intensity * lam ** -5 * np.exp(-c2 / (lam * temp))
+            e = e / e.max() * 0.9
+            return torch.tensor(refl * e.reshape(1, 3, 1, 1), dtype=torch.float64)
+
+        w = torch.tensor(theory_weights((600, 540, 460)), dtype=torch.float64)
+        a = sumlog_response(render(6500, 1.0), w)
+        b = sumlog_response(render(2500, 0.3), w)
+        # constant offset only (the rescaling removes it); Gray would change a lot
+        np.testing.assert_allclose((a - b).numpy(), float((a - b).mean()), atol=1e-9)
+
+    def test_fixed_weights_are_l1_normalised_and_bad_weights_rejected(self):
+        t = bench.transform("sumlog-fixed", weights=[2.0, -1.0, -1.0])
+        np.testing.assert_allclose(t.weights.numpy(), [0.5, -0.25, -0.25])
+        with pytest.raises(ValueError, match="weights"):
+            bench.transform("sumlog-fixed", weights=[0, 0, 0])
+
+    def test_unknown_option_lists_valid_keys(self):
+        with pytest.raises(ValueError, match="peak_wavelengths"):
+            bench.transform("sumlog-theory", peak=[1, 2, 3])
+
+
+def test_to_uint8_rounds_and_clips():
+    x = torch.tensor([-0.5, 0.0, 0.5 / 255, 0.499 / 255, 1.0, 2.0]).view(1, 1, 1, 6)
+    np.testing.assert_array_equal(to_uint8(x)[0, 0], [0, 0, 1, 0, 255, 255])
+
+
+@pytest.mark.parametrize("name", ["clahe", "equalize"])
+def test_baselines_shape_and_stretch_contrast(name):
+    rng = np.random.default_rng(0)
+    img = np.repeat(rng.integers(95, 106, (64, 80, 1), dtype=np.uint8), 3, axis=2)  # low contrast
+    g1, _ = bench.transform(name)(from_uint8_rgb(img), from_uint8_rgb(img))
+    out = to_uint8(g1)[0]
+    assert out.shape == (64, 80) and out.std() > 3 * img[..., 0].std()
