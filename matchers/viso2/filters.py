@@ -26,8 +26,9 @@ def half_resolution(img: np.ndarray) -> np.ndarray:
         ``(H // 2, W // 2)`` uint8; an odd last row or column is dropped.
     """
     h2, w2 = img.shape[0] // 2, img.shape[1] // 2
-    blocks = img[: 2 * h2, : 2 * w2].astype(np.uint16).reshape(h2, 2, w2, 2)
-    return (blocks.sum(axis=(1, 3)) >> 2).astype(np.uint8)
+    a = img[: 2 * h2, : 2 * w2].astype(np.uint16)
+    total = a[0::2, 0::2] + a[0::2, 1::2] + a[1::2, 0::2] + a[1::2, 1::2]
+    return (total >> 2).astype(np.uint8)
 
 
 @nb.njit(cache=True)

@@ -1,0 +1,54 @@
+"""Stand-alone timing of the viso2 port: ``python -m matchers.viso2.perf``.
+
+Prints the first-call compile (or cache-load) time, the median time per pair of
+each perf-suite pair after warm-up, the per-stage times, and the ratio to the
+reference's ``ref_ms_median5`` in ``shared/reference/viso2/timing.csv`` for the
+same pairs. Timings on a shared 2-core machine are noisy; compare ratios only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import time
+
+from . import PERF_PAIRS, Viso2, reference_dir
+
+
+def _reference_ms() -> dict[tuple[str, str], float]:
+    ref = reference_dir()
+    if ref is None:
+        return {}
+    pairs = {r["pair_id"]: (r["image1"], r["image2"]) for r in csv.DictReader(open(ref / "pairs.csv"))}
+    return {pairs[r["pair_id"]]: float(r["ref_ms_median5"]) for r in csv.DictReader(open(ref / "timing.csv"))}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=15, help="timed calls per pair (median reported)")
+    args = ap.parse_args(argv)
+
+    compile_s = Viso2.warmup()
+    print(f"first call (numba compile or cache load): {compile_s:.2f} s")
+    matcher = Viso2()
+    ref_ms = _reference_ms()
+    labels = {label: (a, b) for label, a, b in PERF_PAIRS}
+    for label, img1, img2 in Viso2.perf_suite():
+        matcher.match(img1, img2)
+        times = []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            res = matcher.match(img1, img2)
+            times.append(time.perf_counter() - t0)
+        ms = 1e3 * statistics.median(times)
+        ref = ref_ms.get(labels.get(label, ("", "")))
+        ratio = f", reference {ref:.2f} ms, ratio {ms / ref:.2f}x" if ref else ""
+        print(f"{label} ({img1.shape[0]}x{img1.shape[1]}): {res.num_inliers}/{res.num_matches} inliers, "
+              f"median {ms:.2f} ms{ratio}")
+        stages = matcher.profile_stages(img1, img2)
+        print("   stages ms: " + ", ".join(f"{k} {1e3 * v:.2f}" for k, v in stages.items()))
+
+
+if __name__ == "__main__":
+    main()
