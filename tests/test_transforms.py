@@ -20,9 +20,9 @@ class TestGray:
         assert g1.shape == (2, 1, 8, 10) and g2.shape == (2, 1, 8, 10)
         assert 0 <= float(g1.min()) and float(g1.max()) <= 1
 
-    def test_equals_pillow_byte_for_byte(self):
-        rng = np.random.default_rng(1)
-        img = rng.integers(0, 256, (64, 97, 3), dtype=np.uint8)
+    def test_equals_pillow_byte_for_byte_on_every_colour(self):
+        v = np.arange(256**3, dtype=np.uint32)
+        img = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], 1).astype(np.uint8).reshape(4096, 4096, 3)
         ours = to_uint8(bench.transform("gray")(from_uint8_rgb(img), from_uint8_rgb(img))[0])[0]
         theirs = np.asarray(Image.fromarray(img).convert("L"))
         np.testing.assert_array_equal(ours, theirs)

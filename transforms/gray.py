@@ -13,10 +13,20 @@ PILLOW_LUMA = (19595.0 / 65536.0, 38470.0 / 65536.0, 7471.0 / 65536.0)
 
 
 def luma(rgb: torch.Tensor) -> torch.Tensor:
-    """``(B, 3, H, W)`` RGB in [0, 1] -> ``(B, 1, H, W)`` ITU-R 601-2 luma in [0, 1]."""
-    w = torch.tensor(PILLOW_LUMA, dtype=torch.float64, device=rgb.device).view(1, 3, 1, 1)
-    # float64 keeps the weighted sum exact enough that rounding matches Pillow's integers.
-    return (rgb.double() * w).sum(dim=1, keepdim=True).to(rgb.dtype)
+    """``(B, 3, H, W)`` RGB in [0, 1] -> ``(B, 1, H, W)`` ITU-R 601-2 luma in [0, 1].
+
+    The value is Pillow's integer result ``(19595 R + 38470 G + 7471 B + 2^15) >> 16``
+    divided by 255 for 8-bit input (float32 arithmetic alone misses it on 53 of the 2^24
+    colours), while the gradient is that of the float weighted sum.
+    """
+    w = PILLOW_LUMA
+    smooth = rgb[:, 0:1] * w[0] + rgb[:, 1:2] * w[1] + rgb[:, 2:3] * w[2]
+    with torch.no_grad():
+        q = torch.round(rgb.clamp(0, 1) * 255.0).to(torch.int32)
+        exact = ((19595 * q[:, 0:1] + 38470 * q[:, 1:2] + 7471 * q[:, 2:3] + 32768) >> 16).to(rgb.dtype) / 255.0
+        # keep non-8-bit inputs (training tensors) on the smooth value
+        exact = torch.where((q.to(rgb.dtype) / 255.0 - rgb).abs().amax(1, keepdim=True) < 1e-6, exact, smooth)
+    return smooth + (exact - smooth).detach()
 
 
 @register("transform", "gray")
