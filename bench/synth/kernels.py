@@ -366,9 +366,11 @@ def _chroma(x, y, seed, fp, wl):
 def _ground_zone(zone, x, y, s, d, fp, seed, M):
     """(material, lightness, m1, m2) of a ground zone at world (x, y), road (s, d)."""
     if zone == 0:  # asphalt
-        L = 1.0 + 0.32 * fbm2(x, y, seed + 1, 4.0, 9, fp, 0.62)
-        pv = vnoise2(x / 6.0, y / 6.0, seed + 2)
-        L *= 1.0 - 0.35 * _clamp((pv - 0.70) / 0.04, 0.0, 1.0)  # repair patches
+        L = 1.0 + 0.45 * fbm2(x, y, seed + 1, 4.0, 9, fp, 0.66)
+        pv = vnoise2(x / 5.0, y / 5.0, seed + 2)
+        L *= 1.0 - 0.35 * _clamp((pv - 0.64) / 0.03, 0.0, 1.0)  # repair patches
+        ov = vnoise2(x / 1.3, y / 1.3, seed + 13)
+        L *= 1.0 - 0.3 * _clamp((ov - 0.8) / 0.04, 0.0, 1.0)  # oil stains
         m1, m2 = _chroma(x, y, seed + 3, fp, 3.0)
         return M[0], L, m1, m2
     if zone == 1:  # kerb stones, joints every metre
@@ -376,7 +378,7 @@ def _ground_zone(zone, x, y, s, d, fp, seed, M):
         m1, m2 = _chroma(x, y, seed + 5, fp, 1.0)
         return M[1], L, m1, m2
     if zone == 2 or zone == 4:  # grass
-        L = 1.0 + 0.45 * fbm2(x, y, seed + 6, 3.0, 9, fp, 0.65)
+        L = 1.0 + 0.6 * fbm2(x, y, seed + 6, 3.0, 9, fp, 0.68)
         m1, m2 = _chroma(x, y, seed + 7, fp, 4.0)
         return M[2], L, m1 * 1.4, m2
     # sidewalk slabs
@@ -487,18 +489,30 @@ def _facade(p, mats, wts, k, u, v, face, fp, g, tex, mat, M, emis):
         _slot(mats, wts, p, 1, M[7], cwall * cm, 1.0 + 0.1 * fbm2(u, v, seed + 3, 1.0, 4, fp, 0.6), 0.5, 0.5)
     else:
         # plaster: stains streaking down, a band at each floor line
-        L = 1.0 + 0.18 * fbm2(u, v * 0.25, seed + 4, 2.0, 7, fp, 0.6) + 0.1 * fbm2(u, v, seed + 5, 0.5, 5, fp, 0.6)
+        L = 1.0 + 0.32 * fbm2(u, v * 0.25, seed + 4, 2.0, 7, fp, 0.6) + 0.18 * fbm2(u, v, seed + 5, 0.5, 5, fp, 0.6)
         band = pulse_cov(v + 0.1, floor_h, 0.22, fp) * interval_cov(v, 1.0, top + 0.5, fp)
         L *= 1.0 - 0.25 * band
         m1, m2 = _chroma(u, v, seed + 6, fp, 2.5)
         _slot(mats, wts, p, 0, mat, cwall, L, m1 * 0.6, m2 * 0.6)
         _slot(mats, wts, p, 1, M[8], cwall * band * 0.0, 1.0, 0.5, 0.5)
+    if face == 1 and tex[7] > 0.9 and nfl >= 1:
+        # shop sign: a coloured board with light lettering above the ground floor
+        cs = interval_cov(u, 0.8, width - 0.8, fp) * interval_cov(v, floor_h - 0.75, floor_h - 0.1, fp)
+        if cs > 0.0:
+            cl = pulse_cov(u + tex[5] % 1.0, 0.33, 0.19, fp) * pulse_cov(v - floor_h + 0.62, 0.26, 0.2, fp) * interval_cov(v, floor_h - 0.62, floor_h - 0.22, fp)
+            for q in range(3):
+                for b in range(3):
+                    wts[p, q, b] *= 1.0 - cs
+            smat = M[12 + np.int64(tex[5]) % 3]
+            _slot(mats, wts, p, 1, smat, cs * (1.0 - cl), 1.0, 0.4, 0.4)
+            _slot(mats, wts, p, 2, M[8], cs * cl, 1.0, 0.3, 0.3)
+            return
     _slot(mats, wts, p, 2, M[8], cframe + cd * 0.0, 1.0, 0.3, 0.3)
     # glass: each window has its own curtain lightness; some windows are lit at night
     wi = np.int64(math.floor((u - off) / period))
     fi = np.int64(math.floor((v - sill) / floor_h))
     hv = _hash(wi, fi, 7, seed + face)
-    _slot(mats, wts, p, 3, M[9] if cd == 0.0 else M[10], cglass if cd == 0.0 else cd, (0.6 + 1.6 * hv) if cd == 0.0 else 1.0, 0.5, 0.5)
+    _slot(mats, wts, p, 3, M[9] if cd == 0.0 else M[10], cglass if cd == 0.0 else cd, (0.8 + 3.5 * hv) if cd == 0.0 else 1.0, 0.5, 0.5)
     if cd > 0.0 and cglass > 0.0:
         # door and glass overlap only at the door's edge; keep the glass in the frame slot
         _slot(mats, wts, p, 2, M[9], cglass + cframe, 0.8, 0.5, 0.5)
@@ -586,7 +600,7 @@ def render_geometry(origin, dirs, fx, ptype, geo, cls, mat, tex, gorig, gcs, gny
             m1, m2 = _chroma(u, v, ts + 1, fp, 0.5)
             _slot(mats, wts, p, 0, mat[k], 1.0, L, m1, m2)
         elif c == 5 or c == 6:  # canopy / hedge: leafy 3D noise
-            L = 1.0 + 0.6 * fbm3(hx, hy, hz, ts, 1.2, 7, fp, 0.65)
+            L = 1.0 + 0.9 * fbm3(hx, hy, hz, ts, 1.0, 7, fp, 0.7)
             m1 = _clamp(0.5 + 1.0 * fbm3(hx, hy, hz, ts + 1, 2.0, 4, fp, 0.6), 0.0, 1.5)
             m2 = _clamp(0.5 + 1.0 * fbm3(hx, hy, hz, ts + 2, 0.8, 4, fp, 0.6), 0.0, 1.5)
             # leaves facing down are darker (self-shadowing inside the canopy)

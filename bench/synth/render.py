@@ -27,7 +27,8 @@ CONDITIONS_FILE = Path(__file__).with_name("conditions.toml")
 CAMERA_HEIGHT = 1.65  # m, as KITTI
 T_FAR = 400.0  # m
 KERNEL_MATS = np.array([MAT[m] for m in ("asphalt", "kerb", "grass", "concrete", "paint_white", "roof", "brick",
-                                          "mortar", "frame_white", "glass", "door_wood", "tyre")], np.int32)
+                                          "mortar", "frame_white", "glass", "door_wood", "tyre",
+                                          "car_red", "car_blue", "plaster_green")], np.int32)
 
 
 def load_conditions(path: Path | None = None) -> dict:
@@ -201,7 +202,8 @@ def shade(geo: Geometry, world: World, cond: dict, camera: dict, rng: np.random.
     # Sky dome seen by a Lambertian surface, plus light bounced off the ground.
     sky_view = 0.5 * (1.0 + nz)
     bounce = 0.12 * 0.5 * (1.0 - nz)
-    E_sun = sun_lux * sun_vis + bounce * e_sun_h
+    # Interreflection from sunlit facades and road fills shadows on every surface.
+    E_sun = sun_lux * sun_vis + bounce * e_sun_h + float(cond.get("bounce_fraction", 0.0)) * sun_lux
     E_sky = e_sky_h * (sky_view + bounce)
     if sun_lux > 0:
         rad += E_sun[:, None] * response(sun_spec)

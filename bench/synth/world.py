@@ -138,7 +138,7 @@ def build_world(seed: int, length: float) -> World:
             if r < 0.72:  # building
                 w = rng.uniform(7.0, 18.0)
                 hclass = rng.uniform()
-                h = rng.uniform(3.5, 6.5) if hclass < 0.4 else (rng.uniform(7, 11) if hclass < 0.82 else rng.uniform(12, 16))
+                h = rng.uniform(3.5, 6.5) if hclass < 0.5 else (rng.uniform(7, 11) if hclass < 0.87 else rng.uniform(12, 15))
                 depth = rng.uniform(8, 14)
                 setback = rng.uniform(0.3, 4.5)
                 sc = min(s + w / 2, length - w / 2)
@@ -162,7 +162,7 @@ def build_world(seed: int, length: float) -> World:
                     else:
                         wm = MAT["brick"] if rng.uniform() < 0.5 else MAT["concrete"]
                         add(BOX, (p2[0], p2[1], hh / 2, lw / 2, 0.15, hh / 2, hd2), C_WALL, wm, (rng.uniform(0, 1e4),))
-                gap = 0.0 if rng.uniform() < 0.2 else rng.uniform(2.0, 10.0)
+                gap = 0.0 if rng.uniform() < 0.12 else rng.uniform(3.0, 14.0)
                 s += w + gap
             else:  # open lot with trees
                 w = rng.uniform(6.0, 16.0)
