@@ -49,7 +49,11 @@ def test_pairs(ds: Dataset, split: str = "test", condition_pairs=None, query_off
     for route in routes:
         for mc, qc in cps:
             map_xyz, query_xyz = ds.positions(route, mc), ds.positions(route, qc)
-            if ds.protocol["correspondence"] == "nearest":
+            # An adapter whose data names its own correspondences (spatial links, a
+            # distance gate) supplies them: (q_idx, m_idx) int arrays of equal length.
+            if hasattr(ds, "correspondences"):
+                q_idx, m_idx = (np.asarray(a, int) for a in ds.correspondences(route, mc, qc, offset, step))
+            elif ds.protocol["correspondence"] == "nearest":
                 q_idx = np.arange(0, len(query_xyz), step)
                 m_idx = _nearest(map_xyz, query_xyz[q_idx])
             else:

@@ -1,0 +1,155 @@
+"""Virtual KITTI 1.3.1 and Virtual KITTI 2 in their published layouts.
+
+VKITTI 1.3.1 (root holds the unpacked archives)::
+
+    vkitti_1.3.1_rgb/<world>/<condition>/00000.png
+    vkitti_1.3.1_extrinsicsgt/<world>_<condition>.txt   # header row, then per frame:
+                                                        # frame r11 r12 r13 t1 ... 0 0 0 1
+
+VKITTI 2 (root holds the scenes; the rgb and textgt archives unpack into the same tree)::
+
+    Scene01/<condition>/frames/rgb/Camera_0/rgb_00000.jpg
+    Scene01/<condition>/extrinsic.txt                   # header row, then per frame and camera:
+                                                        # frame cameraID r11 ... 0 0 0 1
+
+Both give a row-major 4x4 world-to-camera matrix per frame; positions for dead reckoning
+are the camera centres ``-R^T t`` in metres. The paper's protocol: leave-one-world-out
+(splits ``test-<world>`` / ``train-<world>`` are generated; ``test`` is every world),
+test pairs Sunset-Morning and Overcast-Clone at identical frame indices, training pairs
+within +/- 3 frames.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from bench.adapters import AdapterRoutes, camera_centres, require_dir, require_file, require_image
+from bench.config import ConfigError
+
+CONDITIONS = ["clone", "morning", "sunset", "overcast", "fog", "rain",
+              "15-deg-left", "15-deg-right", "30-deg-left", "30-deg-right"]
+
+
+def read_extrinsics(path: Path, with_camera: bool, camera: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``(frame_ids (N,), T_camera_world (N, 4, 4))`` from a VKITTI extrinsics file.
+
+    ``with_camera``: VKITTI 2 rows carry a camera id after the frame number; only the
+    rows of ``camera`` are kept.
+    """
+    require_file(path, "a VKITTI extrinsics file (header row, then one row per frame)")
+    want = 18 if with_camera else 17
+    layout = "frame cameraID + 16 numbers" if with_camera else "frame + 16 numbers"
+    frames, mats = [], []
+    lines = path.read_text().splitlines()
+    for lineno, line in enumerate(lines, 1):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if lineno == 1 and not re.fullmatch(r"[-+0-9.eE]+", tokens[0]):
+            continue  # the header row
+        if len(tokens) != want:
+            raise ConfigError(f"{path}:{lineno}: expected {want} numbers ({layout}, world-to-camera), got {len(tokens)}")
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            raise ConfigError(f"{path}:{lineno}: expected numbers ({layout}), got {line.strip()!r}") from None
+        if with_camera and int(values[1]) != camera:
+            continue
+        frames.append(int(values[0]))
+        mats.append(np.array(values[want - 16:]).reshape(4, 4))
+    if not frames:
+        raise ConfigError(f"{path}: no pose rows{f' for camera {camera}' if with_camera else ''}; expected {layout} per frame")
+    ids = np.array(frames)
+    if np.any(np.diff(ids) <= 0):
+        raise ConfigError(f"{path}: frame numbers are not increasing; expected one row per frame in order")
+    return ids, np.stack(mats)
+
+
+class VKITTI(AdapterRoutes):
+    """Virtual KITTI 1.3.1: worlds x conditions, poses from ``vkitti_1.3.1_extrinsicsgt``."""
+
+    kind = "vkitti"
+    description = "Virtual KITTI 1.3.1 (published layout): 5 worlds x conditions, leave-one-world-out"
+    allowed_fields = AdapterRoutes.allowed_fields | {"camera"}
+    with_camera = False
+    image_glob = "*.png"
+    defaults = {
+        "routes": ["0001", "0002", "0006", "0018", "0020"],
+        "conditions": CONDITIONS,
+        "layout": {"image": "vkitti_1.3.1_rgb/{route}/{condition}/{frame:05d}.png",
+                   "poses": "vkitti_1.3.1_extrinsicsgt/{route}_{condition}.txt"},
+        "protocol": {"condition_pairs": [["sunset", "morning"], ["overcast", "clone"]], "correspondence": "index",
+                     "query_offset": 0, "train_window": 3},
+    }
+
+    def __init__(self, spec, spec_path, data_root=None, resize=None):
+        super().__init__(spec, spec_path, data_root, resize)
+        self.camera = self.reader.get("camera", int, 0)
+        if "splits" not in spec:
+            # Leave-one-world-out: a model for world w trains on the other worlds.
+            self.splits = {"test": list(self.route_names), "train": list(self.route_names)}
+            for w in self.route_names:
+                self.splits[f"test-{w}"] = [w]
+                self.splits[f"train-{w}"] = [r for r in self.route_names if r != w]
+        self._cache: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+
+    def _traversal(self, route: str, condition: str) -> tuple[np.ndarray, np.ndarray]:
+        key = (route, condition)
+        if key not in self._cache:
+            path = self.pose_path(route, condition)
+            ids, T_cw = read_extrinsics(path, self.with_camera, self.camera)
+            folder = self.image_path_unchecked(route, condition, int(ids[0])).parent
+            require_dir(folder, f"the images of {route}/{condition} ({self.image_pattern})")
+            n_images = len(list(folder.glob(self.image_glob)))
+            if n_images > len(ids):
+                raise ConfigError(
+                    f"{path}: {len(ids)} pose rows but {folder} has {n_images} images; "
+                    "expected one pose row per image (is the pose file truncated?)"
+                )
+            self._cache[key] = (ids, T_cw)
+        return self._cache[key]
+
+    def pose_path(self, route: str, condition: str) -> Path:
+        require_dir(self.root, f"the {self.kind} dataset root (set root in {self.spec_path} or --data-root)")
+        return super().pose_path(route, condition)
+
+    def frame_ids(self, route: str, condition: str) -> np.ndarray:
+        """``(N,)`` the dataset's frame numbers (file names) in traversal order."""
+        return self._traversal(route, condition)[0]
+
+    def poses(self, route: str, condition: str) -> np.ndarray:
+        """``(N, 4, 4)`` T_world_camera (metres): the inverse of the file's world-to-camera."""
+        poses = np.linalg.inv(self._traversal(route, condition)[1])
+        return poses[: self.frames] if self.frames is not None else poses
+
+    def positions(self, route: str, condition: str) -> np.ndarray:
+        """``(N, 3)`` camera centres in metres."""
+        c = camera_centres(self._traversal(route, condition)[1])
+        return c[: self.frames] if self.frames is not None else c
+
+    def image_path_unchecked(self, route: str, condition: str, frame_id: int) -> Path:
+        return self.root / self.image_pattern.format(route=route, condition=condition, frame=frame_id, camera=self.camera)
+
+    def image_path(self, route: str, condition: str, frame: int) -> Path:
+        """Image of traversal index ``frame`` (not the file number: a pose row maps one to the other)."""
+        ids = self.frame_ids(route, condition)
+        path = self.image_path_unchecked(route, condition, int(ids[frame]))
+        return require_image(path, f"frame {int(ids[frame])} of {route}/{condition} (a row of {self.pose_path(route, condition)})")
+
+
+class VKITTI2(VKITTI):
+    """Virtual KITTI 2: scenes x conditions, ``Camera_<camera>`` images, poses from ``extrinsic.txt``."""
+
+    kind = "vkitti2"
+    description = "Virtual KITTI 2 (published layout): 5 scenes x conditions, leave-one-scene-out"
+    with_camera = True
+    image_glob = "rgb_*.jpg"
+    defaults = {
+        **VKITTI.defaults,
+        "routes": ["Scene01", "Scene02", "Scene06", "Scene18", "Scene20"],
+        "layout": {"image": "{route}/{condition}/frames/rgb/Camera_{camera}/rgb_{frame:05d}.jpg",
+                   "poses": ["{route}/{condition}/extrinsic.txt", "vkitti_2.0.3_textgt/{route}/{condition}/extrinsic.txt"]},
+    }
