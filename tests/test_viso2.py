@@ -15,11 +15,9 @@ import pytest
 from bench.config import ConfigError
 from bench.matching import InputError
 
-# Pairs whose final match list differs from the reference because Qhull and Triangle
-# split co-circular point sets differently in the Delaunay outlier step (spec §14).
-KNOWN_DELAUNAY_TIES: set[str] = {
-    "P04_texA636_rot2", "P07_texA636_scale0.96", "P25_coffee636_ishift", "P42_hp_dogman_1_3_636",
-}
+# Pairs whose final match list differs from the reference because the port's Delaunay
+# triangulation splits some co-circular point sets differently from Triangle's (spec §14).
+KNOWN_DELAUNAY_TIES: set[str] = {"P04_texA636_rot2", "P26_coffee636_noise_jpeg"}
 
 
 def _shared_dir() -> Path:
@@ -188,6 +186,18 @@ def test_ransac_from_dump_matches(ref):
         mask, _ = ransac_inliers(m[:, 0:2], m[:, 3:5], 400, 1e-5)
         np.testing.assert_array_equal(np.flatnonzero(mask), d["final_inliers"], err_msg=path.stem)
         assert mask.sum() == int(d["inliers"])
+
+
+def test_delaunay_general_position_equals_qhull():
+    from scipy.spatial import Delaunay
+
+    from matchers.viso2.delaunay import triangulate
+
+    rng = np.random.default_rng(1)
+    pts = np.unique(rng.integers(0, 100000, (400, 2)), axis=0)
+    canon = lambda t: sorted(map(tuple, np.sort(t, axis=1).tolist()))  # noqa: E731
+    assert canon(triangulate(pts)) == canon(Delaunay(pts.astype(float)).simplices)
+    assert len(triangulate(np.array([[0, 0], [2, 2], [4, 4], [6, 6]]))) == 0  # collinear
 
 
 def test_glibc_rand_sequence():

@@ -6,21 +6,16 @@ import numpy as np
 
 
 def delaunay_triangles(points: np.ndarray) -> np.ndarray:
-    """Delaunay triangulation of distinct 2-D points.
+    """Delaunay triangulation of distinct integer 2-D points.
 
     Args:
-        points: ``(M, 2)`` numeric ``(u, v)``.
+        points: ``(M, 2)`` integer-valued ``(u, v)``.
     Returns:
         ``(T, 3)`` int vertex indices; empty when the points are collinear.
     """
-    from scipy.spatial import Delaunay, QhullError
+    from .delaunay import triangulate
 
-    try:
-        tri = Delaunay(np.asarray(points, np.float64))
-    except QhullError:
-        # Collinear (or otherwise degenerate) input has no triangles at all.
-        return np.zeros((0, 3), np.int64)
-    return tri.simplices
+    return triangulate(points)
 
 
 def flow_support(matches: np.ndarray, triangles: np.ndarray, tolerance: float) -> np.ndarray:
