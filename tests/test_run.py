@@ -268,3 +268,22 @@ def test_shipped_hpatches_has_ground_truth_metrics(tmp_path):
     # the easiest viewpoint pair agrees with its real homography; a wrong H scaling would not
     assert dog.loc["v_dogman/1-2", "gt_consistent"] > 0.7
     assert dog.loc["v_dogman/1-2", "gt_median_error_px"] < 1.5
+
+
+def test_readme_plugin_example_runs(tmp_path):
+    """The README's plugin example is complete: extract it, load it, run it."""
+    import re
+
+    readme = Path(__file__).resolve().parents[1] / "README.md"
+    code = re.search(r"```python\n(# my_kaze.py\n.*?)```", readme.read_text(), re.S).group(1)
+    assert len(code.strip().splitlines()) <= 25
+    plugin = tmp_path / "my_kaze.py"
+    plugin.write_text(code)
+    cv2.imwrite(str(tmp_path / "a.png"), textured_rgb(96, 128, 1))
+    img = cv2.imread(str(tmp_path / "a.png"))
+    cv2.imwrite(str(tmp_path / "b.png"), np.roll(img, 3, axis=1))
+    spec = _pairs_spec(tmp_path, "a.png", "b.png")
+    assert main(["run", "--plugin", str(plugin), "--matcher", "kaze", "--dataset", str(spec), "--workers", "1",
+                 "--out", str(tmp_path / "res"), "--quiet"]) == 0
+    (run_dir,) = (tmp_path / "res").iterdir()
+    assert pd.read_csv(run_dir / "pairs.csv")["inliers"].iloc[0] > 20
