@@ -122,7 +122,7 @@ class Viso2(Matcher):
         rng = np.random.default_rng(0)
         out = []
         for w in (636, 256):
-            base = rng.normal(128, 40, (96, w // 2 + 8)).clip(0, 255).astype(np.uint8)
+            base = rng.normal(128, 40, (100, w // 2 + 8)).clip(0, 255).astype(np.uint8)
             big = np.kron(base, np.ones((2, 2), np.uint8))
             out.append((f"{w}x192 synthetic shift", big[:192, :w].copy(), big[2:194, 3 : w + 3].copy()))
         return out
