@@ -51,14 +51,11 @@ _STATE: dict[str, Any] = {}
 
 def init_worker(job: dict) -> None:
     """Build the per-process state once: dataset (for image loading), transform, matcher."""
-    import torch
-
     registry.load_plugins(job["plugins"])
     _STATE["resize"] = ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in job["resize"].items()})
     _STATE["bayer"] = job["bayer"]
     _STATE["transform"] = make_transform(job["transform"], job["transform_conf"], job["weights"]).eval()
     _STATE["matcher"] = make_matcher(job["matcher"], job["seed"], job["matcher_conf"])
-    torch.set_grad_enabled(False)
 
 
 def _load(path: str) -> tuple[np.ndarray, tuple[int, int]]:
@@ -68,6 +65,8 @@ def _load(path: str) -> tuple[np.ndarray, tuple[int, int]]:
 
 def evaluate_pair(pair: Pair) -> dict:
     """One record of ``pairs.csv``."""
+    import torch
+
     from bench.transform_base import from_uint8_rgb, to_uint8
 
     t0 = time.perf_counter()
@@ -79,7 +78,8 @@ def evaluate_pair(pair: Pair) -> dict:
             f"{pair.image2}: {img2.shape[1]}x{img2.shape[0]}); set a resize policy (spec [images] resize = 'HxW' "
             "or --resize HxW)"
         )
-    g1, g2 = _STATE["transform"](from_uint8_rgb(img1), from_uint8_rgb(img2))
+    with torch.no_grad():
+        g1, g2 = _STATE["transform"](from_uint8_rgb(img1), from_uint8_rgb(img2))
     gray1, gray2 = to_uint8(g1)[0], to_uint8(g2)[0]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
