@@ -32,7 +32,7 @@ def single_thread() -> None:
         pass
 
 
-def _worker_init(initializer: Callable | None, initargs: tuple) -> None:
+def init_worker_process(initializer: Callable | None, initargs: tuple) -> None:
     single_thread()
     if initializer is not None:
         initializer(*initargs)
@@ -68,7 +68,7 @@ def parallel_imap(
                 bar.update()
             return
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx, initializer=_worker_init,
+        with ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx, initializer=init_worker_process,
                                  initargs=(initializer, initargs)) as pool:
             for result in pool.map(fn, items, chunksize=max(1, chunksize)):
                 yield result

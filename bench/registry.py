@@ -172,3 +172,17 @@ def load_plugin(spec: str) -> None:
 def load_plugins(specs: Iterable[str]) -> None:
     for spec in specs:
         load_plugin(spec)
+
+
+def plugin_source(cls: type) -> str | None:
+    """What a freshly spawned process must :func:`load_plugin` to see ``cls`` registered.
+
+    None for classes that come from an installed entry point (they load by name
+    anyway); otherwise the ``.py`` file or module path that registered it.
+    """
+    module = sys.modules.get(cls.__module__)
+    if module is None or cls.__module__ == "__main__":
+        return getattr(module, "__file__", None)
+    if cls.__module__.startswith("bench_plugin_"):
+        return module.__file__
+    return cls.__module__

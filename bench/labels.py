@@ -1,0 +1,254 @@
+"""Proxy training labels: real inlier counts, computed in parallel and cached.
+
+A label is the number of inliers the real matcher finds for two ``uint8`` gray
+images. Labels of fixed images (the Gray pairs of stage 1 and validation) are
+cached on disk under ``${BENCH_CACHE:-~/.cache/matchbench}/labels/``, in one
+folder per (matcher name, resolved matcher conf, seed) with one small file per
+(image 1 content hash, image 2 content hash); a second training run, or the
+training of another transform for the same matcher, reuses them. Files are
+written to a temporary name and renamed, so concurrent runs and interrupted runs
+never leave a half-written label.
+
+Labels of a transform's outputs change every step and are not cached; they are
+computed on the same worker pool, asynchronously (:meth:`LabelComputer.submit`),
+so the training loop can run the next network step meanwhile.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from bench.config import stable_hash
+
+GrayPair = tuple[np.ndarray, np.ndarray]
+
+
+def cache_root() -> Path:
+    """``${BENCH_CACHE:-~/.cache/matchbench}``."""
+    return Path(os.environ.get("BENCH_CACHE") or "~/.cache/matchbench").expanduser()
+
+
+def image_digest(img: np.ndarray) -> str:
+    """Content hash of an image array (shape and dtype included)."""
+    a = np.ascontiguousarray(img)
+    h = hashlib.sha1(f"{a.shape}{a.dtype.str}".encode())
+    h.update(a.data)
+    return h.hexdigest()[:24]
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+class LabelCache:
+    """On-disk inlier counts for one matcher configuration.
+
+    Args:
+        matcher_name: registry name.
+        matcher_conf: the matcher's *resolved* conf (defaults merged), so that a
+            default changing upstream does not silently reuse stale labels.
+        seed: the matcher's RANSAC seed.
+        root: defaults to ``cache_root() / "labels"``.
+    """
+
+    def __init__(self, matcher_name: str, matcher_conf: dict[str, Any], seed: int = 0, root: Path | None = None) -> None:
+        key = {"matcher": matcher_name, "conf": matcher_conf, "seed": int(seed)}
+        self.dir = Path(root or cache_root() / "labels") / f"{matcher_name}-{stable_hash(key, 12)}"
+        self.key = key
+        self.hits = 0
+        self.misses = 0
+        info = self.dir / "matcher.json"
+        if not info.exists():
+            _atomic_write_text(info, json.dumps(key, indent=1, sort_keys=True, default=str))
+
+    def _path(self, d1: str, d2: str) -> Path:
+        return self.dir / d1[:2] / f"{d1}_{d2}.txt"
+
+    def get(self, d1: str, d2: str) -> int | None:
+        try:
+            value = int(self._path(d1, d2).read_text().strip())
+        except (FileNotFoundError, ValueError):
+            self.misses += 1
+            return None
+        self.hits += 1
+        return value
+
+    def put(self, d1: str, d2: str, count: int) -> None:
+        _atomic_write_text(self._path(d1, d2), f"{int(count)}\n")
+
+
+# ----------------------------------------------------------------- worker side
+
+_WORKER_MATCHER = None
+
+
+def _build_matcher(name: str, conf: dict[str, Any], seed: int):
+    from bench import registry
+
+    return registry.get("matcher", name)(seed=seed, **conf)
+
+
+def _init_worker(name: str, conf: dict[str, Any], seed: int, plugin: str | None) -> None:
+    global _WORKER_MATCHER
+    from bench import registry
+
+    if plugin:
+        registry.load_plugin(plugin)
+    _WORKER_MATCHER = _build_matcher(name, conf, seed)
+
+
+def _count_chunk(pairs: Sequence[GrayPair]) -> list[int]:
+    return [int(_WORKER_MATCHER.match(a, b).num_inliers) for a, b in pairs]
+
+
+class _DoneFuture(Future):
+    def __init__(self, value):
+        super().__init__()
+        self.set_result(value)
+
+
+class LabelComputer:
+    """Counts inliers with the real matcher over a persistent process pool.
+
+    Args:
+        matcher_name, matcher_conf, seed: what to build in each worker.
+        workers: processes; 0 computes in this process (tests, debugging).
+        cache: a :class:`LabelCache` for :meth:`count_cached`; None disables it.
+
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        matcher_name: str,
+        matcher_conf: dict[str, Any] | None = None,
+        seed: int = 0,
+        workers: int = 0,
+        cache: LabelCache | None = None,
+    ) -> None:
+        self.matcher_name = matcher_name
+        self.matcher_conf = dict(matcher_conf or {})
+        self.seed = int(seed)
+        self.workers = int(workers)
+        self.cache = cache
+        self._pool: ProcessPoolExecutor | None = None
+        self._local = None
+        self.computed = 0
+
+    # -- pool management ------------------------------------------------------
+    def _ensure(self) -> None:
+        if self.workers <= 0:
+            if self._local is None:
+                self._local = _build_matcher(self.matcher_name, self.matcher_conf, self.seed)
+            return
+        if self._pool is None:
+            import multiprocessing as mp
+
+            from bench import registry
+            from bench.executor import init_worker_process
+
+            # spawn, not fork: a fork taken after torch/OpenCV started their thread
+            # pools deadlocks the child. Runtime-registered matchers (--plugin, tests)
+            # are re-imported in the worker from the module that registered them.
+            plugin = registry.plugin_source(registry.get("matcher", self.matcher_name))
+            self._pool = ProcessPoolExecutor(
+                self.workers, mp_context=mp.get_context("spawn"), initializer=init_worker_process,
+                initargs=(_init_worker, (self.matcher_name, self.matcher_conf, self.seed, plugin)),
+            )
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> "LabelComputer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- counting -------------------------------------------------------------
+    def submit(self, pairs: Sequence[GrayPair]) -> Future:
+        """Start counting ``pairs`` (uncached); the future's result is an ``int64`` array."""
+        self._ensure()
+        pairs = list(pairs)
+        self.computed += len(pairs)
+        if self._pool is None:
+            return _DoneFuture(np.array([self._local.match(a, b).num_inliers for a, b in pairs], np.int64))
+        n = max(1, self.workers)
+        size = max(1, -(-len(pairs) // n))
+        parts = [self._pool.submit(_count_chunk, pairs[i : i + size]) for i in range(0, len(pairs), size)]
+        out: Future = Future()
+        remaining = [len(parts)]
+
+        def done(_):
+            remaining[0] -= 1
+            if remaining[0] == 0 and not out.done():
+                try:
+                    out.set_result(np.array([c for p in parts for c in p.result()], np.int64))
+                except BaseException as exc:  # a worker failed: surface it to the caller
+                    out.set_exception(exc)
+
+        if not parts:
+            out.set_result(np.zeros(0, np.int64))
+        for p in parts:
+            p.add_done_callback(done)
+        return out
+
+    def count(self, pairs: Sequence[GrayPair]) -> np.ndarray:
+        """Counts for ``pairs`` now, uncached: ``(N,)`` int64."""
+        return self.submit(pairs).result()
+
+    def count_cached(self, pairs: Sequence[GrayPair], progress: str | None = None) -> np.ndarray:
+        """Counts for ``pairs`` through the on-disk cache; only misses are computed.
+
+        ``progress``: a tqdm description, or None for silence.
+        """
+        if self.cache is None:
+            return self.count(pairs)
+        digests = [(image_digest(a), image_digest(b)) for a, b in pairs]
+        out = np.full(len(pairs), -1, np.int64)
+        todo: list[int] = []
+        for i, (d1, d2) in enumerate(digests):
+            v = self.cache.get(d1, d2)
+            if v is None:
+                todo.append(i)
+            else:
+                out[i] = v
+        # Chunks bound memory and let a progress bar move; each is saved as it lands.
+        chunk = max(16, 8 * max(1, self.workers))
+        bar = None
+        if progress and todo:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(todo), desc=progress, unit="pair", leave=False)
+        for s in range(0, len(todo), chunk):
+            idx = todo[s : s + chunk]
+            counts = self.count([pairs[i] for i in idx])
+            for i, c in zip(idx, counts):
+                out[i] = c
+                self.cache.put(*digests[i], int(c))
+            if bar is not None:
+                bar.update(len(idx))
+        if bar is not None:
+            bar.close()
+        return out
