@@ -366,7 +366,7 @@ def _chroma(x, y, seed, fp, wl):
 def _ground_zone(zone, x, y, s, d, fp, seed, M):
     """(material, lightness, m1, m2) of a ground zone at world (x, y), road (s, d)."""
     if zone == 0:  # asphalt
-        L = 1.0 + 0.45 * fbm2(x, y, seed + 1, 4.0, 9, fp, 0.66)
+        L = 1.0 + 0.6 * fbm2(x, y, seed + 1, 4.0, 9, fp, 0.7)
         pv = vnoise2(x / 5.0, y / 5.0, seed + 2)
         L *= 1.0 - 0.35 * _clamp((pv - 0.64) / 0.03, 0.0, 1.0)  # repair patches
         ov = vnoise2(x / 1.3, y / 1.3, seed + 13)
@@ -386,7 +386,7 @@ def _ground_zone(zone, x, y, s, d, fp, seed, M):
     iu = np.int64(math.floor(s / sl))
     iv = np.int64(math.floor(abs(d) / 1.2))
     fade = _clamp(sl / fp / 6.0 - 0.5, 0.0, 1.0)
-    L = 1.0 + fade * 0.3 * (_hash(iu, iv, 3, seed) - 0.5) + 0.22 * fbm2(x, y, seed + 8, 1.5, 8, fp, 0.6)
+    L = 1.0 + fade * 0.45 * (_hash(iu, iv, 3, seed) - 0.5) + 0.35 * fbm2(x, y, seed + 8, 1.5, 8, fp, 0.65)
     j = 1.0 - (1.0 - pulse_cov(s, sl, 0.02, fp)) * (1.0 - pulse_cov(abs(d), 1.2, 0.02, fp))
     L *= 1.0 - 0.6 * j
     m1, m2 = _chroma(x, y, seed + 9, fp, 2.0)
@@ -482,14 +482,14 @@ def _facade(p, mats, wts, k, u, v, face, fp, g, tex, mat, M, emis):
         fade = _clamp(0.075 / fp / 1.5 - 0.5, 0.0, 1.0)
         bi = np.int64(math.floor(uu / 0.225))
         ri = np.int64(row)
-        L = 1.0 + fade * 0.35 * (_hash(bi, ri, 1, seed) - 0.5) + 0.25 * fbm2(u, v, seed + 1, 2.0, 6, fp, 0.6)
+        L = 1.0 + fade * 0.5 * (_hash(bi, ri, 1, seed) - 0.5) + 0.35 * fbm2(u, v, seed + 1, 2.0, 6, fp, 0.65)
         m1 = _clamp(0.5 + fade * 1.2 * (_hash(bi, ri, 2, seed) - 0.5) + 0.5 * fbm2(u, v, seed + 2, 3.0, 4, fp, 0.6), 0.0, 1.5)
         m2 = _clamp(0.4 + fade * 0.8 * (_hash(bi, ri, 3, seed) - 0.5), 0.0, 1.5)
         _slot(mats, wts, p, 0, mat, cwall * (1.0 - cm), L, m1, m2)
         _slot(mats, wts, p, 1, M[7], cwall * cm, 1.0 + 0.1 * fbm2(u, v, seed + 3, 1.0, 4, fp, 0.6), 0.5, 0.5)
     else:
         # plaster: stains streaking down, a band at each floor line
-        L = 1.0 + 0.32 * fbm2(u, v * 0.25, seed + 4, 2.0, 7, fp, 0.6) + 0.18 * fbm2(u, v, seed + 5, 0.5, 5, fp, 0.6)
+        L = 1.0 + 0.4 * fbm2(u, v * 0.25, seed + 4, 2.0, 7, fp, 0.6) + 0.3 * fbm2(u, v, seed + 5, 0.5, 5, fp, 0.7)
         band = pulse_cov(v + 0.1, floor_h, 0.22, fp) * interval_cov(v, 1.0, top + 0.5, fp)
         L *= 1.0 - 0.25 * band
         m1, m2 = _chroma(u, v, seed + 6, fp, 2.5)

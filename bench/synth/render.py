@@ -141,6 +141,22 @@ def sun_direction(world: World, cond: dict) -> np.ndarray:
     return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
 
 
+def _sun_disc(L: np.ndarray, n: int, radius_deg: float = 0.2) -> list[np.ndarray]:
+    """``n`` unit directions spread over the solar disc around ``L`` (3,)."""
+    if n <= 1:
+        return [L]
+    a = np.cross(L, [0.0, 0.0, 1.0])
+    a = a / (np.linalg.norm(a) + 1e-12) if np.linalg.norm(a) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    b = np.cross(L, a)
+    r = math.radians(radius_deg)
+    out = []
+    for i in range(n):
+        th = 2 * math.pi * (i + 0.5) / n
+        d = L + r * (math.cos(th) * a + math.sin(th) * b)
+        out.append(d / np.linalg.norm(d))
+    return out
+
+
 def _srgb(v: np.ndarray) -> np.ndarray:
     return np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(np.maximum(v, 0.0031308), 1 / 2.4) - 0.055)
 
@@ -190,9 +206,15 @@ def shade(geo: Geometry, world: World, cond: dict, camera: dict, rng: np.random.
         L = sun_direction(world, cond)
         ndl = np.maximum(n @ L, 0.0)
         valid = hit & (ndl > 0)
-        vis = kernels.shadow_rays(geo.points, n, valid, L, world.ptype, world.geo, world.cls, world.grid_origin, 4.0,
-                                  world.grid_shape[0], world.grid_shape[1], world.grid_start, world.grid_items,
-                                  world.zmax, T_FAR)
+        # The sun's disc (0.53 deg) gives penumbrae: average shadow rays over a few
+        # fixed points of the disc.
+        vis = np.zeros(P)
+        dirs_sun = _sun_disc(L, int(cond.get("sun_samples", 4)))
+        for Ls in dirs_sun:
+            vis += kernels.shadow_rays(geo.points, n, valid, Ls, world.ptype, world.geo, world.cls, world.grid_origin,
+                                       4.0, world.grid_shape[0], world.grid_shape[1], world.grid_start,
+                                       world.grid_items, world.zmax, T_FAR)
+        vis /= len(dirs_sun)
         sun_vis = ndl * vis
         e_sky_h = cond["sky_ratio"] * sun_lux * max(L[2], 0.0)
         e_sun_h = sun_lux * max(L[2], 0.0)
