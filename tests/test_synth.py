@@ -269,3 +269,20 @@ def test_constant_sumlog_headroom(tiny, orb_table):
         test = [(_rgb(tiny, "route1", a, k), _rgb(tiny, "route1", b, k + 1)) for k in range(3)]
         gains.append(realism.mean_inliers(test, counter, "sumlog", w) / max(realism.mean_inliers(test, counter), 1.0))
     assert np.mean(gains) > 1.3, (w, gains)
+
+
+def test_cli_renders_and_resumes(tmp_path):
+    """``bench data synth`` writes the spec's layout and a second call renders nothing."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "bench", "data", "synth", "--preset", "tiny", "--routes", "1", "--frames", "2",
+           "--conditions", "clone", "night", "--out", str(out)]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr
+    pngs = sorted(p.relative_to(out).as_posix() for p in out.rglob("rgb/*.png"))
+    assert pngs == [f"route0/{c}/rgb/{k:06d}.png" for c in ("clone", "night") for k in (0, 1)]
+    assert (out / "route0" / "poses.txt").read_text().count("\n") == 2
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0 and "rendering" not in second.stderr

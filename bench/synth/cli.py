@@ -58,7 +58,8 @@ def _synth(args) -> int:
     else:
         root = cache_dir() / "synth" / args.preset
     conditions = args.conditions or ALL_CONDITIONS
-    overrides = {k: p[k] for k in ("routes", "frames", "height", "width", "seed", "repeat_traversals")}
+    overrides = {k: p[k] for k in ("height", "width", "seed", "repeat_traversals")}
+    overrides.update(n_routes=p["routes"], n_frames=p["frames"])
     ensure(root, route_names(p["routes"]), conditions, None, preset=args.preset, **overrides)
     print(root)
     return 0

@@ -156,13 +156,18 @@ def ensure(root, routes, conditions, frames=None, preset: str = "default", **ove
 
     root: dataset folder; routes: names (``route0``...); conditions: names from
     conditions.toml; frames: frame indices, or None for all frames of the preset.
-    preset and overrides: see :func:`resolve_params`. Deterministic: the same parameters
+    preset and overrides: see :func:`resolve_params` (the route and frame counts
+    are ``n_routes`` and ``n_frames`` here). Deterministic: the same parameters
     give byte-identical files. Raises ValueError if ``root`` holds a dataset rendered
     with other parameters.
     """
     from . import render
 
     root = Path(os.path.expandvars(os.path.expanduser(str(root))))
+    # ``routes`` and ``frames`` name what to render; their counts are parameters
+    for count in ("routes", "frames"):
+        if f"n_{count}" in overrides:
+            overrides[count] = overrides.pop(f"n_{count}")
     params = resolve_params(preset, **overrides)
     table = render.load_conditions()
     unknown = [c for c in conditions if c not in table or c == "camera"]
