@@ -140,6 +140,9 @@ class AdapterRoutes(RoutesDataset):
 
     def describe(self) -> dict:
         out = super().describe()
+        # The pairing rules are part of a run's identity: two protocols can use the same
+        # images (nearest vs index) and must not share records.
+        out["protocol"] = {k: v for k, v in self.protocol.items() if v is not None}
         if self.unmatched:
             out["unmatched_frames"] = self.unmatched_frames
             out["unmatched_by_traversal"] = dict(self.unmatched)

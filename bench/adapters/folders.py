@@ -214,6 +214,11 @@ class FolderRoutes(AdapterRoutes):
     def image_path(self, route: str, condition: str, frame: int) -> Path:
         return self._traversal(route, condition)[0][frame]
 
+    def fingerprint_files(self, pairs: list[Pair]) -> list[Path]:
+        """Images and the positions CSVs: edited positions give a new run id."""
+        csvs = {self.pose_path(p.sequence, c) for p in pairs for c in (p.map_condition, p.query_condition) if c}
+        return sorted(set(super().fingerprint_files(pairs)) | csvs)
+
     def correspondences(self, route, map_condition, query_condition, query_offset, step):
         """As :meth:`AdapterRoutes.correspondences`; with ``index``, query frames past the end
         of a shorter map traversal have no map frame and are counted."""
@@ -301,7 +306,12 @@ class FolderPairs(PairsDataset):
         return sorted(set(super().fingerprint_files(pairs)) | gt)
 
     def describe(self) -> dict:
+        """Also what decides the pairs and their ground truth, so that changing ``gt`` or the
+        layout gives a new run id instead of reusing records scored against the old one."""
         out = super().describe()
+        out["gt"] = self.gt_type
+        out["layout"] = {k: v for k, v in (("pairs", self.pairs_glob), ("image1", self.image1),
+                                           ("image2", self.image2), ("gt_file", self.gt_file)) if v is not None}
         out["pair_folders"] = len(self.entries)
         return out
 
@@ -358,5 +368,6 @@ class HPatches(FolderPairs):
 
     def describe(self) -> dict:
         out = Dataset.describe(self)
+        out["images_per_sequence"] = self.count
         out["sequences"] = sorted({e["sequence"] for e in self.entries})
         return out
