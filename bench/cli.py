@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "table": ("bench.report", "merge run folders into the paper's Tables I and II"),
     "train": ("bench.train", "train a proxy and a learned transform for a matcher"),
     "data": ("bench.synth.cli", "render the synthetic routes (data synth) or show a frame (data show)"),
+    "headroom": ("bench.headroom", "grid-search the best constant SumLog weights for a matcher (before training)"),
     "perf": ("bench.perf", "speed benchmarks of matchers, the harness and the renderer"),
 }
 

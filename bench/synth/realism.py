@@ -6,9 +6,9 @@ matching with Lowe's ratio test, and a RANSAC fundamental matrix, on 8-bit image
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
+
+from bench.headroom import weight_grid  # noqa: F401  (the one grid, shared with bench headroom)
 
 GRAY_WEIGHTS = np.array([0.299, 0.587, 0.114])
 
@@ -64,23 +64,6 @@ class Inliers:
         cv2.setRNGSeed(0)
         F, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, self.ransac_px, 0.999)
         return 0 if mask is None else int(mask.sum())
-
-
-def weight_grid(step: float = 0.25) -> np.ndarray:
-    """Coarse grid of L1-normalised SumLog weights (w_R, w_G, w_B), duplicates and
-    sign flips removed (the Eq. 6 rescaling makes w and -w give inverted images;
-    both are kept because ORB is not invariant to inversion). (K, 3) float64."""
-    vals = np.arange(-1.0, 1.0 + 1e-9, step)
-    out = []
-    for w in itertools.product(vals, repeat=3):
-        w = np.array(w)
-        n = np.abs(w).sum()
-        if n == 0:
-            continue
-        w = np.round(w / n, 6)
-        if not any(np.allclose(w, o) for o in out):
-            out.append(w)
-    return np.array(out)
 
 
 def mean_inliers(pairs, counter: Inliers, transform: str = "gray", w=None) -> float:

@@ -1,0 +1,135 @@
+"""``bench headroom``: the best constant SumLog weights for a matcher, by grid search.
+
+Before training anything, a user wants to know how much a constant RGB-to-gray
+transform can gain over Gray for a front end on their data: the spec's headroom
+check, and the upper bound a learned ``sumlog`` competes with. This searches a coarse
+grid of L1-normalised weights ``(w_R, w_G, w_B)`` for ``sumlog-fixed`` on a sample of
+the *training* split's cross-condition pairs, through the same matcher and transform
+code as ``bench run``, and prints the best weights with the command that evaluates
+them on the test split (so the reported figure is held out from the search).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+from typing import Any
+
+import numpy as np
+
+from bench.config import ConfigError, parse_options
+
+
+def weight_grid(step: float = 0.25) -> np.ndarray:
+    """L1-normalised weights from a grid of ``step`` over [-1, 1]^3, duplicates removed.
+
+    ``w`` and ``-w`` both stay: after the Eq. 6 rescaling they give inverted images,
+    and ORB-like detectors are not invariant to inversion. ``(K, 3)`` float64.
+    """
+    if not 0 < step <= 1:
+        raise ConfigError(f"--step {step}: expected a grid step in (0, 1]")
+    vals = np.arange(-1.0, 1.0 + 1e-9, step)
+    seen: dict[tuple, np.ndarray] = {}
+    for w in itertools.product(vals, repeat=3):
+        w = np.asarray(w)
+        n = np.abs(w).sum()
+        if n > 0:
+            w = np.round(w / n, 6)
+            seen.setdefault(tuple(np.round(w, 4)), w)
+    return np.array(list(seen.values()))
+
+
+_STATE: dict[str, Any] = {}
+
+
+def _init(job: dict, paths: list[tuple[str, str]]) -> None:
+    from bench import evaluate
+
+    evaluate.init_worker(job)
+    _STATE["matcher"] = evaluate._STATE["matcher"]
+    _STATE["images"] = [(evaluate._load(a)[0], evaluate._load(b)[0]) for a, b in paths]
+
+
+def _score(weights: tuple[float, float, float]) -> list[int]:
+    """Inliers of every sampled pair with ``sumlog-fixed(weights)``."""
+    import torch
+
+    from bench.transform_base import from_uint8_rgb, to_uint8
+    from transforms.sumlog import SumLogFixed
+
+    transform = SumLogFixed(weights=list(weights)).eval()
+    counts = []
+    for img1, img2 in _STATE["images"]:
+        with torch.no_grad():
+            g1, g2 = transform(from_uint8_rgb(img1), from_uint8_rgb(img2))
+        counts.append(int(_STATE["matcher"].match(to_uint8(g1)[0], to_uint8(g2)[0]).num_inliers))
+    return counts
+
+
+def search(matcher: str, dataset: str | None = None, *, split: str = "train", max_pairs: int = 40, step: float = 0.5,
+           matcher_conf: dict | None = None, seed: int = 0, workers: int | None = None, data_root: str | None = None,
+           progress: bool = True) -> dict[str, Any]:
+    """Grid-search constant SumLog weights on ``split``'s cross-condition pairs.
+
+    Returns ``{"weights", "mean_inliers", "gray_mean_inliers", "pairs", "grid_size", ...}``;
+    same-condition pairs are left out (there is no appearance gap to close).
+    """
+    from bench.evaluate import evaluate_pair, init_worker, resolve
+    from bench.executor import parallel_map
+
+    _, ds, pairs, job = resolve(matcher, "gray", dataset, split=split, matcher_conf=matcher_conf, seed=seed,
+                                data_root=data_root)
+    cross = [p for p in pairs if p.map_condition != p.query_condition] or pairs
+    rng = np.random.default_rng(seed)
+    if len(cross) > max_pairs:
+        cross = [cross[i] for i in sorted(rng.choice(len(cross), max_pairs, replace=False))]
+    ds.prepare(cross)
+    grid = [tuple(map(float, w)) for w in weight_grid(step)]
+    paths = [(p.image1, p.image2) for p in cross]
+    scores = parallel_map(_score, grid, workers, _init, (job, paths), desc="headroom grid", progress=progress)
+    init_worker(job)  # the Gray baseline through the very code bench run uses
+    gray_counts = [evaluate_pair(p)["inliers"] for p in cross]
+    means = np.array([np.mean(s) for s in scores])
+    best = int(np.argmax(means))
+    return {
+        "matcher": matcher, "dataset": ds.name, "split": split, "pairs": len(cross),
+        "condition_pairs": sorted({p.conditions for p in cross}), "grid_step": step, "grid_size": len(grid),
+        "weights": [round(x, 6) for x in grid[best]], "mean_inliers": float(means[best]),
+        "gray_mean_inliers": float(np.mean(gray_counts)),
+    }
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("--matcher", required=True)
+    parser.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--dataset", default=None, help="dataset name or spec (default: synth)")
+    parser.add_argument("--data-root", default=None)
+    parser.add_argument("--split", default="train", help="split searched on (default: train; report on test)")
+    parser.add_argument("--pairs", type=int, default=40, help="cross-condition pairs sampled for the search")
+    parser.add_argument("--step", type=float, default=0.5, help="grid step over [-1, 1] per weight")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    return parser
+
+
+def main(args: argparse.Namespace) -> int:
+    res = search(args.matcher, args.dataset, split=args.split, max_pairs=args.pairs, step=args.step,
+                 matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"), seed=args.seed,
+                 workers=args.workers, data_root=args.data_root)
+    if args.json:
+        print(json.dumps(res, indent=1))
+        return 0
+    w = ",".join(f"{x:g}" for x in res["weights"])
+    print(f"{res['matcher']} on {res['dataset']} split {res['split']}: {res['pairs']} cross-condition pairs, "
+          f"{res['grid_size']} weight vectors (step {res['grid_step']})")
+    print(f"  Gray                 {res['gray_mean_inliers']:.1f} mean inliers")
+    print(f"  best constant SumLog {res['mean_inliers']:.1f} mean inliers, weights [{w}] "
+          f"({res['mean_inliers'] / max(res['gray_mean_inliers'], 1e-9):.2f}x Gray)")
+    print("evaluate it held out:")
+    ds = f" --dataset {args.dataset}" if args.dataset else ""
+    print(f"  python -m bench run --matcher {res['matcher']} --transform sumlog-fixed{ds} "
+          f"--transform-opt weights=[{w}]", file=sys.stdout)
+    return 0
