@@ -168,6 +168,10 @@ def run(
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
     config["dataset"]["fingerprint"] = _fingerprint(ds, pairs)
+    # Which images pair up and their ground truth are part of a run's identity: a spec
+    # edit that re-pairs frames or changes ground truth must not reuse old records.
+    config["protocol"]["pairs_digest"] = stable_hash(
+        [(p.pair_id, p.image1, p.image2, _plain(p.gt)) for p in pairs], 12)
     config_hash = stable_hash(config)
     run_id = f"{ds.name}-{matcher}-{transform}-{config_hash}"
     store = RunStore(Path(out), run_id, config, config_hash)
@@ -205,6 +209,15 @@ def _fingerprint(ds: Dataset, pairs: list[Pair]) -> str:
             raise ImageError(f"{f}: image file not found (dataset {ds.name!r}, spec {ds.spec_path})") from None
         stats.append((str(f), st.st_size, st.st_mtime_ns))
     return stable_hash(stats, 12)
+
+
+def _plain(obj):
+    """``obj`` with arrays as lists, for hashing (``str`` of a big array elides values)."""
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj.tolist() if isinstance(obj, np.ndarray) else obj
 
 
 def _json(obj) -> str:

@@ -287,3 +287,26 @@ def test_readme_plugin_example_runs(tmp_path):
                  "--out", str(tmp_path / "res"), "--quiet"]) == 0
     (run_dir,) = (tmp_path / "res").iterdir()
     assert pd.read_csv(run_dir / "pairs.csv")["inliers"].iloc[0] > 20
+
+
+def test_changed_ground_truth_gets_a_new_run(tmp_path):
+    """Editing a pairs spec's ground truth must not reuse the records scored against the old one."""
+    import re
+
+    import bench
+
+    shipped = Path(__file__).resolve().parents[1] / "datasets_spec"
+    src = (shipped / "hpatches-pairs.toml").read_text()
+    src = re.sub(r'^root = .*$', f'root = "{(shipped / "data" / "hpatches").as_posix()}"', src, count=1, flags=re.M)
+    spec = tmp_path / "pairs.toml"
+
+    def run_id(text):
+        spec.write_text(text)
+        return bench.run(matcher="orb", transform="gray", dataset=str(spec), workers=1, out=tmp_path / "r",
+                         progress=False, verbose=False, limit=1).attrs["run_id"]
+
+    first = run_id(src)
+    assert run_id(src) == first
+    identity = src.replace('gt = "homography"\ngt_file = "i_pool/H_1_2"\n', 'gt = "identity"\n', 1)
+    assert identity != src
+    assert run_id(identity) != first
