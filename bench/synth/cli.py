@@ -122,7 +122,9 @@ def _show(args) -> int:
     sheet = np.concatenate(tiles, 0)
     out = Path(args.out or f"{spec.get('name', 'dataset')}_{route}_{args.frame:06d}.png")
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 9] if out.suffix.lower() == ".png" else [cv2.IMWRITE_JPEG_QUALITY, 90]
+    if not cv2.imwrite(str(out), sheet, params):
+        raise SystemExit(f"data show: cannot write {out}; use a .png or .jpg path")
     print(out)
     return 0
 
