@@ -28,6 +28,15 @@ def _condition_pairs(ds: RoutesDataset, condition_pairs) -> list[tuple[str, str]
     return out
 
 
+def _traversals(ds: RoutesDataset, split: str, cps: list[tuple[str, str]]):
+    """Yield ``(route, map condition, query condition, map_xyz, query_xyz)`` of ``split``."""
+    routes = ds.routes(split)
+    ds.ensure_metadata(routes, sorted({c for cp in cps for c in cp}))
+    for route in routes:
+        for mc, qc in cps:
+            yield route, mc, qc, ds.positions(route, mc), ds.positions(route, qc)
+
+
 def _nearest(map_xyz: np.ndarray, query_xyz: np.ndarray) -> np.ndarray:
     from scipy.spatial import cKDTree
 
@@ -42,31 +51,26 @@ def test_pairs(ds: Dataset, split: str = "test", condition_pairs=None, query_off
         return ds.pairs(split)  # adapter kinds provide their own
     offset = ds.protocol["query_offset"] if query_offset is None else int(query_offset)
     step = max(1, int(ds.protocol["frame_step"]))
-    cps = _condition_pairs(ds, condition_pairs)
-    routes = ds.routes(split)
-    ds.ensure_metadata(routes, sorted({c for cp in cps for c in cp}))
     out: list[Pair] = []
-    for route in routes:
-        for mc, qc in cps:
-            map_xyz, query_xyz = ds.positions(route, mc), ds.positions(route, qc)
-            # An adapter whose data names its own correspondences (spatial links, a
-            # distance gate) supplies them: (q_idx, m_idx) int arrays of equal length.
-            if hasattr(ds, "correspondences"):
-                q_idx, m_idx = (np.asarray(a, int) for a in ds.correspondences(route, mc, qc, offset, step))
-            elif ds.protocol["correspondence"] == "nearest":
-                q_idx = np.arange(0, len(query_xyz), step)
-                m_idx = _nearest(map_xyz, query_xyz[q_idx])
-            else:
-                q_idx = np.arange(max(0, offset), min(len(query_xyz), len(map_xyz) + offset), step)
-                m_idx = q_idx - offset
-                keep = (m_idx >= 0) & (m_idx < len(map_xyz))
-                q_idx, m_idx = q_idx[keep], m_idx[keep]
-            for q, m in zip(q_idx.tolist(), m_idx.tolist()):
-                out.append(Pair(
-                    f"{route}/{mc}-{qc}/{q:06d}", route, f"{mc}-{qc}",
-                    str(ds.image_path(route, mc, m)), str(ds.image_path(route, qc, q)),
-                    q, m, tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc,
-                ))
+    for route, mc, qc, map_xyz, query_xyz in _traversals(ds, split, _condition_pairs(ds, condition_pairs)):
+        # An adapter whose data names its own correspondences (spatial links, a
+        # distance gate) supplies them: (q_idx, m_idx) int arrays of equal length.
+        if hasattr(ds, "correspondences"):
+            q_idx, m_idx = (np.asarray(a, int) for a in ds.correspondences(route, mc, qc, offset, step))
+        elif ds.protocol["correspondence"] == "nearest":
+            q_idx = np.arange(0, len(query_xyz), step)
+            m_idx = _nearest(map_xyz, query_xyz[q_idx])
+        else:
+            q_idx = np.arange(max(0, offset), min(len(query_xyz), len(map_xyz) + offset), step)
+            m_idx = q_idx - offset
+            keep = (m_idx >= 0) & (m_idx < len(map_xyz))
+            q_idx, m_idx = q_idx[keep], m_idx[keep]
+        for q, m in zip(q_idx.tolist(), m_idx.tolist()):
+            out.append(Pair(
+                f"{route}/{mc}-{qc}/{q:06d}", route, f"{mc}-{qc}",
+                str(ds.image_path(route, mc, m)), str(ds.image_path(route, qc, q)),
+                q, m, tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc,
+            ))
     return out
 
 
@@ -81,18 +85,13 @@ def training_pairs(ds: Dataset, split: str = "train", window: int | None = None,
     w = ds.protocol["train_window"] if window is None else int(window)
     if condition_pairs is None:
         condition_pairs = list(itertools.combinations_with_replacement(ds.condition_names, 2))
-    cps = _condition_pairs(ds, condition_pairs)
-    routes = ds.routes(split)
-    ds.ensure_metadata(routes, sorted({c for cp in cps for c in cp}))
     out: list[Pair] = []
-    for route in routes:
-        for mc, qc in cps:
-            map_xyz, query_xyz = ds.positions(route, mc), ds.positions(route, qc)
-            for q in range(len(query_xyz)):
-                for m in range(max(0, q - w), min(len(map_xyz), q + w + 1)):
-                    out.append(Pair(
-                        f"{route}/{mc}-{qc}/{q:06d}/{m:06d}", route, f"{mc}-{qc}",
-                        str(ds.image_path(route, mc, m)), str(ds.image_path(route, qc, q)),
-                        q, m, tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc,
-                    ))
+    for route, mc, qc, map_xyz, query_xyz in _traversals(ds, split, _condition_pairs(ds, condition_pairs)):
+        for q in range(len(query_xyz)):
+            for m in range(max(0, q - w), min(len(map_xyz), q + w + 1)):
+                out.append(Pair(
+                    f"{route}/{mc}-{qc}/{q:06d}/{m:06d}", route, f"{mc}-{qc}",
+                    str(ds.image_path(route, mc, m)), str(ds.image_path(route, qc, q)),
+                    q, m, tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc,
+                ))
     return out

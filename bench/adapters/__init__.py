@@ -138,6 +138,17 @@ class AdapterRoutes(RoutesDataset):
         keep = (m_idx >= 0) & (m_idx < len(map_xyz))
         return q_idx[keep], m_idx[keep]
 
+    def poses(self, route: str, condition: str) -> np.ndarray:
+        """``(N, 4, 4)`` translation-only poses from :meth:`positions`: these datasets give
+        positions (GPS, INS, chained vertices); the metrics need only the translations."""
+        xyz = self.positions(route, condition)
+        out = np.tile(np.eye(4), (len(xyz), 1, 1))
+        out[:, :3, 3] = xyz
+        return out
+
+    def num_frames(self, route: str, condition: str) -> int:
+        return len(self.positions(route, condition))
+
     def describe(self) -> dict:
         out = super().describe()
         # The pairing rules are part of a run's identity: two protocols can use the same

@@ -201,16 +201,6 @@ class FolderRoutes(AdapterRoutes):
         """``(N, 3)`` metres: x, y, z as given, or east, north, up from GPS."""
         return self._traversal(route, condition)[1]
 
-    def poses(self, route: str, condition: str) -> np.ndarray:
-        """``(N, 4, 4)`` translation-only poses from the positions."""
-        xyz = self.positions(route, condition)
-        out = np.tile(np.eye(4), (len(xyz), 1, 1))
-        out[:, :3, 3] = xyz
-        return out
-
-    def num_frames(self, route: str, condition: str) -> int:
-        return len(self.positions(route, condition))
-
     def image_path(self, route: str, condition: str, frame: int) -> Path:
         return self._traversal(route, condition)[0][frame]
 

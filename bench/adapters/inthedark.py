@@ -161,16 +161,6 @@ class InTheDark(AdapterRoutes):
         """``(N, 3)`` metres: the run's vertices chained from its first vertex."""
         return self._chain(self._run_for(route, condition))[1]
 
-    def poses(self, route: str, condition: str) -> np.ndarray:
-        """``(N, 4, 4)`` translation-only poses (the chained positions; rotation is not needed here)."""
-        xyz = self.positions(route, condition)
-        out = np.tile(np.eye(4), (len(xyz), 1, 1))
-        out[:, :3, 3] = xyz
-        return out
-
-    def num_frames(self, route: str, condition: str) -> int:
-        return len(self.positions(route, condition))
-
     def image_path(self, route: str, condition: str, frame: int) -> Path:
         run = self._run_for(route, condition)
         return self.image_file(run, int(self._chain(run)[0][frame]))

@@ -137,13 +137,6 @@ class RobotCar(AdapterRoutes):
         """``(K, 3)`` metres (easting, northing, up) of the segment's frames, in time order."""
         return self._traversal(condition)[1][self._segment(route, condition)]
 
-    def poses(self, route: str, condition: str) -> np.ndarray:
-        """``(K, 4, 4)`` translation-only poses from the INS positions."""
-        xyz = self.positions(route, condition)
-        out = np.tile(np.eye(4), (len(xyz), 1, 1))
-        out[:, :3, 3] = xyz
-        return out
-
     def num_frames(self, route: str, condition: str) -> int:
         return len(self._segment(route, condition))
 
