@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -20,19 +19,13 @@ from bench.matching import InputError
 KNOWN_DELAUNAY_TIES: set[str] = {"P04_texA636_rot2", "P26_coffee636_noise_jpeg"}
 
 
-def _shared_dir() -> Path:
-    env = os.environ.get("BENCH_SHARED_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared"
-
-
-REF = _shared_dir() / "reference" / "viso2"
-
-
 @pytest.fixture(scope="module")
 def ref() -> Path:
-    if not (REF / "pairs.csv").is_file():
-        pytest.skip(f"reference figures not found at {REF} (set BENCH_SHARED_DIR to the shared/ folder)")
-    return REF
+    from matchers.viso2 import reference_dir
+
+    found = reference_dir()
+    assert found is not None, "viso2 reference figures missing: tests/data/viso2-reference is part of the repository"
+    return found
 
 
 def _load(ref: Path, rel: str) -> np.ndarray:

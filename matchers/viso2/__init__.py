@@ -29,11 +29,14 @@ PERF_PAIRS = (
 
 
 def reference_dir() -> Path | None:
-    """``shared/reference/viso2`` beside the repository (or under ``$BENCH_SHARED_DIR``)."""
+    """The reference figures: ``$BENCH_SHARED_DIR/reference/viso2`` when set, else the
+    copy in ``tests/data/viso2-reference``, else ``shared/reference/viso2`` beside the
+    repository; None when none of them holds ``pairs.csv``."""
+    repo = Path(__file__).resolve().parents[2]
     env = os.environ.get("BENCH_SHARED_DIR")
-    root = Path(env) if env else Path(__file__).resolve().parents[3] / "shared"
-    path = root / "reference" / "viso2"
-    return path if path.is_dir() else None
+    candidates = [Path(env) / "reference" / "viso2"] if env else []
+    candidates += [repo / "tests" / "data" / "viso2-reference", repo.parent / "shared" / "reference" / "viso2"]
+    return next((p for p in candidates if (p / "pairs.csv").is_file()), None)
 
 
 class Viso2(Matcher):
