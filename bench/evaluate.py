@@ -65,10 +65,6 @@ def _load(path: str) -> tuple[np.ndarray, tuple[int, int]]:
 
 def evaluate_pair(pair: Pair) -> dict:
     """One record of ``pairs.csv``."""
-    import torch
-
-    from bench.transform_base import from_uint8_rgb, to_uint8
-
     t0 = time.perf_counter()
     img1, native1 = _load(pair.image1)
     img2, native2 = _load(pair.image2)
@@ -78,9 +74,7 @@ def evaluate_pair(pair: Pair) -> dict:
             f"{pair.image2}: {img2.shape[1]}x{img2.shape[0]}); set a resize policy (spec [images] resize = 'HxW' "
             "or --resize HxW)"
         )
-    with torch.no_grad():
-        g1, g2 = _STATE["transform"](from_uint8_rgb(img1), from_uint8_rgb(img2))
-    gray1, gray2 = to_uint8(g1)[0], to_uint8(g2)[0]
+    gray1, gray2 = _STATE["transform"].apply_uint8(img1, img2)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = _STATE["matcher"].match(gray1, gray2)

@@ -54,18 +54,10 @@ def _init(job: dict, paths: list[tuple[str, str]]) -> None:
 
 def _score(weights: tuple[float, float, float]) -> list[int]:
     """Inliers of every sampled pair with ``sumlog-fixed(weights)``."""
-    import torch
-
-    from bench.transform_base import from_uint8_rgb, to_uint8
     from transforms.sumlog import SumLogFixed
 
     transform = SumLogFixed(weights=list(weights)).eval()
-    counts = []
-    for img1, img2 in _STATE["images"]:
-        with torch.no_grad():
-            g1, g2 = transform(from_uint8_rgb(img1), from_uint8_rgb(img2))
-        counts.append(int(_STATE["matcher"].match(to_uint8(g1)[0], to_uint8(g2)[0]).num_inliers))
-    return counts
+    return [int(_STATE["matcher"].match(*transform.apply_uint8(a, b)).num_inliers) for a, b in _STATE["images"]]
 
 
 def search(matcher: str, dataset: str | None = None, *, split: str = "train", max_pairs: int = 40, step: float = 0.5,

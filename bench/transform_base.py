@@ -54,6 +54,18 @@ class Transform(nn.Module):
     def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
+    def apply_uint8(self, img1: np.ndarray, img2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Evaluation entry: two ``(H, W, 3)`` uint8 RGB images -> two ``(H, W)`` uint8 grays.
+
+        The default runs :meth:`forward` without gradients between :func:`from_uint8_rgb`
+        and :func:`to_uint8`. A transform may override it with an exact integer path
+        (Gray does) when that gives the same bytes faster.
+        """
+        device = next(self.parameters(), torch.empty(0)).device
+        with torch.no_grad():
+            g1, g2 = self(from_uint8_rgb(img1).to(device), from_uint8_rgb(img2).to(device))
+        return to_uint8(g1)[0], to_uint8(g2)[0]
+
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v!r}" for k, v in self.conf.items())
 

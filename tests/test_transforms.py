@@ -23,9 +23,25 @@ class TestGray:
     def test_equals_pillow_byte_for_byte_on_every_colour(self):
         v = np.arange(256**3, dtype=np.uint32)
         img = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], 1).astype(np.uint8).reshape(4096, 4096, 3)
-        ours = to_uint8(bench.transform("gray")(from_uint8_rgb(img), from_uint8_rgb(img))[0])[0]
+        gray = bench.transform("gray")
+        ours = to_uint8(gray(from_uint8_rgb(img), from_uint8_rgb(img))[0])[0]
         theirs = np.asarray(Image.fromarray(img).convert("L"))
         np.testing.assert_array_equal(ours, theirs)
+        # the integer path bench run uses gives the same bytes
+        fast, _ = gray.apply_uint8(img, img[:1, :1])
+        np.testing.assert_array_equal(fast, theirs)
+
+    @pytest.mark.parametrize("name", ["gray", "clahe", "equalize", "sumlog-theory", "sumlog-fixed"])
+    def test_apply_uint8_equals_forward(self, name):
+        """bench run's uint8 entry gives the bytes of forward + to_uint8, fast paths included."""
+        rng = np.random.default_rng(3)
+        a, b = (rng.integers(0, 256, (24, 40, 3), dtype=np.uint8) for _ in range(2))
+        t = bench.transform(name)
+        g1, g2 = t(from_uint8_rgb(a), from_uint8_rgb(b))
+        f1, f2 = t.apply_uint8(a, b)
+        np.testing.assert_array_equal(f1, to_uint8(g1)[0])
+        np.testing.assert_array_equal(f2, to_uint8(g2)[0])
+        assert f1.dtype == np.uint8 and f1.shape == (24, 40)
 
     def test_gray_input_rejected_with_clear_error(self):
         with pytest.raises(ValueError, match="RGB"):

@@ -8,18 +8,22 @@ import torch
 
 from bench.registry import register
 from bench.transform_base import Transform, check_rgb_batch, to_uint8
-from transforms.gray import luma
+from transforms.gray import luma, luma_uint8
 
 
 class _GrayThenOpenCV(Transform):
     differentiable = False
 
-    def apply_uint8(self, gray: np.ndarray) -> np.ndarray:
+    def enhance(self, gray: np.ndarray) -> np.ndarray:
+        """``(H, W)`` uint8 Gray -> ``(H, W)`` uint8."""
         raise NotImplementedError
+
+    def apply_uint8(self, img1: np.ndarray, img2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.enhance(luma_uint8(img1)), self.enhance(luma_uint8(img2))
 
     def _one(self, rgb: torch.Tensor) -> torch.Tensor:
         check_rgb_batch(rgb, self.name)
-        out = [self.apply_uint8(g) for g in to_uint8(luma(rgb))]
+        out = [self.enhance(g) for g in to_uint8(luma(rgb))]
         return torch.from_numpy(np.stack(out)).unsqueeze(1).to(rgb.dtype).div(255.0).to(rgb.device)
 
     def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -33,7 +37,7 @@ class CLAHE(_GrayThenOpenCV):
     description = "Gray then CLAHE (cv2.createCLAHE), per image"
     default_conf = {"clip_limit": 2.0, "tile_grid": 8}
 
-    def apply_uint8(self, gray: np.ndarray) -> np.ndarray:
+    def enhance(self, gray: np.ndarray) -> np.ndarray:
         tiles = int(self.conf["tile_grid"])
         return cv2.createCLAHE(clipLimit=float(self.conf["clip_limit"]), tileGridSize=(tiles, tiles)).apply(gray)
 
@@ -44,5 +48,5 @@ class Equalize(_GrayThenOpenCV):
 
     description = "Gray then global histogram equalisation (cv2.equalizeHist), per image"
 
-    def apply_uint8(self, gray: np.ndarray) -> np.ndarray:
+    def enhance(self, gray: np.ndarray) -> np.ndarray:
         return cv2.equalizeHist(gray)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from bench.registry import register
@@ -39,3 +40,19 @@ class Gray(Transform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         return luma(rgb1), luma(rgb2)
+
+    def apply_uint8(self, img1: np.ndarray, img2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The same bytes as :meth:`forward` on 8-bit input, in one integer pass per image
+        (the float path costs more than a feature detector at 192x640)."""
+        return luma_uint8(img1), luma_uint8(img2)
+
+
+def luma_uint8(rgb: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` uint8 RGB -> ``(H, W)`` uint8, Pillow's ``(19595 R + 38470 G + 7471 B + 2^15) >> 16``."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"transform 'gray' expects (H, W, 3) uint8 RGB, got {rgb.shape} {rgb.dtype}")
+    acc = rgb[..., 0] * np.uint32(19595)
+    acc += rgb[..., 1] * np.uint32(38470)
+    acc += rgb[..., 2] * np.uint32(7471)
+    acc += np.uint32(32768)
+    return (acc >> 16).astype(np.uint8)
