@@ -37,19 +37,24 @@ def _median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
+def _bare_read(path: str, resize, code=None):
+    """cv2.imread + cv2.resize: the decoding a harness-free script does (RGB, or ``code``)."""
+    import cv2
+
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    h, w = img.shape[:2]
+    th, tw = resize.target(h, w)
+    if (th, tw) != (h, w):
+        img = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA if th < h else cv2.INTER_LINEAR)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB if code is None else code)
+
+
 def bare_opencv(matcher, path1: str, path2: str, resize) -> int:
     """The same work as a bench run of an OpenCV matcher, with no harness around it."""
     import cv2
     import numpy as np
 
-    grays = []
-    for path in (path1, path2):
-        img = cv2.imread(path, cv2.IMREAD_COLOR)
-        h, w = img.shape[:2]
-        th, tw = resize.target(h, w)
-        if (th, tw) != (h, w):
-            img = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA if th < h else cv2.INTER_LINEAR)
-        grays.append(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    grays = [_bare_read(path, resize, cv2.COLOR_BGR2GRAY) for path in (path1, path2)]
     f = matcher._features
     kp1, d1 = f.detectAndCompute(grays[0], None)
     kp2, d2 = f.detectAndCompute(grays[1], None)
@@ -90,10 +95,13 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
         lines.append(f"first-call compile/load: {cls.warmup():.2f} s")
     if hasattr(cls, "perf_suite"):
         m = bench.matcher(name)
+        reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
         for label, a, b in cls.perf_suite():
             m.match(a, b)
             t = _median_time(lambda: m.match(a, b), max(5, args.repeat))
-            lines.append(f"{label}: median {t * 1e3:.1f} ms per pair")
+            ref = reference.get(label)
+            vs = f" (reference implementation {ref:.1f} ms: ratio {t * 1e3 / ref:.2f})" if ref else ""
+            lines.append(f"{label}: median {t * 1e3:.1f} ms per pair{vs}")
             if hasattr(m, "profile_stages"):
                 stages = m.profile_stages(a, b)
                 lines.append("  stages: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in stages.items()))
@@ -108,16 +116,12 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
                 bare_opencv(matcher, p.image1, p.image2, ds.resize)
         bare_label = "bare OpenCV calls"
     else:
-        from bench.transform_base import from_uint8_rgb, to_uint8
-
-        gray = bench.transform(args.transform)
-        loaded = [(ds.load_image(p.image1), ds.load_image(p.image2)) for p in pairs]
-        grays = [tuple(to_uint8(g)[0] for g in gray(from_uint8_rgb(a), from_uint8_rgb(b))) for a, b in loaded]
+        transform = bench.transform(args.transform).eval()
 
         def bare():
-            for a, b in grays:
-                matcher.match(a, b)
-        bare_label = "matcher calls alone"
+            for p in pairs:
+                matcher.match(*transform.apply_uint8(_bare_read(p.image1, ds.resize), _bare_read(p.image2, ds.resize)))
+        bare_label = "bare calls"
 
     def full():
         with tempfile.TemporaryDirectory() as out:

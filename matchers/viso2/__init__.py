@@ -130,6 +130,20 @@ class Viso2(Matcher):
             out.append((f"{w}x192 synthetic shift", big[:192, :w].copy(), big[2:194, 3 : w + 3].copy()))
         return out
 
+    @classmethod
+    def perf_reference_ms(cls) -> dict[str, float]:
+        """The reference implementation's median ms (``timing.csv``) per perf-suite label."""
+        ref = reference_dir()
+        if ref is None:
+            return {}
+        import csv
+
+        with open(ref / "pairs.csv") as fh:
+            ids = {(r["image1"], r["image2"]): r["pair_id"] for r in csv.DictReader(fh)}
+        with open(ref / "timing.csv") as fh:
+            ms = {r["pair_id"]: float(r["ref_ms_median5"]) for r in csv.DictReader(fh)}
+        return {label: ms[ids[(a, b)]] for label, a, b in PERF_PAIRS if ids.get((a, b)) in ms}
+
     def profile_stages(self, img1: np.ndarray, img2: np.ndarray) -> dict[str, float]:
         """Seconds per stage for one pair (both images' feature stages summed)."""
         times: dict[str, float] = {}

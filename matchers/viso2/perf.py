@@ -9,19 +9,10 @@ same pairs. Timings on a shared 2-core machine are noisy; compare ratios only.
 from __future__ import annotations
 
 import argparse
-import csv
 import statistics
 import time
 
-from . import PERF_PAIRS, Viso2, reference_dir
-
-
-def _reference_ms() -> dict[tuple[str, str], float]:
-    ref = reference_dir()
-    if ref is None:
-        return {}
-    pairs = {r["pair_id"]: (r["image1"], r["image2"]) for r in csv.DictReader(open(ref / "pairs.csv"))}
-    return {pairs[r["pair_id"]]: float(r["ref_ms_median5"]) for r in csv.DictReader(open(ref / "timing.csv"))}
+from . import Viso2
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -32,8 +23,7 @@ def main(argv: list[str] | None = None) -> None:
     compile_s = Viso2.warmup()
     print(f"first call (numba compile or cache load): {compile_s:.2f} s")
     matcher = Viso2()
-    ref_ms = _reference_ms()
-    labels = {label: (a, b) for label, a, b in PERF_PAIRS}
+    ref_ms = Viso2.perf_reference_ms()
     for label, img1, img2 in Viso2.perf_suite():
         matcher.match(img1, img2)
         times = []
@@ -42,7 +32,7 @@ def main(argv: list[str] | None = None) -> None:
             res = matcher.match(img1, img2)
             times.append(time.perf_counter() - t0)
         ms = 1e3 * statistics.median(times)
-        ref = ref_ms.get(labels.get(label, ("", "")))
+        ref = ref_ms.get(label)
         ratio = f", reference {ref:.2f} ms, ratio {ms / ref:.2f}x" if ref else ""
         print(f"{label} ({img1.shape[0]}x{img1.shape[1]}): {res.num_inliers}/{res.num_matches} inliers, "
               f"median {ms:.2f} ms{ratio}")
