@@ -3,8 +3,9 @@
 * ``--matcher M`` (repeatable): median seconds per pair of ``bench run`` (one worker,
   fresh run folder, so loading, transform, matching and the run store all count) and of
   the bare calls on the same pairs (``cv2.imread`` + resize + gray + detect/describe +
-  match + ``cv2.findFundamentalMat`` for the OpenCV front ends; the matcher call alone
-  for others), and their ratio: the harness overhead.
+  match + ``cv2.findFundamentalMat`` for the OpenCV front ends; ``cv2.imread`` + resize +
+  the transform's uint8 path + the matcher call for others), and their ratio: the
+  harness overhead. viso2 also prints the reference implementation's time on its suite.
   Matchers may offer ``warmup()`` (compile seconds), ``perf_suite()`` (labelled image
   pairs) and ``profile_stages(img1, img2)`` (seconds per stage); they are reported too.
 * ``--synth``: the synthetic renderer's own report.
