@@ -755,9 +755,11 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
     _seed_all(cfg.seed)
     if cfg.device in ("auto", "cpu") and not torch.cuda.is_available():
-        # Leave cores to the label workers: they do the other half of each step.
-        cores = os.cpu_count() or 1
-        torch.set_num_threads(cores if cfg.workers < 0 else max(1, cores // 2))
+        # Every core for the network: the label workers' bursts (a few hundred ms of
+        # matching per step) overlap the network step and cost less than idling a core
+        # through the much longer backward passes (measured: one thread left the other
+        # core idle most of stage 2 with ORB labels).
+        torch.set_num_threads(os.cpu_count() or 1)
     if pairsets is None:
         ds, tr, va, he = load_pairsets(cfg, dataset)
         dataset_info = {"name": ds.name, "spec": str(getattr(ds, "spec_path", "")), "id": _dataset_id(ds)}
