@@ -238,6 +238,8 @@ class LearnedTransform(Transform):
     """
 
     trainable: ClassVar[bool] = True
+    #: multiplies the configured transform learning rate (``bench train --lr``)
+    lr_scale: ClassVar[float] = 1.0
 
     def save_checkpoint(self, path, meta: dict[str, Any] | None = None):
         from bench.train import save_checkpoint

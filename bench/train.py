@@ -632,7 +632,7 @@ class Trainer:
         folder = self.folder
         latest, best_path = folder / "latest.pt", folder / "best.pt"
         transform = self._make_transform().to(self.device)
-        t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr)
+        t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(getattr(transform, "lr_scale", 1.0)))
         p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
         start_epoch, best, history = 0, -math.inf, []
         if cfg.resume and latest.is_file():

@@ -26,6 +26,10 @@ class SumLog(LearnedTransform):
 
     description = "learned constant weights on log R, G, B (Eq. 5), L1-normalised, pair-rescaled"
     pairwise = False
+    # Three parameters: Adam moves each by about lr per step, so at the networks' rate
+    # (1e-3) the quick preset's ~70 steps move the weights by < 0.07, and the first
+    # quick run ended where it started (measured: luma weights -> [0.296, 0.576, 0.128]).
+    lr_scale = 20.0
     # Starting from the luma weights begins training at "log of Gray", a sensible
     # image, instead of a random (possibly near-constant) mixture.
     default_conf = {"init_weights": [0.299, 0.587, 0.114], "image_size": [192, 640]}
