@@ -14,11 +14,6 @@ import pytest
 from bench.config import ConfigError
 from bench.matching import InputError
 
-# Pairs whose final match list differs from the reference because the port's Delaunay
-# triangulation splits some co-circular point sets differently from Triangle's (spec §14).
-KNOWN_DELAUNAY_TIES: set[str] = {"P04_texA636_rot2", "P26_coffee636_noise_jpeg"}
-
-
 @pytest.fixture(scope="module")
 def ref() -> Path:
     from matchers.viso2 import reference_dir
@@ -60,10 +55,7 @@ def test_every_reference_pair_exact(ref):
         want = (int(row["inliers"]), int(row["matches"]))
         if got != want:
             wrong[row["pair_id"]] = (got, want)
-    unexpected = {k: v for k, v in wrong.items() if k not in KNOWN_DELAUNAY_TIES}
-    assert not unexpected, f"(inliers, matches) got vs reference: {unexpected}"
-    if wrong:
-        pytest.xfail(f"Delaunay co-circular ties differ from Triangle on {sorted(wrong)}")
+    assert not wrong, f"(inliers, matches) got vs reference: {wrong}"
 
 
 def test_stage_counts(ref, conf):
@@ -79,7 +71,7 @@ def test_stage_counts(ref, conf):
         for key, value in row.items():
             if key in ("pair_id", "padding_sensitive"):
                 continue
-            if counts[key] != int(value) and pid not in KNOWN_DELAUNAY_TIES:
+            if counts[key] != int(value):
                 wrong.append((pid, key, counts[key], int(value)))
     assert not wrong, f"(pair, stage, got, reference): {wrong}"
 
@@ -134,8 +126,6 @@ def test_stage_dumps_matching(ref, conf):
     from matchers.viso2.pipeline import run_pair
 
     for path in _dumps(ref):
-        if path.stem in KNOWN_DELAUNAY_TIES:
-            continue
         d = np.load(path)
         res = run_pair(*_pair_images(ref, path.stem), conf)
         for key in [f"matches_stage{i}" for i in range(5)] + ["prior_ranges"]:
@@ -164,9 +154,8 @@ def test_stage_functions_from_dump_inputs(ref):
         sob = lambda n: (d[f"{n}_du_full"], d[f"{n}_dv_full"])  # noqa: E731
         refined, _ = refine_integer(m("matches_stage2"), sob("prev"), sob("cur"))
         np.testing.assert_array_equal(refined, m("matches_stage3"), err_msg=path.stem)
-        if path.stem not in KNOWN_DELAUNAY_TIES:
-            np.testing.assert_array_equal(remove_outliers(m("matches_stage0")), m("matches_stage1"), err_msg=path.stem)
-            np.testing.assert_array_equal(remove_outliers(m("matches_stage3")), m("matches_stage4"), err_msg=path.stem)
+        np.testing.assert_array_equal(remove_outliers(m("matches_stage0")), m("matches_stage1"), err_msg=path.stem)
+        np.testing.assert_array_equal(remove_outliers(m("matches_stage3")), m("matches_stage4"), err_msg=path.stem)
 
 
 def test_ransac_from_dump_matches(ref):
@@ -191,6 +180,43 @@ def test_delaunay_general_position_equals_qhull():
     canon = lambda t: sorted(map(tuple, np.sort(t, axis=1).tolist()))  # noqa: E731
     assert canon(triangulate(pts)) == canon(Delaunay(pts.astype(float)).simplices)
     assert len(triangulate(np.array([[0, 0], [2, 2], [4, 4], [6, 6]]))) == 0  # collinear
+
+
+def test_delaunay_cocircular_grid_is_delaunay():
+    """On even-grid points (many co-circular sets) the output is a valid Delaunay triangulation."""
+    from scipy.spatial import ConvexHull
+
+    from matchers.viso2.delaunay import triangulate
+
+    rng = np.random.default_rng(2)
+    for n, g in ((60, 6), (300, 20), (1500, 60)):
+        pts = np.unique(rng.integers(0, g, (n, 2)) * 2, axis=0)
+        tri = triangulate(pts)
+        a, b, c = (pts[tri[:, k]] for k in range(3))
+        cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        assert (cross > 0).all()
+        # Euler: T = 2n - 2 - h, h = points on the hull boundary (collinear ones included).
+        hull = pts[ConvexHull(pts).vertices]
+        d = np.roll(hull, -1, axis=0) - hull
+        on_hull = 0
+        for p in pts:
+            e = p - hull
+            on_edge = (d[:, 0] * e[:, 1] - d[:, 1] * e[:, 0] == 0) & ((e * (e - d)).sum(axis=1) <= 0)
+            on_hull += bool(on_edge.any())
+        assert len(tri) == 2 * len(pts) - 2 - on_hull
+        # Empty circumcircles over the shared edges (exact integer in-circle test).
+        opp = {}
+        for t in tri.tolist():
+            for k in range(3):
+                opp[t[k], t[(k + 1) % 3]] = t[(k + 2) % 3]
+        for (u, v), w in opp.items():
+            x = opp.get((v, u))
+            if x is None:
+                continue
+            rows = [(p[0] - pts[x][0], p[1] - pts[x][1]) for p in (pts[u], pts[v], pts[w])]
+            m = np.array([[dx, dy, dx * dx + dy * dy] for dx, dy in rows], dtype=object)
+            assert m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0]) \
+                + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]) <= 0
 
 
 def test_glibc_rand_sequence():

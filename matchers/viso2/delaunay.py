@@ -2,9 +2,11 @@
 
 Written from the textbook algorithm (Guibas & Stolfi 1985) with Dwyer's alternating
 vertical/horizontal cuts. Integer coordinates make the predicates exact in int64.
-On co-circular point sets the triangulation is not unique; this one was chosen
-because its tie outcomes agree with the reference figures on more pairs than Qhull's
-(see README.md). Triangle's code was not consulted.
+On co-circular point sets the triangulation is not unique; the tie rules here
+(cuts split lexicographically: x then y for vertical cuts, y then x for horizontal
+ones; the lower half of a horizontal cut is merged as the "left" side; strict
+in-circle tests) reproduce the reference figures on all pairs (see README.md).
+Triangle's code was not consulted.
 
 Edge ``e`` of quad-edge record ``q`` is ``4q + r``; ``r`` 0 and 2 are the two
 directions of the primal edge, 1 and 3 the dual edges.
@@ -226,7 +228,7 @@ def _triangulate(px, py):
     big = np.int64(1) << 24
     for i in range(n):
         keys[0, i] = px[i] * big + py[i]  # vertical cuts: x, then y
-        keys[1, i] = py[i] * big - px[i]  # horizontal cuts: the frame turned by 90 degrees
+        keys[1, i] = py[i] * big + px[i]  # horizontal cuts: y, then x
     cap = 3 * n * (int(np.log2(n)) + 2) + 16
     onext = np.empty(4 * cap, np.int64)
     org = np.full(4 * cap, -1, np.int64)
