@@ -51,7 +51,20 @@ def summarize(pairs: pd.DataFrame) -> pd.DataFrame:
         min="min", max="max",
     ).reset_index()
     out["mean_matches"] = groups["matches"].mean().values
+    if "gt_consistent" in pairs:
+        # Pooled over the group's inliers (a pair with 0 inliers has no fraction):
+        # the share of all inliers that agree with the ground truth.
+        out["gt_consistent"] = groups.apply(lambda g: _pooled(g, "gt_consistent"), include_groups=False).values
+        if "gt_error_px" in pairs:
+            out["gt_error_px"] = groups.apply(lambda g: _pooled(g, "gt_error_px"), include_groups=False).values
     return out
+
+
+def _pooled(group: pd.DataFrame, column: str) -> float:
+    """Inlier-weighted mean of a per-pair ground-truth column; NaN without inliers."""
+    ok = group[column].notna() & (group["inliers"] > 0)
+    w = group.loc[ok, "inliers"].to_numpy(float)
+    return float(np.dot(group.loc[ok, column].to_numpy(float), w) / w.sum()) if w.sum() > 0 else float("nan")
 
 
 def dead_reckoning_table(pairs: pd.DataFrame, thresholds=DEFAULT_THRESHOLDS) -> pd.DataFrame:

@@ -117,6 +117,12 @@ def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEF
     if not dr.empty:
         cells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
         out.append(render(cells, _best_per_threshold(dr), fmt, "Table II: maximum distance on dead reckoning (m) at >= N inliers"))
+    gt = pd.DataFrame({label: summarize(pairs).set_index(KEYS)["gt_consistent"]
+                       for label, pairs in runs if "gt_consistent" in pairs})
+    if not gt.empty and gt.notna().any().any():
+        cells = gt.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}")
+        out.append(render(cells, _best(gt.round(2), True), fmt,
+                          "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"))
     return "\n".join(out)
 
 

@@ -55,3 +55,19 @@ def test_summary_and_table_two_group_by_sequence_and_conditions():
     assert dr.loc[("r", "a-b"), "max_dr_10"] == pytest.approx(3.0)
     # group s is sorted by query_index: frame 0 at x=2, frame 1 at x=0, both fail -> 2 m
     assert dr.loc[("s", "a-a"), "max_dr_10"] == pytest.approx(2.0)
+
+
+def test_summary_pools_ground_truth_fraction_over_inliers():
+    """gt_consistent of a sequence = consistent inliers / all inliers; 0-inlier pairs don't count."""
+    import pandas as pd
+
+    from bench.metrics import summarize
+
+    pairs = pd.DataFrame({
+        "sequence": ["s"] * 3, "conditions": ["a-b"] * 3,
+        "inliers": [10, 30, 0], "matches": [20, 40, 5],
+        "gt_consistent": [1.0, 0.5, float("nan")], "gt_error_px": [1.0, 3.0, float("nan")],
+    })
+    row = summarize(pairs).iloc[0]
+    assert row["gt_consistent"] == pytest.approx((10 * 1.0 + 30 * 0.5) / 40)  # 0.625, not the plain mean 0.75
+    assert row["gt_error_px"] == pytest.approx((10 * 1.0 + 30 * 3.0) / 40)
