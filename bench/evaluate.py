@@ -131,7 +131,12 @@ def resolve(
     if weights:
         import hashlib
 
-        weights_id = {"path": str(weights), "sha1": hashlib.sha1(Path(weights).read_bytes()).hexdigest()[:12]}
+        from bench.train import checkpoint_meta
+
+        meta = checkpoint_meta(weights)
+        weights_id = {"path": str(weights), "sha1": hashlib.sha1(Path(weights).read_bytes()).hexdigest()[:12],
+                      "trained_for": meta.get("matcher"), "trained_on": (meta.get("dataset") or {}).get("name"),
+                      "preset": meta.get("preset"), "epoch": meta.get("epoch")}
     config = {
         "dataset": ds.describe(), "split": split,
         "protocol": {"condition_pairs": sorted({p.conditions for p in pairs}), "query_offset": query_offset,

@@ -32,13 +32,19 @@ def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
 
 
 def run_label(config: dict) -> str:
-    return config["transform"]["name"]
+    """The transform's name; ``name@matcher`` when its weights were trained for another
+    front end than the one this run evaluates (a transfer result, not the usual one)."""
+    name = config["transform"]["name"]
+    trained_for = (config["transform"].get("weights") or {}).get("trained_for")
+    if trained_for and trained_for != config["matcher"]["name"]:
+        name += f"@{trained_for}"
+    return name
 
 
 def _labels(configs: list[dict]) -> list[str]:
     """Transform names, prefixed by the matcher when runs mix matchers."""
     matchers = {c["matcher"]["name"] for c in configs}
-    out = [c["transform"]["name"] if len(matchers) == 1 else f"{c['matcher']['name']}/{c['transform']['name']}" for c in configs]
+    out = [run_label(c) if len(matchers) == 1 else f"{c['matcher']['name']}/{run_label(c)}" for c in configs]
     seen: dict[str, int] = {}
     for i, lab in enumerate(out):  # same label twice (e.g. two confs): number them
         seen[lab] = seen.get(lab, 0) + 1

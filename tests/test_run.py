@@ -310,3 +310,14 @@ def test_changed_ground_truth_gets_a_new_run(tmp_path):
     identity = src.replace('gt = "homography"\ngt_file = "i_pool/H_1_2"\n', 'gt = "identity"\n', 1)
     assert identity != src
     assert run_id(identity) != first
+
+
+def test_labels_say_which_matcher_trained_a_transform():
+    from bench.report import _labels, run_label
+
+    own = {"matcher": {"name": "orb"}, "transform": {"name": "mlp-e", "weights": {"trained_for": "orb"}}}
+    transfer = {"matcher": {"name": "orb"}, "transform": {"name": "mlp-e", "weights": {"trained_for": "viso2"}}}
+    fixed = {"matcher": {"name": "sift"}, "transform": {"name": "gray", "weights": None}}
+    assert run_label(own) == "mlp-e" and run_label(transfer) == "mlp-e@viso2" and run_label(fixed) == "gray"
+    assert _labels([own, transfer]) == ["mlp-e", "mlp-e@viso2"]
+    assert _labels([transfer, fixed]) == ["orb/mlp-e@viso2", "sift/gray"]
