@@ -35,7 +35,8 @@ def run_label(config: dict) -> str:
     """The transform's name; ``name@matcher`` when its weights were trained for another
     front end than the one this run evaluates (a transfer result, not the usual one)."""
     name = config["transform"]["name"]
-    trained_for = (config["transform"].get("weights") or {}).get("trained_for")
+    weights = config["transform"].get("weights")
+    trained_for = weights.get("trained_for") if isinstance(weights, dict) else None  # TOML stores None as ""
     if trained_for and trained_for != config["matcher"]["name"]:
         name += f"@{trained_for}"
     return name
