@@ -52,6 +52,18 @@ def pool_positions(n: int, iters: int, rng: str | np.random.Generator = "referen
     return rng.integers(0, sizes, size=(iters, SAMPLE))
 
 
+@nb.njit(cache=True, inline="always")
+def _sampson(f, up, vp, uc, vc):
+    # Sampson distance (squared, in px^2) of the match (up, vp) -> (uc, vc) under f (3, 3).
+    a0 = f[0, 0] * up + f[0, 1] * vp + f[0, 2]
+    a1 = f[1, 0] * up + f[1, 1] * vp + f[1, 2]
+    a2 = f[2, 0] * up + f[2, 1] * vp + f[2, 2]
+    b0 = f[0, 0] * uc + f[1, 0] * vc + f[2, 0]
+    b1 = f[0, 1] * uc + f[1, 1] * vc + f[2, 1]
+    e = uc * a0 + vc * a1 + a2
+    return e * e / (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1)
+
+
 @nb.njit(cache=True)
 def pool_to_indices(positions, n):
     """Map pool positions to match indices: take ``pool[j]`` and delete it, order kept.
@@ -139,13 +151,7 @@ def _sampson_counts(fs, xp, xc, threshold):
         for k in range(n):
             up = np.float64(xp[k, 0]); vp = np.float64(xp[k, 1])
             uc = np.float64(xc[k, 0]); vc = np.float64(xc[k, 1])
-            a0 = f[0, 0] * up + f[0, 1] * vp + f[0, 2]
-            a1 = f[1, 0] * up + f[1, 1] * vp + f[1, 2]
-            a2 = f[2, 0] * up + f[2, 1] * vp + f[2, 2]
-            b0 = f[0, 0] * uc + f[1, 0] * vc + f[2, 0]
-            b1 = f[0, 1] * uc + f[1, 1] * vc + f[2, 1]
-            e = uc * a0 + vc * a1 + a2
-            d = e * e / (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1)
+            d = _sampson(f, up, vp, uc, vc)
             if abs(d) < threshold:  # NaN compares False: not an inlier
                 c += 1
         counts[it] = c
@@ -160,13 +166,7 @@ def _sampson_counts_mask(f, xp, xc, threshold):
     for k in range(n):
         up = np.float64(xp[k, 0]); vp = np.float64(xp[k, 1])
         uc = np.float64(xc[k, 0]); vc = np.float64(xc[k, 1])
-        a0 = f[0, 0] * up + f[0, 1] * vp + f[0, 2]
-        a1 = f[1, 0] * up + f[1, 1] * vp + f[1, 2]
-        a2 = f[2, 0] * up + f[2, 1] * vp + f[2, 2]
-        b0 = f[0, 0] * uc + f[1, 0] * vc + f[2, 0]
-        b1 = f[0, 1] * uc + f[1, 1] * vc + f[2, 1]
-        e = uc * a0 + vc * a1 + a2
-        d = e * e / (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1)
+        d = _sampson(f, up, vp, uc, vc)
         mask[k] = abs(d) < threshold
     return mask
 
