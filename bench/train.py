@@ -620,7 +620,10 @@ class Trainer:
         conf = dict(self.cfg.transform_conf)
         if "image_size" in cls.default_conf and "image_size" not in conf:
             conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
-        return cls(**conf)
+        transform = cls(**conf)
+        if hasattr(transform, "warm_start"):  # a resumed run overwrites this with its state
+            self.log(f"stage 2: {self.cfg.transform} warm start on luma, MSE {transform.warm_start(self.cfg.seed):.2e}")
+        return transform
 
     def stage2(self, proxy) -> Path:
         import torch

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+import bench
 from bench.nn import l1_normalize
 from bench.transform_base import pair_rescale
 from matchers.proxy import MatcherProxy
@@ -159,3 +160,25 @@ def test_registry_names():
     from bench import registry
     for name, cls in zip(IDS, (SumLog, SumLogE, MLP, MLPE)):
         assert registry.get("transform", name) is cls
+
+
+@pytest.mark.parametrize("name", ["mlp", "mlp-e"])
+def test_warm_start_reproduces_pair_rescaled_gray(name):
+    """After warm_start an MLP outputs what Gray + Eq. 6 gives (up to ~1 gray level), seeded."""
+    from transforms.gray import luma
+
+    conf = {} if name == "mlp" else {"image_size": [24, 32], "encoder_init_channels": 4, "encoder_max_channels": 16}
+    torch.manual_seed(0)  # bench train seeds torch before building the transform
+    t = bench.transform(name, **conf)
+    before = t(*_rgb(2))[0]
+    mse = t.warm_start(seed=1, steps=150)
+    x1, x2 = _rgb(2)
+    o1, o2 = t(x1, x2)
+    r1, r2 = pair_rescale(2 * luma(x1) - 1, 2 * luma(x2) - 1)
+    assert mse < 1e-3
+    assert float((o1 - r1).abs().mean()) < 0.02 and float((o2 - r2).abs().mean()) < 0.02
+    assert float((before - r1).abs().mean()) > 0.02  # a random start is not Gray
+    torch.manual_seed(0)
+    again = bench.transform(name, **conf)
+    again.warm_start(seed=1, steps=150)
+    torch.testing.assert_close(again(x1, x2)[0], o1)
