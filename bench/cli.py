@@ -1,4 +1,4 @@
-"""``python -m bench``: list, run, table, train, data, perf.
+"""``python -m bench``: list, run, table, train, data, headroom, perf.
 
 Each subcommand lives in its own module exposing ``configure_parser(parser)`` and
 ``main(args) -> int``; modules are imported only for the subcommand that runs, except
