@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bench.config import ConfigError
+
 DEFAULT_THRESHOLDS = (10, 20, 30)
 
 
@@ -104,6 +106,44 @@ def homography_errors(H: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.n
     return np.linalg.norm(p[:, :2] / p[:, 2:3] - pts2, axis=1)
 
 
+def _require_file(path: Path, expected: str) -> None:
+    if not Path(path).is_file():
+        raise ConfigError(f"{path}: file not found; expected {expected}")
+
+
+def read_homography(path: Path) -> np.ndarray:
+    """``(3, 3)`` from a whitespace-separated text file of 9 numbers (HPatches ``H_1_k``)."""
+    _require_file(path, "a 3x3 homography: 9 whitespace-separated numbers, row-major (x2 ~ H x1)")
+    try:
+        values = np.array(path.read_text().split(), float)
+    except ValueError:
+        raise ConfigError(f"{path}: cannot parse as numbers; expected a 3x3 homography (9 numbers, row-major)") from None
+    if values.size != 9:
+        raise ConfigError(f"{path}: {values.size} numbers; expected 9 (a 3x3 homography, row-major). "
+                          "Is the file cut short?")
+    return values.reshape(3, 3)
+
+
+def read_correspondences(path: Path) -> np.ndarray:
+    """``(K, 4)`` ``x1 y1 x2 y2`` rows (WxBS ``corrs.txt``); extra columns are ignored."""
+    _require_file(path, "point correspondences, one 'x1 y1 x2 y2' line per point (native pixels)")
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        tokens = line.replace(",", " ").split()
+        if not tokens or tokens[0].startswith("#"):
+            continue
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            raise ConfigError(f"{path}:{lineno}: expected numbers 'x1 y1 x2 y2', got {line.strip()!r}") from None
+        if len(values) < 4:
+            raise ConfigError(f"{path}:{lineno}: {len(values)} numbers; expected 4 (x1 y1 x2 y2)")
+        rows.append(values[:4])
+    if not rows:
+        raise ConfigError(f"{path}: no correspondences; expected one 'x1 y1 x2 y2' line per point")
+    return np.array(rows)
+
+
 def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, native1, used1, native2, used2,
                          threshold_px: float = 3.0) -> dict:
     """Fraction of inliers within ``threshold_px`` of the ground truth, and the mean and
@@ -117,10 +157,10 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
         return {}
     kind = gt["type"]
     if kind in ("identity", "homography"):
-        H = np.eye(3) if kind == "identity" else np.loadtxt(gt["file"]).reshape(3, 3)
+        H = np.eye(3) if kind == "identity" else read_homography(Path(gt["file"]))
         err = homography_errors(scaled_homography(H, native1, used1, native2, used2), pts1, pts2)
     elif kind == "correspondences":
-        c = np.loadtxt(gt["file"], ndmin=2)
+        c = read_correspondences(Path(gt["file"]))
         s1 = np.array([used1[1] / native1[1], used1[0] / native1[0]])
         s2 = np.array([used2[1] / native2[1], used2[0] / native2[0]])
         g1, g2 = c[:, :2] * s1, c[:, 2:4] * s2

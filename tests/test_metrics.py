@@ -71,3 +71,23 @@ def test_summary_pools_ground_truth_fraction_over_inliers():
     row = summarize(pairs).iloc[0]
     assert row["gt_consistent"] == pytest.approx((10 * 1.0 + 30 * 0.5) / 40)  # 0.625, not the plain mean 0.75
     assert row["gt_error_px"] == pytest.approx((10 * 1.0 + 30 * 3.0) / 40)
+
+
+def test_ground_truth_files_read_as_the_adapters_validate_them(tmp_path):
+    """A comments-and-commas corrs.txt that passes the adapters' check also scores (one reader)."""
+    import numpy as np
+
+    from bench.metrics import ground_truth_metrics
+
+    plain, fancy = tmp_path / "plain.txt", tmp_path / "fancy.txt"
+    plain.write_text("10 10 12 10\n50 50 52 50\n")
+    fancy.write_text("# x1 y1 x2 y2\n10, 10, 12, 10\n50,50,52,50, 0.9\n")
+    pts1, pts2 = np.array([[10.0, 10.0], [30.0, 30.0]]), np.array([[12.0, 10.0], [40.0, 30.0]])
+    size = (100, 100)
+    a = ground_truth_metrics({"type": "correspondences", "file": str(plain)}, pts1, pts2, size, size, size, size)
+    b = ground_truth_metrics({"type": "correspondences", "file": str(fancy)}, pts1, pts2, size, size, size, size)
+    assert a == b and a["gt_consistent"] == 0.5
+    short = tmp_path / "H"
+    short.write_text("1 0 0 0 1 0 0 0")
+    with pytest.raises(Exception, match="expected 9"):
+        ground_truth_metrics({"type": "homography", "file": str(short)}, pts1, pts2, size, size, size, size)

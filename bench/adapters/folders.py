@@ -30,6 +30,7 @@ import numpy as np
 from bench.adapters import AdapterRoutes, geodetic_to_enu, require_dir, require_file, require_image
 from bench.config import ConfigError
 from bench.datasets import Dataset, Pair, PairsDataset
+from bench.metrics import read_correspondences, read_homography
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff")
 _XYZ = (("x",), ("y",), ("z",))
@@ -39,39 +40,6 @@ _NAME = ("image", "file", "filename", "name")
 
 def _column(columns: dict[str, str], names: tuple[str, ...]) -> str | None:
     return next((columns[n] for n in names if n in columns), None)
-
-
-def read_homography(path: Path) -> np.ndarray:
-    """``(3, 3)`` from a whitespace-separated text file of 9 numbers (HPatches ``H_1_k``)."""
-    require_file(path, "a 3x3 homography: 9 whitespace-separated numbers, row-major (x2 ~ H x1)")
-    try:
-        values = np.array(path.read_text().split(), float)
-    except ValueError:
-        raise ConfigError(f"{path}: cannot parse as numbers; expected a 3x3 homography (9 numbers, row-major)") from None
-    if values.size != 9:
-        raise ConfigError(f"{path}: {values.size} numbers; expected 9 (a 3x3 homography, row-major). "
-                          "Is the file cut short?")
-    return values.reshape(3, 3)
-
-
-def read_correspondences(path: Path) -> np.ndarray:
-    """``(K, 4)`` ``x1 y1 x2 y2`` rows (WxBS ``corrs.txt``); extra columns are ignored."""
-    require_file(path, "point correspondences, one 'x1 y1 x2 y2' line per point (native pixels)")
-    rows = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
-        tokens = line.replace(",", " ").split()
-        if not tokens or tokens[0].startswith("#"):
-            continue
-        try:
-            values = [float(t) for t in tokens]
-        except ValueError:
-            raise ConfigError(f"{path}:{lineno}: expected numbers 'x1 y1 x2 y2', got {line.strip()!r}") from None
-        if len(values) < 4:
-            raise ConfigError(f"{path}:{lineno}: {len(values)} numbers; expected 4 (x1 y1 x2 y2)")
-        rows.append(values[:4])
-    if not rows:
-        raise ConfigError(f"{path}: no correspondences; expected one 'x1 y1 x2 y2' line per point")
-    return np.array(rows)
 
 
 def check_gt_file(gt_type: str, path: Path) -> None:
