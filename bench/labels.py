@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Sequence
@@ -27,13 +25,10 @@ from typing import Any, Sequence
 import numpy as np
 
 from bench.config import stable_hash
+from bench.datasets import cache_dir
+from bench.store import atomic_write
 
 GrayPair = tuple[np.ndarray, np.ndarray]
-
-
-def cache_root() -> Path:
-    """``${BENCH_CACHE:-~/.cache/matchbench}``."""
-    return Path(os.environ.get("BENCH_CACHE") or "~/.cache/matchbench").expanduser()
 
 
 def image_digest(img: np.ndarray) -> str:
@@ -44,21 +39,6 @@ def image_digest(img: np.ndarray) -> str:
     return h.hexdigest()[:24]
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 class LabelCache:
     """On-disk inlier counts for one matcher configuration.
 
@@ -67,18 +47,18 @@ class LabelCache:
         matcher_conf: the matcher's *resolved* conf (defaults merged), so that a
             default changing upstream does not silently reuse stale labels.
         seed: the matcher's RANSAC seed.
-        root: defaults to ``cache_root() / "labels"``.
+        root: defaults to ``cache_dir() / "labels"``.
     """
 
     def __init__(self, matcher_name: str, matcher_conf: dict[str, Any], seed: int = 0, root: Path | None = None) -> None:
         key = {"matcher": matcher_name, "conf": matcher_conf, "seed": int(seed)}
-        self.dir = Path(root or cache_root() / "labels") / f"{matcher_name}-{stable_hash(key, 12)}"
+        self.dir = Path(root or cache_dir() / "labels") / f"{matcher_name}-{stable_hash(key, 12)}"
         self.key = key
         self.hits = 0
         self.misses = 0
         info = self.dir / "matcher.json"
         if not info.exists():
-            _atomic_write_text(info, json.dumps(key, indent=1, sort_keys=True, default=str))
+            atomic_write(info, json.dumps(key, indent=1, sort_keys=True, default=str))
 
     def _path(self, d1: str, d2: str) -> Path:
         return self.dir / d1[:2] / f"{d1}_{d2}.txt"
@@ -93,7 +73,7 @@ class LabelCache:
         return value
 
     def put(self, d1: str, d2: str, count: int) -> None:
-        _atomic_write_text(self._path(d1, d2), f"{int(count)}\n")
+        atomic_write(self._path(d1, d2), f"{int(count)}\n")
 
 
 # ----------------------------------------------------------------- worker side

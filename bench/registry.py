@@ -177,8 +177,8 @@ def load_plugins(specs: Iterable[str]) -> None:
 def plugin_source(cls: type) -> str | None:
     """What a freshly spawned process must :func:`load_plugin` to see ``cls`` registered.
 
-    None for classes that come from an installed entry point (they load by name
-    anyway); otherwise the ``.py`` file or module path that registered it.
+    The ``.py`` file a class was loaded from (``--plugin file.py``, ``__main__``),
+    else its module path (importing an entry-point module again is harmless).
     """
     module = sys.modules.get(cls.__module__)
     if module is None or cls.__module__ == "__main__":

@@ -34,6 +34,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from bench.config import parse_options, stable_hash
+from bench.store import atomic_write
 
 CHECKPOINT_FORMAT = "matchbench-transform/1"
 PROXY_FORMAT = "matchbench-proxy/1"
@@ -68,7 +69,7 @@ class TrainConfig:
     preset: str = "quick"
     seed: int = 0
     device: str = "auto"
-    workers: int = 0  # 0 = os.cpu_count()
+    workers: int = 0  # 0 = one per usable core
     epochs: int | None = None
     proxy_epochs: int | None = None
     batch_size: int | None = None
@@ -150,14 +151,12 @@ class PairSet:
 
 
 def _gray_u8(rgb: np.ndarray, cache: dict[int, np.ndarray]) -> np.ndarray:
+    """Gray of ``rgb`` once per distinct image (pairs share images)."""
+    from transforms.gray import luma_uint8
+
     key = id(rgb)
     if key not in cache:
-        from bench import registry
-        from bench.transform_base import from_uint8_rgb, to_uint8
-
-        gray = registry.get("transform", "gray")()
-        t = from_uint8_rgb(rgb)
-        cache[key] = to_uint8(gray(t, t)[0])[0]
+        cache[key] = luma_uint8(rgb)
     return cache[key]
 
 
@@ -227,19 +226,24 @@ class Labeller:
     def triplets_cached(self, ps: PairSet, desc: str) -> np.ndarray:
         """``(N, 3)`` counts of (I1, I1), (I1, I2), (I2, I2) on the Gray pairs of ``ps``."""
         g = ps.gray
-        flat = [(a, a) for a, _ in g] + [(a, b) for a, b in g] + [(b, b) for _, b in g]
-        c = self.computer.count_cached(flat, progress=desc)
-        n = len(g)
-        return np.stack([c[:n], c[n : 2 * n], c[2 * n :]], axis=1)
+        return _by_triplet(self.computer.count_cached(_triplet_pairs(g), progress=desc), len(g))
 
     def submit_outputs(self, out1, out2):
         """Start labelling transform outputs ``(B, 1, H, W)``; result ``(B, 3)`` counts."""
         from bench.transform_base import to_uint8
 
-        a, b = to_uint8(out1), to_uint8(out2)
-        n = len(a)
-        flat = [(a[i], a[i]) for i in range(n)] + [(a[i], b[i]) for i in range(n)] + [(b[i], b[i]) for i in range(n)]
-        return _Reshape(self.computer.submit(flat), n)
+        pairs = list(zip(to_uint8(out1), to_uint8(out2)))
+        return _Reshape(self.computer.submit(_triplet_pairs(pairs)), len(pairs))
+
+
+def _triplet_pairs(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(I1, I1) for every pair, then (I1, I2), then (I2, I2): the paper's three labels."""
+    return [(a, a) for a, _ in pairs] + list(pairs) + [(b, b) for _, b in pairs]
+
+
+def _by_triplet(counts: np.ndarray, n: int) -> np.ndarray:
+    """Counts of :func:`_triplet_pairs` as ``(n, 3)``."""
+    return np.stack([counts[:n], counts[n : 2 * n], counts[2 * n :]], axis=1)
 
 
 class _Reshape:
@@ -247,8 +251,7 @@ class _Reshape:
         self.fut, self.n = fut, n
 
     def result(self) -> np.ndarray:
-        c = self.fut.result()
-        return np.stack([c[: self.n], c[self.n : 2 * self.n], c[2 * self.n :]], axis=1)
+        return _by_triplet(self.fut.result(), self.n)
 
 
 # ================================================================ fidelity
@@ -282,7 +285,7 @@ def save_fidelity(folder: Path, pred: np.ndarray, actual: np.ndarray, kinds: np.
     stats = fidelity_stats(pred, actual)
     stats["by_kind"] = {k: fidelity_stats(pred[kinds == k], actual[kinds == k]) for k in np.unique(kinds)}
     stats["title"] = title
-    (folder / f"{stem}.json").write_text(json.dumps(stats, indent=1))
+    atomic_write(folder / f"{stem}.json", json.dumps(stats, indent=1))
     fig, ax = plt.subplots(figsize=(4.2, 4.0), dpi=120)
     colours = {"self": "tab:blue", "cross": "tab:orange"}
     for k in np.unique(kinds):
@@ -306,20 +309,15 @@ def save_fidelity(folder: Path, pred: np.ndarray, actual: np.ndarray, kinds: np.
 
 
 def _torch_save_atomic(obj: Any, path: Path) -> None:
-    import tempfile
+    import io
 
     import torch
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".pt")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from bench.store import atomic_write
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write(path, buf.getvalue())
 
 
 def save_checkpoint(path, transform, meta: dict[str, Any] | None = None, proxy=None, state: dict | None = None) -> Path:
@@ -411,9 +409,9 @@ def resolve_matcher_conf(name: str, conf: dict[str, Any] | None, seed: int = 0) 
 
 
 def model_dir(cfg: TrainConfig, dataset_id: str) -> Path:
-    from bench.labels import cache_root
+    from bench.datasets import cache_dir
 
-    base = Path(cfg.out) if cfg.out else cache_root() / "models"
+    base = Path(cfg.out) if cfg.out else cache_dir() / "models"
     return base / dataset_id / f"{cfg.matcher}-{stable_hash(cfg.matcher_conf, 8)}"
 
 
@@ -497,7 +495,9 @@ class Trainer:
         self.folder = Path(folder)
         self.log = log
         self.device = _device(cfg.device)
-        self.workers = cfg.workers if cfg.workers > 0 else (os.cpu_count() or 1)
+        from bench.executor import default_workers
+
+        self.workers = cfg.workers if cfg.workers > 0 else default_workers()
         self.labeller = Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, self.workers if cfg.workers >= 0 else 0)
         self.image_size = train.image_size
 
@@ -689,7 +689,7 @@ class Trainer:
             save_checkpoint(latest, transform, meta, proxy,
                             state={"t_opt": t_opt.state_dict(), "p_opt": p_opt.state_dict(), "epoch": epoch + 1,
                                    "best": best, "history": history, "finished": False})
-            (folder / "history.json").write_text(json.dumps(history, indent=1))
+            atomic_write(folder / "history.json", json.dumps(history, indent=1))
             if finished:
                 break
         best_t = load_trained_transform(best_path, str(self.device))
@@ -762,7 +762,9 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
         # matching per step) overlap the network step and cost less than idling a core
         # through the much longer backward passes (measured: one thread left the other
         # core idle most of stage 2 with ORB labels).
-        torch.set_num_threads(os.cpu_count() or 1)
+        from bench.executor import default_workers
+
+        torch.set_num_threads(default_workers())
     if pairsets is None:
         ds, tr, va, he = load_pairsets(cfg, dataset)
         dataset_info = {"name": ds.name, "spec": str(getattr(ds, "spec_path", "")), "id": _dataset_id(ds)}
@@ -851,7 +853,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--epochs", type=int, default=None, help="transform epochs (stage 2)")
     parser.add_argument("--proxy-epochs", type=int, default=None, help="proxy pre-training epochs (stage 1)")
     parser.add_argument("--batch-size", type=int, default=None)
-    parser.add_argument("--lr", type=float, default=None, help="learning rate of the transform (and proxy unless --proxy-lr)")
+    parser.add_argument("--lr", type=float, default=None, help="learning rate of the transform, times its lr_scale (SumLog's three weights: 20), "
+                        "and of the proxy unless --proxy-lr")
     parser.add_argument("--proxy-lr", type=float, default=None)
     parser.add_argument("--max-pairs", type=int, default=None, help="subsample training pairs (0 = all)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")

@@ -11,11 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.datasets import cache_dir
+
 ALL_CONDITIONS = ["clone", "morning", "sunset", "overcast", "night"]
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("BENCH_CACHE") or Path.home() / ".cache" / "matchbench")
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.store import atomic_write
+
 from . import GENERATOR_VERSION
 
 PRESETS: dict[str, dict] = {
@@ -68,14 +70,6 @@ def resolve_params(preset: str = "default", **overrides) -> dict:
         if v is not None:
             p[k] = v
     return p
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
 
 
 def _toml(d: dict) -> str:
@@ -190,7 +184,7 @@ def ensure(root, routes, conditions, frames=None, preset: str = "default", **ove
             raise ValueError(f"synth: {meta_path} was rendered with other parameters; remove it or use another root "
                              "(--out)")
     else:
-        _atomic_write(meta_path, text)
+        atomic_write(meta_path, text)
 
     rep = bool(params.get("repeat_traversals"))
     # jobs: (route, traversal key, frame, [conditions missing])
@@ -240,8 +234,8 @@ def ensure(root, routes, conditions, frames=None, preset: str = "default", **ove
                 [int(params["seed"]), ro.ridx, zlib.crc32(c.encode()), f]))
             img = render.shade(geo, ro.world, table[c], camera, rng)
             ok, png = cv2.imencode(".png", img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 6])
-            _atomic_write(root / r / c / "depth" / f"{f:06d}.png", dpng.tobytes())
-            _atomic_write(root / r / c / "rgb" / f"{f:06d}.png", png.tobytes())
+            atomic_write(root / r / c / "depth" / f"{f:06d}.png", dpng.tobytes())
+            atomic_write(root / r / c / "rgb" / f"{f:06d}.png", png.tobytes())
     print(f"synth: done in {time.time() - t0:.1f} s", file=sys.stderr)
 
 
@@ -249,9 +243,9 @@ def _write_route_files(root: Path, ro: _Route, conditions, table, camera, rep: b
     from . import render
 
     rd = root / ro.name
-    _atomic_write(rd / "poses.txt", _poses_text(ro.poses(None)))
+    atomic_write(rd / "poses.txt", _poses_text(ro.poses(None)))
     c_ = ro.cam
-    _atomic_write(rd / "intrinsics.txt", f"{c_.fx:.6f} {c_.fy:.6f} {c_.cx:.6f} {c_.cy:.6f} {c_.width} {c_.height}\n".encode())
+    atomic_write(rd / "intrinsics.txt", f"{c_.fx:.6f} {c_.fy:.6f} {c_.cx:.6f} {c_.cy:.6f} {c_.width} {c_.height}\n".encode())
     for c in conditions:
         cond = dict(table[c])
         d = {"condition": c, **cond}
@@ -260,6 +254,6 @@ def _write_route_files(root: Path, ro: _Route, conditions, table, camera, rep: b
         d["route_mean_heading_rad"] = round(ro.world.mean_heading, 9)
         d["camera"] = camera
         d["repeat_traversal"] = bool(rep and c != "clone")
-        _atomic_write(rd / c / "condition.toml", _toml(d).encode())
+        atomic_write(rd / c / "condition.toml", _toml(d).encode())
         if rep and c != "clone":
-            _atomic_write(rd / c / "poses.txt", _poses_text(ro.poses(c)))
+            atomic_write(rd / c / "poses.txt", _poses_text(ro.poses(c)))
