@@ -17,7 +17,7 @@ SUBCOMMANDS = {
     "list": ("bench.cli", "list registered matchers, transforms and datasets"),
     "run": ("bench.cli", "evaluate a transform x matcher on a dataset"),
     "table": ("bench.report", "merge run folders into the paper's Tables I and II"),
-    "train": ("bench.train", "train a proxy and a learned transform for a matcher"),
+    "train": ("bench.learn.cli", "train a proxy and a learned transform for a matcher"),
     "data": ("bench.synth.cli", "render the synthetic routes (data synth) or show a frame (data show)"),
     "headroom": ("bench.headroom", "grid-search the best constant SumLog weights for a matcher (before training)"),
     "perf": ("bench.perf", "speed benchmarks of matchers, the harness and the renderer"),
@@ -108,6 +108,8 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transform-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--weights", help="checkpoint of a trainable transform")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
+    p.add_argument("--train-dataset", help="where a learned transform is trained (default: this dataset if it has "
+                   "a 'train' split, else synth)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results", help="results folder (default: results/)")
@@ -131,7 +133,7 @@ def main_run(args: argparse.Namespace) -> int:
         transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
         no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
         resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
-        plugins=tuple(args.plugin), progress=not args.quiet,
+        plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
     )
     return 0
 

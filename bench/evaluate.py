@@ -27,12 +27,13 @@ DEFAULT_DATASET = "synth"
 
 
 def make_transform(name: str, conf: dict | None = None, weights: str | None = None):
-    """A ready transform; a trainable one is loaded from ``weights`` (a checkpoint)."""
+    """A ready transform; a trainable one is loaded from ``weights`` (a checkpoint),
+    which must hold a trained ``name``."""
     cls = registry.get("transform", name)
     if weights:
-        from bench.train import load_trained_transform
+        from bench.learn.checkpoint import load_trained_transform
 
-        return load_trained_transform(weights)
+        return load_trained_transform(weights, expected=name)
     return cls(**(conf or {}))
 
 
@@ -104,9 +105,15 @@ def resolve(
     map_condition: str | None = None, query_condition: str | None = None, query_offset: int | None = None,
     matcher_conf: dict | None = None, transform_conf: dict | None = None, weights: str | None = None,
     seed: int = 0, data_root: str | None = None, resize: ResizePolicy | None = None, plugins: tuple = (),
-    no_train: bool = False, limit: int | None = None,
+    no_train: bool = False, limit: int | None = None, train_dataset: str | Dataset | None = None,
 ) -> tuple[dict, Dataset, list[Pair], dict]:
-    """Resolve everything a run depends on: ``(config, dataset, pairs, worker job)``."""
+    """Resolve everything a run depends on: ``(config, dataset, pairs, worker job)``.
+
+    A learned transform uses ``weights`` when given, else the checkpoint trained for
+    this matcher on ``train_dataset`` (default: this dataset when it has a ``train``
+    split, else ``synth``), training it first unless ``no_train``. Either way its
+    training images must not be among the evaluated ones.
+    """
     from bench.pairs import test_pairs
 
     registry.load_plugins(plugins)
@@ -122,19 +129,20 @@ def resolve(
         pairs = pairs[: int(limit)]
     if not pairs:
         raise ConfigError(f"dataset {ds.name!r} split {split!r}: no pairs to evaluate")
-    if tcls.trainable and not weights:
-        from bench.train import find_or_train
+    if weights and not tcls.trainable:
+        raise ConfigError(f"--weights is for a trainable transform; {transform!r} has nothing to load")
+    if tcls.trainable:
+        from bench.learn.find import find_or_train
 
-        weights = str(find_or_train(transform, matcher, m_conf, ds, transform_conf or {}, no_train=no_train, seed=seed))
+        weights = str(find_or_train(transform, matcher, m_conf, ds, transform_conf or {}, weights=weights,
+                                    no_train=no_train, seed=seed, train_dataset=train_dataset, eval_pairs=pairs))
     t = make_transform(transform, transform_conf, weights)
     weights_id = None
     if weights:
-        import hashlib
-
-        from bench.train import checkpoint_meta
+        from bench.learn.checkpoint import checkpoint_digest, checkpoint_meta
 
         meta = checkpoint_meta(weights)
-        weights_id = {"path": str(weights), "sha1": hashlib.sha1(Path(weights).read_bytes()).hexdigest()[:12],
+        weights_id = {"path": str(weights), "sha1": checkpoint_digest(weights),
                       "trained_for": meta.get("matcher"), "trained_on": (meta.get("dataset") or {}).get("name"),
                       "preset": meta.get("preset"), "epoch": meta.get("epoch")}
     config = {

@@ -1,6 +1,6 @@
 """Network blocks shared by the matcher proxy and the learned transforms.
 
-The proxy (``matchers/proxy.py``) and the pairwise context encoder of the "-E"
+The proxy (``bench/learn/proxy.py``) and the pairwise context encoder of the "-E"
 transforms use the same siamese layout (paper Fig. 2): a shared-weight feature
 branch applied to each image, channel concatenation, a second stack of blocks
 and a final convolution whose kernel covers the whole remaining feature map, so
@@ -13,13 +13,12 @@ size with :func:`siamese_output_size` instead of being a magic constant.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from bench.transform_base import Transform
 
 
 def conv_block(
@@ -180,7 +179,7 @@ def l1_normalize(w: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
 
 
 
-# --- base of the trainable transforms --------------------------------------
+# --- the pairwise context encoder of the "-E" transforms -----------------------
 
 #: Options of the pairwise context encoder shared by SumLog-E and MLP-E
 #: (paper: the proxy's siamese layout on RGB pairs, 32 initial channels, at most 256).
@@ -229,33 +228,6 @@ def make_encoder(conf: dict[str, Any], out_channels: int = 3) -> ContextEncoder:
     return ContextEncoder(conf, out_channels)
 
 
-class LearnedTransform(Transform):
-    """A transform whose parameters ``bench train`` learns.
-
-    ``state_dict`` plus ``(name, conf)`` rebuild it; :meth:`save_checkpoint` and
-    :meth:`load_checkpoint` delegate to :mod:`bench.train`, which also stores the
-    proxy, the seed, the dataset and the matcher the weights were trained for.
-    """
-
-    trainable: ClassVar[bool] = True
-    #: multiplies the configured transform learning rate (``bench train --lr``)
-    lr_scale: ClassVar[float] = 1.0
-
-    def save_checkpoint(self, path, meta: dict[str, Any] | None = None):
-        from bench.train import save_checkpoint
-
-        return save_checkpoint(path, self, meta=meta or {})
-
-    @classmethod
-    def load_checkpoint(cls, path) -> "LearnedTransform":
-        from bench.train import load_trained_transform
-
-        t = load_trained_transform(path)
-        if not isinstance(t, cls):
-            raise TypeError(f"{path}: holds a {type(t).__name__}, not a {cls.__name__}")
-        return t
-
-
 __all__ = [
     "conv_block",
     "ResidualBlock",
@@ -268,5 +240,4 @@ __all__ = [
     "ENCODER_CONF",
     "make_encoder",
     "ContextEncoder",
-    "LearnedTransform",
 ]

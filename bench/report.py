@@ -32,13 +32,20 @@ def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
 
 
 def run_label(config: dict) -> str:
-    """The transform's name; ``name@matcher`` when its weights were trained for another
-    front end than the one this run evaluates (a transfer result, not the usual one)."""
+    """The transform's name, and what trained it where that is not the obvious:
+    ``name@matcher`` when its weights were trained for another front end than the one
+    this run evaluates, ``name@matcher/dataset`` when trained on another dataset than
+    the one evaluated (a transfer result, not the usual one)."""
     name = config["transform"]["name"]
     weights = config["transform"].get("weights")
-    trained_for = weights.get("trained_for") if isinstance(weights, dict) else None  # TOML stores None as ""
-    if trained_for and trained_for != config["matcher"]["name"]:
+    if not isinstance(weights, dict):  # TOML stores None as ""
+        return name
+    trained_for, trained_on = weights.get("trained_for"), weights.get("trained_on")
+    other_data = bool(trained_on) and trained_on != config["dataset"]["name"]
+    if trained_for and (other_data or trained_for != config["matcher"]["name"]):
         name += f"@{trained_for}"
+    if other_data:
+        name += f"/{trained_on}"
     return name
 
 

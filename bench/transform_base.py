@@ -70,6 +70,39 @@ class Transform(nn.Module):
         return ", ".join(f"{k}={v!r}" for k, v in self.conf.items())
 
 
+class LearnedTransform(Transform):
+    """A transform whose parameters ``bench train`` learns (``bench.learn``).
+
+    The protocol the trainer relies on, stated here instead of probed for:
+
+    * :attr:`lr_scale` multiplies the configured learning rate (a transform with a
+      handful of parameters needs larger steps than a network);
+    * :meth:`warm_start` moves the parameters to a sensible start (e.g. "behave like
+      Gray") before training, and returns a number to log, or None when there is none;
+    * :meth:`training_key` is what of a user's conf, besides the training schedule,
+      identifies a trained checkpoint (the options given, by default);
+    * :meth:`summary` gives a few interpretable values to log per epoch (SumLog's
+      weights), or None.
+
+    ``(name, conf)`` plus ``state_dict`` rebuild it: ``bench.learn.checkpoint``
+    stores them with the proxy, seed, dataset and matcher it was trained for.
+    """
+
+    trainable: ClassVar[bool] = True
+    #: multiplies the configured transform learning rate (``bench train --lr``)
+    lr_scale: ClassVar[float] = 1.0
+
+    def warm_start(self, seed: int = 0) -> float | None:
+        return None
+
+    @classmethod
+    def training_key(cls, conf: dict[str, Any]) -> dict[str, Any]:
+        return dict(conf)
+
+    def summary(self) -> dict[str, Any] | None:
+        return None
+
+
 def check_rgb_batch(x: torch.Tensor, who: str) -> None:
     """Raise a clear error unless ``x`` is ``(B, 3, H, W)`` floating point."""
     if not torch.is_tensor(x) or x.ndim != 4 or x.shape[1] != 3 or not x.is_floating_point():

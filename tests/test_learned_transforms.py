@@ -5,7 +5,7 @@ import torch
 import bench
 from bench.nn import l1_normalize
 from bench.transform_base import pair_rescale
-from matchers.proxy import MatcherProxy
+from bench.learn.proxy import MatcherProxy
 from transforms.mlp import MLP, MLPE
 from transforms.sumlog_e import SumLogE
 from transforms.sumlog_learned import SumLog

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from bench.nn import ResidualBlock, SiameseNet, conv_block, siamese_output_size
-from matchers.proxy import MatcherProxy, triplet_batch
+from bench.learn.proxy import MatcherProxy, triplet_batch
 
 torch.set_num_threads(1)
 

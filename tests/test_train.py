@@ -5,9 +5,17 @@ import numpy as np
 import pytest
 import torch
 
-from bench import labels as labels_mod
-from bench import train as T
-from matchers.proxy import MatcherProxy
+from bench.config import ConfigError
+from bench.learn import checkpoint as C
+from bench.learn import cli as train_cli
+from bench.learn import config as TC
+from bench.learn import fidelity as F
+from bench.learn import find as FIND
+from bench.learn import labels as labels_mod
+from bench.learn import pairsets as PS
+from bench.learn import paths as P
+from bench.learn import trainer as TR
+from bench.learn.proxy import MatcherProxy
 from tests._learned_fixtures import H, W, rgb_pairs
 
 torch.set_num_threads(1)
@@ -22,12 +30,12 @@ def cache(tmp_path, monkeypatch):
 
 class TestLabelCache:
     def test_second_run_hits(self, cache):
-        ps = T.PairSet(rgb_pairs(4))
-        lab1 = T.Labeller("test-orb-tiny", {"features": 150}, 0, workers=0)
+        ps = PS.PairSet(rgb_pairs(4))
+        lab1 = labels_mod.Labeller("test-orb-tiny", {"features": 150}, 0, workers=0)
         first = lab1.triplets_cached(ps, None)
         assert lab1.computer.cache.misses == 12 and lab1.computer.cache.hits == 0
         assert lab1.computer.computed == 12
-        lab2 = T.Labeller("test-orb-tiny", {"features": 150}, 0, workers=0)
+        lab2 = labels_mod.Labeller("test-orb-tiny", {"features": 150}, 0, workers=0)
         second = lab2.triplets_cached(ps, None)
         assert lab2.computer.cache.hits == 12 and lab2.computer.computed == 0
         np.testing.assert_array_equal(first, second)
@@ -35,9 +43,9 @@ class TestLabelCache:
         assert list((cache / "labels").iterdir())
 
     def test_key_includes_conf(self, cache):
-        ps = T.PairSet(rgb_pairs(2))
-        T.Labeller("test-orb-tiny", {"features": 150}, 0, workers=0).triplets_cached(ps, None)
-        other = T.Labeller("test-orb-tiny", {"features": 100}, 0, workers=0)
+        ps = PS.PairSet(rgb_pairs(2))
+        labels_mod.Labeller("test-orb-tiny", {"features": 150}, 0, workers=0).triplets_cached(ps, None)
+        other = labels_mod.Labeller("test-orb-tiny", {"features": 100}, 0, workers=0)
         other.triplets_cached(ps, None)
         assert other.computer.cache.hits == 0
 
@@ -50,7 +58,7 @@ class TestLabelCache:
         assert labels_mod.image_digest(a) != labels_mod.image_digest(a.reshape(5, 4))
 
     def test_worker_pool_matches_in_process(self, cache):
-        g = T.PairSet(rgb_pairs(3)).gray
+        g = PS.PairSet(rgb_pairs(3)).gray
         with labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=2) as pool:
             par = pool.count(g)
         loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0).count(g)
@@ -63,17 +71,17 @@ class TestLabelCache:
 
 class TestFidelity:
     def test_stats_known_answer(self):
-        s = T.fidelity_stats(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 6.0]))
+        s = F.fidelity_stats(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 6.0]))
         assert s["pearson_r"] == pytest.approx(1.0)
         assert s["spearman_rho"] == pytest.approx(1.0)
         assert s["rmse"] == pytest.approx(np.sqrt((1 + 4 + 9) / 3))
 
     def test_scatter_written(self, tmp_path):
         pred, act = np.arange(6.0), np.arange(6.0) + 1
-        kinds = np.array(["self", "cross"] * 3)
-        s = T.save_fidelity(tmp_path, pred, act, kinds, "t")
+        kinds = np.array(["self", "cross-condition"] * 3)
+        s = F.save_fidelity(tmp_path, pred, act, kinds, "t")
         assert (tmp_path / "fidelity.png").stat().st_size > 1000
-        assert json.loads((tmp_path / "fidelity.json").read_text())["by_kind"]["cross"]["n"] == 3
+        assert json.loads((tmp_path / "fidelity.json").read_text())["by_kind"]["cross-condition"]["n"] == 3
         assert s["pearson_r"] == pytest.approx(1.0)
 
 
@@ -84,14 +92,14 @@ def test_steps_raise_predicted_count(name, conf):
     torch.manual_seed(0)
     t = registry.get("transform", name)(**conf)
     proxy = MatcherProxy((H, W), 50.0, init_channels=4, max_channels=8).eval()
-    pairs = T.PairSet(rgb_pairs(4))
+    pairs = PS.PairSet(rgb_pairs(4))
     rgb1, rgb2 = pairs.rgb_batch(range(4), "cpu")
     opt = torch.optim.Adam(t.parameters(), lr=3e-2 if name == "sumlog" else 1e-2)
     with torch.no_grad():
         t.eval()
         before = float(proxy(*t(rgb1, rgb2)).mean())
     for _ in range(8):
-        T.transform_step(t, proxy, opt, rgb1, rgb2)
+        TR.transform_step(t, proxy, opt, rgb1, rgb2)
     with torch.no_grad():
         t.eval()
         after = float(proxy(*t(rgb1, rgb2)).mean())
@@ -99,25 +107,25 @@ def test_steps_raise_predicted_count(name, conf):
 
 
 def _tiny_cfg(tmp_path, transform="sumlog", **kw):
-    return T.TrainConfig(transform=transform, matcher="test-orb-tiny", epochs=2, proxy_epochs=2, batch_size=4,
+    return TC.TrainConfig(transform=transform, matcher="test-orb-tiny", epochs=2, proxy_epochs=2, batch_size=4,
                          lr=1e-2, proxy_lr=1e-3, workers=-1, out=str(tmp_path / "models"), encoder_size=[24, 32], **kw)
 
 
 def _tiny_sets():
-    return T.PairSet(rgb_pairs(8)), T.PairSet(rgb_pairs(4, seed=50)), T.PairSet(rgb_pairs(4, seed=80))
+    return PS.PairSet(rgb_pairs(8)), PS.PairSet(rgb_pairs(4, seed=50)), PS.PairSet(rgb_pairs(4, seed=80))
 
 
 class TestTraining:
     def test_end_to_end_and_round_trip(self, tmp_path, cache):
         logs = []
-        path = T.train(_tiny_cfg(tmp_path), pairsets=_tiny_sets(), log=logs.append)
+        path = TR.train(_tiny_cfg(tmp_path), pairsets=_tiny_sets(), log=logs.append)
         assert path.name == "best.pt" and path.is_file()
         folder = path.parent
         for f in ("latest.pt", "history.json", "fidelity.json", "fidelity.png"):
             assert (folder / f).is_file(), f
         hist = json.loads((folder / "history.json").read_text())
         assert [r["epoch"] for r in hist] == [1, 2]
-        meta = T.checkpoint_meta(path)
+        meta = C.checkpoint_meta(path)
         assert meta["matcher"] == "test-orb-tiny" and meta["seed"] == 0
         assert meta["matcher_conf"] == {"features": 150}
         assert meta["dataset"]["name"] == "in-memory"
@@ -126,57 +134,57 @@ class TestTraining:
         proxy_dirs = list(folder.parent.glob("proxy-*"))
         assert len(proxy_dirs) == 1 and (proxy_dirs[0] / "fidelity.png").is_file()
 
-        t = T.load_trained_transform(path)
-        t2 = T.load_trained_transform(path)
-        rgb = T.PairSet(rgb_pairs(2)).rgb_batch([0, 1], "cpu")
+        t = C.load_trained_transform(path)
+        t2 = C.load_trained_transform(path)
+        rgb = PS.PairSet(rgb_pairs(2)).rgb_batch([0, 1], "cpu")
         with torch.no_grad():
             a, b = t(*rgb), t2(*rgb)
         assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
         assert t.checkpoint_meta["transform"] == "sumlog"
 
-        # save/load through the transform's own methods gives identical outputs
+        # a saved copy loads back to identical outputs
         p2 = tmp_path / "copy.pt"
-        t.save_checkpoint(p2, {"note": "copy"})
-        t3 = type(t).load_checkpoint(p2)
+        C.save_checkpoint(p2, t, {"note": "copy"})
+        t3 = C.load_trained_transform(p2, expected="sumlog")
         with torch.no_grad():
             c = t3(*rgb)
         assert torch.equal(a[0], c[0])
-        assert T.checkpoint_meta(p2) == {"note": "copy"}
+        assert C.checkpoint_meta(p2) == {"note": "copy"}
 
         # finished: a second call returns at once, reusing stage 1 and stage 2
         logs.clear()
-        again = T.train(_tiny_cfg(tmp_path), pairsets=_tiny_sets(), log=logs.append)
+        again = TR.train(_tiny_cfg(tmp_path), pairsets=_tiny_sets(), log=logs.append)
         assert again == path
         assert any("reusing the pre-trained proxy" in m for m in logs)
         assert any("already trained" in m for m in logs)
 
     def test_resume_from_latest(self, tmp_path, cache):
         cfg = _tiny_cfg(tmp_path, transform="mlp")
-        T.train(T.TrainConfig(**{**cfg.__dict__, "epochs": 1}), pairsets=_tiny_sets(), log=lambda m: None)
+        TR.train(TC.TrainConfig(**{**cfg.__dict__, "epochs": 1}), pairsets=_tiny_sets(), log=lambda m: None)
         # pretend the 1-epoch run was interrupted: mark latest unfinished, ask for 2 epochs
         first = next((tmp_path / "models").rglob("mlp-*"))
         logs = []
         # a different epoch count is a different run folder; copy the partial state there
-        path2 = T._transform_dir(cfg.resolved(), first.parent)
+        path2 = P.transform_dir(cfg.resolved(), first.parent)
         path2.mkdir(parents=True, exist_ok=True)
         obj = torch.load(first / "latest.pt", weights_only=False)
         obj["state"]["finished"] = False
         torch.save(obj, path2 / "latest.pt")
-        T.train(cfg, pairsets=_tiny_sets(), log=logs.append)
+        TR.train(cfg, pairsets=_tiny_sets(), log=logs.append)
         assert any("resuming mlp at epoch 2" in m for m in logs)
         hist = json.loads((path2 / "history.json").read_text())
         assert [r["epoch"] for r in hist] == [1, 2]
 
     def test_untrainable_transform_rejected(self, tmp_path, cache):
-        with pytest.raises(ValueError, match="nothing to train"):
-            T.train(_tiny_cfg(tmp_path, transform="gray"), pairsets=_tiny_sets(), log=lambda m: None)
+        with pytest.raises(ConfigError, match="nothing to train"):
+            TR.train(_tiny_cfg(tmp_path, transform="gray"), pairsets=_tiny_sets(), log=lambda m: None)
 
 
 def test_parser_and_find_or_train_no_train(tmp_path, cache):
-    p = T.configure_parser(argparse.ArgumentParser())
+    p = train_cli.configure_parser(argparse.ArgumentParser())
     a = p.parse_args(["--matcher", "orb", "--transform", "mlp", "--preset", "paper", "-M", "nfeatures=500"])
     assert a.preset == "paper" and a.matcher_opt == ["nfeatures=500"] and a.device == "auto"
-    assert T.TrainConfig(transform="mlp", matcher="orb", preset="paper").resolved().lr == 1e-4
-    assert T.PRESETS["paper"]["batch_size"] == 8 and T.PRESETS["paper"]["epochs"] == 10
-    with pytest.raises(FileNotFoundError, match="--weights"):
-        T.find_or_train("mlp", "test-orb-tiny", {}, "x", weights=str(tmp_path / "nope.pt"))
+    assert TC.TrainConfig(transform="mlp", matcher="orb", preset="paper").resolved().lr == 1e-4
+    assert TC.PRESETS["paper"]["batch_size"] == 8 and TC.PRESETS["paper"]["epochs"] == 10
+    with pytest.raises(ConfigError, match="--weights"):
+        FIND.find_or_train("mlp", "test-orb-tiny", {}, "x", weights=str(tmp_path / "nope.pt"))

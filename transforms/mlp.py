@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import torch
 
-from bench.nn import ENCODER_CONF, LearnedTransform, PixelMLP, l1_normalize, make_encoder, to_signed
+from bench.nn import ENCODER_CONF, PixelMLP, l1_normalize, make_encoder, to_signed
 from bench.registry import register
-from bench.transform_base import check_rgb_batch, pair_rescale
+from bench.transform_base import LearnedTransform, check_rgb_batch, pair_rescale
 
 MLP_CONF = {"channels": 16, "layers": 5, "image_size": [192, 640]}
 

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import torch
 
-from bench.nn import ENCODER_CONF, LearnedTransform, l1_normalize, make_encoder, to_signed
+from bench.nn import ENCODER_CONF, l1_normalize, make_encoder, to_signed
 from bench.registry import register
-from bench.transform_base import check_rgb_batch, pair_rescale
+from bench.transform_base import LearnedTransform, check_rgb_batch, pair_rescale
 from transforms.sumlog import sumlog_response
 
 

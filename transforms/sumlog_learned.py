@@ -11,9 +11,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from bench.nn import LearnedTransform, l1_normalize
+from bench.nn import l1_normalize
 from bench.registry import register
-from bench.transform_base import check_rgb_batch, pair_rescale
+from bench.transform_base import LearnedTransform, check_rgb_batch, pair_rescale
 from transforms.sumlog import sumlog_response
 
 
@@ -44,6 +44,9 @@ class SumLog(LearnedTransform):
     def weights(self, batch: int = 1) -> torch.Tensor:
         """L1-normalised weights ``(batch, 3)`` ordered (R, G, B)."""
         return l1_normalize(self.raw_weights.view(1, 3)).expand(batch, 3)
+
+    def summary(self) -> dict:
+        return {"weights": [round(float(x), 4) for x in self.weights(1)[0]]}
 
     def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         check_rgb_batch(rgb1, self.name)

@@ -11,7 +11,9 @@ never leave a half-written label.
 
 Labels of a transform's outputs change every step and are not cached; they are
 computed on the same worker pool, asynchronously (:meth:`LabelComputer.submit`),
-so the training loop can run the next network step meanwhile.
+so the training loop can run the next network step meanwhile. :class:`Labeller`
+is what the trainer uses: the paper's three labels per pair, (I1, I1), (I1, I2),
+(I2, I2).
 """
 
 from __future__ import annotations
@@ -232,3 +234,47 @@ class LabelComputer:
         if bar is not None:
             bar.close()
         return out
+
+
+# ----------------------------------------------------------------- training labels
+
+
+class Labeller:
+    """Real-matcher labels of pair sets (cached) and of transform outputs (on the fly)."""
+
+    def __init__(self, matcher: str, matcher_conf: dict[str, Any], seed: int, workers: int, use_cache: bool = True) -> None:
+        cache = LabelCache(matcher, matcher_conf, seed) if use_cache else None
+        self.computer = LabelComputer(matcher, matcher_conf, seed, workers, cache)
+
+    def close(self) -> None:
+        self.computer.close()
+
+    def triplets_cached(self, ps, desc: str | None) -> np.ndarray:
+        """``(N, 3)`` counts of (I1, I1), (I1, I2), (I2, I2) on the Gray pairs of ``ps``."""
+        g = ps.gray
+        return _by_triplet(self.computer.count_cached(_triplet_pairs(g), progress=desc), len(g))
+
+    def submit_outputs(self, out1, out2):
+        """Start labelling transform outputs ``(B, 1, H, W)``; result ``(B, 3)`` counts."""
+        from bench.transform_base import to_uint8
+
+        pairs = list(zip(to_uint8(out1), to_uint8(out2)))
+        return _Reshape(self.computer.submit(_triplet_pairs(pairs)), len(pairs))
+
+
+def _triplet_pairs(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(I1, I1) for every pair, then (I1, I2), then (I2, I2): the paper's three labels."""
+    return [(a, a) for a, _ in pairs] + list(pairs) + [(b, b) for _, b in pairs]
+
+
+def _by_triplet(counts: np.ndarray, n: int) -> np.ndarray:
+    """Counts of :func:`_triplet_pairs` as ``(n, 3)``."""
+    return np.stack([counts[:n], counts[n : 2 * n], counts[2 * n :]], axis=1)
+
+
+class _Reshape:
+    def __init__(self, fut, n):
+        self.fut, self.n = fut, n
+
+    def result(self) -> np.ndarray:
+        return _by_triplet(self.fut.result(), self.n)

@@ -1,0 +1,63 @@
+"""``python -m bench train``: train a proxy and a learned transform for a matcher."""
+
+from __future__ import annotations
+
+import argparse
+
+from bench.config import parse_options
+from bench.learn.checkpoint import checkpoint_meta
+from bench.learn.config import PRESETS, TrainConfig
+from bench.learn.fidelity import describe
+from bench.learn.trainer import train
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Options of ``python -m bench train``."""
+    parser.add_argument("--matcher", required=True, help="front end whose inlier counts the proxy learns (e.g. orb)")
+    parser.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE", help="matcher option")
+    parser.add_argument("--transform", required=True, help="learned transform: sumlog, sumlog-e, mlp, mlp-e")
+    parser.add_argument("--transform-opt", "-T", action="append", default=[], metavar="KEY=VALUE", help="transform option")
+    parser.add_argument("--dataset", default="synth", help="dataset name or spec path (default: synth)")
+    parser.add_argument("--data-root", default=None, help="root for relative dataset paths")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick",
+                        help="quick: ~10 min on 2 CPU cores; paper: Adam lr 1e-4, batch 8, 10 epochs, all pairs")
+    parser.add_argument("--epochs", type=int, default=None, help="transform epochs (stage 2)")
+    parser.add_argument("--proxy-epochs", type=int, default=None, help="proxy pre-training epochs (stage 1)")
+    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument("--lr", type=float, default=None, help="learning rate of the transform, times its lr_scale (SumLog's three weights: 20), "
+                        "and of the proxy unless --proxy-lr")
+    parser.add_argument("--proxy-lr", type=float, default=None)
+    parser.add_argument("--cross-weight", type=float, default=None,
+                        help="weight of cross-condition pairs in the proxy loss (preset default)")
+    parser.add_argument("--max-pairs", type=int, default=None, help="subsample training pairs (0 = all)")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=0, help="label worker processes (0 = one per CPU, -1 = in process)")
+    parser.add_argument("--out", default=None, help="models folder (default ${BENCH_CACHE:-~/.cache/matchbench}/models)")
+    parser.add_argument("--no-resume", action="store_true", help="start over instead of resuming a partial run")
+    return parser
+
+
+def main(args: argparse.Namespace) -> int:
+    """Entry of ``python -m bench train``; returns the exit status."""
+    lr = args.lr
+    cfg = TrainConfig(
+        transform=args.transform, matcher=args.matcher,
+        matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
+        transform_conf=parse_options(args.transform_opt, "--transform-opt"),
+        dataset=args.dataset, data_root=args.data_root, preset=args.preset, seed=args.seed, device=args.device,
+        workers=args.workers, epochs=args.epochs, proxy_epochs=args.proxy_epochs, batch_size=args.batch_size,
+        lr=lr, proxy_lr=args.proxy_lr if args.proxy_lr is not None else lr, max_train_pairs=args.max_pairs,
+        cross_weight=args.cross_weight,
+        out=args.out, resume=not args.no_resume,
+    )
+    path = train(cfg)
+    meta = checkpoint_meta(path)
+    fid = meta.get("fidelity", {})
+    fid_gray = meta.get("fidelity_gray", {})
+    print(f"best checkpoint: {path}")
+    if fid_gray:
+        print(f"proxy fidelity on held-out Gray pairs: {describe(fid_gray)}")
+    if fid:
+        print(f"proxy fidelity on held-out {args.transform} outputs: {describe(fid)}")
+    return 0

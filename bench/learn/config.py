@@ -1,0 +1,67 @@
+"""What determines a training run: the presets and :class:`TrainConfig`."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+#: ``quick`` fits about 10 minutes per transform on 2 CPU cores on the default
+#: synthetic dataset (pairs subsampled, fewer epochs, higher lr); ``paper`` is the
+#: paper's schedule (Adam, lr 1e-4, batch 8, 10 epochs) on every training pair.
+#: ``cross_weight`` weighs cross-condition pairs in the proxy loss (see
+#: :func:`bench.learn.proxy.pair_weights`); the paper weighs every pair alike (1).
+PRESETS: dict[str, dict[str, Any]] = {
+    "quick": {
+        "epochs": 3, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,
+        "max_train_pairs": 192, "max_val_pairs": 32, "max_fidelity_pairs": 96,
+        "encoder_size": [48, 160], "cross_weight": 1.0,
+    },
+    "paper": {
+        "epochs": 10, "proxy_epochs": 10, "batch_size": 8, "lr": 1e-4, "proxy_lr": 1e-4,
+        "max_train_pairs": 0, "max_val_pairs": 0, "max_fidelity_pairs": 0,
+        "encoder_size": None, "cross_weight": 1.0,
+    },
+}
+
+
+@dataclass
+class TrainConfig:
+    """Everything that determines a training run (stored in its checkpoints).
+
+    ``dataset`` is the dataset trained on (its ``train`` split; ``val`` if it has one,
+    else a stable tenth of the training pairs). Schedule fields left ``None`` come from
+    the preset (:meth:`resolved`).
+    """
+
+    transform: str
+    matcher: str
+    matcher_conf: dict[str, Any] = field(default_factory=dict)
+    transform_conf: dict[str, Any] = field(default_factory=dict)
+    dataset: str = "synth"
+    data_root: str | None = None
+    preset: str = "quick"
+    seed: int = 0
+    device: str = "auto"
+    workers: int = 0  # 0 = one per usable core
+    epochs: int | None = None
+    proxy_epochs: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    proxy_lr: float | None = None
+    max_train_pairs: int | None = None
+    max_val_pairs: int | None = None
+    max_fidelity_pairs: int | None = None
+    encoder_size: list[int] | None = None
+    cross_weight: float | None = None
+    out: str | None = None
+    resume: bool = True
+
+    def resolved(self) -> "TrainConfig":
+        """A copy with every ``None`` schedule field filled from the preset."""
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)}")
+        d = asdict(self)
+        for k, v in PRESETS[self.preset].items():
+            if d.get(k) is None:
+                d[k] = v
+        return TrainConfig(**d)

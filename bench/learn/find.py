@@ -1,0 +1,96 @@
+"""Which checkpoint a run of a learned transform uses: given, found, or trained now."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+from bench.config import ConfigError
+from bench.learn.checkpoint import checkpoint_transform, load_checkpoint
+from bench.learn.config import TrainConfig
+from bench.learn.pairsets import assert_disjoint, split_names, training_split_pairs
+from bench.learn.paths import dataset_id, model_dir, resolve_matcher_conf, transform_dir
+from bench.learn.trainer import train
+
+#: Where a transform evaluated on a dataset without a ``train`` split is trained.
+DEFAULT_TRAIN_DATASET = "synth"
+
+
+def _dataset(ds_or_name, data_root=None):
+    if isinstance(ds_or_name, (str, Path)):
+        from bench.datasets import load_dataset
+
+        return load_dataset(ds_or_name, data_root=data_root)
+    return ds_or_name
+
+
+def training_dataset(eval_dataset, train_dataset=None, log=print):
+    """The dataset to train on: ``train_dataset`` when given, else the evaluation
+    dataset when it has a ``train`` split, else :data:`DEFAULT_TRAIN_DATASET`."""
+    if train_dataset is not None:
+        return _dataset(train_dataset)
+    ds = _dataset(eval_dataset)
+    if "train" in split_names(ds):
+        return ds
+    log(f"dataset {ds.name!r} has no 'train' split: its learned transforms are trained on "
+        f"{DEFAULT_TRAIN_DATASET!r} (choose another with --train-dataset)")
+    return _dataset(DEFAULT_TRAIN_DATASET)
+
+
+def expected_checkpoint(transform_name: str, matcher_name: str, matcher_conf: dict | None, dataset,
+                        transform_conf: dict | None = None, *, seed: int = 0, preset: str = "quick") -> Path:
+    """Where :func:`~bench.learn.trainer.train` puts ``best.pt`` for this combination
+    (``dataset``: the training dataset; the file may not exist)."""
+    cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=matcher_conf or {},
+                      transform_conf=transform_conf or {}, preset=preset, seed=seed).resolved()
+    cfg.matcher_conf = resolve_matcher_conf(matcher_name, cfg.matcher_conf, seed)
+    return transform_dir(cfg, model_dir(cfg, dataset_id(_dataset(dataset)))) / "best.pt"
+
+
+def is_finished(best: Path) -> bool:
+    latest = best.parent / "latest.pt"
+    return best.is_file() and latest.is_file() and bool(load_checkpoint(latest).get("state", {}).get("finished"))
+
+
+def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict | None, dataset,
+                  transform_conf: dict | None = None, *, weights=None, no_train: bool = False, seed: int = 0,
+                  device: str = "auto", preset: str = "quick", train_dataset=None,
+                  eval_pairs: Sequence | None = None, log=print) -> Path:
+    """The checkpoint ``bench run`` loads for a learned transform.
+
+    ``weights`` wins when given (it must hold ``transform_name``). Otherwise the
+    checkpoint trained for (training dataset, matcher, conf, preset, seed) is used when
+    finished; else it is trained now (resuming a partial run), unless ``no_train``,
+    which raises. ``dataset`` is the evaluation dataset; the training dataset is
+    :func:`training_dataset`'s choice. ``eval_pairs``: the pairs the run evaluates; a
+    training set that shares an image with them is refused, found or not.
+    """
+    if weights:
+        p = Path(weights)
+        if not p.is_file():
+            raise ConfigError(f"--weights {p}: no such file")
+        held = checkpoint_transform(p)
+        if held != transform_name:
+            raise ConfigError(f"--weights {p}: holds a trained {held!r}, not {transform_name!r}; pass "
+                              f"--transform {held} to run it, or the checkpoint of a {transform_name!r}")
+        return p
+    train_ds = training_dataset(dataset, train_dataset, log)
+    if eval_pairs:
+        train, val = training_split_pairs(train_ds, seed)
+        assert_disjoint(train + val, eval_pairs, f"training split of {train_ds.name!r} vs the evaluation pairs")
+    path = expected_checkpoint(transform_name, matcher_name, matcher_conf, train_ds, transform_conf, seed=seed,
+                               preset=preset)
+    if is_finished(path):
+        return path
+    if no_train:
+        raise ConfigError(
+            f"no trained {transform_name!r} checkpoint for matcher {matcher_name!r} on {train_ds.name!r} ({path}); "
+            f"train one with `python -m bench train --matcher {matcher_name} --transform {transform_name} "
+            f"--dataset {train_ds.name}` or pass --weights PATH (--no-train forbids training now)")
+    minutes = "about 10 minutes on 2 CPU cores" if preset == "quick" else "hours on a CPU (10 paper epochs)"
+    log(f"no trained {transform_name} for matcher {matcher_name} on {train_ds.name} yet: training it now "
+        f"({preset} preset, {minutes}); it is saved to {path.parent} and reused next time")
+    cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=dict(matcher_conf or {}),
+                      transform_conf=dict(transform_conf or {}), dataset=str(train_ds.spec_path), preset=preset,
+                      seed=seed, device=device)
+    return train(cfg, dataset=train_ds, eval_pairs=eval_pairs, log=log)

@@ -1,0 +1,77 @@
+"""Where training puts its files, keyed by everything that produced them.
+
+``${BENCH_CACHE:-~/.cache/matchbench}/models/<dataset-id>/<matcher>-<conf hash>/``:
+
+* ``proxy-<preset>-s<seed>-<h>/proxy.pt``: the stage-1 proxy and its Gray fidelity
+  (``fidelity.json``, ``fidelity.png``), shared by every transform trained for it;
+* ``<transform>-<h>-<preset>-s<seed>/best.pt``, ``latest.pt``, ``history.json``,
+  ``fidelity.*``: one trained transform.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from bench.config import ConfigError, stable_hash
+
+
+def resolve_matcher_conf(name: str, conf: dict[str, Any] | None, seed: int = 0) -> dict[str, Any]:
+    """The matcher's full conf (defaults merged), the part of a label's identity."""
+    from bench import registry
+
+    return dict(registry.get("matcher", name)(seed=seed, **(conf or {})).conf)
+
+
+def dataset_id(ds) -> str:
+    """``<name>-<hash>`` of a dataset's description (its root excluded: moving the data
+    keeps the checkpoints)."""
+    name = getattr(ds, "name", "dataset")
+    desc = ds.describe() if hasattr(ds, "describe") else {"name": name}
+    desc = {k: v for k, v in desc.items() if k != "root"}
+    return f"{name}-{stable_hash(desc, 6)}"
+
+
+def model_dir(cfg, ds_id: str) -> Path:
+    from bench.datasets import cache_dir
+
+    base = Path(cfg.out) if cfg.out else cache_dir() / "models"
+    return base / ds_id / f"{cfg.matcher}-{stable_hash(cfg.matcher_conf, 8)}"
+
+
+def proxy_schedule(cfg) -> dict:
+    """What the stage-1 proxy depends on besides (dataset, matcher, preset, seed)."""
+    keys = ("proxy_epochs", "batch_size", "proxy_lr", "max_train_pairs", "max_val_pairs")
+    out = {k: getattr(cfg, k) for k in keys}
+    if cfg.cross_weight not in (None, 1.0):  # older proxies keep their folder
+        out["cross_weight"] = cfg.cross_weight
+    return out
+
+
+def proxy_dir(cfg, mdir: Path) -> Path:
+    return mdir / f"proxy-{cfg.preset}-s{cfg.seed}-{stable_hash(proxy_schedule(cfg), 6)}"
+
+
+def learned_transform_class(name: str):
+    """The registered class of a learned transform; a ConfigError naming the trainable
+    ones for any other."""
+    from bench import registry
+    from bench.transform_base import LearnedTransform
+
+    def learned(c) -> bool:
+        return isinstance(c, type) and issubclass(c, LearnedTransform)
+
+    cls = registry.get("transform", name)
+    if not learned(cls):
+        trainable = [n for n in registry.names("transform") if learned(registry.try_get("transform", n)[0])]
+        raise ConfigError(f"transform {name!r} has nothing to train; trainable ones: {', '.join(trainable)}")
+    return cls
+
+
+def transform_dir(cfg, mdir: Path) -> Path:
+    """Folder of one trained transform, keyed by the transform's
+    :meth:`~bench.transform_base.LearnedTransform.training_key` and the schedule."""
+    conf = learned_transform_class(cfg.transform).training_key(cfg.transform_conf)
+    key = {"conf": conf, "epochs": cfg.epochs,
+           "lr": cfg.lr, "bs": cfg.batch_size, "enc": cfg.encoder_size, "proxy": proxy_schedule(cfg)}
+    return mdir / f"{cfg.transform}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"

@@ -1,0 +1,398 @@
+"""The two-stage training of the paper (Sec. IV).
+
+Stage 1 pre-trains the matcher proxy (Eq. 3) on Gray pairs labelled by the real
+matcher. Stage 2 trains a learned transform to maximise the proxy's predicted
+inlier count (Eq. 7), alternating every step with a proxy update on the
+transform's current outputs and their real labels, so the proxy stays accurate
+on images that no longer look like Gray. The stage-1 proxy depends only on
+(dataset, matcher, preset, seed) and is shared by every transform trained
+for that combination. The best checkpoint is chosen on real validation inliers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.config import ConfigError
+from bench.learn.checkpoint import (
+    PROXY_FORMAT, load_checkpoint, load_proxy, load_trained_transform, save_checkpoint, torch_save_atomic,
+)
+from bench.learn.config import TrainConfig
+from bench.learn.fidelity import describe, fidelity_stats, save_fidelity, triplet_kinds
+from bench.learn.labels import Labeller
+from bench.learn.pairsets import PairSet, load_pairsets
+from bench.learn.paths import (
+    dataset_id, learned_transform_class, model_dir, proxy_dir, proxy_schedule, resolve_matcher_conf, transform_dir,
+)
+from bench.store import atomic_write
+
+
+def _device(name: str):
+    import torch
+
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("--device cuda: no CUDA device is visible to torch here; use --device cpu or auto")
+    return torch.device(name)
+
+
+def _seed_all(seed: int) -> None:
+    import random
+
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+
+
+def _batches(n: int, batch_size: int, rng: np.random.Generator, shuffle: bool = True) -> list[np.ndarray]:
+    order = rng.permutation(n) if shuffle else np.arange(n)
+    # Drop a last batch of one: BatchNorm cannot train on a single pair.
+    return [b for b in (order[i : i + batch_size] for i in range(0, n, batch_size)) if len(b) > 1 or not shuffle]
+
+
+def _predict_triplets(proxy, g1, g2) -> np.ndarray:
+    """Proxy estimates ``(B, 3)`` for (I1, I1), (I1, I2), (I2, I2), no gradient."""
+    import torch
+
+    with torch.no_grad():
+        return torch.stack([proxy(g1, g1), proxy(g1, g2), proxy(g2, g2)], dim=1).cpu().numpy()
+
+
+def transform_step(transform, proxy, opt, rgb1, rgb2):
+    """One step of Eq. 7: raise the proxy's predicted count of the transform's outputs.
+
+    The proxy is a fixed function here (eval-mode BatchNorm) and only ``opt``
+    (the transform's optimiser) steps; the proxy's own gradients are cleared by
+    its next update. Shapes: ``(B, 3, H, W)`` x 2 in. Returns the mean predicted
+    count before the step and the detached outputs ``(B, 1, H, W)`` x 2.
+    """
+    transform.train()
+    proxy.eval()
+    o1, o2 = transform(rgb1, rgb2)
+    pred = proxy(o1, o2)
+    loss = -pred.mean() / proxy.count_scale  # scale only conditions the step size
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return float(pred.detach().mean()), o1.detach(), o2.detach()
+
+
+class Trainer:
+    """Runs both stages for one :class:`TrainConfig` on in-memory pair sets."""
+
+    def __init__(self, cfg: TrainConfig, train: PairSet, val: PairSet, heldout: PairSet,
+                 dataset_info: dict[str, Any], folder: Path, log=print) -> None:
+        self.cfg = cfg
+        if not len(train) or not len(val):
+            raise ConfigError(
+                f"training {cfg.transform} needs training and validation pairs, got {len(train)} and {len(val)}: "
+                "the best checkpoint is chosen on real validation inliers, and an empty validation set "
+                "would silently pick the first epoch")
+        self.train_set, self.val_set, self.held_set = train, val, heldout
+        self.dataset_info = dataset_info
+        self.folder = Path(folder)
+        self.log = log
+        self.device = _device(cfg.device)
+        from bench.executor import default_workers
+
+        self.workers = cfg.workers if cfg.workers > 0 else default_workers()
+        self.labeller = Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, self.workers if cfg.workers >= 0 else 0)
+        self.image_size = train.image_size
+
+    def close(self) -> None:
+        self.labeller.close()
+
+    # -------------------------------------------------------------- stage 1
+    def stage1(self):
+        """Pre-train (or load) the proxy on Gray pairs; returns it in train mode."""
+        import torch
+        from tqdm.auto import tqdm
+
+        from bench.learn.proxy import MatcherProxy, triplet_batch
+
+        cfg = self.cfg
+        pdir = proxy_dir(cfg, self.folder.parent)
+        pfile = pdir / "proxy.pt"
+        self.train_labels = self.labeller.triplets_cached(self.train_set, "labels (train, gray)")
+        self.val_labels = self.labeller.triplets_cached(self.val_set, "labels (val, gray)")
+        self.proxy_dir = pdir
+        start_epoch, state = 0, None
+        if pfile.is_file():
+            state = torch.load(pfile, map_location="cpu", weights_only=False)
+            if state.get("finished") and cfg.resume:
+                proxy = MatcherProxy.from_config(state["proxy_config"]).to(self.device)
+                proxy.load_state_dict(state["proxy_state"])
+                self.log(f"stage 1: reusing the pre-trained proxy {pfile}")
+                return proxy
+            if not cfg.resume:
+                state = None
+        # Predicting counts in units of the mean self-match count keeps the
+        # regression target near 1 at the start.
+        scale = float(max(1.0, np.mean(self.train_labels[:, [0, 2]])))
+        proxy = MatcherProxy(self.image_size, scale).to(self.device)
+        opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
+        best = math.inf
+        if state is not None:
+            proxy.load_state_dict(state["proxy_state"])
+            opt.load_state_dict(state["optim"])
+            start_epoch, best = state["epoch"], state.get("best_val", math.inf)
+            self.log(f"stage 1: resuming proxy pre-training at epoch {start_epoch + 1}")
+        rng = np.random.default_rng(cfg.seed + 11 + start_epoch)
+        lab = torch.from_numpy(self.train_labels).float().to(self.device)
+        best_state = state.get("best_state") if state else None
+        for epoch in range(start_epoch, cfg.proxy_epochs):
+            proxy.train()
+            bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng), desc=f"proxy epoch {epoch + 1}/{cfg.proxy_epochs}", leave=False)
+            losses = []
+            for idx in bar:
+                g1, g2 = self.train_set.gray_batch(idx, self.device)
+                c = lab[torch.as_tensor(idx, device=self.device)]
+                x1, x2, y = triplet_batch(g1, g2, c[:, 0], c[:, 1], c[:, 2])
+                loss = proxy.loss(x1, x2, y)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                losses.append(float(loss.detach()) * float(proxy.count_scale) ** 2)
+                bar.set_postfix(rmse=f"{math.sqrt(np.mean(losses[-20:])):.1f}")
+            val = self._proxy_val(proxy, self.val_set, self.val_labels, gray=True)
+            self.log(f"stage 1 epoch {epoch + 1}: train RMSE {math.sqrt(np.mean(losses)):.1f}, val RMSE {val['rmse']:.1f}, val r {val['pearson_r']:.3f}")
+            if val["rmse"] < best or best_state is None:
+                best = val["rmse"]
+                best_state = {k: v.detach().cpu().clone() for k, v in proxy.state_dict().items()}
+            torch_save_atomic({"format": PROXY_FORMAT, "proxy_config": proxy.config(), "proxy_state": proxy.state_dict(),
+                                "optim": opt.state_dict(), "epoch": epoch + 1, "best_val": best, "best_state": best_state,
+                                "finished": False, "schedule": proxy_schedule(cfg)}, pfile)
+        if best_state is not None:
+            proxy.load_state_dict(best_state)
+        held = self._held_fidelity(proxy, None, pdir, "proxy on Gray pairs (held-out)")
+        torch_save_atomic({"format": PROXY_FORMAT, "proxy_config": proxy.config(), "proxy_state": proxy.state_dict(),
+                            "epoch": cfg.proxy_epochs, "best_val": best, "finished": True, "fidelity": held,
+                            "schedule": proxy_schedule(cfg)}, pfile)
+        return proxy
+
+    def _proxy_val(self, proxy, ps: PairSet, labels: np.ndarray, gray: bool) -> dict:
+        proxy.eval()
+        preds = []
+        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+            g1, g2 = ps.gray_batch(idx, self.device)
+            preds.append(_predict_triplets(proxy, g1, g2))
+        if not preds:
+            return {"rmse": math.nan, "pearson_r": math.nan}
+        return fidelity_stats(np.concatenate(preds).ravel(), labels.ravel())
+
+    def _held_fidelity(self, proxy, transform, folder: Path, title: str) -> dict:
+        """Proxy vs real counts on the held-out pairs (Gray, or the transform's outputs)."""
+        import torch
+
+        ps = self.held_set if len(self.held_set) else self.val_set
+        if not len(ps):
+            return {}
+        proxy.eval()
+        if transform is not None:
+            transform.eval()
+        preds, actual = [], []
+        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+            if transform is None:
+                g1, g2 = ps.gray_batch(idx, self.device)
+            else:
+                with torch.no_grad():
+                    g1, g2 = transform(*ps.rgb_batch(idx, self.device))
+                # The matcher sees 8-bit images; so does the proxy, for a fair comparison.
+                g1, g2 = (torch.floor(g.clamp(0, 1) * 255 + 0.5) / 255 for g in (g1, g2))
+            preds.append(_predict_triplets(proxy, g1, g2))
+            actual.append(self.labeller.submit_outputs(g1, g2).result())
+        stats = save_fidelity(folder, np.concatenate(preds), np.concatenate(actual).astype(float),
+                              triplet_kinds(ps.cross), title)
+        self.log(f"proxy fidelity ({title}, {len(ps)} pairs): {describe(stats)} -> {folder / 'fidelity.png'}")
+        return stats
+
+    # -------------------------------------------------------------- stage 2
+    def _make_transform(self):
+        cls = learned_transform_class(self.cfg.transform)
+        conf = dict(self.cfg.transform_conf)
+        if "image_size" in cls.default_conf and "image_size" not in conf:
+            conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
+        transform = cls(**conf)
+        fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
+        if fit is not None:
+            self.log(f"stage 2: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
+        return transform
+
+    def stage2(self, proxy) -> Path:
+        import torch
+        from tqdm.auto import tqdm
+
+        from bench.learn.proxy import triplet_batch
+
+        cfg = self.cfg
+        folder = self.folder
+        latest, best_path = folder / "latest.pt", folder / "best.pt"
+        transform = self._make_transform().to(self.device)
+        t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
+        p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
+        start_epoch, best, history = 0, -math.inf, []
+        if cfg.resume and latest.is_file():
+            obj = load_checkpoint(latest)
+            st = obj.get("state", {})
+            if st.get("finished"):
+                self.log(f"already trained: {best_path}")
+                return best_path
+            transform.load_state_dict(obj["transform_state"])
+            proxy.load_state_dict(obj["proxy_state"])
+            t_opt.load_state_dict(st["t_opt"])
+            p_opt.load_state_dict(st["p_opt"])
+            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
+            self.log(f"stage 2: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
+        gray_val = float(np.mean(self.val_labels[:, 1]))
+        lab = torch.from_numpy(self.train_labels).float().to(self.device)
+        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
+        for epoch in range(start_epoch, cfg.epochs):
+            t0 = time.time()
+            batches = _batches(len(self.train_set), cfg.batch_size, rng)
+            bar = tqdm(batches, desc=f"{cfg.transform} epoch {epoch + 1}/{cfg.epochs}", leave=False)
+            pending = None  # (idx, outputs, label future) of the previous step
+            gains, plosses = [], []
+            for idx in bar:
+                rgb1, rgb2 = self.train_set.rgb_batch(idx, self.device)
+                gain, o1, o2 = transform_step(transform, proxy, t_opt, rgb1, rgb2)
+                gains.append(gain)
+                fut = self.labeller.submit_outputs(o1, o2)
+                # The real labels of this step's outputs are counted by the worker pool
+                # while the next transform step runs; the proxy update lags one step.
+                if pending is not None:
+                    plosses.append(self._proxy_step(proxy, p_opt, lab, *pending, triplet_batch))
+                pending = (idx, o1, o2, fut)
+                bar.set_postfix(pred=f"{np.mean(gains[-10:]):.0f}")
+            if pending is not None:
+                plosses.append(self._proxy_step(proxy, p_opt, lab, *pending, triplet_batch))
+            val = self._transform_val(transform, proxy)
+            row = {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
+                   "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
+                   "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"], "val_gray_cross_inliers": gray_val,
+                   "weights": val.get("weights"), "seconds": time.time() - t0}
+            history.append(row)
+            self.log(f"stage 2 epoch {epoch + 1}: val cross-pair inliers {val['actual']:.1f} (Gray {gray_val:.1f}), "
+                     f"proxy says {val['pred']:.1f}, proxy RMSE {row['proxy_rmse']:.1f}, {row['seconds']:.0f} s"
+                     + (f", weights {val['weights']}" if val.get("weights") else ""))
+            finished = epoch + 1 == cfg.epochs
+            meta = self._meta(epoch + 1, row)
+            if val["actual"] > best or not best_path.is_file():
+                best = val["actual"]
+                save_checkpoint(best_path, transform, {**meta, "best": True}, proxy)
+            save_checkpoint(latest, transform, meta, proxy,
+                            state={"t_opt": t_opt.state_dict(), "p_opt": p_opt.state_dict(), "epoch": epoch + 1,
+                                   "best": best, "history": history, "finished": False})
+            atomic_write(folder / "history.json", json.dumps(history, indent=1))
+            if finished:
+                break
+        best_t = load_trained_transform(best_path, str(self.device))
+        best_proxy = load_proxy(best_path, str(self.device))
+        fid = self._held_fidelity(best_proxy, best_t, folder, f"proxy on {cfg.transform} outputs (held-out)")
+        gray_fid_file = self.proxy_dir / "fidelity.json"
+        gray_fid = json.loads(gray_fid_file.read_text()) if gray_fid_file.is_file() else {}
+        obj = load_checkpoint(best_path)
+        obj["meta"]["fidelity"] = fid
+        obj["meta"]["fidelity_gray"] = gray_fid
+        torch_save_atomic(obj, best_path)
+        obj = load_checkpoint(latest)
+        obj["state"]["finished"] = True
+        torch_save_atomic(obj, latest)
+        return best_path
+
+    def _proxy_step(self, proxy, p_opt, lab, idx, o1, o2, fut, triplet_batch) -> float:
+        """One proxy update on Gray pairs plus the transform's outputs, real labels."""
+        import torch
+
+        c_out = torch.from_numpy(fut.result()).float().to(self.device)
+        g1, g2 = self.train_set.gray_batch(idx, self.device)
+        c_gray = lab[torch.as_tensor(idx, device=self.device)]
+        a1, a2, ya = triplet_batch(g1, g2, c_gray[:, 0], c_gray[:, 1], c_gray[:, 2])
+        b1, b2, yb = triplet_batch(o1, o2, c_out[:, 0], c_out[:, 1], c_out[:, 2])
+        proxy.train()
+        loss = proxy.loss(torch.cat([a1, b1]), torch.cat([a2, b2]), torch.cat([ya, yb]))
+        p_opt.zero_grad()
+        loss.backward()
+        p_opt.step()
+        return float(loss) * float(proxy.count_scale) ** 2
+
+    def _transform_val(self, transform, proxy) -> dict:
+        """Mean real (and predicted) cross-pair inliers of the transform on validation."""
+        import torch
+
+        ps = self.val_set
+        transform.eval()
+        proxy.eval()
+        actual, pred = [], []
+        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+            with torch.no_grad():
+                o1, o2 = transform(*ps.rgb_batch(idx, self.device))
+                pred.append(proxy(o1, o2).cpu().numpy())
+            actual.append(self.labeller.submit_outputs(o1, o2).result()[:, 1])
+        out = {"actual": float(np.mean(np.concatenate(actual))) if actual else math.nan,
+               "pred": float(np.mean(np.concatenate(pred))) if pred else math.nan}
+        out.update(transform.summary() or {})
+        return out
+
+    def _meta(self, epoch: int, row: dict) -> dict:
+        cfg = self.cfg
+        return {"config": asdict(cfg), "seed": cfg.seed, "dataset": self.dataset_info, "matcher": cfg.matcher,
+                "matcher_conf": cfg.matcher_conf, "transform": cfg.transform, "preset": cfg.preset,
+                "epoch": epoch, "metrics": row, "image_size": list(self.image_size),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, PairSet] | None = None,
+          dataset_info: dict | None = None, eval_pairs=None, log=print) -> Path:
+    """Run (or resume) both stages; returns the path of ``best.pt``.
+
+    ``dataset`` (default: ``cfg.dataset`` loaded) gives the pair sets, unless
+    ``pairsets`` (train, val, held-out) are given directly; ``eval_pairs``: pairs the
+    result will be evaluated on, which training must not share an image with.
+    """
+    import torch
+
+    cfg = cfg.resolved()
+    cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
+    _seed_all(cfg.seed)
+    if cfg.device in ("auto", "cpu") and not torch.cuda.is_available():
+        # Every core for the network: the label workers' bursts (a few hundred ms of
+        # matching per step) overlap the network step and cost less than idling a core
+        # through the much longer backward passes (measured: one thread left the other
+        # core idle most of stage 2 with ORB labels).
+        from bench.executor import default_workers
+
+        torch.set_num_threads(default_workers())
+    if pairsets is None:
+        ds, tr, va, he = load_pairsets(cfg, dataset, eval_pairs)
+        dataset_info = {"name": ds.name, "spec": str(getattr(ds, "spec_path", "")), "id": dataset_id(ds)}
+    else:
+        tr, va, he = pairsets
+        dataset_info = dataset_info or {"name": "in-memory", "id": "in-memory"}
+    folder = transform_dir(cfg, model_dir(cfg, dataset_info["id"]))
+    folder.mkdir(parents=True, exist_ok=True)
+    log(f"training {cfg.transform} for matcher {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
+        f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs of {tr.image_size[1]}x{tr.image_size[0]}, "
+        f"{cfg.proxy_epochs} proxy + {cfg.epochs} transform epochs, batch {cfg.batch_size}, device {_device(cfg.device)}")
+    trainer = Trainer(cfg, tr, va, he, dataset_info, folder, log)
+    try:
+        t0 = time.time()
+        proxy = trainer.stage1()
+        log(f"stage 1 done in {time.time() - t0:.0f} s")
+        t1 = time.time()
+        path = trainer.stage2(proxy)
+        log(f"stage 2 done in {time.time() - t1:.0f} s; best checkpoint {path}")
+    finally:
+        trainer.close()
+    return path
+
+
