@@ -41,7 +41,7 @@ def run_label(config: dict) -> str:
     if not isinstance(weights, dict):  # TOML stores None as ""
         return name
     trained_for, trained_on = weights.get("trained_for"), weights.get("trained_on")
-    other_data = bool(trained_on) and trained_on != config["dataset"]["name"]
+    other_data = bool(trained_on) and trained_on != config.get("dataset", {}).get("name")
     if trained_for and (other_data or trained_for != config["matcher"]["name"]):
         name += f"@{trained_for}"
     if other_data:

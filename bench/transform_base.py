@@ -119,6 +119,71 @@ def safe_log(x: torch.Tensor, floor: float = LOG_FLOOR) -> torch.Tensor:
     return torch.log(torch.clamp(x, min=floor))
 
 
+def noise_sigma(rgb: torch.Tensor) -> torch.Tensor:
+    """Robust per-image, per-channel estimate of the sensor noise's standard deviation.
+
+    The median absolute difference of horizontal neighbours, scaled to a Gaussian's
+    std (1.4826 / sqrt 2): image structure moves few neighbour differences, noise moves
+    all of them. No gradient flows through it (it is a property of the data).
+    Shapes: ``(B, C, H, W) -> (B, C, 1, 1)``.
+    """
+    with torch.no_grad():
+        d = (rgb[..., :, 1:] - rgb[..., :, :-1]).abs().flatten(2)
+        if d.shape[-1] == 0:
+            return torch.zeros(*rgb.shape[:2], 1, 1, dtype=rgb.dtype, device=rgb.device)
+        return (d.median(dim=-1).values * (1.4826 / 2**0.5)).view(*rgb.shape[:2], 1, 1)
+
+
+def noise_floor_log(rgb: torch.Tensor, k: float = 2.0, floor: float = LOG_FLOOR) -> torch.Tensor:
+    """``log(x + max(floor, k * sigma))``: a log response that does not amplify noise.
+
+    Eq. 4's ``log(max(x, 1e-3))`` multiplies a dark pixel's noise by ``1 / x``, up to
+    1000x: on a night image the dark half of the frame, where there is no signal,
+    becomes the strongest texture and drowns the lit structure. Adding a floor of
+    ``k`` noise standard deviations (:func:`noise_sigma`, per image and channel) caps
+    that gain at ``1 / (k sigma)``: pixels well above the noise keep ``log x``'s
+    invariance to illumination intensity, pixels inside the noise go flat.
+    Shapes: ``(B, C, H, W) -> (B, C, H, W)``.
+    """
+    eps = torch.clamp(k * noise_sigma(rgb), min=floor)
+    return torch.log(rgb.clamp_min(0) + eps)
+
+
+#: Ways of mapping a pair's unbounded responses to [0, 1] (the ``rescale`` option).
+RESCALE_MODES = ("stretch", "eq6")
+DEFAULT_RESCALE = "stretch"
+
+
+def pair_stretch(
+    y1: torch.Tensor, y2: torch.Tensor, low: float = 0.005, high: float = 0.995, eps: float = 1e-8
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Map the pair's joint ``low``..``high`` quantiles to 0..1, clamp outside.
+
+    Unlike Eq. 6 this keeps the full output range in use: Gray in, nearly Gray out
+    (a day image already spans 0..255), where Eq. 6's 3-sigma window compresses its
+    contrast and loses features to front ends with absolute thresholds (FAST's,
+    viso2's). Affine-invariant like Eq. 6, so a warm start "behave like Gray" holds.
+    Shapes: ``(B, 1, H, W)`` x 2 -> ``(B, 1, H, W)`` x 2 in [0, 1]; a constant pair maps to 0.
+    """
+    both = torch.cat([y1.flatten(1), y2.flatten(1)], dim=1)
+    n = both.shape[1]
+    # kthvalue, not quantile: quantile refuses inputs above 16M elements (large images).
+    lo = both.kthvalue(max(1, min(n, int(round(low * (n - 1))) + 1)), dim=1).values.view(-1, 1, 1, 1)
+    hi = both.kthvalue(max(1, min(n, int(round(high * (n - 1))) + 1)), dim=1).values.view(-1, 1, 1, 1)
+    scale = (hi - lo).clamp_min(eps)
+    return torch.clamp((y1 - lo) / scale, 0.0, 1.0), torch.clamp((y2 - lo) / scale, 0.0, 1.0)
+
+
+def rescale_pair(y1: torch.Tensor, y2: torch.Tensor, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``rescale`` option of a transform: ``"stretch"`` (:func:`pair_stretch`) or
+    ``"eq6"`` (the paper's :func:`pair_rescale`)."""
+    if mode == "stretch":
+        return pair_stretch(y1, y2)
+    if mode == "eq6":
+        return pair_rescale(y1, y2)
+    raise ValueError(f"rescale must be one of {RESCALE_MODES}, got {mode!r}")
+
+
 def srgb_to_linear(x: torch.Tensor) -> torch.Tensor:
     """Inverse sRGB transfer function (IEC 61966-2-1) on values in [0, 1]."""
     return torch.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)

@@ -4,7 +4,7 @@ import torch
 
 import bench
 from bench.nn import l1_normalize
-from bench.transform_base import pair_rescale
+from bench.transform_base import noise_floor_log, pair_rescale, pair_stretch, rescale_pair
 from bench.learn.proxy import MatcherProxy
 from transforms.mlp import MLP, MLPE
 from transforms.sumlog_e import SumLogE
@@ -39,15 +39,22 @@ class TestLearnedTransforms:
         assert cls.trainable and cls.differentiable
         assert cls.pairwise == cls.__name__.endswith("E")
 
-    def test_output_is_pair_rescaled(self, cls, conf):
+    def test_output_is_pair_stretched_by_default(self, cls, conf):
+        # The default rescaling maps the pair's joint 0.5 % / 99.5 % quantiles to 0 / 1:
+        # the whole output range is used, and only the tails clamp.
+        t = cls(**conf).eval()
+        a, b = t(*_rgb(2))
+        both = torch.cat([a.flatten(1), b.flatten(1)], 1)
+        assert torch.allclose(both.min(1).values, torch.zeros(2)) and torch.allclose(both.max(1).values, torch.ones(2))
+        assert ((both > 0) & (both < 1)).float().mean() > 0.97
+
+    def test_eq6_option_centres_the_pair(self, cls, conf):
         # Eq. 6: the joint mean of the pair's outputs sits at 0.5 unless clamping bites,
         # and jointly the pair spans at most 6 sigma, i.e. values stay within [0, 1].
-        t = cls(**conf).eval()
-        rgb1, rgb2 = _rgb(2)
-        a, b = t(rgb1, rgb2)
+        t = cls(**conf, rescale="eq6").eval()
+        a, b = t(*_rgb(2))
         both = torch.cat([a.flatten(1), b.flatten(1)], 1)
-        inside = (both > 0) & (both < 1)
-        assert inside.float().mean() > 0.9
+        assert ((both > 0) & (both < 1)).float().mean() > 0.9
         assert torch.allclose(both.mean(1), torch.full((2,), 0.5), atol=0.05)
 
     def test_other_input_size(self, cls, conf):
@@ -80,12 +87,20 @@ class TestSumLog:
         assert torch.allclose(w.abs().sum(1), torch.ones(4))
         assert torch.allclose(w[0], torch.tensor([0.5, -0.25, 0.25]))
 
-    def test_known_answer(self):
-        # Weights (1, 0, 0): the output is log(R), then Eq. 6.
-        t = SumLog(init_weights=[1.0, 0.0, 0.0])
+    def test_known_answer_paper_options(self):
+        # Weights (1, 0, 0) with the paper's options: log(max(R, 1e-3)), then Eq. 6.
+        t = SumLog(init_weights=[1.0, 0.0, 0.0], rescale="eq6", log_floor=1e-3)
         rgb1, rgb2 = _rgb(1)
         a, b = t(rgb1, rgb2)
         ea, eb = pair_rescale(torch.log(rgb1[:, :1].clamp_min(1e-3)), torch.log(rgb2[:, :1].clamp_min(1e-3)))
+        assert torch.allclose(a, ea, atol=1e-6) and torch.allclose(b, eb, atol=1e-6)
+
+    def test_known_answer_default_options(self):
+        # Weights (1, 0, 0) by default: log(R + 2 sigma_R), then the quantile stretch.
+        t = SumLog(init_weights=[1.0, 0.0, 0.0])
+        rgb1, rgb2 = _rgb(1)
+        a, b = t(rgb1, rgb2)
+        ea, eb = pair_stretch(noise_floor_log(rgb1)[:, :1], noise_floor_log(rgb2)[:, :1])
         assert torch.allclose(a, ea, atol=1e-6) and torch.allclose(b, eb, atol=1e-6)
 
     def test_scale_invariance(self):
@@ -164,7 +179,8 @@ def test_registry_names():
 
 @pytest.mark.parametrize("name", ["mlp", "mlp-e"])
 def test_warm_start_reproduces_pair_rescaled_gray(name):
-    """After warm_start an MLP outputs what Gray + Eq. 6 gives (up to ~1 gray level), seeded."""
+    """After warm_start an MLP outputs what Gray + the pair rescaling gives (up to ~1 gray
+    level), seeded."""
     from transforms.gray import luma
 
     conf = {} if name == "mlp" else {"image_size": [24, 32], "encoder_init_channels": 4, "encoder_max_channels": 16}
@@ -174,7 +190,7 @@ def test_warm_start_reproduces_pair_rescaled_gray(name):
     mse = t.warm_start(seed=1, steps=150)
     x1, x2 = _rgb(2)
     o1, o2 = t(x1, x2)
-    r1, r2 = pair_rescale(2 * luma(x1) - 1, 2 * luma(x2) - 1)
+    r1, r2 = rescale_pair(2 * luma(x1) - 1, 2 * luma(x2) - 1, t.conf["rescale"])
     assert mse < 1e-3
     assert float((o1 - r1).abs().mean()) < 0.02 and float((o2 - r2).abs().mean()) < 0.02
     assert float((before - r1).abs().mean()) > 0.02  # a random start is not Gray

@@ -4,7 +4,9 @@ import torch
 from PIL import Image
 
 import bench
-from bench.transform_base import from_uint8_rgb, pair_rescale, to_uint8
+from bench.transform_base import (
+    from_uint8_rgb, noise_floor_log, noise_sigma, pair_rescale, pair_stretch, rescale_pair, safe_log, to_uint8,
+)
 from transforms.sumlog import sumlog_response, theory_weights
 
 
@@ -77,6 +79,66 @@ class TestPairRescale:
         y1 = torch.randn(1, 1, 4, 4, dtype=torch.float64, requires_grad=True)
         y2 = torch.randn(1, 1, 4, 4, dtype=torch.float64, requires_grad=True)
         assert torch.autograd.gradcheck(lambda a, b: pair_rescale(a, b)[0], (y1, y2), atol=1e-6)
+
+
+class TestPairStretch:
+    def test_known_answer(self):
+        # 201 values 0..200: the 0.5 % / 99.5 % order statistics are 1 and 199.
+        y = torch.arange(201.0).view(1, 1, 1, 201)
+        o1, o2 = pair_stretch(y, y.clone())
+        np.testing.assert_allclose(o1.flatten().numpy(), np.clip((np.arange(201.0) - 1) / 198, 0, 1), atol=1e-6)
+
+    def test_gray_stays_nearly_gray(self):
+        # A day image spanning 0..1 passes almost unchanged (Eq. 6 would squeeze it).
+        g = torch.linspace(0, 1, 1000).view(1, 1, 1, 1000)
+        o, _ = pair_stretch(g, g.clone())
+        assert float((o - g).abs().max()) < 0.011
+        e, _ = pair_rescale(g, g.clone())
+        assert float(e.max() - e.min()) < 0.6
+
+    def test_constant_pair_and_affine_invariance(self):
+        c = torch.full((1, 1, 3, 3), 7.0)
+        o, _ = pair_stretch(c, c.clone())
+        assert torch.equal(o, torch.zeros_like(c))
+        y1, y2 = torch.randn(2, 1, 8, 8), torch.randn(2, 1, 8, 8)
+        a1, _ = pair_stretch(y1, y2)
+        b1, _ = pair_stretch(3 * y1 + 5, 3 * y2 + 5)
+        torch.testing.assert_close(a1, b1)
+
+    def test_gradient_flows(self):
+        y1 = torch.randn(1, 1, 5, 5, dtype=torch.float64, requires_grad=True)
+        y2 = torch.randn(1, 1, 5, 5, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(lambda a, b: pair_stretch(a, b, 0.1, 0.9)[0], (y1, y2), atol=1e-6)
+
+    def test_unknown_mode_names_the_valid_ones(self):
+        y = torch.rand(1, 1, 4, 4)
+        with pytest.raises(ValueError, match="stretch.*eq6"):
+            rescale_pair(y, y, "minmax")
+
+
+class TestNoiseFloorLog:
+    def test_noise_sigma_known_answer(self):
+        g = torch.Generator().manual_seed(0)
+        base = torch.linspace(0.2, 0.6, 256).view(1, 1, 1, 256).expand(1, 3, 128, 256)
+        noisy = base + 0.02 * torch.randn(1, 3, 128, 256, generator=g)
+        np.testing.assert_allclose(noise_sigma(noisy).flatten().numpy(), 0.02, rtol=0.08)
+
+    def test_dark_noise_goes_flat_lit_structure_stays(self):
+        # A night frame: a dark noisy half and a lit half with an edge. The paper's
+        # clamped log makes the dark noise the strongest texture; the noise floor does not.
+        g = torch.Generator().manual_seed(1)
+        img = torch.full((1, 1, 64, 128), 0.01)
+        img[..., 64:] = 0.3
+        img[..., 32:, 96:] = 0.6  # the lit edge
+        img = (img + 0.006 * torch.randn(img.shape, generator=g)).clamp(0, 1).expand(1, 3, 64, 128)
+
+        def dark_over_lit(y):
+            dark_noise = y[..., :, :60].std()
+            edge = (y[..., 40:, 97:].mean() - y[..., 40:, 64:95].mean()).abs()
+            return float(dark_noise / edge)
+
+        assert dark_over_lit(safe_log(img)) > 0.5
+        assert dark_over_lit(noise_floor_log(img)) < 0.1
 
 
 class TestSumLog:

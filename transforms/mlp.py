@@ -4,7 +4,7 @@
 channels) applied to every pixel independently. ``MLP-E`` additionally feeds each
 pixel the 3 L1-normalised context values of the pairwise encoder (the same one
 SumLog-E uses), so the mapping can adapt to the pair. Both rescale the pair's
-responses jointly with Eq. 6.
+responses jointly (``rescale``: a quantile stretch by default, Eq. 6 as ``"eq6"``).
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import torch
 
 from bench.nn import ENCODER_CONF, PixelMLP, l1_normalize, make_encoder, to_signed
 from bench.registry import register
-from bench.transform_base import LearnedTransform, check_rgb_batch, pair_rescale
+from bench.transform_base import DEFAULT_RESCALE, LearnedTransform, check_rgb_batch, rescale_pair
 
-MLP_CONF = {"channels": 16, "layers": 5, "image_size": [192, 640]}
+MLP_CONF = {"channels": 16, "layers": 5, "image_size": [192, 640], "rescale": DEFAULT_RESCALE}
 
 
 @register("transform", "mlp")
@@ -73,7 +73,7 @@ class MLP(LearnedTransform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         ctx = self.context(rgb1, rgb2)
-        return pair_rescale(self._pixels(rgb1, ctx), self._pixels(rgb2, ctx))
+        return rescale_pair(self._pixels(rgb1, ctx), self._pixels(rgb2, ctx), self.conf["rescale"])
 
 
 @register("transform", "mlp-e")

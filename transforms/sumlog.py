@@ -3,7 +3,8 @@
 ``sumlog-fixed`` takes the weight vector from config; ``sumlog-theory`` derives it
 from the sensor's peak wavelengths (Eq. 2), the colour-constancy invariant that
 holds for a single black-body illuminant and narrow-band sensors. Both apply the
-pair-joint rescaling of Eq. 6. The learned constant version (``sumlog``) and the
+pair-joint rescaling (``rescale``: a quantile stretch by default, the paper's Eq. 6
+as ``"eq6"``), after a noise-aware log (``log_floor``). The learned constant version (``sumlog``) and the
 encoder version (``sumlog-e``) reuse :func:`sumlog_response`.
 """
 
@@ -12,25 +13,45 @@ from __future__ import annotations
 import torch
 
 from bench.registry import register
-from bench.transform_base import Transform, check_rgb_batch, pair_rescale, safe_log, srgb_to_linear
+from bench.transform_base import (
+    DEFAULT_RESCALE, Transform, check_rgb_batch, noise_floor_log, rescale_pair, safe_log, srgb_to_linear,
+)
 
 
-def sumlog_response(rgb: torch.Tensor, weights: torch.Tensor, linearize: bool = False) -> torch.Tensor:
-    """Eq. 4: ``sum_c w_c log(max(rgb_c, 1e-3))``.
+def log_response(rgb: torch.Tensor, log_floor: str | float = "noise") -> torch.Tensor:
+    """Per-channel log responses of ``(B, 3, H, W)`` in [0, 1].
+
+    ``log_floor``: ``"noise"`` (default) adds two noise standard deviations of each
+    image and channel before the log (:func:`~bench.transform_base.noise_floor_log`),
+    so dark noisy pixels go flat instead of becoming the strongest texture; a number
+    clamps at it as the paper's code does (``0.001``).
+    """
+    if log_floor == "noise":
+        return noise_floor_log(rgb)
+    if isinstance(log_floor, str) or float(log_floor) <= 0:
+        raise ValueError(f"log_floor must be 'noise' or a positive number (the paper's clamp: 0.001), got {log_floor!r}")
+    return safe_log(rgb, float(log_floor))
+
+
+def sumlog_response(rgb: torch.Tensor, weights: torch.Tensor, linearize: bool = False,
+                    log_floor: str | float = "noise") -> torch.Tensor:
+    """Eq. 4: ``sum_c w_c log(rgb_c)`` with the floor of :func:`log_response`.
 
     Args:
         rgb: ``(B, 3, H, W)`` in [0, 1].
         weights: ``(3,)`` shared by the batch or ``(B, 3)`` per pair, ordered (R, G, B).
         linearize: undo the sRGB transfer curve first (log responses assume linear data).
+        log_floor: ``"noise"`` or the paper's clamp ``0.001``, see :func:`log_response`.
 
     Returns:
-        ``(B, 1, H, W)`` unbounded response (rescale with :func:`pair_rescale`).
+        ``(B, 1, H, W)`` unbounded response (map to [0, 1] with
+        :func:`~bench.transform_base.rescale_pair`).
     """
     if linearize:
         rgb = srgb_to_linear(rgb)
     w = weights.to(rgb.dtype)
     w = w.view(1, 3, 1, 1) if w.ndim == 1 else w.view(-1, 3, 1, 1)
-    return (safe_log(rgb) * w).sum(dim=1, keepdim=True)
+    return (log_response(rgb, log_floor) * w).sum(dim=1, keepdim=True)
 
 
 def theory_weights(peak_wavelengths_nm: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -48,8 +69,13 @@ def theory_weights(peak_wavelengths_nm: tuple[float, float, float]) -> tuple[flo
     return (-alpha, 1.0, -(1.0 - alpha))
 
 
+#: Options every log-RGB transform has: how dark pixels are floored before the log,
+#: and how the pair's responses are mapped to [0, 1] (``"eq6"``: the paper's Eq. 6).
+LOG_CONF = {"log_floor": "noise", "rescale": DEFAULT_RESCALE}
+
+
 class _SumLogBase(Transform):
-    default_conf = {"linearize_srgb": False}
+    default_conf = {"linearize_srgb": False, **LOG_CONF}
 
     def weight_vector(self) -> torch.Tensor:
         raise NotImplementedError
@@ -58,15 +84,16 @@ class _SumLogBase(Transform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         w = self.weight_vector()
-        lin = self.conf["linearize_srgb"]
-        return pair_rescale(sumlog_response(rgb1, w, lin), sumlog_response(rgb2, w, lin))
+        lin, floor = self.conf["linearize_srgb"], self.conf["log_floor"]
+        return rescale_pair(sumlog_response(rgb1, w, lin, floor), sumlog_response(rgb2, w, lin, floor),
+                            self.conf["rescale"])
 
 
 @register("transform", "sumlog-fixed")
 class SumLogFixed(_SumLogBase):
     """Weights from config, L1-normalised (their scale is lost in the rescaling anyway)."""
 
-    description = "weighted sum of log R, G, B with weights from config (Eq. 4), pair-rescaled (Eq. 6)"
+    description = "weighted sum of log R, G, B with weights from config (Eq. 4), pair-rescaled"
     default_conf = {**_SumLogBase.default_conf, "weights": [0.5, -0.25, -0.25]}
 
     def __init__(self, **conf):

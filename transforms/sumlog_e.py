@@ -11,8 +11,8 @@ import torch
 
 from bench.nn import ENCODER_CONF, l1_normalize, make_encoder, to_signed
 from bench.registry import register
-from bench.transform_base import LearnedTransform, check_rgb_batch, pair_rescale
-from transforms.sumlog import sumlog_response
+from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
+from transforms.sumlog import LOG_CONF, sumlog_response
 
 
 @register("transform", "sumlog-e")
@@ -25,7 +25,7 @@ class SumLogE(LearnedTransform):
 
     description = "log-RGB weights predicted per pair by a siamese encoder (Eq. 5-6), pair-rescaled"
     pairwise = True
-    default_conf = dict(ENCODER_CONF)
+    default_conf = {**ENCODER_CONF, **LOG_CONF}
 
     def __init__(self, **conf):
         super().__init__(**conf)
@@ -39,4 +39,6 @@ class SumLogE(LearnedTransform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         w = self.weights(rgb1, rgb2)
-        return pair_rescale(sumlog_response(rgb1, w), sumlog_response(rgb2, w))
+        floor = self.conf["log_floor"]
+        return rescale_pair(sumlog_response(rgb1, w, log_floor=floor), sumlog_response(rgb2, w, log_floor=floor),
+                            self.conf["rescale"])

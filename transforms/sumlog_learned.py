@@ -2,7 +2,7 @@
 
 One weight vector ``(alpha, beta, gamma)`` for the whole dataset, learned by
 maximising the proxy's predicted inlier count (Eq. 7), L1-normalised (Eq. 5's
-scale is lost in the Eq. 6 rescaling anyway, so only the mixing proportions
+scale is lost in the pair rescaling anyway, so only the mixing proportions
 matter). The weighted log sum itself is :func:`transforms.sumlog.sumlog_response`.
 """
 
@@ -13,13 +13,13 @@ from torch import nn
 
 from bench.nn import l1_normalize
 from bench.registry import register
-from bench.transform_base import LearnedTransform, check_rgb_batch, pair_rescale
-from transforms.sumlog import sumlog_response
+from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
+from transforms.sumlog import LOG_CONF, sumlog_response
 
 
 @register("transform", "sumlog")
 class SumLog(LearnedTransform):
-    """``sum_c w_c log rgb_c`` with one learned ``w`` (L1 = 1), pair-rescaled (Eq. 6).
+    """``sum_c w_c log rgb_c`` with one learned ``w`` (L1 = 1), pair-rescaled.
 
     Forward shapes: ``(B, 3, H, W)`` x 2 in [0, 1] -> ``(B, 1, H, W)`` x 2 in [0, 1].
     """
@@ -32,7 +32,7 @@ class SumLog(LearnedTransform):
     lr_scale = 20.0
     # Starting from the luma weights begins training at "log of Gray", a sensible
     # image, instead of a random (possibly near-constant) mixture.
-    default_conf = {"init_weights": [0.299, 0.587, 0.114], "image_size": [192, 640]}
+    default_conf = {"init_weights": [0.299, 0.587, 0.114], "image_size": [192, 640], **LOG_CONF}
 
     def __init__(self, **conf):
         super().__init__(**conf)
@@ -52,4 +52,6 @@ class SumLog(LearnedTransform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         w = self.weights(rgb1.shape[0])
-        return pair_rescale(sumlog_response(rgb1, w), sumlog_response(rgb2, w))
+        floor = self.conf["log_floor"]
+        return rescale_pair(sumlog_response(rgb1, w, log_floor=floor), sumlog_response(rgb2, w, log_floor=floor),
+                            self.conf["rescale"])

@@ -17,7 +17,9 @@ from typing import Any
 from bench.config import ConfigError
 from bench.store import atomic_write
 
-CHECKPOINT_FORMAT = "matchbench-transform/1"
+# /2: transforms gained the rescale and log_floor options (a /1 checkpoint was trained
+# with Eq. 6 and the 1e-3 clamp, and would load with the new defaults): retrain.
+CHECKPOINT_FORMAT = "matchbench-transform/2"
 PROXY_FORMAT = "matchbench-proxy/1"
 
 

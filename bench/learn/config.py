@@ -9,7 +9,7 @@ from typing import Any
 #: synthetic dataset (pairs subsampled, fewer epochs, higher lr); ``paper`` is the
 #: paper's schedule (Adam, lr 1e-4, batch 8, 10 epochs) on every training pair.
 #: ``cross_weight`` weighs cross-condition pairs in the proxy loss (see
-#: :func:`bench.learn.proxy.pair_weights`); the paper weighs every pair alike (1).
+#: :func:`bench.learn.proxy.triplet_weights`); the paper weighs every pair alike (1).
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "epochs": 3, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,

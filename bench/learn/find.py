@@ -76,8 +76,8 @@ def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict | N
         return p
     train_ds = training_dataset(dataset, train_dataset, log)
     if eval_pairs:
-        train, val = training_split_pairs(train_ds, seed)
-        assert_disjoint(train + val, eval_pairs, f"training split of {train_ds.name!r} vs the evaluation pairs")
+        train_pairs, val_pairs = training_split_pairs(train_ds, seed)
+        assert_disjoint(train_pairs + val_pairs, eval_pairs, f"training split of {train_ds.name!r} vs the evaluation pairs")
     path = expected_checkpoint(transform_name, matcher_name, matcher_conf, train_ds, transform_conf, seed=seed,
                                preset=preset)
     if is_finished(path):

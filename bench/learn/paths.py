@@ -43,8 +43,8 @@ def proxy_schedule(cfg) -> dict:
     """What the stage-1 proxy depends on besides (dataset, matcher, preset, seed)."""
     keys = ("proxy_epochs", "batch_size", "proxy_lr", "max_train_pairs", "max_val_pairs")
     out = {k: getattr(cfg, k) for k in keys}
-    if cfg.cross_weight not in (None, 1.0):  # older proxies keep their folder
-        out["cross_weight"] = cfg.cross_weight
+    out["cross_weight"] = cfg.cross_weight
+    out["output"] = "softplus"  # proxies with a linear output (before 0.2) are not reused
     return out
 
 

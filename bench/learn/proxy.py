@@ -11,6 +11,9 @@ Counts are predicted in units of ``count_scale`` internally (a buffer set from
 the pre-training labels) so the output layer starts near the right magnitude;
 ``forward`` returns plain counts and :meth:`MatcherProxy.loss` is the MSE of
 Eq. 3 divided by ``count_scale**2`` (same minimiser, better-conditioned steps).
+The output passes through a softplus: an inlier count cannot be negative, and a
+negative estimate would let Eq. 7 chase a meaningless direction (the first viso2
+proxy predicted many cross-condition pairs below zero).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from bench.config import merge_conf
 from bench.nn import SiameseNet, to_signed
@@ -59,21 +63,28 @@ class MatcherProxy(nn.Module):
         return cls(tuple(cfg.pop("image_size")), cfg.pop("count_scale"), **cfg)
 
     def forward_scaled(self, gray1: torch.Tensor, gray2: torch.Tensor) -> torch.Tensor:
-        """Predicted counts divided by ``count_scale``; ``(B,)``."""
-        return self.net(to_signed(gray1), to_signed(gray2))[:, 0]
+        """Predicted counts divided by ``count_scale``, never negative; ``(B,)``."""
+        return F.softplus(self.net(to_signed(gray1), to_signed(gray2))[:, 0])
 
     def forward(self, gray1: torch.Tensor, gray2: torch.Tensor) -> torch.Tensor:
         return self.forward_scaled(gray1, gray2) * self.count_scale
 
-    def loss(self, gray1: torch.Tensor, gray2: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-        """Eq. 3 in ``count_scale`` units: ``mean((f(I1, I2) - n) ** 2) / scale**2``.
+    def loss(self, gray1: torch.Tensor, gray2: torch.Tensor, counts: torch.Tensor,
+             weights: torch.Tensor | None = None) -> torch.Tensor:
+        """Eq. 3 in ``count_scale`` units: ``mean(w * (f(I1, I2) - n) ** 2) / scale**2``.
 
         Args:
             gray1, gray2: ``(B, 1, H, W)``.
             counts: ``(B,)`` real inlier counts.
+            weights: ``(B,)`` per-pair weights (default all 1, the paper's loss), e.g.
+                :func:`triplet_weights`; normalised to mean 1 so the step size keeps.
         """
         target = counts.to(gray1.dtype) / self.count_scale
-        return torch.mean((self.forward_scaled(gray1, gray2) - target) ** 2)
+        err = (self.forward_scaled(gray1, gray2) - target) ** 2
+        if weights is None:
+            return err.mean()
+        w = weights.to(err.dtype)
+        return (w * err).sum() / w.sum().clamp_min(1e-12)
 
 
 def triplet_batch(
@@ -89,3 +100,16 @@ def triplet_batch(
     right = torch.cat([g1, g2, g2], dim=0)
     counts = torch.cat([c11, c12, c22], dim=0)
     return left, right, counts
+
+
+def triplet_weights(cross: torch.Tensor, cross_weight: float) -> torch.Tensor:
+    """Loss weights of :func:`triplet_batch`'s ``3B`` samples: ``cross_weight`` for the
+    middle pair of a cross-condition pair, 1 for self pairs and same-condition pairs.
+
+    Two thirds of the samples are self pairs, whose high counts dominate an unweighted
+    MSE; the cross-condition pairs are those a learned transform moves.
+    Shapes: ``(B,)`` bool -> ``(3B,)``.
+    """
+    ones = torch.ones(cross.shape[0], device=cross.device)
+    mid = torch.where(cross.bool(), torch.full_like(ones, float(cross_weight)), ones)
+    return torch.cat([ones, mid, ones])

@@ -158,7 +158,7 @@ class Trainer:
                 g1, g2 = self.train_set.gray_batch(idx, self.device)
                 c = lab[torch.as_tensor(idx, device=self.device)]
                 x1, x2, y = triplet_batch(g1, g2, c[:, 0], c[:, 1], c[:, 2])
-                loss = proxy.loss(x1, x2, y)
+                loss = proxy.loss(x1, x2, y, self._weights(idx))
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -179,6 +179,15 @@ class Trainer:
                             "epoch": cfg.proxy_epochs, "best_val": best, "finished": True, "fidelity": held,
                             "schedule": proxy_schedule(cfg)}, pfile)
         return proxy
+
+    def _weights(self, idx):
+        """Proxy loss weights of the triplets of training pairs ``idx``."""
+        import torch
+
+        from bench.learn.proxy import triplet_weights
+
+        cross = torch.as_tensor(self.train_set.cross[np.asarray(idx)], device=self.device)
+        return triplet_weights(cross, self.cfg.cross_weight)
 
     def _proxy_val(self, proxy, ps: PairSet, labels: np.ndarray, gray: bool) -> dict:
         proxy.eval()
@@ -319,7 +328,8 @@ class Trainer:
         a1, a2, ya = triplet_batch(g1, g2, c_gray[:, 0], c_gray[:, 1], c_gray[:, 2])
         b1, b2, yb = triplet_batch(o1, o2, c_out[:, 0], c_out[:, 1], c_out[:, 2])
         proxy.train()
-        loss = proxy.loss(torch.cat([a1, b1]), torch.cat([a2, b2]), torch.cat([ya, yb]))
+        w = self._weights(idx)
+        loss = proxy.loss(torch.cat([a1, b1]), torch.cat([a2, b2]), torch.cat([ya, yb]), torch.cat([w, w]))
         p_opt.zero_grad()
         loss.backward()
         p_opt.step()
