@@ -9,6 +9,7 @@ registered as further kinds in the ``bench.datasets`` entry-point group.
 from __future__ import annotations
 
 import importlib
+import itertools
 import os
 import re
 from dataclasses import dataclass, field
@@ -181,6 +182,59 @@ class Dataset:
             path = (self.data_root / path) if self.data_root else (self.spec_path.parent / path)
         return path
 
+    # -- splits: every kind declares its splits and how pairs are assigned to them -------
+    ALL_SPLIT: ClassVar[str] = "all"
+
+    def split_rules(self) -> dict[str, str]:
+        """``{split name: how its pairs are chosen}``, ``test`` first. Every kind has ``test``
+        (what ``bench run`` evaluates by default) and ``all`` (every pair of the dataset)."""
+        return {"test": "every pair", self.ALL_SPLIT: "every pair"}
+
+    def split_names(self) -> list[str]:
+        """The splits :meth:`pairs` accepts."""
+        return list(self.split_rules())
+
+    def check_split(self, split: str) -> str:
+        """``split`` if this dataset defines it, else a ConfigError listing the valid ones."""
+        names = self.split_names()
+        if split in names:
+            return split
+        import difflib
+
+        close = difflib.get_close_matches(str(split), names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        extra = ""
+        if split == "train" or str(split).startswith("train"):
+            extra = (" This dataset has no such training split: train the transform on another dataset "
+                     "and evaluate it here, or declare a train split in the spec (docs/datasets.md, Splits).")
+        raise ConfigError(f"dataset {self.name!r} ({self.spec_path}): no split {split!r}{hint}; "
+                          f"its splits are {', '.join(names)}.{extra}")
+
+    def train_split(self, split: str = "test") -> str | None:
+        """The split that trains a model evaluated on ``split``, or None when this dataset
+        has none (a transform evaluated here is trained on another dataset)."""
+        self.check_split(split)
+        names = self.split_names()
+        if split.startswith("test-") and "train-" + split[5:] in names:
+            return "train-" + split[5:]
+        return "train" if "train" in names and split not in ("train", self.ALL_SPLIT) else None
+
+    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+        """The evaluation pairs of ``split``: the public way to list a dataset's pairs.
+
+        Args:
+            split: one of :meth:`split_names`; an unknown one is a ConfigError listing them.
+            condition_pairs: ``[(map, query), ...]`` condition names to keep instead of the
+                spec's protocol (routes), or ``"map-query"`` labels to keep (pairs).
+            query_offset: routes only: query frame = map frame + offset.
+        """
+        raise NotImplementedError(f"dataset kind {self.kind!r} does not list pairs")
+
+    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs=None) -> list[Pair]:
+        """Pairs a learned transform trains on; the pairs of ``split`` unless the kind
+        pairs frames more densely for training (routes: every map frame within a window)."""
+        return self.pairs(split, condition_pairs)
+
     def load_image(self, path: str | os.PathLike) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB, resized by the dataset's policy."""
         return resize_rgb(read_rgb(path, self.bayer), self.resize)
@@ -301,9 +355,20 @@ class RoutesDataset(Dataset):
             return self.frames
         return len(self.poses(route, condition))
 
+    def split_rules(self) -> dict[str, str]:
+        """Each split is a list of routes (spec ``[splits]``; without one, ``test`` is every
+        route); ``all`` is every route unless the spec defines it."""
+        rules = {name: f"routes {', '.join(routes)}" for name, routes in self.splits.items()}
+        rules.setdefault(self.ALL_SPLIT, f"every route ({', '.join(self.route_names)})")
+        return dict(sorted(rules.items(), key=lambda kv: kv[0] != "test"))
+
     def routes(self, split: str) -> list[str]:
-        if split not in self.splits:
-            raise ConfigError(f"{self.spec_path}: no split {split!r}; splits are {sorted(self.splits)}")
+        """Routes of ``split``; an unknown split is a ConfigError listing the valid ones."""
+        if split in self.splits:
+            return self.splits[split]
+        if split == self.ALL_SPLIT:
+            return list(self.route_names)
+        self.check_split(split)
         return self.splits[split]
 
     def condition_pairs(self) -> list[tuple[str, str]]:
@@ -317,6 +382,81 @@ class RoutesDataset(Dataset):
                     f"{self.spec_path}: protocol.condition_pairs entry {p!r} must be [map, query] of {self.condition_names}"
                 )
         return [tuple(p) for p in pairs]
+
+    def checked_condition_pairs(self, condition_pairs=None) -> list[tuple[str, str]]:
+        """``condition_pairs`` (default: the protocol's), each condition checked against the spec."""
+        if condition_pairs is None:
+            return self.condition_pairs()
+        out = []
+        for mc, qc in condition_pairs:
+            for c in (mc, qc):
+                if c not in self.condition_names:
+                    raise ConfigError(f"{self.spec_path}: unknown condition {c!r}; conditions are {self.condition_names}")
+            out.append((mc, qc))
+        return out
+
+    def iter_traversals(self, split: str, condition_pairs: list[tuple[str, str]]):
+        """Yield ``(route, map condition, query condition, map_xyz, query_xyz)`` of ``split``."""
+        routes = self.routes(split)
+        self.ensure_metadata(routes, sorted({c for cp in condition_pairs for c in cp}))
+        for route in routes:
+            for mc, qc in condition_pairs:
+                yield route, mc, qc, self.positions(route, mc), self.positions(route, qc)
+
+    def correspondences(self, route: str, map_condition: str, query_condition: str, query_offset: int,
+                        step: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_idx, m_idx)``: ``(K,)`` int query and map frame indices of the test pairs.
+
+        ``index``: map frame ``q - query_offset`` (frames the offset pushes off either end
+        are left out); ``nearest``: the map frame closest in position. Adapters whose data
+        names its own correspondences (spatial links, a distance gate) override this.
+        """
+        map_xyz = self.positions(route, map_condition)
+        query_xyz = self.positions(route, query_condition)
+        if self.protocol["correspondence"] == "nearest":
+            from scipy.spatial import cKDTree
+
+            q_idx = np.arange(0, len(query_xyz), step)
+            return q_idx, cKDTree(map_xyz).query(query_xyz[q_idx])[1]
+        q_idx = np.arange(max(0, query_offset), min(len(query_xyz), len(map_xyz) + query_offset), step)
+        m_idx = q_idx - query_offset
+        keep = (m_idx >= 0) & (m_idx < len(map_xyz))
+        return q_idx[keep], m_idx[keep]
+
+    def make_pair(self, pair_id: str, route: str, mc: str, qc: str, q: int, m: int, query_xyz: np.ndarray) -> Pair:
+        return Pair(pair_id, route, f"{mc}-{qc}", str(self.image_path(route, mc, m)), str(self.image_path(route, qc, q)),
+                    q, m, tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc)
+
+    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+        """Test pairs of ``split``: per route and ``(map, query)`` condition pair, the query
+        frames with the map frame the protocol assigns (frame index minus ``query_offset``,
+        or nearest position). See :meth:`Dataset.pairs`."""
+        offset = self.protocol["query_offset"] if query_offset is None else int(query_offset)
+        step = max(1, int(self.protocol["frame_step"]))
+        out: list[Pair] = []
+        for route, mc, qc, _, query_xyz in self.iter_traversals(split, self.checked_condition_pairs(condition_pairs)):
+            q_idx, m_idx = (np.asarray(a, int) for a in self.correspondences(route, mc, qc, offset, step))
+            for q, m in zip(q_idx.tolist(), m_idx.tolist()):
+                out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}", route, mc, qc, q, m, query_xyz))
+        return out
+
+    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs=None) -> list[Pair]:
+        """Every query frame of ``split`` with each map frame within ``+/- window`` frames
+        (default ``protocol.train_window``), as the paper's ``max_interval`` does for VKITTI,
+        so a proxy learns viewpoint change as well as appearance change.
+
+        ``condition_pairs`` defaults to every unordered pair of conditions, same-condition
+        included, so the proxy sees the whole range of counts.
+        """
+        w = self.protocol["train_window"] if window is None else int(window)
+        if condition_pairs is None:
+            condition_pairs = list(itertools.combinations_with_replacement(self.condition_names, 2))
+        out: list[Pair] = []
+        for route, mc, qc, map_xyz, query_xyz in self.iter_traversals(split, self.checked_condition_pairs(condition_pairs)):
+            for q in range(len(query_xyz)):
+                for m in range(max(0, q - w), min(len(map_xyz), q + w + 1)):
+                    out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}/{m:06d}", route, mc, qc, q, m, query_xyz))
+        return out
 
     def _generate(self, routes: list[str], conditions: list[str], frames: list[int] | None) -> None:
         if not self.generate:
@@ -344,16 +484,23 @@ class RoutesDataset(Dataset):
 
 
 class PairsDataset(Dataset):
-    """Explicit pairs with optional ground truth (identity, homography, correspondences)."""
+    """Explicit pairs with optional ground truth (identity, homography, correspondences).
+
+    Splits: a pair's ``split`` field (a name or a list of names), else the ``[splits]``
+    tables that list its sequence (``train = ["seq-a", ...]``), else ``test`` only. So a
+    spec without either has no training split, and a transform evaluated on it is trained
+    elsewhere.
+    """
 
     kind = "pairs"
     description = "explicit image pairs, optional ground truth (identity, homography, point correspondences)"
-    allowed_fields = Dataset.allowed_fields | {"pairs"}
-    pair_fields = {"sequence", "conditions", "image1", "image2", "gt", "gt_file", "id"}
+    allowed_fields = Dataset.allowed_fields | {"pairs", "splits"}
+    pair_fields = {"sequence", "conditions", "image1", "image2", "gt", "gt_file", "id", "split"}
     gt_types = ("none", "identity", "homography", "correspondences")
 
     def __init__(self, spec, spec_path, data_root=None, resize=None):
         super().__init__(spec, spec_path, data_root, resize)
+        self.sequence_splits = self._read_sequence_splits()
         self.entries = self.reader.get("pairs", list)
         if not self.entries:
             raise ConfigError(f"{self.spec_path}: field 'pairs' is empty; add [[pairs]] tables")
@@ -368,13 +515,60 @@ class PairsDataset(Dataset):
                 raise ConfigError(f"{self.spec_path}: pairs[{i}].gt must be one of {self.gt_types}, got {gt!r}")
             if gt in ("homography", "correspondences") and "gt_file" not in e:
                 raise ConfigError(f"{self.spec_path}: pairs[{i}] has gt = {gt!r} but no gt_file")
+            self._entry_splits(i, e)
+
+    def _read_sequence_splits(self) -> dict[str, list[str]]:
+        raw = self.reader.get("splits", dict, {})
+        out = {}
+        for name, seqs in raw.items():
+            if name == self.ALL_SPLIT:
+                raise ConfigError(f"{self.spec_path}: splits.{name}: '{name}' is every pair and cannot be declared")
+            if not isinstance(seqs, list) or not all(isinstance(x, str) for x in seqs):
+                raise ConfigError(f"{self.spec_path}: splits.{name} must be a list of sequence names, got {seqs!r}")
+            out[str(name)] = list(seqs)
+        return out
 
     def _missing(self, i: int, f: str):
         raise ConfigError(f"{self.spec_path}: pairs[{i}] is missing field '{f}' (expected a string path)")
 
-    def pairs(self, split: str = "test") -> list[Pair]:
+    def _entry_splits(self, i: int, e: dict) -> list[str]:
+        """The splits pair ``i`` belongs to (see the class docstring)."""
+        if "split" in e:
+            raw = e["split"]
+            names = [raw] if isinstance(raw, str) else raw
+            if not isinstance(names, list) or not names or not all(isinstance(x, str) and x for x in names):
+                raise ConfigError(f"{self.spec_path}: pairs[{i}].split must be a split name or a list of names, "
+                                  f"got {raw!r}")
+            if self.ALL_SPLIT in names:
+                raise ConfigError(f"{self.spec_path}: pairs[{i}].split: '{self.ALL_SPLIT}' is every pair; "
+                                  "name a split such as 'train' or 'test'")
+            return list(names)
+        seq = str(e.get("sequence", self.name))
+        return [name for name, seqs in self.sequence_splits.items() if seq in seqs] or ["test"]
+
+    def split_rules(self) -> dict[str, str]:
+        """``test``: pairs with no ``split`` whose sequence no ``[splits]`` table lists, plus
+        those assigned to it; other names as the spec assigns them; ``all``: every pair."""
+        rules = {"test": "pairs with no split field and no [splits] entry, plus those assigned to 'test'"}
+        for name in self.sequence_splits:
+            rules.setdefault(name, f"sequences {', '.join(self.sequence_splits[name])} (spec [splits])")
+        for i, e in enumerate(self.entries):
+            for name in self._entry_splits(i, e) if "split" in e else []:
+                rules.setdefault(name, "pairs whose split field names it")
+        rules[self.ALL_SPLIT] = "every pair"
+        return rules
+
+    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+        """Pairs of ``split`` (see :meth:`Dataset.pairs`); ``condition_pairs`` keeps the pairs
+        whose ``conditions`` label is ``"map-query"`` of one of them."""
+        self.check_split(split)
+        if query_offset is not None:
+            raise ConfigError(f"dataset {self.name!r} lists explicit pairs: a query offset applies to routes "
+                              "datasets only; leave --query-offset out")
         out = []
         for i, e in enumerate(self.entries):
+            if split != self.ALL_SPLIT and split not in self._entry_splits(i, e):
+                continue
             seq = str(e.get("sequence", self.name))
             cond = str(e.get("conditions", "-"))
             pid = str(e.get("id", f"{seq}/{Path(e['image1']).stem}-{Path(e['image2']).stem}"))
@@ -384,4 +578,12 @@ class PairsDataset(Dataset):
         if len(set(ids)) != len(ids):
             dup = sorted({x for x in ids if ids.count(x) > 1})
             raise ConfigError(f"{self.spec_path}: duplicate pair ids {dup}; give each [[pairs]] an 'id'")
+        if condition_pairs is not None:
+            wanted = {f"{m}-{q}" for m, q in condition_pairs}
+            labels = sorted({p.conditions for p in out})
+            out = [p for p in out if p.conditions in wanted]
+            if not out:
+                raise ConfigError(f"dataset {self.name!r} split {split!r}: no pair has conditions "
+                                  f"{' or '.join(sorted(wanted))}; its pairs' conditions are {', '.join(labels)} "
+                                  "(pass --map-condition/--query-condition as the two halves of one of them)")
         return out

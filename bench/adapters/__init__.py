@@ -114,29 +114,27 @@ class AdapterRoutes(RoutesDataset):
 
     def correspondences(self, route: str, map_condition: str, query_condition: str, query_offset: int,
                         step: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(q_idx, m_idx)``: ``(K,)`` int query and map frame indices of the test pairs.
+        """As :meth:`RoutesDataset.correspondences`; ``nearest`` keeps a map frame only within
+        ``protocol.max_distance_m`` (when set) and counts the query frames left without one."""
+        if self.protocol["correspondence"] != "nearest":
+            # Frames the offset pushes off either end are a protocol choice, not missing
+            # data, so they are not counted as unmatched.
+            return super().correspondences(route, map_condition, query_condition, query_offset, step)
+        map_xyz = self.pairing_positions(route, map_condition)
+        query_xyz = self.pairing_positions(route, query_condition)
+        from scipy.spatial import cKDTree
 
-        ``index``: map frame ``q - query_offset``; ``nearest``: the map frame closest in
-        position, kept only within ``protocol.max_distance_m`` (when set).
-        """
-        map_xyz = self.positions(route, map_condition)
-        query_xyz = self.positions(route, query_condition)
-        if self.protocol["correspondence"] == "nearest":
-            from scipy.spatial import cKDTree
-
-            q_idx = np.arange(0, len(query_xyz), step)
-            dist, m_idx = cKDTree(map_xyz).query(query_xyz[q_idx]) if len(map_xyz) else (np.full(len(q_idx), np.inf), np.zeros(len(q_idx), int))
-            gate = self.protocol.get("max_distance_m")
-            keep = dist <= float(gate) if gate is not None else np.ones(len(q_idx), bool)
-            self.note_unmatched(route, map_condition, query_condition, int((~keep).sum()), len(q_idx),
-                                f"no map frame within {gate} m")
-            return q_idx[keep], m_idx[keep]
-        # Same as the core's index protocol: frames the offset pushes off either end are
-        # a protocol choice, not missing data, so they are not counted as unmatched.
-        q_idx = np.arange(max(0, query_offset), min(len(query_xyz), len(map_xyz) + query_offset), step)
-        m_idx = q_idx - query_offset
-        keep = (m_idx >= 0) & (m_idx < len(map_xyz))
+        q_idx = np.arange(0, len(query_xyz), step)
+        dist, m_idx = cKDTree(map_xyz).query(query_xyz[q_idx]) if len(map_xyz) else (np.full(len(q_idx), np.inf), np.zeros(len(q_idx), int))
+        gate = self.protocol.get("max_distance_m")
+        keep = dist <= float(gate) if gate is not None else np.ones(len(q_idx), bool)
+        self.note_unmatched(route, map_condition, query_condition, int((~keep).sum()), len(q_idx),
+                            f"no map frame within {gate} m")
         return q_idx[keep], m_idx[keep]
+
+    def pairing_positions(self, route: str, condition: str) -> np.ndarray:
+        """``(N, 3)`` positions that nearest-position pairing compares (default: :meth:`positions`)."""
+        return self.positions(route, condition)
 
     def poses(self, route: str, condition: str) -> np.ndarray:
         """``(N, 4, 4)`` translation-only poses from :meth:`positions`: these datasets give

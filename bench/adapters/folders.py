@@ -198,12 +198,13 @@ class FolderPairs(PairsDataset):
 
     kind = "folder-pairs"
     description = "your pairs (WxBS layout): a folder per pair, two images, optional identity/homography/x1 y1 x2 y2 GT"
-    allowed_fields = Dataset.allowed_fields | {"layout", "gt", "conditions"}
+    allowed_fields = Dataset.allowed_fields | {"layout", "gt", "conditions", "splits"}
     layout_fields = {"pairs", "image1", "image2", "gt_file"}
 
     def __init__(self, spec, spec_path, data_root=None, resize=None):
         # The pair list comes from the folders, not from [[pairs]] tables.
         Dataset.__init__(self, spec, spec_path, data_root, resize)
+        self.sequence_splits = self._read_sequence_splits()
         r = self.reader
         layout = r.get("layout", dict, {})
         r.check_known(self.layout_fields, layout, "layout.")
@@ -254,9 +255,11 @@ class FolderPairs(PairsDataset):
             entries.append(e)
         return entries
 
-    def pairs(self, split: str = "test") -> list[Pair]:
+    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+        """Pairs of the folders on disk; splits per sequence (``[splits]``), else ``test``."""
+        self.check_split(split)
         self.entries = self.discover()
-        return super().pairs(split)
+        return super().pairs(split, condition_pairs, query_offset)
 
     def fingerprint_files(self, pairs: list[Pair]) -> list[Path]:
         """Images and ground-truth files: an edited ``corrs.txt`` gives a new run id."""
@@ -279,11 +282,12 @@ class HPatches(FolderPairs):
 
     kind = "hpatches"
     description = "HPatches sequence folders i_*/v_* (.ppm or .png), pairs 1-2..1-6 with H_1_k homographies"
-    allowed_fields = Dataset.allowed_fields | {"sequences", "images_per_sequence"}
+    allowed_fields = Dataset.allowed_fields | {"sequences", "images_per_sequence", "splits"}
     image_exts = (".ppm", ".png")
 
     def __init__(self, spec, spec_path, data_root=None, resize=None):
         Dataset.__init__(self, spec, spec_path, data_root, resize)
+        self.sequence_splits = self._read_sequence_splits()
         seqs = self.reader.get("sequences", list, None)
         if seqs is not None and (not seqs or not all(isinstance(s, str) for s in seqs)):
             raise ConfigError(f"{self.spec_path}: field 'sequences' must be a non-empty list of folder names "

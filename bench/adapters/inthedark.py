@@ -114,12 +114,26 @@ class InTheDark(AdapterRoutes):
         require_dir(self.root, f"the In The Dark root holding run_XXXXXX folders (set root in {self.spec_path} or --data-root)")
         return require_dir(self.root / f"run_{run:06d}", f"run {run}: images/{self.camera}/ and transforms/")
 
+    def split_rules(self) -> dict[str, str]:
+        """The spec's splits; ``train`` (unless listed) is every other run on disk, ``all``
+        every run on disk but the map run."""
+        rules = {name: f"runs {', '.join(runs)} vs map run {self.map_run}" for name, runs in self.splits.items()}
+        rules.setdefault("train", f"every run_XXXXXX under root except map run {self.map_run} and the test runs")
+        rules.setdefault(self.ALL_SPLIT, f"every run_XXXXXX under root except map run {self.map_run}")
+        return dict(sorted(rules.items(), key=lambda kv: kv[0] != "test"))
+
+    def _runs_on_disk(self) -> list[int]:
+        require_dir(self.root, f"the In The Dark root holding run_XXXXXX folders (set root in {self.spec_path} or --data-root)")
+        return sorted(int(p.name[4:]) for p in self.root.glob("run_[0-9]*") if p.is_dir() and p.name[4:].isdigit())
+
     def routes(self, split: str) -> list[str]:
-        """``train`` (unless the spec lists it): every run on disk except the map run and the test runs."""
-        if split == "train" and "train" not in self.splits:
-            held = {self.run_id(r) for r in self.splits.get("test", [])} | {self.map_run}
-            found = sorted(int(p.name[4:]) for p in self.root.glob("run_[0-9]*") if p.is_dir())
-            return [f"{r:04d}" for r in found if r not in held]
+        """``train`` (unless the spec lists it): every run on disk except the map run and the
+        test runs; ``all``: every run on disk except the map run."""
+        if split in self.splits:
+            return self.splits[split]
+        if split in ("train", self.ALL_SPLIT):
+            held = {self.map_run} | ({self.run_id(r) for r in self.splits.get("test", [])} if split == "train" else set())
+            return [f"{r:04d}" for r in self._runs_on_disk() if r not in held]
         return super().routes(split)
 
     def image_file(self, run: int, vertex: int) -> Path:

@@ -14,7 +14,8 @@ VKITTI 2 (root holds the scenes; the rgb and textgt archives unpack into the sam
 
 Both give a row-major 4x4 world-to-camera matrix per frame; positions for dead reckoning
 are the camera centres ``-R^T t`` in metres. The paper's protocol: leave-one-world-out
-(splits ``test-<world>`` / ``train-<world>`` are generated; ``test`` is every world),
+(splits ``test-<world>`` / ``train-<world>`` are generated; ``test`` is every world, and
+there is no plain ``train``: a learned transform is trained per world on ``train-<world>``),
 test pairs Sunset-Morning and Overcast-Clone at identical frame indices, training pairs
 within +/- 3 frames.
 """
@@ -89,8 +90,10 @@ class VKITTI(AdapterRoutes):
         super().__init__(spec, spec_path, data_root, resize)
         self.camera = self.reader.get("camera", int, 0)
         if "splits" not in spec:
-            # Leave-one-world-out: a model for world w trains on the other worlds.
-            self.splits = {"test": list(self.route_names), "train": list(self.route_names)}
+            # Leave-one-world-out: a model for world w trains on the other worlds. There is
+            # no plain `train` split: every world is in `test`, so a `train` of every world
+            # would train on the test images.
+            self.splits = {"test": list(self.route_names)}
             for w in self.route_names:
                 self.splits[f"test-{w}"] = [w]
                 self.splits[f"train-{w}"] = [r for r in self.route_names if r != w]
