@@ -134,6 +134,10 @@ class Pair:
         query_position: ``(x, y, z)`` metres of the query frame, for dead reckoning.
         gt: ground truth, e.g. ``{"type": "homography", "file": path}`` in native pixels.
         map_condition, query_condition: the two condition names (routes datasets).
+        trace: what a person needs to check the pair by hand, copied into its row of
+            ``pairs.csv``: ``image1``/``image2`` relative to the dataset root, and
+            ``map_frame``/``query_frame``, the dataset's own frame ids (file numbers,
+            vertex ids, timestamps), plus kind-specific ground truth (see docs/datasets.md).
     """
 
     pair_id: str
@@ -147,6 +151,11 @@ class Pair:
     gt: dict | None = field(default=None, compare=False, hash=False)
     map_condition: str = ""
     query_condition: str = ""
+    trace: dict = field(default_factory=dict, compare=False, hash=False)
+
+
+# Columns of pairs.csv that are text even when they look like numbers ("0001", "000123").
+PAIR_TEXT_COLUMNS = ("pair_id", "sequence", "conditions", "image1", "image2", "map_frame", "query_frame")
 
 
 class Dataset:
@@ -234,6 +243,13 @@ class Dataset:
         """Pairs a learned transform trains on; the pairs of ``split`` unless the kind
         pairs frames more densely for training (routes: every map frame within a window)."""
         return self.pairs(split, condition_pairs)
+
+    def relative(self, path: str | os.PathLike) -> str:
+        """``path`` relative to the dataset root (POSIX), or as given when outside it."""
+        try:
+            return Path(path).relative_to(self.root).as_posix()
+        except ValueError:
+            return str(path)
 
     def load_image(self, path: str | os.PathLike) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB, resized by the dataset's policy."""
@@ -423,9 +439,23 @@ class RoutesDataset(Dataset):
         keep = (m_idx >= 0) & (m_idx < len(map_xyz))
         return q_idx[keep], m_idx[keep]
 
-    def make_pair(self, pair_id: str, route: str, mc: str, qc: str, q: int, m: int, query_xyz: np.ndarray) -> Pair:
-        return Pair(pair_id, route, f"{mc}-{qc}", str(self.image_path(route, mc, m)), str(self.image_path(route, qc, q)),
-                    q, m, tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc)
+    def frame_id(self, route: str, condition: str, frame: int) -> str:
+        """The dataset's own id of traversal index ``frame`` (default: the index itself)."""
+        return str(frame)
+
+    def pair_ground_truth(self, route: str, map_condition: str, query_condition: str, q: int, m: int) -> dict:
+        """Extra per-pair ground truth for ``pairs.csv`` (kinds that have it: offsets, poses)."""
+        return {}
+
+    def make_pair(self, pair_id: str, route: str, mc: str, qc: str, q: int, m: int, query_xyz: np.ndarray,
+                  with_ground_truth: bool = True) -> Pair:
+        image1, image2 = self.image_path(route, mc, m), self.image_path(route, qc, q)
+        trace = {"image1": self.relative(image1), "image2": self.relative(image2),
+                 "map_frame": self.frame_id(route, mc, m), "query_frame": self.frame_id(route, qc, q)}
+        if with_ground_truth:
+            trace.update(self.pair_ground_truth(route, mc, qc, q, m))
+        return Pair(pair_id, route, f"{mc}-{qc}", str(image1), str(image2), q, m,
+                    tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc, trace=trace)
 
     def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
         """Test pairs of ``split``: per route and ``(map, query)`` condition pair, the query
@@ -455,7 +485,8 @@ class RoutesDataset(Dataset):
         for route, mc, qc, map_xyz, query_xyz in self.iter_traversals(split, self.checked_condition_pairs(condition_pairs)):
             for q in range(len(query_xyz)):
                 for m in range(max(0, q - w), min(len(map_xyz), q + w + 1)):
-                    out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}/{m:06d}", route, mc, qc, q, m, query_xyz))
+                    out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}/{m:06d}", route, mc, qc, q, m, query_xyz,
+                                              with_ground_truth=False))
         return out
 
     def _generate(self, routes: list[str], conditions: list[str], frames: list[int] | None) -> None:
@@ -573,7 +604,9 @@ class PairsDataset(Dataset):
             cond = str(e.get("conditions", "-"))
             pid = str(e.get("id", f"{seq}/{Path(e['image1']).stem}-{Path(e['image2']).stem}"))
             gt = None if e.get("gt", "none") == "none" else {"type": e["gt"], "file": str(self.root / e["gt_file"]) if "gt_file" in e else None}
-            out.append(Pair(pid, seq, cond, str(self.root / e["image1"]), str(self.root / e["image2"]), i, 0, None, gt))
+            image1, image2 = self.root / e["image1"], self.root / e["image2"]
+            trace = {"image1": self.relative(image1), "image2": self.relative(image2)}
+            out.append(Pair(pid, seq, cond, str(image1), str(image2), i, 0, None, gt, trace=trace))
         ids = [p.pair_id for p in out]
         if len(set(ids)) != len(ids):
             dup = sorted({x for x in ids if ids.count(x) > 1})

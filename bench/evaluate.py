@@ -80,7 +80,7 @@ def evaluate_pair(pair: Pair) -> dict:
         result = _STATE["matcher"].match(gray1, gray2)
     record = {
         "pair_id": pair.pair_id, "sequence": pair.sequence, "conditions": pair.conditions,
-        "map_index": pair.map_index, "query_index": pair.query_index,
+        "map_index": pair.map_index, "query_index": pair.query_index, **pair.trace,
         "qx": pair.query_position[0] if pair.query_position else np.nan,
         "qy": pair.query_position[1] if pair.query_position else np.nan,
         "qz": pair.query_position[2] if pair.query_position else np.nan,

@@ -181,4 +181,6 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
 
 
 def load_pairs(run_dir: str | Path) -> pd.DataFrame:
-    return pd.read_csv(Path(run_dir) / "pairs.csv")
+    from bench.datasets import PAIR_TEXT_COLUMNS
+
+    return pd.read_csv(Path(run_dir) / "pairs.csv", dtype={c: str for c in PAIR_TEXT_COLUMNS})

@@ -28,7 +28,10 @@ def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
     if not pairs_csv.is_file():
         raise FileNotFoundError(f"{run_dir}: no pairs.csv; is this a finished run folder (results/<run-id>/)?")
     config = load_toml(run_dir / "config.toml")
-    return run_label(config), config, pd.read_csv(pairs_csv, keep_default_na=False, na_values=[""])
+    from bench.datasets import PAIR_TEXT_COLUMNS
+
+    text = {c: str for c in PAIR_TEXT_COLUMNS}
+    return run_label(config), config, pd.read_csv(pairs_csv, keep_default_na=False, na_values=[""], dtype=text)
 
 
 def run_label(config: dict) -> str:

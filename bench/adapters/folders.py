@@ -172,6 +172,10 @@ class FolderRoutes(AdapterRoutes):
     def image_path(self, route: str, condition: str, frame: int) -> Path:
         return self._traversal(route, condition)[0][frame]
 
+    def frame_id(self, route: str, condition: str, frame: int) -> str:
+        """The image's file name without extension (the frame's name in the traversal folder)."""
+        return self.image_path(route, condition, frame).stem
+
     def fingerprint_files(self, pairs: list[Pair]) -> list[Path]:
         """Images and the positions CSVs: edited positions give a new run id."""
         csvs = {self.pose_path(p.sequence, c) for p in pairs for c in (p.map_condition, p.query_condition) if c}

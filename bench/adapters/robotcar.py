@@ -143,3 +143,7 @@ class RobotCar(AdapterRoutes):
     def image_path(self, route: str, condition: str, frame: int) -> Path:
         stamp = self._traversal(condition)[0][self._segment(route, condition)[frame]]
         return self.root / self.image_pattern.format(date=self.traversals[condition], timestamp=int(stamp))
+
+    def frame_id(self, route: str, condition: str, frame: int) -> str:
+        """The image's timestamp (microseconds, its file name)."""
+        return str(int(self._traversal(condition)[0][self._segment(route, condition)[frame]]))

@@ -133,6 +133,10 @@ class VKITTI(AdapterRoutes):
         c = camera_centres(self._traversal(route, condition)[1])
         return c[: self.frames] if self.frames is not None else c
 
+    def frame_id(self, route: str, condition: str, frame: int) -> str:
+        """The frame number in the file names (``rgb_00042.jpg`` -> ``"42"``)."""
+        return str(int(self.frame_ids(route, condition)[frame]))
+
     def image_path_unchecked(self, route: str, condition: str, frame_id: int) -> Path:
         return self.root / self.image_pattern.format(route=route, condition=condition, frame=frame_id, camera=self.camera)
 
