@@ -25,18 +25,22 @@ def write_bayer(path: Path, level: int) -> None:
     assert cv2.imwrite(str(path), m)
 
 
-def write_traversal(root: Path, date: str, north_offset: float, levels, extra=()) -> None:
+def write_traversal(root: Path, date: str, north_offset: float, levels, extra=(), down: float = -110.0) -> None:
     """Images at T0 + (k + 0.5) s; INS at whole seconds, northing 2 m/s (+ offset), so image k
-    lies at northing 2k + 1 + offset. ``extra``: (seconds, easting offset, level) frames."""
+    lies at northing 2k + 1 + offset. ``extra``: (seconds, easting offset, level) frames.
+    ``stereo.timestamps`` lists every frame: the first half in chunk 1, the rest in chunk 2."""
     d = root / date
     rows = [HEADER]
     for j in range(N + 4):
         rows.append(f"{T0 + j * 1_000_000},INS_SOLUTION_GOOD,51.76,-1.26,110.0,{5735000.0 + 2.0 * j + north_offset},"
-                    f"{620000.0},{-110.0},30U,2,0,0,0,0,0")
+                    f"{620000.0},{down},30U,2,0,0,0,0,0")
     for j, (sec, de, _) in enumerate(extra):
         if sec >= 0:  # a detour off the route: the INS follows it
             rows.append(f"{T0 + int(sec * 1e6)},INS_SOLUTION_GOOD,51.76,-1.26,110.0,{5735000.0 + 2.0 * sec + north_offset},"
-                        f"{620000.0 + de},{-110.0},30U,2,0,0,0,0,0")
+                        f"{620000.0 + de},{down},30U,2,0,0,0,0,0")
+    stamps = sorted([T0 + k * 1_000_000 + 500_000 for k in range(N)] + [T0 + int(sec * 1e6) for sec, _, _ in extra])
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "stereo.timestamps").write_text("".join(f"{t} {1 if i < len(stamps) // 2 else 2}\n" for i, t in enumerate(stamps)))
     hdr, body = rows[0], sorted(rows[1:], key=lambda r: int(r.split(",")[0]))
     (d / "gps").mkdir(parents=True, exist_ok=True)
     (d / "gps" / "ins.csv").write_text("\n".join([hdr] + body) + "\n")
@@ -120,3 +124,46 @@ def test_template_bayer_pattern_is_gbrg(tmp_path):
     img = load_dataset(SPEC, data_root=tmp_path).load_image(path)
     assert img.shape[0] == 192
     np.testing.assert_allclose(img[96, 128], rgb, atol=2)
+
+
+def test_stereo_timestamps_count_missing_frames(tmp_path, capsys):
+    write_fixture(tmp_path)
+    centre = tmp_path / PAPER_TRAVERSALS["sunny"] / "stereo" / "centre"
+    for k in (8, 9):  # chunk 2 of sunny not downloaded (in part)
+        (centre / f"{T0 + k * 1_000_000 + 500_000}.png").unlink()
+    ds = load_dataset(SPEC, data_root=tmp_path)
+    df, _ = run(ds, tmp_path)
+    assert (df["conditions"] == "overcast-sunny").sum() == 1
+    assert ds.unmatched["2014-12-16-09-14-09/missing-images"] == 2
+    err = capsys.readouterr().err
+    assert "2 of 10 frames of" in err and "(chunks 2: not downloaded?)" in err
+    row = df[df["conditions"] == "overcast-sunny"].iloc[0]
+    assert row["query_frame"] == str(T0 + 7 * 1_000_000 + 500_000)
+    assert row["image2"] == f"2014-12-16-09-14-09/stereo/centre/{row['query_frame']}.png"
+
+
+def test_pairing_uses_the_ground_plane(tmp_path):
+    write_fixture(tmp_path)
+    # Sunny's INS altitude 8 m off the map's: 3-D distances would exceed the 5 m gate.
+    write_traversal(tmp_path, PAPER_TRAVERSALS["sunny"], 0.3, [40] * N, down=-118.0)
+    ds = load_dataset(SPEC, data_root=tmp_path)
+    sunny = [p for p in ds.pairs("test") if p.conditions == "overcast-sunny"]
+    assert [p.map_index for p in sunny] == [0, 1, 2]
+    assert ds.unmatched["test/overcast-sunny"] == 0
+
+
+def test_train_fraction_bounds_and_split_all(tmp_path):
+    write_fixture(tmp_path)
+    spec = tmp_path / "rc.toml"
+    for bad in ("-0.1", "1.5"):
+        spec.write_text(SPEC.read_text().replace("train_fraction = 0.7", f"train_fraction = {bad}"))
+        with pytest.raises(ConfigError, match=r"'train_fraction' must be between 0 and 1 .* use --split all"):
+            load_dataset(spec, data_root=tmp_path)
+    spec.write_text(SPEC.read_text().replace("train_fraction = 0.7", "train_fraction = 0"))
+    ds = load_dataset(spec, data_root=tmp_path)
+    assert ds.pairs("train") == []  # map frame 0 used to stay in train
+    assert len(ds.pairs("test")) == len(ds.pairs("all"))
+    whole = load_dataset(SPEC, data_root=tmp_path).pairs("all")
+    # Every frame of both query traversals but the pre-INS and the detour frame.
+    assert {p.sequence for p in whole} == {"all"} and len(whole) == 2 * N
+    assert "all" in load_dataset(SPEC, data_root=tmp_path).split_names()
