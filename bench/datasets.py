@@ -310,6 +310,8 @@ class RoutesDataset(Dataset):
     kind = "routes"
     description = "routes under several conditions, frame-indexed, poses in metres (schema: datasets_spec/README.md)"
     allowed_fields = Dataset.allowed_fields | {"layout", "routes", "conditions", "frames", "splits", "protocol", "generate"}
+    # Kinds that accept a list of image patterns (tried in order per traversal).
+    image_pattern_fallbacks: ClassVar[bool] = False
     protocol_defaults: ClassVar[dict[str, Any]] = {
         "condition_pairs": None, "correspondence": "index", "query_offset": 1, "train_window": 3, "frame_step": 1,
     }
@@ -318,7 +320,12 @@ class RoutesDataset(Dataset):
         super().__init__(spec, spec_path, data_root, resize)
         r = self.reader
         r.check_known({"image", "poses", "poses_format", "intrinsics"}, r.get("layout", dict), "layout.")
-        self.image_pattern = r.get("layout.image", str)
+        image = r.get("layout.image", (str, list))
+        self.image_patterns = [image] if isinstance(image, str) else [str(x) for x in image]
+        if not self.image_patterns or (len(self.image_patterns) > 1 and not self.image_pattern_fallbacks):
+            raise ConfigError(f"{self.spec_path}: field 'layout.image' must be one path pattern for kind {self.kind!r}, "
+                              f"got {image!r}")
+        self.image_pattern = self.image_patterns[0]
         poses = r.get("layout.poses", (str, list))
         self.pose_patterns = [poses] if isinstance(poses, str) else list(poses)
         self.poses_format = r.get("layout.poses_format", str, "kitti")

@@ -127,3 +127,27 @@ def test_frame_without_image(tmp_path):
     (tmp_path / "Scene06" / "overcast" / "frames" / "rgb" / "Camera_0" / "rgb_00002.jpg").unlink()
     with pytest.raises(ConfigError, match=r"Camera_0/rgb_00002\.jpg: image file not found; expected the image of frame 2 of Scene06/overcast"):
         run(load_dataset(SPEC_DIR / "vkitti2.toml", data_root=tmp_path), tmp_path)
+
+
+def test_vkitti2_one_folder_per_archive(tmp_path):
+    """vkitti_2.0.3_rgb/ next to vkitti_2.0.3_textgt/, as the archives unpack on their own."""
+    import shutil
+
+    write_vkitti2(tmp_path / "merged", frames=3)
+    rgb, textgt = tmp_path / "split" / "vkitti_2.0.3_rgb", tmp_path / "split" / "vkitti_2.0.3_textgt"
+    for scene in SCENES:
+        for c in CONDITIONS:
+            src = tmp_path / "merged" / scene / c
+            shutil.copytree(src / "frames", rgb / scene / c / "frames")
+            (textgt / scene / c).mkdir(parents=True)
+            shutil.copy(src / "extrinsic.txt", textgt / scene / c / "extrinsic.txt")
+    ds = load_dataset(SPEC_DIR / "vkitti2.toml", data_root=tmp_path / "split")
+    pairs = ds.pairs("test-Scene06")
+    assert len(pairs) == 2 * 3
+    assert pairs[0].trace["image1"] == "vkitti_2.0.3_rgb/Scene06/sunset/frames/rgb/Camera_0/rgb_00000.jpg"
+    np.testing.assert_allclose([p.query_position for p in pairs[:3]], [centre(k) for k in range(3)], atol=1e-6)
+    shutil.rmtree(rgb / "Scene02" / "fog", ignore_errors=True)
+    shutil.rmtree(rgb / "Scene02" / "morning")
+    with pytest.raises(ConfigError, match=r"Scene02/morning/frames/rgb/Camera_0: folder not found; expected the images "
+                                          r"of Scene02/morning there or in .*vkitti_2\.0\.3_rgb/Scene02/morning"):
+        ds.pairs("test-Scene02")

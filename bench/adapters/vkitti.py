@@ -6,7 +6,8 @@ VKITTI 1.3.1 (root holds the unpacked archives)::
     vkitti_1.3.1_extrinsicsgt/<world>_<condition>.txt   # header row, then per frame:
                                                         # frame r11 r12 r13 t1 ... 0 0 0 1
 
-VKITTI 2 (root holds the scenes; the rgb and textgt archives unpack into the same tree)::
+VKITTI 2 (root holds the scenes; the rgb and textgt archives unpacked into one tree, or
+kept one folder per archive: ``vkitti_2.0.3_rgb/Scene01/...``, ``vkitti_2.0.3_textgt/Scene01/...``)::
 
     Scene01/<condition>/frames/rgb/Camera_0/rgb_00000.jpg
     Scene01/<condition>/extrinsic.txt                   # header row, then per frame and camera:
@@ -86,9 +87,12 @@ class VKITTI(AdapterRoutes):
                      "query_offset": 0, "train_window": 3},
     }
 
+    image_pattern_fallbacks = True
+
     def __init__(self, spec, spec_path, data_root=None, resize=None):
         super().__init__(spec, spec_path, data_root, resize)
         self.camera = self.reader.get("camera", int, 0)
+        self._patterns: dict[tuple[str, str], str] = {}
         if "splits" not in spec:
             # Leave-one-world-out: a model for world w trains on the other worlds. There is
             # no plain `train` split: every world is in `test`, so a `train` of every world
@@ -104,8 +108,7 @@ class VKITTI(AdapterRoutes):
         if key not in self._cache:
             path = self.pose_path(route, condition)
             ids, T_cw = read_extrinsics(path, self.with_camera, self.camera)
-            folder = self.image_path_unchecked(route, condition, int(ids[0])).parent
-            require_dir(folder, f"the images of {route}/{condition} ({self.image_pattern})")
+            folder = self._image_folder(route, condition, int(ids[0]))
             n_images = len(list(folder.glob(self.image_glob)))
             if n_images > len(ids):
                 raise ConfigError(
@@ -114,6 +117,20 @@ class VKITTI(AdapterRoutes):
                 )
             self._cache[key] = (ids, T_cw)
         return self._cache[key]
+
+    def _image_folder(self, route: str, condition: str, first_frame: int) -> Path:
+        """The traversal's image folder: the first ``layout.image`` pattern whose folder exists
+        (the archives unpacked into one tree, or one folder per archive)."""
+        folders = [(self.root / p.format(route=route, condition=condition, frame=first_frame, camera=self.camera)).parent
+                   for p in self.image_patterns]
+        for pattern, folder in zip(self.image_patterns, folders):
+            if folder.is_dir():
+                self._patterns[(route, condition)] = pattern
+                return folder
+        if len(folders) == 1:
+            return require_dir(folders[0], f"the images of {route}/{condition} ({self.image_pattern})")
+        raise ConfigError(f"{folders[0]}: folder not found; expected the images of {route}/{condition} there or in "
+                          + ", ".join(str(f) for f in folders[1:]) + " (layout.image)")
 
     def pose_path(self, route: str, condition: str) -> Path:
         require_dir(self.root, f"the {self.kind} dataset root (set root in {self.spec_path} or --data-root)")
@@ -138,7 +155,8 @@ class VKITTI(AdapterRoutes):
         return str(int(self.frame_ids(route, condition)[frame]))
 
     def image_path_unchecked(self, route: str, condition: str, frame_id: int) -> Path:
-        return self.root / self.image_pattern.format(route=route, condition=condition, frame=frame_id, camera=self.camera)
+        pattern = self._patterns.get((route, condition), self.image_pattern)
+        return self.root / pattern.format(route=route, condition=condition, frame=frame_id, camera=self.camera)
 
     def image_path(self, route: str, condition: str, frame: int) -> Path:
         """Image of traversal index ``frame`` (not the file number: a pose row maps one to the other)."""
@@ -157,6 +175,7 @@ class VKITTI2(VKITTI):
     defaults = {
         **VKITTI.defaults,
         "routes": ["Scene01", "Scene02", "Scene06", "Scene18", "Scene20"],
-        "layout": {"image": "{route}/{condition}/frames/rgb/Camera_{camera}/rgb_{frame:05d}.jpg",
+        "layout": {"image": ["{route}/{condition}/frames/rgb/Camera_{camera}/rgb_{frame:05d}.jpg",
+                             "vkitti_2.0.3_rgb/{route}/{condition}/frames/rgb/Camera_{camera}/rgb_{frame:05d}.jpg"],
                    "poses": ["{route}/{condition}/extrinsic.txt", "vkitti_2.0.3_textgt/{route}/{condition}/extrinsic.txt"]},
     }
