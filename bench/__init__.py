@@ -44,12 +44,15 @@ def transform(name: str, checkpoint: str | None = None, **conf: Any):
     return make_transform(name, conf, checkpoint)
 
 
-def dataset(name_or_spec: str, data_root: str | None = None, resize: str | None = None, height: int | None = None):
-    """A dataset from a named spec in ``datasets_spec/`` or a path to a ``.toml`` spec."""
+def dataset(name_or_spec: str, data_root: str | None = None, resize: str | None = None, height: int | None = None,
+            overrides: dict | None = None):
+    """A dataset from a named spec in ``datasets_spec/`` or a path to a ``.toml`` spec;
+    ``overrides`` replace spec fields (``{"routes": ["0001"]}``, as the CLI's ``--set``).
+    ``ds.pairs(split)`` lists its pairs, ``ds.split_names()`` its splits."""
     from bench.datasets import load_dataset
     from bench.images import ResizePolicy
 
-    return load_dataset(name_or_spec, data_root, ResizePolicy.parse(resize, height))
+    return load_dataset(name_or_spec, data_root, ResizePolicy.parse(resize, height), overrides)
 
 
 def list_plugins(kind: str, pattern: str = "*") -> list[str]:

@@ -100,7 +100,10 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", default="orb")
     p.add_argument("--transform", default="gray")
     p.add_argument("--dataset", default=None, help="spec name or path (default: the synthetic routes, 'synth')")
-    p.add_argument("--split", default="test")
+    p.add_argument("--split", default="test", help="which pairs (default test); unknown names list the valid ones")
+    p.add_argument("--set", action="append", default=[], dest="dataset_set", metavar="KEY=VALUE",
+                   help="override a dataset spec field, e.g. --set routes=0001,0002 or "
+                        "--set protocol.max_distance_m=10 (docs/datasets.md, Overriding spec fields)")
     p.add_argument("--map-condition")
     p.add_argument("--query-condition")
     p.add_argument("--query-offset", type=int, help="query frame = map frame + offset (routes; spec default 1)")
@@ -124,8 +127,15 @@ def main_run(args: argparse.Namespace) -> int:
     from bench.evaluate import run
     from bench.images import ResizePolicy
 
+    dataset = args.dataset
+    if args.dataset_set:
+        from bench.datasets import load_dataset
+        from bench.evaluate import DEFAULT_DATASET
+
+        dataset = load_dataset(dataset or DEFAULT_DATASET, args.data_root,
+                               ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), args.dataset_set)
     run(
-        args.matcher, args.transform, args.dataset, split=args.split, map_condition=args.map_condition,
+        args.matcher, args.transform, dataset, split=args.split, map_condition=args.map_condition,
         query_condition=args.query_condition, query_offset=args.query_offset,
         matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
         transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,

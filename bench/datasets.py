@@ -163,6 +163,7 @@ class Dataset:
 
     kind: ClassVar[str] = ""
     description: ClassVar[str] = ""
+    overrides: dict = {}  # --set fields applied by load_dataset (recorded in describe())
     allowed_fields: ClassVar[set[str]] = {"name", "kind", "description", "root", "licence", "images", "bayer"}
 
     def __init__(self, spec: dict, spec_path: Path, data_root: str | os.PathLike | None = None,
@@ -262,13 +263,81 @@ class Dataset:
         return sorted({Path(p.image1) for p in pairs} | {Path(p.image2) for p in pairs})
 
     def describe(self) -> dict:
-        return {"name": self.name, "kind": self.kind, "spec": str(self.spec_path), "root": str(self.root),
-                "resize": self.resize.as_dict(), "licence": self.licence}
+        out = {"name": self.name, "kind": self.kind, "spec": str(self.spec_path), "root": str(self.root),
+               "resize": self.resize.as_dict(), "licence": self.licence}
+        if self.overrides:
+            # Spec fields replaced from the command line: part of the run's identity.
+            out["overrides"] = {k: str(v) for k, v in sorted(self.overrides.items())}
+        return out
+
+
+def parse_override_value(raw: str) -> Any:
+    """A ``--set`` value: a TOML value when it is one (``0.5``, ``true``, ``"text"``,
+    ``[["clone", "night"]]``), else a comma-separated list of strings (``0001,0002``), else
+    the text itself. Dates stay text (``2014-12-10-18-10-50`` is a folder name)."""
+    import datetime
+    import tomllib
+
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+        if not isinstance(value, (datetime.date, datetime.time)):
+            return value
+    except tomllib.TOMLDecodeError:
+        pass
+    if "," in raw:
+        return [x.strip() for x in raw.split(",") if x.strip()]
+    return raw
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["routes=0001,0002", ...]`` -> ``{"routes": ["0001", "0002"], ...}`` (see :func:`parse_override_value`)."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set routes=0001,0002")
+        key, raw = item.split("=", 1)
+        out[key.strip()] = parse_override_value(raw)
+    return out
+
+
+def apply_overrides(spec: dict, overrides: dict[str, Any], cls: type, path: Path) -> dict:
+    """``spec`` with overrides applied (``{"routes": [...], "protocol.max_distance_m": 10}``).
+    A dotted key sets a field of a table; a single value given for a field that holds a
+    list (in the spec or the kind's defaults) becomes a one-element list."""
+    import copy
+
+    out = copy.deepcopy(spec)
+    defaults = getattr(cls, "defaults", {})
+    for key, value in overrides.items():
+        parts = key.split(".")
+        if parts[0] not in cls.allowed_fields:
+            import difflib
+
+            close = difflib.get_close_matches(parts[0], cls.allowed_fields, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(f"--set {key}: {path} (kind {cls.kind!r}) has no field '{parts[0]}'{hint}; fields: "
+                              f"{', '.join(sorted(cls.allowed_fields))}")
+        table, current = out, defaults
+        for part in parts[:-1]:
+            if not isinstance(table.get(part, {}), dict):
+                raise ConfigError(f"--set {key}: field '{part}' of {path} is not a table")
+            table = table.setdefault(part, {})
+            current = current.get(part, {}) if isinstance(current, dict) else {}
+        old = table.get(parts[-1], current.get(parts[-1]) if isinstance(current, dict) else None)
+        if isinstance(old, list) and not isinstance(value, list):
+            value = [value]
+        table[parts[-1]] = value
+    return out
 
 
 def load_dataset(name_or_path: str | os.PathLike, data_root: str | os.PathLike | None = None,
-                 resize: ResizePolicy | None = None) -> Dataset:
-    """Build the dataset a spec describes (``bench.dataset`` is this)."""
+                 resize: ResizePolicy | None = None, overrides: dict[str, Any] | list[str] | None = None) -> Dataset:
+    """Build the dataset a spec describes (``bench.dataset`` is this).
+
+    ``overrides`` replace spec fields without copying the spec (the CLI's ``--set``):
+    ``{"routes": ["0001", "0002"]}`` or ``["routes=0001,0002", "protocol.max_distance_m=10"]``.
+    """
     from bench import registry
 
     path = resolve_spec(name_or_path)
@@ -278,7 +347,12 @@ def load_dataset(name_or_path: str | os.PathLike, data_root: str | os.PathLike |
         cls = registry.get("dataset", kind)
     except registry.UnknownNameError as exc:
         raise ConfigError(f"{path}: field 'kind': {exc}") from None
-    return cls(spec, path, data_root=data_root, resize=resize)
+    if not overrides:
+        return cls(spec, path, data_root=data_root, resize=resize)
+    parsed = parse_overrides(list(overrides)) if isinstance(overrides, (list, tuple)) else dict(overrides)
+    ds = cls(apply_overrides(spec, parsed, cls, path), path, data_root=data_root, resize=resize)
+    ds.overrides = parsed
+    return ds
 
 
 # --------------------------------------------------------------------------- routes
@@ -414,7 +488,9 @@ class RoutesDataset(Dataset):
         for mc, qc in condition_pairs:
             for c in (mc, qc):
                 if c not in self.condition_names:
-                    raise ConfigError(f"{self.spec_path}: unknown condition {c!r}; conditions are {self.condition_names}")
+                    raise ConfigError(f"{self.spec_path}: unknown condition {c!r}; conditions are {self.condition_names} "
+                                      "(pass two of them to --map-condition/--query-condition, or list yours with "
+                                      "--set conditions=a,b,...)")
             out.append((mc, qc))
         return out
 
@@ -424,7 +500,30 @@ class RoutesDataset(Dataset):
         self.ensure_metadata(routes, sorted({c for cp in condition_pairs for c in cp}))
         for route in routes:
             for mc, qc in condition_pairs:
-                yield route, mc, qc, self.positions(route, mc), self.positions(route, qc)
+                try:
+                    item = route, mc, qc, self.positions(route, mc), self.positions(route, qc)
+                except ConfigError as exc:
+                    raise self.with_hint(exc, route) from None
+                yield item
+
+    def traversal_hint(self, route: str) -> str:
+        """What to pass on the command line to evaluate without a traversal that fails."""
+        parts = []
+        others = [r for r in self.route_names if r != route]
+        if others:
+            parts.append(f"to leave route {route!r} out, pass --set routes=<the routes you have, e.g. "
+                         f"{','.join(others)}>")
+        single = [s for s in self.split_names() if s not in ("test", "train", self.ALL_SPLIT)]
+        if single:
+            parts.append(f"or pick a split with --split ({', '.join(single[:8])}{', ...' if len(single) > 8 else ''})")
+        if len(self.condition_names) > 2:
+            parts.append("to pair other conditions, pass --map-condition M --query-condition Q (conditions: "
+                         f"{', '.join(self.condition_names)})")
+        return "; ".join(parts)
+
+    def with_hint(self, exc: ConfigError, route: str) -> ConfigError:
+        hint = self.traversal_hint(route)
+        return ConfigError(f"{exc}. To go on without it: {hint}") if hint else exc
 
     def correspondences(self, route: str, map_condition: str, query_condition: str, query_offset: int,
                         step: int) -> tuple[np.ndarray, np.ndarray]:
@@ -472,7 +571,10 @@ class RoutesDataset(Dataset):
         step = max(1, int(self.protocol["frame_step"]))
         out: list[Pair] = []
         for route, mc, qc, _, query_xyz in self.iter_traversals(split, self.checked_condition_pairs(condition_pairs)):
-            q_idx, m_idx = (np.asarray(a, int) for a in self.correspondences(route, mc, qc, offset, step))
+            try:
+                q_idx, m_idx = (np.asarray(a, int) for a in self.correspondences(route, mc, qc, offset, step))
+            except ConfigError as exc:
+                raise self.with_hint(exc, route) from None
             for q, m in zip(q_idx.tolist(), m_idx.tolist()):
                 out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}", route, mc, qc, q, m, query_xyz))
         return out

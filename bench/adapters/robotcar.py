@@ -112,6 +112,11 @@ class RobotCar(AdapterRoutes):
         self._trav: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._segments: dict[str, dict[str, np.ndarray]] = {}
 
+    def traversal_hint(self, route: str) -> str:
+        return ("point a condition at another date folder with --set traversals.<condition>=<date>, or evaluate "
+                "fewer conditions with --map-condition M --query-condition Q (conditions: "
+                f"{', '.join(self.condition_names)}; map: {self.map_condition})")
+
     def split_rules(self) -> dict[str, str]:
         """Segments of the map traversal (query frames follow their nearest map frame)."""
         f = self.train_fraction
