@@ -2,6 +2,7 @@
 those layouts and on the shipped HPatches sample."""
 
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -355,3 +356,47 @@ def test_hpatches_shipped_sample_cli_and_ground_truth_metrics(tmp_path):
     # Positive control: v_dogman's mild viewpoint pair is mostly consistent with its real H.
     assert got.loc["v_dogman/1-2", "gt_consistent"] > 0.5
     assert got.loc["v_dogman/1-2", "gt_median_error_px"] < 3.0
+
+
+class TestStaticCamera:
+    """kind static-camera: every frame of a fixed camera's folder vs a reference frame."""
+
+    @staticmethod
+    def write(root, cams=(("cam1", 4), ("cam2", 3))):
+        for cam, n in cams:
+            for k in range(n):
+                write_level(root / cam / f"{k:04d}.jpg", 20 + k)
+
+    def spec(self, tmp_path, **fields):
+        text = (SPEC_DIR / "static-camera-example.toml").read_text()
+        for key, value in fields.items():
+            text = re.sub(rf"^{key} = .*$", f"{key} = {value}", text, flags=re.M)
+        p = tmp_path / "s.toml"
+        p.write_text(text)
+        return p
+
+    def test_every_frame_against_the_first(self, tmp_path):
+        self.write(tmp_path / "data")
+        ds = load_dataset(self.spec(tmp_path), data_root=tmp_path / "data")
+        df, _ = run(ds, tmp_path)
+        assert sorted(df["pair_id"]) == ["cam1/0001", "cam1/0002", "cam1/0003", "cam2/0001", "cam2/0002"]
+        assert set(df["image1"]) == {"cam1/0000.jpg", "cam2/0000.jpg"}
+        cam1 = df[df["sequence"] == "cam1"].sort_values("pair_id")
+        assert cam1["inliers"].tolist() == [21, 22, 23]  # the query frames' levels
+        # Identity ground truth: the fixture matcher's inliers sit at the same pixels.
+        assert (df["gt_consistent"] == 1.0).all()
+
+    def test_reference_by_name_index_and_step(self, tmp_path):
+        self.write(tmp_path / "data", cams=(("cam1", 6),))
+        ids = lambda **kw: [p.pair_id for p in load_dataset(self.spec(tmp_path, **kw), tmp_path / "data").pairs()]  # noqa: E731
+        assert ids(reference='"0002.jpg"') == ["cam1/0000", "cam1/0001", "cam1/0003", "cam1/0004", "cam1/0005"]
+        assert ids(reference="5", frame_step="2") == ["cam1/0000", "cam1/0002", "cam1/0004"]
+        with pytest.raises(ConfigError, match=r"cam1/0009\.jpg: image file not found; expected the reference frame"):
+            ids(reference='"0009.jpg"')
+        with pytest.raises(ConfigError, match=r"reference = 7 but the folder has 6 frames"):
+            ids(reference="7")
+
+    def test_a_folder_with_one_frame(self, tmp_path):
+        self.write(tmp_path / "data", cams=(("cam1", 3), ("empty", 1)))
+        with pytest.raises(ConfigError, match=r"empty: 1 images matching '\*'; expected a reference frame and at least one other"):
+            load_dataset(self.spec(tmp_path), tmp_path / "data").pairs()

@@ -17,6 +17,10 @@ Pairs (kind ``folder-pairs``): one folder per pair (``layout.pairs`` globs them,
 ground-truth file: a 3x3 homography (``x2 ~ H x1``) or point correspondences
 ``x1 y1 x2 y2`` per line, as WxBS ships them in ``corrs.txt``.
 
+Static camera (kind ``static-camera``): one folder of frames per fixed camera (a webcam
+time-lapse), every frame paired with a reference frame of the same folder, ground truth
+identity (the camera does not move, so a pixel is the same point in every frame).
+
 HPatches (kind ``hpatches``): ``<root>/i_*/`` and ``<root>/v_*/`` with images ``1..6``
 (``.ppm`` as released, or ``.png``) and ``H_1_2 .. H_1_6``; pairs 1-k.
 """
@@ -336,4 +340,77 @@ class HPatches(FolderPairs):
         out = Dataset.describe(self)
         out["images_per_sequence"] = self.count
         out["sequences"] = sorted({e["sequence"] for e in self.entries})
+        return out
+
+
+class StaticCamera(FolderPairs):
+    """Every frame of a fixed camera's folder against a reference frame, identity ground truth."""
+
+    kind = "static-camera"
+    description = "fixed cameras (webcam time-lapses): every frame of a folder vs a reference frame, identity GT"
+    allowed_fields = Dataset.allowed_fields | {"layout", "reference", "frame_step", "conditions", "gt", "splits"}
+    layout_fields = {"cameras", "frames"}
+
+    def __init__(self, spec, spec_path, data_root=None, resize=None):
+        Dataset.__init__(self, spec, spec_path, data_root, resize)
+        self.sequence_splits = self._read_sequence_splits()
+        r = self.reader
+        r.check_known(self.layout_fields, r.get("layout", dict, {}), "layout.")
+        self.cameras_glob = r.get("layout.cameras", str, ".")
+        self.frames_glob = r.get("layout.frames", str, "*")
+        self.reference = r.get("reference", (str, int), "first")
+        self.frame_step = r.get("frame_step", int, 1)
+        if self.frame_step < 1:
+            raise ConfigError(f"{self.spec_path}: field 'frame_step' must be >= 1, got {self.frame_step}")
+        self.conditions = r.get("conditions", str, "reference-frame")
+        self.gt_type = r.get("gt", str, "identity")
+        if self.gt_type not in ("identity", "none"):
+            raise ConfigError(f"{self.spec_path}: field 'gt' must be 'identity' (a fixed camera) or 'none', "
+                              f"got {self.gt_type!r}")
+        self.entries = []
+
+    def _reference(self, folder: Path, frames: list[Path]) -> Path:
+        ref = self.reference
+        if ref == "first":
+            return frames[0]
+        if ref == "last":
+            return frames[-1]
+        if isinstance(ref, int):
+            if not 0 <= ref < len(frames):
+                raise ConfigError(f"{folder}: reference = {ref} but the folder has {len(frames)} frames "
+                                  f"(0..{len(frames) - 1} in name order)")
+            return frames[ref]
+        named = [f for f in frames if f.name == ref or f.stem == ref]
+        if not named:
+            raise ConfigError(f"{folder / ref}: image file not found; expected the reference frame "
+                              f"(field 'reference') in every camera folder, or 'first', 'last' or an index")
+        return named[0]
+
+    def discover(self) -> list[dict]:
+        """One entry per non-reference frame of each camera folder (paths relative to root)."""
+        require_dir(self.root, f"the folder holding your camera folders (set root in {self.spec_path} or --data-root)")
+        folders = sorted(p for p in self.root.glob(self.cameras_glob) if p.is_dir())
+        if not folders:
+            raise ConfigError(f"{self.root}: no folders match layout.cameras = {self.cameras_glob!r}; expected one "
+                              "folder of frames per fixed camera")
+        entries = []
+        for folder in folders:
+            frames = sorted(p for p in folder.glob(self.frames_glob) if p.is_file() and p.suffix.lower() in IMAGE_EXTS)
+            if len(frames) < 2:
+                raise ConfigError(f"{folder}: {len(frames)} images matching {self.frames_glob!r}; expected a reference "
+                                  "frame and at least one other")
+            ref = self._reference(folder, frames)
+            rel = folder.relative_to(self.root)
+            seq = rel.as_posix() if rel.parts else self.name
+            queries = [f for f in frames if f != ref][:: self.frame_step]
+            for f in queries:
+                entries.append({"sequence": seq, "conditions": self.conditions, "id": f"{seq}/{f.stem}",
+                                "image1": (rel / ref.name).as_posix(), "image2": (rel / f.name).as_posix(),
+                                "gt": self.gt_type})
+        return entries
+
+    def describe(self) -> dict:
+        out = Dataset.describe(self)
+        out["layout"] = {"cameras": self.cameras_glob, "frames": self.frames_glob}
+        out.update(reference=self.reference, frame_step=self.frame_step, gt=self.gt_type)
         return out
