@@ -9,6 +9,7 @@ registered as further kinds in the ``bench.datasets`` entry-point group.
 from __future__ import annotations
 
 import importlib
+import itertools
 import os
 import re
 from dataclasses import dataclass, field
@@ -133,6 +134,10 @@ class Pair:
         query_position: ``(x, y, z)`` metres of the query frame, for dead reckoning.
         gt: ground truth, e.g. ``{"type": "homography", "file": path}`` in native pixels.
         map_condition, query_condition: the two condition names (routes datasets).
+        trace: what a person needs to check the pair by hand, copied into its row of
+            ``pairs.csv``: ``image1``/``image2`` relative to the dataset root, and
+            ``map_frame``/``query_frame``, the dataset's own frame ids (file numbers,
+            vertex ids, timestamps), plus kind-specific ground truth (see docs/datasets.md).
     """
 
     pair_id: str
@@ -146,6 +151,11 @@ class Pair:
     gt: dict | None = field(default=None, compare=False, hash=False)
     map_condition: str = ""
     query_condition: str = ""
+    trace: dict = field(default_factory=dict, compare=False, hash=False)
+
+
+# Columns of pairs.csv that are text even when they look like numbers ("0001", "000123").
+PAIR_TEXT_COLUMNS = ("pair_id", "sequence", "conditions", "image1", "image2", "map_frame", "query_frame")
 
 
 class Dataset:
@@ -153,6 +163,7 @@ class Dataset:
 
     kind: ClassVar[str] = ""
     description: ClassVar[str] = ""
+    overrides: dict = {}  # --set fields applied by load_dataset (recorded in describe())
     allowed_fields: ClassVar[set[str]] = {"name", "kind", "description", "root", "licence", "images", "bayer"}
 
     def __init__(self, spec: dict, spec_path: Path, data_root: str | os.PathLike | None = None,
@@ -181,6 +192,66 @@ class Dataset:
             path = (self.data_root / path) if self.data_root else (self.spec_path.parent / path)
         return path
 
+    # -- splits: every kind declares its splits and how pairs are assigned to them -------
+    ALL_SPLIT: ClassVar[str] = "all"
+
+    def split_rules(self) -> dict[str, str]:
+        """``{split name: how its pairs are chosen}``, ``test`` first. Every kind has ``test``
+        (what ``bench run`` evaluates by default) and ``all`` (every pair of the dataset)."""
+        return {"test": "every pair", self.ALL_SPLIT: "every pair"}
+
+    def split_names(self) -> list[str]:
+        """The splits :meth:`pairs` accepts."""
+        return list(self.split_rules())
+
+    def check_split(self, split: str) -> str:
+        """``split`` if this dataset defines it, else a ConfigError listing the valid ones."""
+        names = self.split_names()
+        if split in names:
+            return split
+        import difflib
+
+        close = difflib.get_close_matches(str(split), names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        extra = ""
+        if split == "train" or str(split).startswith("train"):
+            extra = (" This dataset has no such training split: train the transform on another dataset "
+                     "and evaluate it here, or declare a train split in the spec (docs/datasets.md, Splits).")
+        raise ConfigError(f"dataset {self.name!r} ({self.spec_path}): no split {split!r}{hint}; "
+                          f"its splits are {', '.join(names)}.{extra}")
+
+    def train_split(self, split: str = "test") -> str | None:
+        """The split that trains a model evaluated on ``split``, or None when this dataset
+        has none (a transform evaluated here is trained on another dataset)."""
+        self.check_split(split)
+        names = self.split_names()
+        if split.startswith("test-") and "train-" + split[5:] in names:
+            return "train-" + split[5:]
+        return "train" if "train" in names and split not in ("train", self.ALL_SPLIT) else None
+
+    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+        """The evaluation pairs of ``split``: the public way to list a dataset's pairs.
+
+        Args:
+            split: one of :meth:`split_names`; an unknown one is a ConfigError listing them.
+            condition_pairs: ``[(map, query), ...]`` condition names to keep instead of the
+                spec's protocol (routes), or ``"map-query"`` labels to keep (pairs).
+            query_offset: routes only: query frame = map frame + offset.
+        """
+        raise NotImplementedError(f"dataset kind {self.kind!r} does not list pairs")
+
+    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs=None) -> list[Pair]:
+        """Pairs a learned transform trains on; the pairs of ``split`` unless the kind
+        pairs frames more densely for training (routes: every map frame within a window)."""
+        return self.pairs(split, condition_pairs)
+
+    def relative(self, path: str | os.PathLike) -> str:
+        """``path`` relative to the dataset root (POSIX), or as given when outside it."""
+        try:
+            return Path(path).relative_to(self.root).as_posix()
+        except ValueError:
+            return str(path)
+
     def load_image(self, path: str | os.PathLike) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB, resized by the dataset's policy."""
         return resize_rgb(read_rgb(path, self.bayer), self.resize)
@@ -192,13 +263,81 @@ class Dataset:
         return sorted({Path(p.image1) for p in pairs} | {Path(p.image2) for p in pairs})
 
     def describe(self) -> dict:
-        return {"name": self.name, "kind": self.kind, "spec": str(self.spec_path), "root": str(self.root),
-                "resize": self.resize.as_dict(), "licence": self.licence}
+        out = {"name": self.name, "kind": self.kind, "spec": str(self.spec_path), "root": str(self.root),
+               "resize": self.resize.as_dict(), "licence": self.licence}
+        if self.overrides:
+            # Spec fields replaced from the command line: part of the run's identity.
+            out["overrides"] = {k: str(v) for k, v in sorted(self.overrides.items())}
+        return out
+
+
+def parse_override_value(raw: str) -> Any:
+    """A ``--set`` value: a TOML value when it is one (``0.5``, ``true``, ``"text"``,
+    ``[["clone", "night"]]``), else a comma-separated list of strings (``0001,0002``), else
+    the text itself. Dates stay text (``2014-12-10-18-10-50`` is a folder name)."""
+    import datetime
+    import tomllib
+
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+        if not isinstance(value, (datetime.date, datetime.time)):
+            return value
+    except tomllib.TOMLDecodeError:
+        pass
+    if "," in raw:
+        return [x.strip() for x in raw.split(",") if x.strip()]
+    return raw
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["routes=0001,0002", ...]`` -> ``{"routes": ["0001", "0002"], ...}`` (see :func:`parse_override_value`)."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set routes=0001,0002")
+        key, raw = item.split("=", 1)
+        out[key.strip()] = parse_override_value(raw)
+    return out
+
+
+def apply_overrides(spec: dict, overrides: dict[str, Any], cls: type, path: Path) -> dict:
+    """``spec`` with overrides applied (``{"routes": [...], "protocol.max_distance_m": 10}``).
+    A dotted key sets a field of a table; a single value given for a field that holds a
+    list (in the spec or the kind's defaults) becomes a one-element list."""
+    import copy
+
+    out = copy.deepcopy(spec)
+    defaults = getattr(cls, "defaults", {})
+    for key, value in overrides.items():
+        parts = key.split(".")
+        if parts[0] not in cls.allowed_fields:
+            import difflib
+
+            close = difflib.get_close_matches(parts[0], cls.allowed_fields, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(f"--set {key}: {path} (kind {cls.kind!r}) has no field '{parts[0]}'{hint}; fields: "
+                              f"{', '.join(sorted(cls.allowed_fields))}")
+        table, current = out, defaults
+        for part in parts[:-1]:
+            if not isinstance(table.get(part, {}), dict):
+                raise ConfigError(f"--set {key}: field '{part}' of {path} is not a table")
+            table = table.setdefault(part, {})
+            current = current.get(part, {}) if isinstance(current, dict) else {}
+        old = table.get(parts[-1], current.get(parts[-1]) if isinstance(current, dict) else None)
+        if isinstance(old, list) and not isinstance(value, list):
+            value = [value]
+        table[parts[-1]] = value
+    return out
 
 
 def load_dataset(name_or_path: str | os.PathLike, data_root: str | os.PathLike | None = None,
-                 resize: ResizePolicy | None = None) -> Dataset:
-    """Build the dataset a spec describes (``bench.dataset`` is this)."""
+                 resize: ResizePolicy | None = None, overrides: dict[str, Any] | list[str] | None = None) -> Dataset:
+    """Build the dataset a spec describes (``bench.dataset`` is this).
+
+    ``overrides`` replace spec fields without copying the spec (the CLI's ``--set``):
+    ``{"routes": ["0001", "0002"]}`` or ``["routes=0001,0002", "protocol.max_distance_m=10"]``.
+    """
     from bench import registry
 
     path = resolve_spec(name_or_path)
@@ -208,7 +347,12 @@ def load_dataset(name_or_path: str | os.PathLike, data_root: str | os.PathLike |
         cls = registry.get("dataset", kind)
     except registry.UnknownNameError as exc:
         raise ConfigError(f"{path}: field 'kind': {exc}") from None
-    return cls(spec, path, data_root=data_root, resize=resize)
+    if not overrides:
+        return cls(spec, path, data_root=data_root, resize=resize)
+    parsed = parse_overrides(list(overrides)) if isinstance(overrides, (list, tuple)) else dict(overrides)
+    ds = cls(apply_overrides(spec, parsed, cls, path), path, data_root=data_root, resize=resize)
+    ds.overrides = parsed
+    return ds
 
 
 # --------------------------------------------------------------------------- routes
@@ -240,6 +384,8 @@ class RoutesDataset(Dataset):
     kind = "routes"
     description = "routes under several conditions, frame-indexed, poses in metres (schema: datasets_spec/README.md)"
     allowed_fields = Dataset.allowed_fields | {"layout", "routes", "conditions", "frames", "splits", "protocol", "generate"}
+    # Kinds that accept a list of image patterns (tried in order per traversal).
+    image_pattern_fallbacks: ClassVar[bool] = False
     protocol_defaults: ClassVar[dict[str, Any]] = {
         "condition_pairs": None, "correspondence": "index", "query_offset": 1, "train_window": 3, "frame_step": 1,
     }
@@ -248,7 +394,12 @@ class RoutesDataset(Dataset):
         super().__init__(spec, spec_path, data_root, resize)
         r = self.reader
         r.check_known({"image", "poses", "poses_format", "intrinsics"}, r.get("layout", dict), "layout.")
-        self.image_pattern = r.get("layout.image", str)
+        image = r.get("layout.image", (str, list))
+        self.image_patterns = [image] if isinstance(image, str) else [str(x) for x in image]
+        if not self.image_patterns or (len(self.image_patterns) > 1 and not self.image_pattern_fallbacks):
+            raise ConfigError(f"{self.spec_path}: field 'layout.image' must be one path pattern for kind {self.kind!r}, "
+                              f"got {image!r}")
+        self.image_pattern = self.image_patterns[0]
         poses = r.get("layout.poses", (str, list))
         self.pose_patterns = [poses] if isinstance(poses, str) else list(poses)
         self.poses_format = r.get("layout.poses_format", str, "kitti")
@@ -301,9 +452,20 @@ class RoutesDataset(Dataset):
             return self.frames
         return len(self.poses(route, condition))
 
+    def split_rules(self) -> dict[str, str]:
+        """Each split is a list of routes (spec ``[splits]``; without one, ``test`` is every
+        route); ``all`` is every route unless the spec defines it."""
+        rules = {name: f"routes {', '.join(routes)}" for name, routes in self.splits.items()}
+        rules.setdefault(self.ALL_SPLIT, f"every route ({', '.join(self.route_names)})")
+        return dict(sorted(rules.items(), key=lambda kv: kv[0] != "test"))
+
     def routes(self, split: str) -> list[str]:
-        if split not in self.splits:
-            raise ConfigError(f"{self.spec_path}: no split {split!r}; splits are {sorted(self.splits)}")
+        """Routes of ``split``; an unknown split is a ConfigError listing the valid ones."""
+        if split in self.splits:
+            return self.splits[split]
+        if split == self.ALL_SPLIT:
+            return list(self.route_names)
+        self.check_split(split)
         return self.splits[split]
 
     def condition_pairs(self) -> list[tuple[str, str]]:
@@ -317,6 +479,124 @@ class RoutesDataset(Dataset):
                     f"{self.spec_path}: protocol.condition_pairs entry {p!r} must be [map, query] of {self.condition_names}"
                 )
         return [tuple(p) for p in pairs]
+
+    def checked_condition_pairs(self, condition_pairs=None) -> list[tuple[str, str]]:
+        """``condition_pairs`` (default: the protocol's), each condition checked against the spec."""
+        if condition_pairs is None:
+            return self.condition_pairs()
+        out = []
+        for mc, qc in condition_pairs:
+            for c in (mc, qc):
+                if c not in self.condition_names:
+                    raise ConfigError(f"{self.spec_path}: unknown condition {c!r}; conditions are {self.condition_names} "
+                                      "(pass two of them to --map-condition/--query-condition, or list yours with "
+                                      "--set conditions=a,b,...)")
+            out.append((mc, qc))
+        return out
+
+    def iter_traversals(self, split: str, condition_pairs: list[tuple[str, str]]):
+        """Yield ``(route, map condition, query condition, map_xyz, query_xyz)`` of ``split``."""
+        routes = self.routes(split)
+        self.ensure_metadata(routes, sorted({c for cp in condition_pairs for c in cp}))
+        for route in routes:
+            for mc, qc in condition_pairs:
+                try:
+                    item = route, mc, qc, self.positions(route, mc), self.positions(route, qc)
+                except ConfigError as exc:
+                    raise self.with_hint(exc, route) from None
+                yield item
+
+    def traversal_hint(self, route: str) -> str:
+        """What to pass on the command line to evaluate without a traversal that fails."""
+        parts = []
+        others = [r for r in self.route_names if r != route]
+        if others:
+            parts.append(f"to leave route {route!r} out, pass --set routes=<the routes you have, e.g. "
+                         f"{','.join(others)}>")
+        single = [s for s in self.split_names() if s not in ("test", "train", self.ALL_SPLIT)]
+        if single:
+            parts.append(f"or pick a split with --split ({', '.join(single[:8])}{', ...' if len(single) > 8 else ''})")
+        if len(self.condition_names) > 2:
+            parts.append("to pair other conditions, pass --map-condition M --query-condition Q (conditions: "
+                         f"{', '.join(self.condition_names)})")
+        return "; ".join(parts)
+
+    def with_hint(self, exc: ConfigError, route: str) -> ConfigError:
+        hint = self.traversal_hint(route)
+        return ConfigError(f"{exc}. To go on without it: {hint}") if hint else exc
+
+    def correspondences(self, route: str, map_condition: str, query_condition: str, query_offset: int,
+                        step: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_idx, m_idx)``: ``(K,)`` int query and map frame indices of the test pairs.
+
+        ``index``: map frame ``q - query_offset`` (frames the offset pushes off either end
+        are left out); ``nearest``: the map frame closest in position. Adapters whose data
+        names its own correspondences (spatial links, a distance gate) override this.
+        """
+        map_xyz = self.positions(route, map_condition)
+        query_xyz = self.positions(route, query_condition)
+        if self.protocol["correspondence"] == "nearest":
+            from scipy.spatial import cKDTree
+
+            q_idx = np.arange(0, len(query_xyz), step)
+            return q_idx, cKDTree(map_xyz).query(query_xyz[q_idx])[1]
+        q_idx = np.arange(max(0, query_offset), min(len(query_xyz), len(map_xyz) + query_offset), step)
+        m_idx = q_idx - query_offset
+        keep = (m_idx >= 0) & (m_idx < len(map_xyz))
+        return q_idx[keep], m_idx[keep]
+
+    def frame_id(self, route: str, condition: str, frame: int) -> str:
+        """The dataset's own id of traversal index ``frame`` (default: the index itself)."""
+        return str(frame)
+
+    def pair_ground_truth(self, route: str, map_condition: str, query_condition: str, q: int, m: int) -> dict:
+        """Extra per-pair ground truth for ``pairs.csv`` (kinds that have it: offsets, poses)."""
+        return {}
+
+    def make_pair(self, pair_id: str, route: str, mc: str, qc: str, q: int, m: int, query_xyz: np.ndarray,
+                  with_ground_truth: bool = True) -> Pair:
+        image1, image2 = self.image_path(route, mc, m), self.image_path(route, qc, q)
+        trace = {"image1": self.relative(image1), "image2": self.relative(image2),
+                 "map_frame": self.frame_id(route, mc, m), "query_frame": self.frame_id(route, qc, q)}
+        if with_ground_truth:
+            trace.update(self.pair_ground_truth(route, mc, qc, q, m))
+        return Pair(pair_id, route, f"{mc}-{qc}", str(image1), str(image2), q, m,
+                    tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc, trace=trace)
+
+    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+        """Test pairs of ``split``: per route and ``(map, query)`` condition pair, the query
+        frames with the map frame the protocol assigns (frame index minus ``query_offset``,
+        or nearest position). See :meth:`Dataset.pairs`."""
+        offset = self.protocol["query_offset"] if query_offset is None else int(query_offset)
+        step = max(1, int(self.protocol["frame_step"]))
+        out: list[Pair] = []
+        for route, mc, qc, _, query_xyz in self.iter_traversals(split, self.checked_condition_pairs(condition_pairs)):
+            try:
+                q_idx, m_idx = (np.asarray(a, int) for a in self.correspondences(route, mc, qc, offset, step))
+            except ConfigError as exc:
+                raise self.with_hint(exc, route) from None
+            for q, m in zip(q_idx.tolist(), m_idx.tolist()):
+                out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}", route, mc, qc, q, m, query_xyz))
+        return out
+
+    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs=None) -> list[Pair]:
+        """Every query frame of ``split`` with each map frame within ``+/- window`` frames
+        (default ``protocol.train_window``), as the paper's ``max_interval`` does for VKITTI,
+        so a proxy learns viewpoint change as well as appearance change.
+
+        ``condition_pairs`` defaults to every unordered pair of conditions, same-condition
+        included, so the proxy sees the whole range of counts.
+        """
+        w = self.protocol["train_window"] if window is None else int(window)
+        if condition_pairs is None:
+            condition_pairs = list(itertools.combinations_with_replacement(self.condition_names, 2))
+        out: list[Pair] = []
+        for route, mc, qc, map_xyz, query_xyz in self.iter_traversals(split, self.checked_condition_pairs(condition_pairs)):
+            for q in range(len(query_xyz)):
+                for m in range(max(0, q - w), min(len(map_xyz), q + w + 1)):
+                    out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}/{m:06d}", route, mc, qc, q, m, query_xyz,
+                                              with_ground_truth=False))
+        return out
 
     def _generate(self, routes: list[str], conditions: list[str], frames: list[int] | None) -> None:
         if not self.generate:
@@ -344,16 +624,23 @@ class RoutesDataset(Dataset):
 
 
 class PairsDataset(Dataset):
-    """Explicit pairs with optional ground truth (identity, homography, correspondences)."""
+    """Explicit pairs with optional ground truth (identity, homography, correspondences).
+
+    Splits: a pair's ``split`` field (a name or a list of names), else the ``[splits]``
+    tables that list its sequence (``train = ["seq-a", ...]``), else ``test`` only. So a
+    spec without either has no training split, and a transform evaluated on it is trained
+    elsewhere.
+    """
 
     kind = "pairs"
     description = "explicit image pairs, optional ground truth (identity, homography, point correspondences)"
-    allowed_fields = Dataset.allowed_fields | {"pairs"}
-    pair_fields = {"sequence", "conditions", "image1", "image2", "gt", "gt_file", "id"}
+    allowed_fields = Dataset.allowed_fields | {"pairs", "splits"}
+    pair_fields = {"sequence", "conditions", "image1", "image2", "gt", "gt_file", "id", "split"}
     gt_types = ("none", "identity", "homography", "correspondences")
 
     def __init__(self, spec, spec_path, data_root=None, resize=None):
         super().__init__(spec, spec_path, data_root, resize)
+        self.sequence_splits = self._read_sequence_splits()
         self.entries = self.reader.get("pairs", list)
         if not self.entries:
             raise ConfigError(f"{self.spec_path}: field 'pairs' is empty; add [[pairs]] tables")
@@ -368,20 +655,77 @@ class PairsDataset(Dataset):
                 raise ConfigError(f"{self.spec_path}: pairs[{i}].gt must be one of {self.gt_types}, got {gt!r}")
             if gt in ("homography", "correspondences") and "gt_file" not in e:
                 raise ConfigError(f"{self.spec_path}: pairs[{i}] has gt = {gt!r} but no gt_file")
+            self._entry_splits(i, e)
+
+    def _read_sequence_splits(self) -> dict[str, list[str]]:
+        raw = self.reader.get("splits", dict, {})
+        out = {}
+        for name, seqs in raw.items():
+            if name == self.ALL_SPLIT:
+                raise ConfigError(f"{self.spec_path}: splits.{name}: '{name}' is every pair and cannot be declared")
+            if not isinstance(seqs, list) or not all(isinstance(x, str) for x in seqs):
+                raise ConfigError(f"{self.spec_path}: splits.{name} must be a list of sequence names, got {seqs!r}")
+            out[str(name)] = list(seqs)
+        return out
 
     def _missing(self, i: int, f: str):
         raise ConfigError(f"{self.spec_path}: pairs[{i}] is missing field '{f}' (expected a string path)")
 
-    def pairs(self, split: str = "test") -> list[Pair]:
+    def _entry_splits(self, i: int, e: dict) -> list[str]:
+        """The splits pair ``i`` belongs to (see the class docstring)."""
+        if "split" in e:
+            raw = e["split"]
+            names = [raw] if isinstance(raw, str) else raw
+            if not isinstance(names, list) or not names or not all(isinstance(x, str) and x for x in names):
+                raise ConfigError(f"{self.spec_path}: pairs[{i}].split must be a split name or a list of names, "
+                                  f"got {raw!r}")
+            if self.ALL_SPLIT in names:
+                raise ConfigError(f"{self.spec_path}: pairs[{i}].split: '{self.ALL_SPLIT}' is every pair; "
+                                  "name a split such as 'train' or 'test'")
+            return list(names)
+        seq = str(e.get("sequence", self.name))
+        return [name for name, seqs in self.sequence_splits.items() if seq in seqs] or ["test"]
+
+    def split_rules(self) -> dict[str, str]:
+        """``test``: pairs with no ``split`` whose sequence no ``[splits]`` table lists, plus
+        those assigned to it; other names as the spec assigns them; ``all``: every pair."""
+        rules = {"test": "pairs with no split field and no [splits] entry, plus those assigned to 'test'"}
+        for name in self.sequence_splits:
+            rules.setdefault(name, f"sequences {', '.join(self.sequence_splits[name])} (spec [splits])")
+        for i, e in enumerate(self.entries):
+            for name in self._entry_splits(i, e) if "split" in e else []:
+                rules.setdefault(name, "pairs whose split field names it")
+        rules[self.ALL_SPLIT] = "every pair"
+        return rules
+
+    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+        """Pairs of ``split`` (see :meth:`Dataset.pairs`); ``condition_pairs`` keeps the pairs
+        whose ``conditions`` label is ``"map-query"`` of one of them."""
+        self.check_split(split)
+        if query_offset is not None:
+            raise ConfigError(f"dataset {self.name!r} lists explicit pairs: a query offset applies to routes "
+                              "datasets only; leave --query-offset out")
         out = []
         for i, e in enumerate(self.entries):
+            if split != self.ALL_SPLIT and split not in self._entry_splits(i, e):
+                continue
             seq = str(e.get("sequence", self.name))
             cond = str(e.get("conditions", "-"))
             pid = str(e.get("id", f"{seq}/{Path(e['image1']).stem}-{Path(e['image2']).stem}"))
             gt = None if e.get("gt", "none") == "none" else {"type": e["gt"], "file": str(self.root / e["gt_file"]) if "gt_file" in e else None}
-            out.append(Pair(pid, seq, cond, str(self.root / e["image1"]), str(self.root / e["image2"]), i, 0, None, gt))
+            image1, image2 = self.root / e["image1"], self.root / e["image2"]
+            trace = {"image1": self.relative(image1), "image2": self.relative(image2)}
+            out.append(Pair(pid, seq, cond, str(image1), str(image2), i, 0, None, gt, trace=trace))
         ids = [p.pair_id for p in out]
         if len(set(ids)) != len(ids):
             dup = sorted({x for x in ids if ids.count(x) > 1})
             raise ConfigError(f"{self.spec_path}: duplicate pair ids {dup}; give each [[pairs]] an 'id'")
+        if condition_pairs is not None:
+            wanted = {f"{m}-{q}" for m, q in condition_pairs}
+            labels = sorted({p.conditions for p in out})
+            out = [p for p in out if p.conditions in wanted]
+            if not out:
+                raise ConfigError(f"dataset {self.name!r} split {split!r}: no pair has conditions "
+                                  f"{' or '.join(sorted(wanted))}; its pairs' conditions are {', '.join(labels)} "
+                                  "(pass --map-condition/--query-condition as the two halves of one of them)")
         return out
