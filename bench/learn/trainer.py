@@ -333,7 +333,7 @@ class Trainer:
         p_opt.zero_grad()
         loss.backward()
         p_opt.step()
-        return float(loss) * float(proxy.count_scale) ** 2
+        return float(loss.detach()) * float(proxy.count_scale) ** 2
 
     def _transform_val(self, transform, proxy) -> dict:
         """Mean real (and predicted) cross-pair inliers of the transform on validation."""
