@@ -135,7 +135,8 @@ def resolve(
         from bench.learn.find import find_or_train
 
         weights = str(find_or_train(transform, matcher, m_conf, ds, transform_conf or {}, weights=weights,
-                                    no_train=no_train, seed=seed, train_dataset=train_dataset, eval_pairs=pairs))
+                                    no_train=no_train, seed=seed, train_dataset=train_dataset, eval_split=split,
+                                    eval_pairs=pairs))
     t = make_transform(transform, transform_conf, weights)
     weights_id = None
     if weights:

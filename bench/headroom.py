@@ -54,9 +54,9 @@ def _init(job: dict, paths: list[tuple[str, str]]) -> None:
 
 def _score(weights: tuple[float, float, float]) -> list[int]:
     """Inliers of every sampled pair with ``sumlog-fixed(weights)``."""
-    from transforms.sumlog import SumLogFixed
+    from bench import registry
 
-    transform = SumLogFixed(weights=list(weights)).eval()
+    transform = registry.get("transform", "sumlog-fixed")(weights=list(weights)).eval()
     return [int(_STATE["matcher"].match(*transform.apply_uint8(a, b)).num_inliers) for a, b in _STATE["images"]]
 
 

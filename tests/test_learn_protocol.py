@@ -129,7 +129,8 @@ class TestNoLeakage:
         from bench.pairs import test_pairs, training_pairs
 
         own_train = training_pairs(train_ds, "train")
-        assert FIND.training_dataset("ignored", train_ds) is train_ds
+        assert FIND.training_dataset("ignored", train_ds)[0] is train_ds
+        assert FIND.training_dataset(train_ds)[1:] == ("train", "test")
         with pytest.raises(ConfigError, match="also evaluation images"):
             FIND.find_or_train("sumlog", "test-orb-tiny", {}, train_ds, train_dataset=train_ds, eval_pairs=own_train[:2])
         # the test split is disjoint: no complaint before training would start

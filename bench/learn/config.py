@@ -9,12 +9,14 @@ from typing import Any
 #: synthetic dataset (pairs subsampled, fewer epochs, higher lr); ``paper`` is the
 #: paper's schedule (Adam, lr 1e-4, batch 8, 10 epochs) on every training pair.
 #: ``cross_weight`` weighs cross-condition pairs in the proxy loss (see
-#: :func:`bench.learn.proxy.triplet_weights`); the paper weighs every pair alike (1).
+#: :func:`bench.learn.proxy.triplet_weights`); the paper weighs every pair alike (1,
+#: kept by ``paper``). Two thirds of the proxy's samples are self pairs, whose high
+#: counts dominate an unweighted loss, while Eq. 7 is steered by cross-condition pairs.
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "epochs": 3, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,
         "max_train_pairs": 192, "max_val_pairs": 32, "max_fidelity_pairs": 96,
-        "encoder_size": [48, 160], "cross_weight": 1.0,
+        "encoder_size": [48, 160], "cross_weight": 3.0,
     },
     "paper": {
         "epochs": 10, "proxy_epochs": 10, "batch_size": 8, "lr": 1e-4, "proxy_lr": 1e-4,
@@ -28,8 +30,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 class TrainConfig:
     """Everything that determines a training run (stored in its checkpoints).
 
-    ``dataset`` is the dataset trained on (its ``train`` split; ``val`` if it has one,
-    else a stable tenth of the training pairs). Schedule fields left ``None`` come from
+    ``dataset`` is the dataset trained on: its ``train_split`` (``val`` if it has one,
+    else a stable tenth of the training pairs), with proxy fidelity on ``test_split``. Schedule fields left ``None`` come from
     the preset (:meth:`resolved`).
     """
 
@@ -39,6 +41,8 @@ class TrainConfig:
     transform_conf: dict[str, Any] = field(default_factory=dict)
     dataset: str = "synth"
     data_root: str | None = None
+    train_split: str = "train"
+    test_split: str = "test"
     preset: str = "quick"
     seed: int = 0
     device: str = "auto"

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from bench.config import ConfigError
 from bench.learn.checkpoint import checkpoint_transform, load_checkpoint
 from bench.learn.config import TrainConfig
-from bench.learn.pairsets import assert_disjoint, split_names, training_split_pairs
+from bench.learn.pairsets import assert_disjoint, training_split_pairs
 from bench.learn.paths import dataset_id, model_dir, resolve_matcher_conf, transform_dir
 from bench.learn.trainer import train
 
@@ -24,25 +24,29 @@ def _dataset(ds_or_name, data_root=None):
     return ds_or_name
 
 
-def training_dataset(eval_dataset, train_dataset=None, log=print):
-    """The dataset to train on: ``train_dataset`` when given, else the evaluation
-    dataset when it has a ``train`` split, else :data:`DEFAULT_TRAIN_DATASET`."""
+def training_dataset(eval_dataset, train_dataset=None, eval_split: str = "test", log=print) -> tuple[Any, str, str]:
+    """``(dataset, train split, test split)`` to train on for an evaluation of
+    ``eval_dataset``'s ``eval_split``: ``train_dataset`` when given (its ``train``
+    split), else the evaluation dataset when it has a training split for ``eval_split``
+    (``train``, or ``train-<w>`` for ``test-<w>``), else :data:`DEFAULT_TRAIN_DATASET`."""
     if train_dataset is not None:
-        return _dataset(train_dataset)
+        return _dataset(train_dataset), "train", "test"
     ds = _dataset(eval_dataset)
-    if "train" in split_names(ds):
-        return ds
-    log(f"dataset {ds.name!r} has no 'train' split: its learned transforms are trained on "
+    split = ds.train_split(eval_split)
+    if split is not None:
+        return ds, split, eval_split
+    log(f"dataset {ds.name!r} has no training split for {eval_split!r}: its learned transforms are trained on "
         f"{DEFAULT_TRAIN_DATASET!r} (choose another with --train-dataset)")
-    return _dataset(DEFAULT_TRAIN_DATASET)
+    return _dataset(DEFAULT_TRAIN_DATASET), "train", "test"
 
 
 def expected_checkpoint(transform_name: str, matcher_name: str, matcher_conf: dict | None, dataset,
-                        transform_conf: dict | None = None, *, seed: int = 0, preset: str = "quick") -> Path:
+                        transform_conf: dict | None = None, *, seed: int = 0, preset: str = "quick",
+                        train_split: str = "train") -> Path:
     """Where :func:`~bench.learn.trainer.train` puts ``best.pt`` for this combination
     (``dataset``: the training dataset; the file may not exist)."""
     cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=matcher_conf or {},
-                      transform_conf=transform_conf or {}, preset=preset, seed=seed).resolved()
+                      transform_conf=transform_conf or {}, preset=preset, seed=seed, train_split=train_split).resolved()
     cfg.matcher_conf = resolve_matcher_conf(matcher_name, cfg.matcher_conf, seed)
     return transform_dir(cfg, model_dir(cfg, dataset_id(_dataset(dataset)))) / "best.pt"
 
@@ -54,7 +58,7 @@ def is_finished(best: Path) -> bool:
 
 def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict | None, dataset,
                   transform_conf: dict | None = None, *, weights=None, no_train: bool = False, seed: int = 0,
-                  device: str = "auto", preset: str = "quick", train_dataset=None,
+                  device: str = "auto", preset: str = "quick", train_dataset=None, eval_split: str = "test",
                   eval_pairs: Sequence | None = None, log=print) -> Path:
     """The checkpoint ``bench run`` loads for a learned transform.
 
@@ -74,12 +78,12 @@ def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict | N
             raise ConfigError(f"--weights {p}: holds a trained {held!r}, not {transform_name!r}; pass "
                               f"--transform {held} to run it, or the checkpoint of a {transform_name!r}")
         return p
-    train_ds = training_dataset(dataset, train_dataset, log)
+    train_ds, train_split, test_split = training_dataset(dataset, train_dataset, eval_split, log)
     if eval_pairs:
-        train_pairs, val_pairs = training_split_pairs(train_ds, seed)
+        train_pairs, val_pairs = training_split_pairs(train_ds, train_split, seed)
         assert_disjoint(train_pairs + val_pairs, eval_pairs, f"training split of {train_ds.name!r} vs the evaluation pairs")
     path = expected_checkpoint(transform_name, matcher_name, matcher_conf, train_ds, transform_conf, seed=seed,
-                               preset=preset)
+                               preset=preset, train_split=train_split)
     if is_finished(path):
         return path
     if no_train:
@@ -92,5 +96,5 @@ def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict | N
         f"({preset} preset, {minutes}); it is saved to {path.parent} and reused next time")
     cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=dict(matcher_conf or {}),
                       transform_conf=dict(transform_conf or {}), dataset=str(train_ds.spec_path), preset=preset,
-                      seed=seed, device=device)
+                      seed=seed, device=device, train_split=train_split, test_split=test_split)
     return train(cfg, dataset=train_ds, eval_pairs=eval_pairs, log=log)

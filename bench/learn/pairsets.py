@@ -1,8 +1,9 @@
 """Training data: pair sets held in memory, and the check that no evaluation image
 is trained on.
 
-Training uses a dataset's ``train`` split (``val`` when it has one, else a stable
-tenth of the training pairs), and reports proxy fidelity on its ``test`` split.
+Training uses a dataset's training split (``train``, or ``train-<w>`` for a
+leave-one-out ``test-<w>``; ``val`` when it has one, else a stable tenth of the
+training pairs), and reports proxy fidelity on the matching test split.
 Before any of it is used, :func:`assert_disjoint` refuses a training set that shares
 an image, by path or by file content, with the pairs it will be evaluated on.
 """
@@ -146,26 +147,18 @@ def assert_disjoint(train_pairs: Sequence, eval_pairs: Sequence, where: str) -> 
             "give the dataset disjoint 'train' and 'test' splits, or train on another dataset (--train-dataset)")
 
 
-def split_names(ds) -> list[str]:
-    """The splits a dataset declares (``Dataset.split_names`` where the kind has it)."""
-    if hasattr(ds, "split_names"):
-        return list(ds.split_names())
-    return sorted(getattr(ds, "splits", {}) or {"test": None})
-
-
-def training_split_pairs(ds, seed: int = 0) -> tuple[list, list]:
-    """``(train, val)`` pairs of a dataset: ``val`` split if declared, else every tenth
-    training pair by a stable hash of its id (kept out of training)."""
-    from bench import pairs as pairs_mod
-
-    names = split_names(ds)
-    if "train" not in names:
+def training_split_pairs(ds, split: str = "train", seed: int = 0) -> tuple[list, list]:
+    """``(train, val)`` pairs of a dataset's training ``split``: its ``val`` split if it
+    declares one, else every tenth training pair by a stable hash of its id (kept out
+    of training)."""
+    names = ds.split_names()
+    if split not in names:
         raise ConfigError(
-            f"dataset {ds.name!r} has no 'train' split (its splits: {', '.join(names)}); it can only evaluate a "
+            f"dataset {ds.name!r} has no {split!r} split (its splits: {', '.join(names)}); it can only evaluate a "
             "transform trained elsewhere: pass --train-dataset (default synth) or --weights CKPT")
-    train = pairs_mod.training_pairs(ds, "train")
+    train = ds.training_pairs(split)
     if "val" in names:
-        val = pairs_mod.training_pairs(ds, "val")
+        val = ds.training_pairs("val")
     else:
         is_val = [int(stable_hash(p.pair_id), 16) % 10 == 0 for p in train]
         val = [p for p, v in zip(train, is_val) if v]
@@ -176,24 +169,24 @@ def training_split_pairs(ds, seed: int = 0) -> tuple[list, list]:
 def load_pairsets(cfg, dataset=None, eval_pairs: Sequence | None = None) -> tuple[Any, PairSet, PairSet, PairSet]:
     """``(dataset, train, val, heldout)`` pair sets of ``cfg.dataset``.
 
-    ``heldout`` is the dataset's test split, used only to report proxy fidelity.
+    Pairs come from ``cfg.train_split``; ``heldout`` is ``cfg.test_split``, used only to
+    report proxy fidelity.
     ``eval_pairs``: the pairs a run will evaluate the trained transform on (another
     dataset's, possibly); training refuses to share an image with them or with its
     own test split.
     """
-    from bench import pairs as pairs_mod
     from bench.datasets import load_dataset
 
     ds = dataset if dataset is not None else load_dataset(cfg.dataset, data_root=cfg.data_root)
-    train, val = training_split_pairs(ds, cfg.seed)
+    train, val = training_split_pairs(ds, cfg.train_split, cfg.seed)
     if not train:
-        raise ConfigError(f"dataset {ds.name!r}: its 'train' split has no pairs")
+        raise ConfigError(f"dataset {ds.name!r}: its {cfg.train_split!r} split has no pairs")
     if not val:
         raise ConfigError(
             f"dataset {ds.name!r}: no validation pairs (no 'val' split, and too few training pairs to hold a "
             f"tenth out: {len(train)}); the best checkpoint is chosen on validation inliers, so add a 'val' split")
-    held = pairs_mod.test_pairs(ds, "test") if "test" in split_names(ds) else []
-    assert_disjoint(train + val, held, f"dataset {ds.name!r}: splits 'train' and 'test'")
+    held = ds.pairs(cfg.test_split) if cfg.test_split in ds.split_names() else []
+    assert_disjoint(train + val, held, f"dataset {ds.name!r}: splits {cfg.train_split!r} and {cfg.test_split!r}")
     if eval_pairs:
         assert_disjoint(train + val, eval_pairs, f"training on {ds.name!r} vs the evaluation pairs")
     train = subsample(train, cfg.max_train_pairs, cfg.seed)
