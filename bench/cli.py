@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from bench.config import ConfigError
+from bench.store import PairFailures
 
 SUBCOMMANDS = {
     "list": ("bench.cli", "list registered matchers, transforms and datasets"),
@@ -108,7 +110,10 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transform-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--weights", help="checkpoint of a trainable transform")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes (default: one per core, capped by a memory estimate; 0: in this process)")
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop at the first pair that fails (default: record it, evaluate the others, exit 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results", help="results folder (default: results/)")
     p.add_argument("--data-root", help="folder that relative dataset roots resolve against")
@@ -131,7 +136,7 @@ def main_run(args: argparse.Namespace) -> int:
         transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
         no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
         resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
-        plugins=tuple(args.plugin), progress=not args.quiet,
+        plugins=tuple(args.plugin), progress=not args.quiet, fail_fast=args.fail_fast,
     )
     return 0
 
@@ -160,13 +165,32 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args._unavailable}", file=sys.stderr)
         return 2
     handler = LOCAL[args.command][1] if args.command in LOCAL else importlib.import_module(SUBCOMMANDS[args.command][0]).main
+    previous = _terminate_like_interrupt()
     try:
         return int(handler(args) or 0)
     except KeyboardInterrupt:
         print("\ninterrupted: finished pairs are kept; rerun the same command to resume", file=sys.stderr)
         return 130
+    except PairFailures as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except (ConfigError, FileNotFoundError, KeyError, ValueError, RuntimeError) as exc:
         if isinstance(exc, KeyError) and type(exc).__name__ != "UnknownNameError":
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate_like_interrupt():
+    """SIGTERM (``kill``, a scheduler's timeout) stops a command as Ctrl-C does: workers
+    are terminated, finished pairs kept. Returns the handler it replaced."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread (an embedding application): leave it alone
+        return None

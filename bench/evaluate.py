@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 import time
+import traceback
 import warnings
 from pathlib import Path
 from typing import Any
@@ -20,8 +21,13 @@ from bench.config import ConfigError, stable_hash
 from bench.datasets import Dataset, Pair, load_dataset
 from bench.executor import parallel_imap
 from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
+from bench.matching import MatchResult
 from bench.metrics import ground_truth_metrics
-from bench.store import RunStore, provenance
+from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
+
+
+class MatchResultError(ValueError):
+    """A matcher returned something the harness cannot count (checked at the boundary)."""
 
 DEFAULT_DATASET = "synth"
 
@@ -56,6 +62,7 @@ def init_worker(job: dict) -> None:
     _STATE["bayer"] = job["bayer"]
     _STATE["transform"] = make_transform(job["transform"], job["transform_conf"], job["weights"]).eval()
     _STATE["matcher"] = make_matcher(job["matcher"], job["seed"], job["matcher_conf"])
+    _STATE["names"] = (job["matcher"], job["transform"])
 
 
 def _load(path: str) -> tuple[np.ndarray, tuple[int, int]]:
@@ -78,6 +85,7 @@ def evaluate_pair(pair: Pair) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = _STATE["matcher"].match(gray1, gray2)
+    check_match_result(result, gray1.shape, gray2.shape, _STATE["names"][0])
     record = {
         "pair_id": pair.pair_id, "sequence": pair.sequence, "conditions": pair.conditions,
         "map_index": pair.map_index, "query_index": pair.query_index,
@@ -94,6 +102,69 @@ def evaluate_pair(pair: Pair) -> dict:
         p1, p2 = result.inlier_points()
         record.update(ground_truth_metrics(pair.gt, p1, p2, native1, img1.shape[:2], native2, img2.shape[:2]))
     return record
+
+
+def check_match_result(result: Any, shape1: tuple[int, int], shape2: tuple[int, int], matcher: str) -> MatchResult:
+    """``result`` if it is a :class:`MatchResult` the harness can count, else :class:`MatchResultError`.
+
+    Keypoints ``(N, 2)`` finite and inside their image (``0 <= x <= W``, ``0 <= y <= H``
+    with one pixel of slack for sub-pixel refinement at the border), matches ``(M, 2)``
+    integer indices in range, inlier mask ``(M,)`` boolean: a NaN keypoint, an integer
+    mask or an index past the end would otherwise turn into a wrong count silently.
+    """
+    where = f"matcher {matcher!r} returned"
+    if not isinstance(result, MatchResult):
+        raise MatchResultError(f"{where} {type(result).__name__}; match() must return a bench.matching.MatchResult")
+    for name, shape in (("keypoints1", shape1), ("keypoints2", shape2)):
+        kp = getattr(result, name)
+        if not isinstance(kp, np.ndarray) or kp.ndim != 2 or kp.shape[1] != 2 or not np.issubdtype(kp.dtype, np.number):
+            raise MatchResultError(f"{where} {name} of shape {getattr(kp, 'shape', type(kp).__name__)}; expected an "
+                                   "(N, 2) numeric array of (x, y) pixel coordinates")
+        bad = ~np.isfinite(kp).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise MatchResultError(f"{where} {bad.sum()} non-finite {name} (first: row {i}, {kp[i].tolist()})")
+        h, w = shape[:2]
+        outside = (kp[:, 0] < -1) | (kp[:, 0] > w + 1) | (kp[:, 1] < -1) | (kp[:, 1] > h + 1)
+        if outside.any():
+            i = int(np.flatnonzero(outside)[0])
+            raise MatchResultError(f"{where} {outside.sum()} {name} outside the {w}x{h} image (first: row {i}, "
+                                   f"{kp[i].tolist()}); keypoints are (x, y) pixel coordinates")
+    m, mask = result.matches, result.inlier_mask
+    if not isinstance(m, np.ndarray) or m.ndim != 2 or m.shape[1] != 2 or not np.issubdtype(m.dtype, np.integer):
+        raise MatchResultError(f"{where} matches of shape {getattr(m, 'shape', type(m).__name__)} dtype "
+                               f"{getattr(m, 'dtype', '?')}; expected an (M, 2) integer array of keypoint indices")
+    for col, name in ((0, "keypoints1"), (1, "keypoints2")):
+        n = len(getattr(result, name))
+        bad = (m[:, col] < 0) | (m[:, col] >= n)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise MatchResultError(f"{where} match {i} index {int(m[i, col])} out of range for {n} {name}")
+    if not isinstance(mask, np.ndarray) or mask.dtype != bool or mask.shape != (len(m),):
+        raise MatchResultError(f"{where} inlier_mask of dtype {getattr(mask, 'dtype', type(mask).__name__)} and shape "
+                               f"{getattr(mask, 'shape', '?')}; expected a boolean array of shape ({len(m)},), one "
+                               "entry per match (an integer mask would count its nonzero entries, not the inliers)")
+    return result
+
+
+def _pair_fields(pair: Pair) -> dict:
+    return {"pair_id": pair.pair_id, "sequence": pair.sequence, "conditions": pair.conditions,
+            "map_index": pair.map_index, "query_index": pair.query_index,
+            "image1": pair.image1, "image2": pair.image2}
+
+
+def evaluate_pair_or_error(pair: Pair) -> dict:
+    """:func:`evaluate_pair`, or for a pair that raises an error record (``error``,
+    ``traceback``, matcher, transform) so that one bad pair does not stop the run."""
+    try:
+        return evaluate_pair(pair)
+    except Exception as exc:  # any plugin bug or bad file: record it, go on
+        return error_record(pair, *_STATE.get("names", ("?", "?")), f"{type(exc).__name__}: {exc}",
+                            traceback.format_exc())
+
+
+def error_record(pair: Pair, matcher: str, transform: str, error: str, tb: str = "") -> dict:
+    return {**_pair_fields(pair), "matcher": matcher, "transform": transform, "error": error, "traceback": tb}
 
 
 # ----------------------------------------------------------------------------- run
@@ -141,8 +212,9 @@ def resolve(
         "dataset": ds.describe(), "split": split,
         "protocol": {"condition_pairs": sorted({p.conditions for p in pairs}), "query_offset": query_offset,
                      "num_pairs": len(pairs), "limit": limit},
-        "matcher": {"name": matcher, "conf": m_conf},
-        "transform": {"name": transform, "conf": dict(getattr(t, "conf", {})), "weights": weights_id},
+        "matcher": {"name": matcher, "conf": m_conf, "code": code_identity("matcher", matcher)},
+        "transform": {"name": transform, "conf": dict(getattr(t, "conf", {})), "weights": weights_id,
+                      "code": code_identity("transform", transform)},
         "seed": seed, "plugins": list(plugins),
     }
     job = {"plugins": list(plugins), "resize": ds.resize.as_dict(), "bayer": ds.bayer, "transform": transform,
@@ -153,16 +225,26 @@ def resolve(
 
 def run(
     matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None, *, workers: int | None = None,
-    out: str | Path = "results", progress: bool = True, verbose: bool = True, **kwargs: Any,
+    out: str | Path = "results", progress: bool = True, verbose: bool = True, fail_fast: bool = False,
+    **kwargs: Any,
 ) -> pd.DataFrame:
     """Evaluate ``transform`` x ``matcher`` on a dataset's test split.
 
     Returns the per-pair table (one row per pair: inliers, matches, ...) as a
     DataFrame; ``df.attrs["run_dir"]`` is the run folder with config, provenance and
     summaries. An identical config reuses pairs already evaluated; results do not
-    depend on ``workers``. Other keyword arguments: see :func:`resolve`.
+    depend on ``workers`` (None: one per core, capped by a memory estimate; 0: in
+    this process). Other keyword arguments: see :func:`resolve`.
+
+    A pair that fails (a plugin raising, an invalid :class:`MatchResult`, an
+    unreadable image, a worker process dying) does not stop the run: it is recorded
+    with its error, the other pairs are evaluated and summarised, and at the end
+    :class:`PairFailures` is raised (``errors.txt`` in the run folder lists every
+    failure with its traceback; a rerun retries only the failed pairs). With
+    ``fail_fast`` the run stops at the first failure instead.
     """
     from bench import report
+    from bench.executor import plan_workers
 
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
@@ -174,27 +256,112 @@ def run(
     config_hash = stable_hash(config)
     run_id = f"{ds.name}-{matcher}-{transform}-{config_hash}"
     store = RunStore(Path(out), run_id, config, config_hash)
-    store.open()
-    done = store.finished()
-    todo = [p for p in pairs if p.pair_id not in done]
-    if verbose:
-        print(f"[bench] {run_id}: {len(pairs)} pairs ({len(pairs) - len(todo)} reused), "
-              f"{ds.name} split {kwargs.get('split', 'test')}, resize {ds.resize.describe()}", file=sys.stderr)
-    t0 = time.perf_counter()
-    fresh: list[dict] = []
-    for rec in parallel_imap(evaluate_pair, todo, workers, init_worker, (job,), desc=run_id, progress=progress):
-        store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
-        fresh.append(rec)
-    done.update({r["pair_id"]: r for r in fresh})
-    table = pd.DataFrame([done[p.pair_id] for p in pairs])
-    store.write("provenance.json", _json(provenance(kwargs.get("seed", 0), {
-        "run_id": run_id, "config_hash": config_hash, "wall_seconds": time.perf_counter() - t0,
-        "pairs_evaluated": len(todo), "pairs_reused": len(pairs) - len(todo), "workers": workers,
-    })))
-    report.write_run_summaries(store, table, config)
+    with store.lock(wait=True):
+        store.open()
+        done = store.finished()
+        todo = [p for p in pairs if p.pair_id not in done]
+        n_workers, notes = plan_workers(workers, len(todo))
+        if verbose:
+            print(f"[bench] {store.run_id}: {len(pairs)} pairs ({len(pairs) - len(todo)} reused), "
+                  f"{ds.name} split {kwargs.get('split', 'test')}, resize {ds.resize.describe()}", file=sys.stderr)
+        for note in notes:
+            print(f"[bench] warning: {note}", file=sys.stderr)
+        t0 = time.perf_counter()
+        failed: list[dict] = []
+
+        def crashed(pair: Pair, message: str) -> dict:
+            return error_record(pair, matcher, transform, f"WorkerDied: {message}")
+
+        for rec in parallel_imap(evaluate_pair_or_error, todo, n_workers, init_worker, (job,), desc=store.run_id,
+                                 progress=progress, ordered=False, on_crash=crashed):
+            store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
+            if rec.get("error"):
+                failed.append(rec)
+                if fail_fast:
+                    break
+            else:
+                done[rec["pair_id"]] = rec
+        errors_text = _errors_text(failed)
+        if failed:
+            store.write("errors.txt", errors_text)
+        else:
+            store.remove("errors.txt")
+        by_id = {r["pair_id"]: r for r in failed}
+        rows = [done.get(p.pair_id) or by_id.get(p.pair_id) for p in pairs]
+        table = pd.DataFrame([_table_row(r) for r in rows if r is not None])
+        store.write("provenance.json", _json(provenance(kwargs.get("seed", 0), {
+            "run_id": store.run_id, "config_hash": config_hash, "wall_seconds": time.perf_counter() - t0,
+            "pairs_evaluated": len(todo), "pairs_reused": len(pairs) - len(todo), "pairs_failed": len(failed),
+            "workers": n_workers, "fail_fast": fail_fast,
+            "plugins": plugin_provenance(matcher, transform),
+        })))
+        stopped = fail_fast and failed and len(table) < len(pairs)
+        if len(done) and not stopped:
+            report.write_run_summaries(store, table, config)
+        else:
+            store.remove(*SUMMARY_FILES)
     table.attrs["run_dir"] = str(store.dir)
-    table.attrs["run_id"] = run_id
+    table.attrs["run_id"] = store.run_id
+    if failed:
+        first = failed[0]
+        what = "stopped at the first failed pair (--fail-fast)" if stopped else \
+            f"{len(failed)} of {len(pairs)} pairs failed" + ("; the others were evaluated" if len(done) else "")
+        raise PairFailures(
+            f"{store.run_id}: {what}. First: pair {first['pair_id']} ({first['matcher']} x {first['transform']}): "
+            f"{first['error']}. Every failure with its traceback: {store.dir / 'errors.txt'}; rerun the same command "
+            "to retry only the failed pairs", table, failed)
     return table
+
+
+def _table_row(rec: dict) -> dict:
+    """A record as a row of ``pairs.csv`` (the traceback stays in the records and errors.txt)."""
+    return {k: v for k, v in rec.items() if k not in ("traceback", "image1", "image2", "matcher", "transform")}
+
+
+def _errors_text(failed: list[dict]) -> str:
+    parts = [f"{len(failed)} failed pair(s); a rerun of the same command retries only these.\n"]
+    for r in failed:
+        parts.append(f"\n=== pair {r['pair_id']} (sequence {r['sequence']}, {r['conditions']}): matcher {r['matcher']}, "
+                     f"transform {r['transform']}\nimages: {r.get('image1')} | {r.get('image2')}\n{r['error']}\n"
+                     + (r.get("traceback") or ""))
+    return "".join(parts)
+
+
+def plugin_provenance(matcher: str, transform: str) -> dict:
+    """The code behind this run's matcher and transform (see :func:`code_identity`) and
+    every third-party package that registers bench plugins, with its version."""
+    from importlib.metadata import entry_points
+
+    packages = {}
+    for group in ("bench.matchers", "bench.transforms", "bench.datasets"):
+        for ep in entry_points(group=group):
+            dist = getattr(ep, "dist", None)
+            if dist is not None and dist.metadata["Name"] != "matchbench":
+                packages[dist.metadata["Name"]] = dist.version
+    return {"matcher": code_identity("matcher", matcher), "transform": code_identity("transform", transform),
+            "third_party_packages": dict(sorted(packages.items()))}
+
+
+def code_identity(kind: str, name: str) -> dict:
+    """What identifies a plugin's code: its module, and the SHA-1 of the file that defines
+    it, or for a class from an installed third-party package that package's name and
+    version. Part of the run identity, so that editing a ``--plugin`` file gives a new
+    run instead of reusing records computed by the old code."""
+    import hashlib
+    import inspect
+    from importlib.metadata import packages_distributions, version
+
+    cls = registry.get(kind, name)
+    module = cls.__module__
+    top = module.split(".")[0]
+    dists = [d for d in packages_distributions().get(top, []) if d != "matchbench"]
+    if dists:
+        return {"module": module, "package": dists[0], "version": version(dists[0])}
+    try:
+        path = Path(inspect.getfile(cls))
+        return {"module": module, "file_sha1": hashlib.sha1(path.read_bytes()).hexdigest()[:12]}
+    except (TypeError, OSError):
+        return {"module": module}
 
 
 def _fingerprint(ds: Dataset, pairs: list[Pair]) -> str:

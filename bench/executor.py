@@ -5,18 +5,94 @@ different backend (Ray, a cluster) replaces one function. Workers are started wi
 ``spawn`` (safe with torch and OpenMP threads in the parent), run single-threaded
 OpenCV and torch so N workers use N cores, and call an initializer once to build
 their heavy state (matcher, transform, dataset) instead of receiving it per item.
+
+Robustness of the local pool:
+
+* a worker process that dies (killed for memory, a crash in native code) is
+  replaced: the pool is restarted, the items that were in flight are retried one at
+  a time to find the one that killed it, and that item gets ``on_crash(item,
+  message)`` (or :class:`WorkerDied` is raised) while every other item is computed;
+* workers exit by themselves when the parent process dies (SIGKILL included), so
+  no orphan keeps its memory; they ignore SIGINT, which the parent handles by
+  terminating them;
+* :func:`plan_workers` checks a requested worker count: negative is an error, more
+  than the cores is capped, and a memory estimate per worker caps the count so that
+  the pool fits the memory available.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor
+import signal
+import sys
+import threading
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterable, Iterator, Sequence
+
+from bench.config import ConfigError
+
+PARENT_POLL_SECONDS = 0.5
+INIT_FAILED_EXIT = 70  # exit status of a worker whose initializer raised
+
+
+class WorkerDied(RuntimeError):
+    """A worker process died while computing an item (and no ``on_crash`` was given)."""
 
 
 def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to new processes (Linux ``MemAvailable``), None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def plan_workers(requested: int | None, items: int, bytes_per_worker: float | None = None,
+                 available: int | None = None, advice: str = "") -> tuple[int, list[str]]:
+    """``(workers, warnings)``: how many processes to start for ``items`` items.
+
+    ``requested`` None means one per core; 0 means in this process (no pool, for
+    debugging); a negative count is an error. More than the cores is capped at the
+    cores (each worker is single-threaded, so more only adds memory). When
+    ``bytes_per_worker`` is given, the count is capped so the pool fits 90% of
+    ``available`` (default: the memory available now); ``advice`` (what to change,
+    e.g. ``--resize``) is added to the warning, which also fires when even one worker
+    does not fit.
+    """
+    notes: list[str] = []
+    if requested is not None and int(requested) < 0:
+        raise ConfigError(f"--workers {requested}: expected 0 (run in this process), a positive count, or nothing "
+                          "(one per core)")
+    cores = default_workers()
+    workers = cores if requested is None else int(requested)
+    if workers > cores:
+        notes.append(f"--workers {workers} is more than the {cores} cores here; using {cores}")
+        workers = cores
+    if bytes_per_worker:
+        avail = available_memory() if available is None else available
+        if avail:
+            fits = int(0.9 * avail // bytes_per_worker)
+            need = f"about {bytes_per_worker / 2**30:.1f} GiB per worker, {avail / 2**30:.1f} GiB available"
+            if fits < 1:
+                notes.append(f"memory: {need}; even one worker may not fit. {advice}".rstrip())
+            elif max(1, workers) > fits:
+                notes.append(f"memory: {need}; using {fits} worker(s) instead of {max(1, workers)}. {advice}".rstrip())
+                workers = fits
+    return min(workers, max(1, items)) if workers else 0, notes
 
 
 def single_thread() -> None:
@@ -32,10 +108,55 @@ def single_thread() -> None:
         pass
 
 
-def init_worker_process(initializer: Callable | None, initargs: tuple) -> None:
+def _exit_with_parent(parent: int) -> None:
+    """Exit this worker as soon as ``parent`` is gone (it may have been SIGKILLed)."""
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            threading.Event().wait(PARENT_POLL_SECONDS)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def init_worker_process(initializer: Callable | None, initargs: tuple, parent: int | None = None) -> None:
+    # The parent turns Ctrl-C / SIGTERM into an orderly shutdown and terminates us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is not None:
+        _exit_with_parent(parent)
     single_thread()
     if initializer is not None:
-        initializer(*initargs)
+        try:
+            initializer(*initargs)
+        except BaseException:
+            import traceback
+
+            traceback.print_exc()
+            sys.stderr.flush()
+            os._exit(INIT_FAILED_EXIT)  # the parent tells this from a worker killed mid-item
+
+
+def _crash_message(exitcodes: list[int | None]) -> str:
+    # The pool's other workers were terminated by us (SIGTERM): report the odd one out.
+    codes = sorted((c for c in exitcodes if c not in (None, 0)), key=lambda c: c == -signal.SIGTERM)
+    how = ""
+    if codes:
+        c = codes[0]
+        how = f" (signal {signal.Signals(-c).name})" if c < 0 and -c in signal.valid_signals() else f" (exit code {c})"
+    return (f"the worker process died{how} while computing this item: killed by the system (out of memory?) "
+            "or a crash in native code")
+
+
+def _stop(pool: ProcessPoolExecutor) -> list[int | None]:
+    """Shut ``pool`` down without waiting for running items; exit codes of its processes."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(5)
+    return [p.exitcode for p in procs]
 
 
 def parallel_imap(
@@ -47,12 +168,18 @@ def parallel_imap(
     desc: str | None = None,
     progress: bool = True,
     chunksize: int = 1,
+    ordered: bool = True,
+    on_crash: Callable[[Any, str], Any] | None = None,
 ) -> Iterator[Any]:
-    """Yield ``fn(item)`` for each item, in order, computed by ``workers`` processes.
+    """Yield ``fn(item)`` for each item, computed by ``workers`` processes.
 
+    Results come in input order, or as they finish with ``ordered=False``.
     ``workers`` <= 1 runs in this process (after calling ``initializer`` here), which
     is what tests and debuggers want. ``fn`` and ``initializer`` must be importable
-    module-level functions.
+    module-level functions. An exception raised by ``fn`` propagates; a worker that
+    dies is replaced, and the item that killed it yields ``on_crash(item, message)``
+    (without ``on_crash``: :class:`WorkerDied`). ``chunksize`` is accepted for
+    compatibility; items are submitted one by one.
     """
     from tqdm.auto import tqdm
 
@@ -67,14 +194,72 @@ def parallel_imap(
                 yield fn(item)
                 bar.update()
             return
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx, initializer=init_worker_process,
-                                 initargs=(initializer, initargs)) as pool:
-            for result in pool.map(fn, items, chunksize=max(1, chunksize)):
-                yield result
-                bar.update()
+        yield from _pool_imap(fn, items, min(workers, len(items)), initializer, initargs, bar, ordered, on_crash)
     finally:
         bar.close()
+
+
+def _pool_imap(fn, items, workers, initializer, initargs, bar, ordered, on_crash) -> Iterator[Any]:
+    ctx = mp.get_context("spawn")
+    todo = deque(range(len(items)))
+    suspects: deque[int] = deque()  # in flight when a worker died: retried one at a time
+    ready: dict[int, Any] = {}
+    next_out = 0
+
+    def flush() -> Iterator[Any]:
+        nonlocal next_out
+        if ordered:
+            while next_out in ready:
+                yield ready.pop(next_out)
+                next_out += 1
+        else:
+            for idx in sorted(ready):
+                yield ready.pop(idx)
+
+    while todo or suspects:
+        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker_process,
+                                   initargs=(initializer, initargs, os.getpid()))
+        inflight: dict[Any, int] = {}
+        broken = False
+        try:
+            while (todo or suspects or inflight) and not broken:
+                alone = bool(suspects)
+                while len(inflight) < (1 if alone else 2 * workers) and (suspects if alone else todo):
+                    idx = suspects.popleft() if alone else todo.popleft()
+                    inflight[pool.submit(fn, items[idx])] = idx
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    if isinstance(fut.exception(), BrokenProcessPool):
+                        broken = True
+                        continue
+                    ready[inflight.pop(fut)] = fut.result()  # fn's own exception propagates
+                    bar.update()
+                yield from flush()
+        except BaseException:
+            _stop(pool)
+            raise
+        codes = _stop(pool)
+        if not broken:
+            continue
+        # Items that finished before the pool broke keep their results.
+        for fut, idx in list(inflight.items()):
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                ready[inflight.pop(fut)] = fut.result()
+                bar.update()
+        lost = sorted(inflight.values())
+        if INIT_FAILED_EXIT in codes:
+            raise WorkerDied("the worker processes could not start: their initializer failed (traceback above)")
+        if alone and len(lost) == 1:
+            message = _crash_message(codes)
+            if on_crash is None:
+                raise WorkerDied(f"{items[lost[0]]!r}: {message}")
+            ready[lost[0]] = on_crash(items[lost[0]], message)
+            bar.update()
+        else:
+            suspects.extend(lost)
+        print(f"[bench] a worker process died; replacing it ({len(todo) + len(suspects)} items left)", file=sys.stderr)
+        yield from flush()
+    yield from flush()
 
 
 def parallel_map(fn, items, workers=None, initializer=None, initargs=(), desc=None, progress=True, chunksize=1) -> list:

@@ -44,8 +44,30 @@ def max_dead_reckoning(inliers: np.ndarray, positions: np.ndarray, threshold: in
     return float(best)
 
 
+def failed_mask(pairs: pd.DataFrame) -> pd.Series:
+    """True for rows of pairs that failed (a non-empty ``error``): they have no counts."""
+    if "error" not in pairs:
+        return pd.Series(False, index=pairs.index)
+    return pairs["error"].fillna("").astype(str).str.len() > 0
+
+
 def summarize(pairs: pd.DataFrame) -> pd.DataFrame:
-    """Inlier statistics per (sequence, conditions): mean, std, median, quartiles, n."""
+    """Inlier statistics per (sequence, conditions): mean, std, median, quartiles, n.
+
+    Failed pairs (rows with an ``error``) are left out of the statistics and counted in
+    the column ``failed`` (present when any pair failed); ``n`` counts evaluated pairs.
+    """
+    failed = failed_mask(pairs)
+    out = _summarize_ok(pairs[~failed])
+    if failed.any():
+        counts = pairs[failed].groupby(["sequence", "conditions"], sort=False).size().rename("failed").reset_index()
+        out = out.merge(counts, on=["sequence", "conditions"], how="outer", sort=False)
+        out["failed"] = out["failed"].fillna(0).astype(int)
+        out["n"] = out["n"].fillna(0).astype(int)
+    return out
+
+
+def _summarize_ok(pairs: pd.DataFrame) -> pd.DataFrame:
     groups = pairs.groupby(["sequence", "conditions"], sort=False)
     out = groups["inliers"].agg(
         n="count", mean="mean", std=lambda x: float(np.std(x, ddof=0)), median="median",
@@ -76,6 +98,7 @@ def dead_reckoning_table(pairs: pd.DataFrame, thresholds=DEFAULT_THRESHOLDS) -> 
     groups without positions are left out.
     """
     rows = []
+    pairs = pairs[~failed_mask(pairs)]  # a failed pair has no count: not a frame that failed to localize
     have = pairs.dropna(subset=["qx"]) if "qx" in pairs else pairs.iloc[0:0]
     for (seq, cond), grp in have.groupby(["sequence", "conditions"], sort=False):
         grp = grp.sort_values("query_index")

@@ -120,6 +120,9 @@ def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEF
     """Table I and (when positions exist) Table II for ``runs`` as one text."""
     means, stds = table_one(runs)
     out = [render(_cells_one(means, stds), _best(means, True), fmt, "Table I: inlier feature matches, mean (std)")]
+    note = _failed_note(runs)
+    if note and fmt != "csv":
+        out.append(note if fmt != "tex" else "% " + note.replace("\n", "\n% ") + "\n")
     dr = table_two(runs, thresholds)
     if not dr.empty:
         cells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
@@ -131,6 +134,18 @@ def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEF
         out.append(render(cells, _best(gt.round(2), True), fmt,
                           "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"))
     return "\n".join(out)
+
+
+def _failed_note(runs: list[tuple[str, pd.DataFrame]]) -> str:
+    """A line per run with failed pairs: they are left out of every number above and below."""
+    lines = []
+    for label, pairs in runs:
+        s = summarize(pairs)
+        if "failed" in s and s["failed"].sum():
+            where = ", ".join(f"{r.sequence} / {r.conditions}: {r.failed}" for r in s.itertuples() if r.failed)
+            lines.append(f"{label}: {int(s['failed'].sum())} failed pair(s) left out of these numbers ({where}); "
+                         "see errors.txt in the run folder")
+    return ("Failed pairs. " + "\n".join(lines) + "\n") if lines else ""
 
 
 def _best_per_threshold(dr: pd.DataFrame) -> pd.DataFrame:

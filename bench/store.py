@@ -1,12 +1,23 @@
 """The run store: ``results/<run-id>/`` with the resolved config, provenance, per-pair
 records and summaries. Files are written atomically (temporary file, then rename) so
 an interrupted run never leaves a half-written summary; per-pair records are appended
-to ``pairs.jsonl`` as they finish so a rerun of the same config resumes."""
+to ``pairs.jsonl`` as they finish so a rerun of the same config resumes.
+
+A run folder is locked while a run writes to it (``.lock``, an advisory ``flock``):
+a second identical run waits for the first and then reuses its records instead of
+computing every pair again. A record cut short by a kill (a torn last line) is cut
+off before the next record is appended, with a message; that pair is evaluated again.
+The run id becomes a single folder name under ``--out`` (characters other than
+letters, digits, ``.``, ``_``, ``-`` and ``+`` become ``_``), so a dataset named
+``../../x`` cannot write outside it.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import platform
 import subprocess
 import sys
@@ -19,6 +30,17 @@ from bench.config import ConfigError, dump_toml, load_toml
 
 PACKAGES = ("matchbench", "numpy", "torch", "opencv-contrib-python-headless", "kornia", "pandas", "scipy", "numba")
 SUMMARY_FILES = ("pairs.csv", "summary.csv", "summary.md", "summary.tex")
+
+
+class PairFailures(RuntimeError):
+    """Some pairs of a run failed. The other pairs were evaluated and stored; the
+    failures are in the records and in ``errors.txt`` of the run folder, and a rerun
+    retries only them. ``table`` is the per-pair table (failed rows have ``error``)."""
+
+    def __init__(self, message: str, table: Any = None, failed: list[dict] | None = None) -> None:
+        super().__init__(message)
+        self.table = table
+        self.failed = failed or []
 
 
 def atomic_write(path: Path, text: str | bytes) -> None:
@@ -66,12 +88,34 @@ def provenance(seed: int, extra: dict | None = None) -> dict[str, Any]:
             "argv": sys.argv, **(extra or {})}
 
 
+def safe_name(name: str) -> str:
+    """``name`` as one harmless path component (no separators, no leading dot)."""
+    cleaned = re.sub(r"[^A-Za-z0-9._+-]", "_", str(name)).lstrip(".")
+    return cleaned or "_"
+
+
+def check_out_dir(root: Path) -> Path:
+    """``root`` created if needed and writable, else a :class:`ConfigError` saying which and why."""
+    root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"--out {root}: exists and is not a folder; give a folder for the run folders")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {root}: cannot create the results folder ({exc.strerror or exc}); "
+                          "choose a folder you can write to") from None
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out {root}: the folder is not writable; choose a folder you can write to")
+    return root
+
+
 class RunStore:
     """One run's folder. ``open`` refuses a folder whose stored config differs."""
 
     def __init__(self, root: Path, run_id: str, config: dict, config_hash: str) -> None:
-        self.dir = Path(root) / run_id
-        self.run_id = run_id
+        self.root = Path(root)
+        self.run_id = safe_name(run_id)
+        self.dir = self.root / self.run_id
         self.config = config
         self.config_hash = config_hash
 
@@ -79,7 +123,42 @@ class RunStore:
     def records_path(self) -> Path:
         return self.dir / "pairs.jsonl"
 
+    @contextlib.contextmanager
+    def lock(self, wait: bool = True):
+        """Hold the run folder's lock; another holder makes this wait (or, with ``wait``
+        False, raise :class:`ConfigError`). Where ``fcntl`` is missing it does nothing."""
+        check_out_dir(self.root)
+        try:
+            self.dir.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{self.dir}: cannot create the run folder ({exc.strerror or exc})") from None
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows
+            yield
+            return
+        with open(self.dir / ".lock", "a+") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                fh.seek(0)
+                holder = fh.read().strip() or "another process"
+                msg = f"{self.dir}: another run of this config is writing here ({holder})"
+                if not wait:
+                    raise ConfigError(f"{msg}; wait for it to finish or choose another --out") from None
+                print(f"[bench] {msg}; waiting for it to finish, then reusing its records", file=sys.stderr)
+                fcntl.flock(fh, fcntl.LOCK_EX)
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"pid {os.getpid()} on {platform.node()}\n")
+            fh.flush()
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
     def open(self) -> None:
+        check_out_dir(self.root)
         cfg_path = self.dir / "config.toml"
         if cfg_path.is_file():
             stored = load_toml(cfg_path).get("config_hash")
@@ -92,23 +171,74 @@ class RunStore:
             atomic_write(cfg_path, dump_toml({"config_hash": self.config_hash, **self.config}))
 
     def finished(self) -> dict[str, dict]:
-        """Records of pairs already evaluated by an earlier (possibly interrupted) run."""
+        """Records of pairs already evaluated by an earlier (possibly interrupted) run.
+
+        Records of failed pairs (with an ``error``) are left out, so a rerun retries
+        them. A torn last line (a kill mid-write) is cut off here, before anything is
+        appended after it, and reported."""
         done: dict[str, dict] = {}
-        if self.records_path.is_file():
-            with open(self.records_path) as fh:
-                for line in fh:
-                    try:
-                        rec = json.loads(line)
-                    except json.JSONDecodeError:  # a line cut by an interruption
-                        continue
+        if not self.records_path.is_file():
+            return done
+        self.repair_tail()
+        with open(self.records_path) as fh:
+            for lineno, line in enumerate(fh, 1):
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    print(f"[bench] warning: {self.records_path}:{lineno}: unreadable record skipped; "
+                          "that pair is evaluated again", file=sys.stderr)
+                    continue
+                if not isinstance(rec, dict) or "pair_id" not in rec:
+                    continue
+                if rec.get("error"):
+                    done.pop(rec["pair_id"], None)
+                else:
                     done[rec["pair_id"]] = rec
         return done
+
+    def repair_tail(self) -> int:
+        """Cut an unterminated last line off ``pairs.jsonl``; the number of bytes removed."""
+        path = self.records_path
+        if not path.is_file() or path.stat().st_size == 0:
+            return 0
+        with open(path, "rb+") as fh:
+            size = fh.seek(0, os.SEEK_END)
+            fh.seek(max(0, size - 1))
+            if fh.read(1) == b"\n":
+                return 0
+            # Find the last newline by reading backwards in blocks.
+            pos, keep = size, 0
+            while pos > 0:
+                start = max(0, pos - 65536)
+                fh.seek(start)
+                block = fh.read(pos - start)
+                nl = block.rfind(b"\n")
+                if nl >= 0:
+                    keep = start + nl + 1
+                    break
+                pos = start
+            fh.truncate(keep)
+        print(f"[bench] {path}: removed a torn last record ({size - keep} bytes, left by an interrupted run); "
+              "that pair is evaluated again", file=sys.stderr)
+        return size - keep
 
     def append(self, records: Iterable[dict]) -> None:
         with open(self.records_path, "a") as fh:
             for rec in records:
-                fh.write(json.dumps(rec) + "\n")
+                fh.write(json.dumps(rec, default=_json_default) + "\n")
                 fh.flush()
 
     def write(self, name: str, text: str) -> None:
         atomic_write(self.dir / name, text)
+
+    def remove(self, *names: str) -> None:
+        """Delete stale files (a summary or errors list an earlier attempt left)."""
+        for name in names:
+            (self.dir / name).unlink(missing_ok=True)
+
+
+def _json_default(obj: Any) -> Any:
+    """numpy scalars in records (a plugin's ``info``) as plain numbers."""
+    if hasattr(obj, "item"):
+        return obj.item()
+    return str(obj)

@@ -13,6 +13,7 @@ import bench
 from bench.cli import main
 from bench.config import ConfigError
 from bench.images import ImageError
+from bench.store import PairFailures
 from tests.conftest import textured_rgb
 
 FRAMES = 6
@@ -204,7 +205,8 @@ def test_corrupt_16bit_and_gray_images(tmp_path):
     cv2.imwrite(str(tmp_path / "deep.png"), (good.astype(np.uint16) * 257))
     cv2.imwrite(str(tmp_path / "gray.png"), good[..., 0])
     for name, msg in (("bad.jpg", "cannot decode"), ("deep.png", "uint16 image"), ("gray.png", "single-channel")):
-        with pytest.raises(ImageError, match=msg):
+        # A pair whose image cannot be used fails alone, with the image error and the file named.
+        with pytest.raises(PairFailures, match=f"ImageError: .*{name}: .*{msg}"):
             bench.run("orb", "gray", str(_pairs_spec(tmp_path, "good.png", name)), workers=1, out=tmp_path / "o",
                       progress=False)
     assert not list((tmp_path / "o").glob("*/summary.md"))
@@ -213,7 +215,7 @@ def test_corrupt_16bit_and_gray_images(tmp_path):
 def test_different_sizes_need_a_resize_policy(tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), textured_rgb(64, 64))
     cv2.imwrite(str(tmp_path / "b.png"), textured_rgb(64, 80))
-    with pytest.raises(ImageError, match="differ in size.*resize"):
+    with pytest.raises(PairFailures, match="ImageError: .*differ in size.*resize"):
         bench.run("orb", "gray", str(_pairs_spec(tmp_path, "a.png", "b.png")), workers=1, out=tmp_path, progress=False)
     df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "a.png", "b.png", '[images]\nresize = "64x64"')),
                    workers=1, out=tmp_path, progress=False, verbose=False)
