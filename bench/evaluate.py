@@ -6,6 +6,7 @@ match) on a process pool, store per-pair records as they finish, then summarise.
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 import traceback
@@ -313,6 +314,13 @@ def run(
     return table
 
 
+@functools.lru_cache(maxsize=1)
+def _distributions() -> dict:
+    from importlib.metadata import packages_distributions
+
+    return packages_distributions()
+
+
 def _table_row(rec: dict) -> dict:
     """A record as a row of ``pairs.csv`` (the traceback stays in the records and errors.txt)."""
     return {k: v for k, v in rec.items() if k not in ("traceback", "image1", "image2", "matcher", "transform")}
@@ -349,12 +357,12 @@ def code_identity(kind: str, name: str) -> dict:
     run instead of reusing records computed by the old code."""
     import hashlib
     import inspect
-    from importlib.metadata import packages_distributions, version
+    from importlib.metadata import version
 
     cls = registry.get(kind, name)
     module = cls.__module__
     top = module.split(".")[0]
-    dists = [d for d in packages_distributions().get(top, []) if d != "matchbench"]
+    dists = [d for d in _distributions().get(top, []) if d != "matchbench"]
     if dists:
         return {"module": module, "package": dists[0], "version": version(dists[0])}
     try:

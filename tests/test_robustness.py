@@ -193,3 +193,35 @@ class TestCheckMatchResult:
         r.matches = r.matches.astype(float)
         with pytest.raises(MatchResultError, match="integer array"):
             check_match_result(r, (8, 8), (8, 8), "m")
+
+
+class TestRunIdentity:
+    def test_editing_a_plugin_file_gives_a_new_run(self, faulty, tmp_path):
+        plugin, spec = faulty
+        first = _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "/nonexistent"})
+        plugin.write_text(FAULTY.replace("np.arange(len(pts)) % 2 == 0", "np.arange(len(pts)) % 4 == 0"))
+        second = _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "/nonexistent"})
+        assert second.attrs["run_id"] != first.attrs["run_id"]
+        assert (first["inliers"] == 32).all() and (second["inliers"] == 16).all()  # not the stale records
+        prov = json.loads((Path(second.attrs["run_dir"]) / "provenance.json").read_text())
+        assert prov["plugins"]["matcher"]["module"] == "bench_plugin_faulty"
+        assert len(prov["plugins"]["matcher"]["file_sha1"]) == 12
+        assert "third_party_packages" in prov["plugins"]
+
+    def test_installed_package_is_identified_by_name_and_version(self, monkeypatch):
+        import bench.evaluate as ev
+
+        monkeypatch.setattr(ev, "_distributions", lambda: {"matchers": ["matchbench", "numpy"]})
+        ident = ev.code_identity("matcher", "orb")
+        assert ident == {"module": "matchers.orb", "package": "numpy", "version": np.__version__}
+
+    @pytest.mark.parametrize("name", ["../../escape", "/abs/path", "a/../../b", ".hidden"])
+    def test_dataset_name_cannot_leave_out(self, tmp_path, name):
+        spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+        spec.write_text(spec.read_text().replace('name = "fx"', f'name = "{name}"'))
+        out = tmp_path / "deep" / "out"
+        df = bench.run("orb", "gray", str(spec), workers=0, out=out, progress=False, verbose=False)
+        run_dir = Path(df.attrs["run_dir"]).resolve()
+        assert run_dir.parent == out.resolve() and (run_dir / "pairs.csv").is_file()
+        assert not run_dir.name.startswith(".")
+        assert [p.name for p in (tmp_path / "deep").iterdir()] == ["out"]
