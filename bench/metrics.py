@@ -134,47 +134,135 @@ def _require_file(path: Path, expected: str) -> None:
         raise ConfigError(f"{path}: file not found; expected {expected}")
 
 
-def read_homography(path: Path) -> np.ndarray:
-    """``(3, 3)`` from a whitespace-separated text file of 9 numbers (HPatches ``H_1_k``)."""
-    _require_file(path, "a 3x3 homography: 9 whitespace-separated numbers, row-major (x2 ~ H x1)")
+def _number_lines(path: Path) -> list[tuple[int, str, list[float]]]:
+    """``(line number, text, numbers)`` of each non-blank, non-comment line (commas or
+    whitespace between numbers); a token that is not a number, NaN or infinity is an
+    error naming the file and line."""
     try:
-        values = np.array(path.read_text().split(), float)
-    except ValueError:
-        raise ConfigError(f"{path}: cannot parse as numbers; expected a 3x3 homography (9 numbers, row-major)") from None
-    if values.size != 9:
-        raise ConfigError(f"{path}: {values.size} numbers; expected 9 (a 3x3 homography, row-major). "
-                          "Is the file cut short?")
-    return values.reshape(3, 3)
-
-
-def read_correspondences(path: Path) -> np.ndarray:
-    """``(K, 4)`` ``x1 y1 x2 y2`` rows (WxBS ``corrs.txt``); extra columns are ignored."""
-    _require_file(path, "point correspondences, one 'x1 y1 x2 y2' line per point (native pixels)")
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read as text ({exc}); expected numbers, one row per line") from None
     rows = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(text.splitlines(), 1):
         tokens = line.replace(",", " ").split()
         if not tokens or tokens[0].startswith("#"):
             continue
         try:
             values = [float(t) for t in tokens]
         except ValueError:
-            raise ConfigError(f"{path}:{lineno}: expected numbers 'x1 y1 x2 y2', got {line.strip()!r}") from None
-        if len(values) < 4:
-            raise ConfigError(f"{path}:{lineno}: {len(values)} numbers; expected 4 (x1 y1 x2 y2)")
-        rows.append(values[:4])
-    if not rows:
+            raise ConfigError(f"{path}:{lineno}: expected numbers, got {line.strip()!r}") from None
+        if not all(np.isfinite(values)):
+            raise ConfigError(f"{path}:{lineno}: {line.strip()!r} holds NaN or infinity; every value must be a finite number")
+        rows.append((lineno, line, values))
+    return rows
+
+
+def read_homography(path: Path) -> np.ndarray:
+    """``(3, 3)`` from a text file of 9 numbers, row-major (HPatches ``H_1_k``, ``x2 ~ H x1``).
+
+    NaN, infinity and a singular matrix (all zeros, a rank-deficient row) are errors
+    naming the file (and the line, for a bad value): such a matrix maps no point, and
+    every inlier would silently score as wrong."""
+    path = Path(path)
+    _require_file(path, "a 3x3 homography: 9 whitespace-separated numbers, row-major (x2 ~ H x1)")
+    try:
+        rows = _number_lines(path)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; expected a 3x3 homography (9 numbers, row-major)") from None
+    values = np.array([v for _, _, vals in rows for v in vals], float)
+    if values.size != 9:
+        raise ConfigError(f"{path}: {values.size} numbers; expected 9 (a 3x3 homography, row-major). "
+                          "Is the file cut short?")
+    H = values.reshape(3, 3)
+    if np.linalg.matrix_rank(H) < 3:
+        raise ConfigError(f"{path}: the homography is singular ({'all zeros' if not H.any() else 'rank < 3'}); "
+                          "expected an invertible 3x3 matrix mapping image-1 pixels to image-2 pixels")
+    return H
+
+
+def read_correspondences(path: Path) -> np.ndarray:
+    """``(K, 4)`` ``x1 y1 x2 y2`` rows (WxBS ``corrs.txt``), native pixels.
+
+    Exactly four finite numbers a line: a fifth column (an id in front, a score
+    behind) cannot be told apart, so it is an error naming the file and line rather
+    than a silent shift. ``#`` lines and blank lines are skipped."""
+    path = Path(path)
+    _require_file(path, "point correspondences, one 'x1 y1 x2 y2' line per point (native pixels)")
+    try:
+        lines = _number_lines(path)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; expected 'x1 y1 x2 y2' per line") from None
+    for lineno, line, values in lines:
+        if len(values) != 4:
+            extra = " (an id column or a score? remove it)" if len(values) > 4 else ""
+            raise ConfigError(f"{path}:{lineno}: {len(values)} numbers{extra}; expected 4 (x1 y1 x2 y2), got "
+                              f"{line.strip()!r}")
+    if not lines:
         raise ConfigError(f"{path}: no correspondences; expected one 'x1 y1 x2 y2' line per point")
-    return np.array(rows)
+    return np.array([values for _, _, values in lines], float)
+
+
+MIN_CORRESPONDENCES = 8
+
+
+def correspondence_fundamental(path: Path) -> np.ndarray:
+    """``(3, 3)`` fundamental matrix (native pixels, ``x2^T F x1 = 0``) fitted by the
+    normalised 8-point algorithm to every correspondence of ``path``.
+
+    Needs at least 8 correspondences not all on one line or plane in a degenerate way;
+    fewer, or a fit that fails, is an error naming the file."""
+    c = read_correspondences(Path(path))
+    if len(c) < MIN_CORRESPONDENCES:
+        raise ConfigError(f"{path}: {len(c)} correspondences; scoring by epipolar distance needs at least "
+                          f"{MIN_CORRESPONDENCES} to fit a fundamental matrix (or declare gt = 'homography')")
+    return _fit_fundamental(c, str(path))
+
+
+def _fit_fundamental(c: np.ndarray, where: str) -> np.ndarray:
+    import cv2
+
+    F, _ = cv2.findFundamentalMat(c[:, :2].astype(np.float64), c[:, 2:4].astype(np.float64), cv2.FM_8POINT)
+    if F is None or F.shape != (3, 3) or not np.isfinite(F).all():
+        raise ConfigError(f"{where}: the correspondences do not determine a fundamental matrix (degenerate: "
+                          "collinear or repeated points?); check the file or declare gt = 'homography'")
+    return F
+
+
+def scaled_fundamental(F: np.ndarray, native1, used1, native2, used2) -> np.ndarray:
+    """``F`` (native pixels) for resized images: ``F' = S2^-T F S1^-1``; sizes ``(H, W)``."""
+    s1 = np.diag([used1[1] / native1[1], used1[0] / native1[0], 1.0])
+    s2 = np.diag([used2[1] / native2[1], used2[0] / native2[0], 1.0])
+    return np.linalg.inv(s2).T @ F @ np.linalg.inv(s1)
+
+
+def epipolar_errors(F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.ndarray:
+    """``(K,)`` pixels: for each match the larger of the distance of ``pts2`` to the epipolar
+    line ``F x1`` and of ``pts1`` to ``F^T x2`` (symmetric, in each image's own pixels)."""
+    if len(pts1) == 0:
+        return np.zeros(0)
+    x1 = np.c_[pts1, np.ones(len(pts1))]
+    x2 = np.c_[pts2, np.ones(len(pts2))]
+    l2 = x1 @ F.T  # lines in image 2
+    l1 = x2 @ F  # lines in image 1
+    alg = np.abs(np.sum(x2 * l2, axis=1))
+    d2 = alg / np.maximum(np.hypot(l2[:, 0], l2[:, 1]), 1e-12)
+    d1 = alg / np.maximum(np.hypot(l1[:, 0], l1[:, 1]), 1e-12)
+    return np.maximum(d1, d2)
 
 
 def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, native1, used1, native2, used2,
                          threshold_px: float = 3.0) -> dict:
     """Fraction of inliers within ``threshold_px`` of the ground truth, and the mean and
-    median ground-truth error of all inliers (pixels).
+    median ground-truth error of all inliers (pixels of the images as matched).
 
-    ``gt["type"]``: ``identity`` or ``homography`` (``gt["file"]`` a 3x3 text matrix);
-    ``correspondences`` (lines ``x1 y1 x2 y2``): an inlier is consistent when some
-    ground-truth correspondence lies within ``threshold_px`` in both images.
+    ``gt["type"]``: ``identity`` or ``homography`` (``gt["file"]`` a 3x3 text matrix): the
+    error is the distance between ``H x1`` and ``x2``. ``correspondences`` (lines
+    ``x1 y1 x2 y2``, e.g. WxBS' hand-clicked points): a fundamental matrix is fitted to
+    all of them (normalised 8-point) and the error is the symmetric distance of the
+    inlier to its epipolar lines, so a correct match anywhere in the image counts, not
+    only one next to a clicked point. An epipolar check cannot see an error along the
+    line: the fraction is an upper bound on correct matches, a point-wise check would be
+    a (much lower) lower bound.
     """
     if not gt:
         return {}
@@ -183,15 +271,8 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
         H = np.eye(3) if kind == "identity" else read_homography(Path(gt["file"]))
         err = homography_errors(scaled_homography(H, native1, used1, native2, used2), pts1, pts2)
     elif kind == "correspondences":
-        c = read_correspondences(Path(gt["file"]))
-        s1 = np.array([used1[1] / native1[1], used1[0] / native1[0]])
-        s2 = np.array([used2[1] / native2[1], used2[0] / native2[0]])
-        g1, g2 = c[:, :2] * s1, c[:, 2:4] * s2
-        if len(pts1) and len(g1):
-            d = np.maximum(np.linalg.norm(pts1[:, None] - g1[None], axis=2), np.linalg.norm(pts2[:, None] - g2[None], axis=2))
-            err = d.min(axis=1)
-        else:
-            err = np.zeros(0)
+        F = correspondence_fundamental(Path(gt["file"]))
+        err = epipolar_errors(scaled_fundamental(F, native1, used1, native2, used2), pts1, pts2)
     else:
         raise ValueError(f"unknown ground-truth type {kind!r}")
     ok = err <= threshold_px

@@ -164,24 +164,38 @@ def write_level_sized(path: Path, level: int, hw) -> None:
     write_level(path, level, size=hw)
 
 
+# Ten hand-clicked-like points of image 1 (native pixels) and a disparity each: varied
+# depths, so the points determine a fundamental matrix.
+CLICKS = [(5, 7, 3), (30, 80, -6), (61, 22, 9), (90, 55, -2), (118, 12, 5), (14, 60, -9), (47, 40, 7),
+          (75, 88, 1), (102, 33, -4), (66, 70, 8)]
+
+
+def corrs(map_point) -> str:
+    """``corrs.txt`` text: each click ``(x1, y1, d)`` mapped to image 2 by ``map_point``."""
+    return "".join("%.6f %.6f %.6f %.6f\n" % (x, y, *map_point(x, y, d)) for x, y, d in CLICKS)
+
+
 def write_wxbs(root: Path) -> None:
-    """WxBS v1.1 layout: <category>/<pair>/01.png 02.png corrs.txt (+ crossval_errors.txt)."""
+    """WxBS v1.1 layout: <category>/<pair>/01.png 02.png corrs.txt (+ crossval_errors.txt).
+
+    The fixture matcher's inliers sit at y = 96 of the 192x256 images in both images, at the
+    same x. Ground truth decides whether that is correct: kremlin and petrzin are rectified
+    (epipolar lines are rows: y2 = y1 in the images as matched), kyiv's rows are 5 native
+    (10 matched) pixels apart."""
     k = root / "WGABS" / "kremlin"
     write_level_sized(k / "01.png", 40, (96, 128))
     write_level_sized(k / "02.png", 5, (96, 128))
-    # Native pixels; resized 2x to 192x256 these sit 0, 2 and 4 px from the matcher's
-    # inliers at x = 1, 64.25, 127.5 (y = 96).
-    (k / "corrs.txt").write_text("0.5 48 0.5 48\n33.125 48 33.125 48\n65.75 48 65.75 48\n")
+    (k / "corrs.txt").write_text(corrs(lambda x, y, d: (x + d, y)))
     (k / "crossval_errors.txt").write_text("0.1\n0.2\n0.3\n")
     p = root / "WGABS" / "petrzin"
-    # The two images differ in size: 01 is resized by 1.6, 02 by 2.
+    # The two images differ in size: 01 is resized by 1.6, 02 by 2; rectified once resized.
     write_level_sized(p / "01.png", 40, (120, 160))
     write_level_sized(p / "02.png", 3, (96, 128))
-    (p / "corrs.txt").write_text("79.6875 60 63.75 48\n")
+    (p / "corrs.txt").write_text(corrs(lambda x, y, d: ((1.6 * x + d) / 2, 0.8 * y)))
     y = root / "WGALBS" / "kyiv"
     write_level_sized(y / "01.png", 40, (96, 128))
     write_level_sized(y / "02.png", 12, (96, 128))
-    (y / "corrs.txt").write_text("10 10 12 12\n20 20 22 22\n")
+    (y / "corrs.txt").write_text(corrs(lambda x, y, d: (x + d, y + 5)))
 
 
 def test_wxbs_template_pairs_and_correspondence_ground_truth(tmp_path):
@@ -193,13 +207,16 @@ def test_wxbs_template_pairs_and_correspondence_ground_truth(tmp_path):
     assert df.loc["WGABS/kremlin", "sequence"] == "WGABS" and df.loc["WGALBS/kyiv", "sequence"] == "WGALBS"
     assert (df["height"] == 192).all() and (df["width"] == 256).all()
     assert df["inliers"].to_dict() == {"WGABS/kremlin": 5, "WGABS/petrzin": 3, "WGALBS/kyiv": 12}
-    # kremlin: inliers at x = 1, 64.25, 127.5, 190.75, 254; nearest GT 0, 2, 4, 59.25, 122.5 px.
-    assert df.loc["WGABS/kremlin", "gt_consistent"] == pytest.approx(2 / 5)
-    assert df.loc["WGABS/kremlin", "gt_error_px"] == pytest.approx((0 + 2 + 4 + 59.25 + 122.5) / 5, abs=1e-4)
-    assert df.loc["WGABS/kremlin", "gt_median_error_px"] == pytest.approx(4.0, abs=1e-4)
-    # petrzin: the GT point is the middle inlier (127.5, 96) once each image gets its own scale.
-    assert df.loc["WGABS/petrzin", "gt_consistent"] == pytest.approx(1 / 3)
-    assert df.loc["WGABS/petrzin", "gt_error_px"] == pytest.approx((126.5 + 0 + 126.5) / 3, abs=1e-4)
+    # Scored by the epipolar line of F fitted to the clicks: every inlier on its row is
+    # correct although most lie far from any clicked point.
+    assert df.loc["WGABS/kremlin", "gt_consistent"] == 1.0
+    assert df.loc["WGABS/kremlin", "gt_error_px"] == pytest.approx(0.0, abs=1e-3)
+    # petrzin: only right when each image's own scale is applied to F.
+    assert df.loc["WGABS/petrzin", "gt_consistent"] == 1.0
+    assert df.loc["WGABS/petrzin", "gt_median_error_px"] == pytest.approx(0.0, abs=1e-3)
+    # kyiv: the rows are 10 px apart once resized, so every inlier is 10 px off its line.
+    assert df.loc["WGALBS/kyiv", "gt_consistent"] == 0.0
+    assert df.loc["WGALBS/kyiv", "gt_error_px"] == pytest.approx(10.0, abs=1e-3)
     assert summary_row(summary, "WGABS", "wxbs")["mean"] == pytest.approx(4.0)
     assert ds.describe()["pair_folders"] == 3
 
@@ -227,14 +244,24 @@ def test_wxbs_bad_input(tmp_path):
     with pytest.raises(ConfigError, match=r"nowhere: folder not found; expected the folder holding your pair folders"):
         run(load_dataset(WXBS, data_root=tmp_path / "nowhere"), tmp_path)
     write_wxbs(tmp_path)
-    corrs = tmp_path / "WGABS" / "kremlin" / "corrs.txt"
-    corrs.write_text("0.5 48 0.5 48\n33.125 48 33.125\n")
+    gt = tmp_path / "WGABS" / "kremlin" / "corrs.txt"
+    good = gt.read_text()
+    gt.write_text("0.5 48 0.5 48\n33.125 48 33.125\n")
     with pytest.raises(ConfigError, match=r"kremlin/corrs\.txt:2: 3 numbers; expected 4 \(x1 y1 x2 y2\)"):
         run(load_dataset(WXBS, data_root=tmp_path), tmp_path)
-    corrs.unlink()
+    gt.write_text("".join(f"{i} {line}\n" for i, line in enumerate(good.splitlines())))  # an id column
+    with pytest.raises(ConfigError, match=r"kremlin/corrs\.txt:1: 5 numbers \(an id column or a score"):
+        run(load_dataset(WXBS, data_root=tmp_path), tmp_path)
+    gt.write_text(good.replace("30.000000 80.000000", "nan 80", 1))
+    with pytest.raises(ConfigError, match=r"kremlin/corrs\.txt:2: 'nan 80 .*' holds NaN or infinity"):
+        run(load_dataset(WXBS, data_root=tmp_path), tmp_path)
+    gt.write_text("".join(good.splitlines(True)[:5]))
+    with pytest.raises(ConfigError, match=r"kremlin/corrs\.txt: 5 correspondences; .* needs at least 8"):
+        run(load_dataset(WXBS, data_root=tmp_path), tmp_path)
+    gt.unlink()
     with pytest.raises(ConfigError, match=r"kremlin/corrs\.txt: file not found; expected the ground truth of pair WGABS/kremlin"):
         run(load_dataset(WXBS, data_root=tmp_path), tmp_path)
-    corrs.write_text("0.5 48 0.5 48\n")
+    gt.write_text(good)
     (tmp_path / "WGALBS" / "kyiv" / "02.png").unlink()  # a pair without its second image
     with pytest.raises(ConfigError, match=r"WGALBS/kyiv: 1 images \(01\.png\); expected exactly 2"):
         run(load_dataset(WXBS, data_root=tmp_path), tmp_path)

@@ -30,7 +30,7 @@ import numpy as np
 from bench.adapters import AdapterRoutes, geodetic_to_enu, require_dir, require_file, require_image
 from bench.config import ConfigError
 from bench.datasets import Dataset, Pair, PairsDataset
-from bench.metrics import read_correspondences, read_homography
+from bench.metrics import correspondence_fundamental, read_homography
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff")
 _XYZ = (("x",), ("y",), ("z",))
@@ -47,7 +47,7 @@ def check_gt_file(gt_type: str, path: Path) -> None:
     if gt_type == "homography":
         read_homography(path)
     elif gt_type == "correspondences":
-        read_correspondences(path)
+        correspondence_fundamental(path)  # scoring fits F to them: too few points fail here
 
 
 # --------------------------------------------------------------------------- routes
