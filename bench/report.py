@@ -1,7 +1,11 @@
 """Tables in the paper's layouts, from run folders alone.
 
 Table I: inlier mean (std) per test sequence and condition pair, one column per
-transform (best bold). Table II: maximum distance on dead reckoning at >= 10, 20, 30
+transform (best bold). A mean below the inlier floor (default
+:data:`CHANCE_INLIERS`, ``--inlier-floor``) is at chance level: fundamental-matrix
+RANSAC finds 7-10 "inliers" among random matches of unrelated images, so such a
+cell is marked with a dagger and never bolded; a row where every cell is below the
+floor has no bold cell (nothing localised there). Table II: maximum distance on dead reckoning at >= 10, 20, 30
 inliers, one column per transform per threshold (best = smallest, bold).
 Rendered as markdown, CSV or booktabs LaTeX.
 """
@@ -15,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench.config import load_toml
+from bench.config import ConfigError, load_toml
 from bench.metrics import DEFAULT_THRESHOLDS, dead_reckoning_table, summarize
 
 KEYS = ["sequence", "conditions"]
+CHANCE_INLIERS = 15  # mean inliers below this are what F-RANSAC finds on unrelated images
 
 
 def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
@@ -85,8 +90,9 @@ def _best(values: pd.DataFrame, larger_is_better: bool) -> pd.DataFrame:
     return values.eq(best, axis=0) & values.notna()
 
 
-def _cells_one(means: pd.DataFrame, stds: pd.DataFrame) -> pd.DataFrame:
+def _cells_one(means: pd.DataFrame, stds: pd.DataFrame, floor: float = 0, mark: str = "†") -> pd.DataFrame:
     text = means.round(0).astype("Int64").astype(str) + " (" + stds.round(0).astype("Int64").astype(str) + ")"
+    text = text.where(~(means < floor), text + mark)
     return text.where(means.notna(), "-")
 
 
@@ -116,10 +122,20 @@ def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str) -> s
     raise ValueError(f"unknown table format {fmt!r}; use md, csv or tex")
 
 
-def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEFAULT_THRESHOLDS) -> str:
-    """Table I and (when positions exist) Table II for ``runs`` as one text."""
+def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEFAULT_THRESHOLDS,
+           inlier_floor: float = CHANCE_INLIERS) -> str:
+    """Table I and (when positions exist) Table II for ``runs`` as one text.
+
+    Table I cells whose mean is below ``inlier_floor`` are marked and not bolded (0: off).
+    """
     means, stds = table_one(runs)
-    out = [render(_cells_one(means, stds), _best(means, True), fmt, "Table I: inlier feature matches, mean (std)")]
+    mark = "\\dag" if fmt == "tex" else "†"
+    caption = "Table I: inlier feature matches, mean (std)"
+    if inlier_floor > 0 and fmt != "csv":
+        caption += f"; {'$' + mark + '$' if fmt == 'tex' else mark} below {inlier_floor:g} inliers, chance level (not localised)"
+    best = _best(means.where(means >= inlier_floor), True)
+    out = [render(_cells_one(means, stds, inlier_floor if fmt != "csv" else 0, f"${mark}$" if fmt == "tex" else mark),
+                  best, fmt, caption)]
     note = _failed_note(runs)
     if note and fmt != "csv":
         out.append(note if fmt != "tex" else "% " + note.replace("\n", "\n% ") + "\n")
@@ -183,12 +199,17 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=["md", "csv", "tex"], default="md")
     p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS))
     p.add_argument("--output", help="write to this file instead of stdout")
+    p.add_argument("--inlier-floor", type=float, default=CHANCE_INLIERS,
+                   help=f"Table I: mark means below this as chance level, never bold (default {CHANCE_INLIERS}; 0: off)")
 
 
 def main(args: argparse.Namespace) -> int:
     loaded = [load_run(r) for r in args.runs]
     labels = _labels([cfg for _, cfg, _ in loaded])
-    text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds))
+    if args.inlier_floor < 0:
+        raise ConfigError(f"--inlier-floor {args.inlier_floor:g}: expected 0 (off) or a positive inlier count")
+    text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds),
+                  args.inlier_floor)
     if args.output:
         from bench.store import atomic_write
 

@@ -225,3 +225,34 @@ class TestRunIdentity:
         assert run_dir.parent == out.resolve() and (run_dir / "pairs.csv").is_file()
         assert not run_dir.name.startswith(".")
         assert [p.name for p in (tmp_path / "deep").iterdir()] == ["out"]
+
+
+class TestChanceLevel:
+    @staticmethod
+    def runs():
+        def pairs(chance, good):
+            return pd.DataFrame({"sequence": ["night", "night", "day", "day"], "conditions": ["a-b"] * 4,
+                                 "inliers": [chance, chance, good, good], "matches": [50] * 4})
+        return [("gray", pairs(8, 40)), ("clahe", pairs(10, 30))]
+
+    def test_no_bold_where_nothing_localised(self):
+        from bench.report import tables
+
+        md = tables(self.runs(), "md")
+        assert "| night / a-b | 8 (0)† | 10 (0)† |" in md  # both at chance level: marked, none bold
+        assert "| day / a-b | **40 (0)** | 30 (0) |" in md
+        assert "† below 15 inliers, chance level" in md
+        tex = tables(self.runs(), "tex")
+        assert r"night / a-b & 8 (0)$\dag$ & 10 (0)$\dag$ \\" in tex
+        off = tables(self.runs(), "md", inlier_floor=0)
+        assert "| night / a-b | 8 (0) | **10 (0)** |" in off
+        assert "night,a-b,8 (0),10 (0)" in tables(self.runs(), "csv")  # no marks in CSV cells
+
+    def test_cli_option(self, tmp_path, capsys):
+        from bench.report import configure_parser, main as table_main
+        import argparse
+
+        p = argparse.ArgumentParser()
+        configure_parser(p)
+        with pytest.raises(ConfigError, match="--inlier-floor -1"):
+            table_main(p.parse_args(["x", "--inlier-floor", "-1"]))
