@@ -204,10 +204,10 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    loaded = [load_run(r) for r in args.runs]
-    labels = _labels([cfg for _, cfg, _ in loaded])
     if args.inlier_floor < 0:
         raise ConfigError(f"--inlier-floor {args.inlier_floor:g}: expected 0 (off) or a positive inlier count")
+    loaded = [load_run(r) for r in args.runs]
+    labels = _labels([cfg for _, cfg, _ in loaded])
     text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds),
                   args.inlier_floor)
     if args.output:
