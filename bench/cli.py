@@ -154,8 +154,13 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             try:
                 importlib.import_module(module).configure_parser(p)
-            except (ImportError, AttributeError) as exc:
-                p.set_defaults(_unavailable=f"'{name}' is not available in this build ({exc})")
+            except ModuleNotFoundError as exc:
+                # Only a missing optional third-party package makes a subcommand
+                # unavailable; a bug in bench's own modules must show as itself.
+                if not exc.name or exc.name.split(".")[0] in ("bench", "matchers", "transforms"):
+                    raise
+                p.set_defaults(_unavailable=f"'{name}' is not available in this build: it needs the package "
+                                            f"{exc.name!r} (pip install {exc.name})")
     return parser
 
 
@@ -174,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     except PairFailures as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except (ConfigError, FileNotFoundError, KeyError, ValueError, RuntimeError) as exc:
+    except (ConfigError, FileNotFoundError, KeyError, ValueError, RuntimeError, OSError) as exc:
         if isinstance(exc, KeyError) and type(exc).__name__ != "UnknownNameError":
             raise
         print(f"error: {exc}", file=sys.stderr)

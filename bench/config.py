@@ -6,34 +6,76 @@ from __future__ import annotations
 import ast
 import hashlib
 import json
+import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+# The one place TOML is imported: tomllib from Python 3.11, the tomli backport on 3.10.
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
+
+TOMLDecodeError = tomllib.TOMLDecodeError
 
 
 class ConfigError(ValueError):
     """A configuration value or field is wrong; the message says where and what to do."""
 
 
-def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner: str) -> dict:
+@dataclass(frozen=True)
+class Range:
+    """Allowed values of a numeric option: ``low <= v <= high`` (``<`` where open); None
+    means unbounded. ``note`` says what a special value means (``"0 disables it"``)."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    note: str = ""
+
+    def describe(self) -> str:
+        lo = "" if self.low is None else f"{'>' if self.low_open else '>='} {self.low:g}"
+        hi = "" if self.high is None else f"{'<' if self.high_open else '<='} {self.high:g}"
+        text = " and ".join(x for x in (lo, hi) if x) or "any number"
+        return text + (f" ({self.note})" if self.note else "")
+
+    def contains(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            return False
+        if self.high is not None and (value > self.high or (self.high_open and value == self.high)):
+            return False
+        return True
+
+
+def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner: str,
+               ranges: Mapping[str, Range] | None = None) -> dict:
     """``default`` updated with ``user``; an unknown key is an error listing the valid keys.
 
     Values are coerced to the type of the default when that is unambiguous
     (``"500"`` -> 500 for an int default), so CLI strings and TOML values behave alike.
+    A key with a :class:`Range` in ``ranges`` must fall inside it (a plugin's
+    ``conf_ranges``), so ``max_features=-10`` is an error naming the option and its range
+    rather than a traceback from inside OpenCV.
     """
     conf = dict(default)
     for key, value in (user or {}).items():
         if key not in default:
+            if not default:
+                raise ConfigError(f"{owner}: unknown option {key!r}; it takes no options")
             raise ConfigError(
                 f"{owner}: unknown option {key!r}. Valid options: "
                 + ", ".join(f"{k} (default {default[k]!r})" for k in default)
             )
         conf[key] = _coerce(value, default[key], f"{owner} option {key!r}")
+    for key, allowed in (ranges or {}).items():
+        value = conf.get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and not allowed.contains(value):
+            raise ConfigError(f"{owner} option {key!r}: {value!r} is out of range; expected {allowed.describe()}")
     return conf
 
 

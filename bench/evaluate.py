@@ -179,10 +179,23 @@ def resolve(
     no_train: bool = False, limit: int | None = None,
 ) -> tuple[dict, Dataset, list[Pair], dict]:
     """Resolve everything a run depends on: ``(config, dataset, pairs, worker job)``."""
+    from bench.datasets import PairsDataset
     from bench.pairs import test_pairs
 
+    if limit is not None and (isinstance(limit, bool) or int(limit) < 1):
+        raise ConfigError(f"--limit {limit}: expected a positive number of pairs (leave it out to evaluate all)")
     registry.load_plugins(plugins)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset or DEFAULT_DATASET, data_root, resize)
+    if isinstance(ds, PairsDataset):
+        # Explicit pairs are listed, not sampled from traversals: these options would be ignored.
+        given = [flag for flag, v in (("--query-offset", query_offset), ("--map-condition", map_condition),
+                                      ("--query-condition", query_condition)) if v is not None]
+        if given:
+            raise ConfigError(f"dataset {ds.name!r} (kind {ds.kind!r}, spec {ds.spec_path}) lists its pairs; "
+                              f"{', '.join(given)}: for routes datasets only; leave out")
+        if split != "test":
+            raise ConfigError(f"dataset {ds.name!r} (kind {ds.kind!r}, spec {ds.spec_path}) has no splits: every pair "
+                              f"is a test pair; leave out --split (got {split!r})")
     tcls = registry.get("transform", transform)
     # Instantiate once here so option errors surface before any work starts.
     m_conf = make_matcher(matcher, seed, matcher_conf).conf
@@ -247,6 +260,7 @@ def run(
     from bench import report
     from bench.executor import plan_workers
 
+    plan_workers(workers, 1)  # a bad count fails before any work
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
     config["dataset"]["fingerprint"] = _fingerprint(ds, pairs)
@@ -261,7 +275,8 @@ def run(
         store.open()
         done = store.finished()
         todo = [p for p in pairs if p.pair_id not in done]
-        n_workers, notes = plan_workers(workers, len(todo))
+        n_workers, notes = plan_workers(workers, len(todo), estimate_worker_memory(ds, todo, matcher, transform),
+                                        advice="Resize the images (--resize HxW or --height H) or use fewer --workers.")
         if verbose:
             print(f"[bench] {store.run_id}: {len(pairs)} pairs ({len(pairs) - len(todo)} reused), "
                   f"{ds.name} split {kwargs.get('split', 'test')}, resize {ds.resize.describe()}", file=sys.stderr)
@@ -312,6 +327,29 @@ def run(
             f"{first['error']}. Every failure with its traceback: {store.dir / 'errors.txt'}; rerun the same command "
             "to retry only the failed pairs", table, failed)
     return table
+
+
+WORKER_BASE_BYTES = 400 * 2**20  # a worker with torch, OpenCV and the plugins imported (measured ~370 MB)
+
+
+def estimate_worker_memory(ds: Dataset, pairs: list[Pair], matcher: str, transform: str, sample: int = 8) -> float:
+    """Peak bytes one worker needs: a base plus, per pixel of the largest of the first
+    ``sample`` pairs' images, what the matcher and the transform declare
+    (``memory_per_pixel``) and the decoded native and resized RGB images."""
+    from PIL import Image
+
+    native = used = 0
+    for p in pairs[:sample]:
+        for path in (p.image1, p.image2):
+            try:
+                with Image.open(path) as im:
+                    w, h = im.size  # reads the header only
+            except Exception:  # unreadable here: the pair's own evaluation reports it
+                continue
+            th, tw = ds.resize.target(h, w)
+            native, used = max(native, w * h), max(used, th * tw)
+    per_pixel = registry.get("matcher", matcher).memory_per_pixel + registry.get("transform", transform).memory_per_pixel
+    return WORKER_BASE_BYTES + 2 * 3 * (native + used) + per_pixel * used
 
 
 @functools.lru_cache(maxsize=1)

@@ -36,6 +36,8 @@ class ResizePolicy:
             if not m:
                 raise ValueError(f"{where}: expected 'HxW' such as '192x640', got {resize!r}")
             size = (int(m.group(1)), int(m.group(2)))
+            if min(size) <= 0:
+                raise ValueError(f"{where}: height and width must be positive, got {resize!r}")
         if height is not None and int(height) <= 0:
             raise ValueError(f"{where}: height must be a positive integer, got {height!r}")
         return cls(size, int(height) if height is not None else None, int(width_multiple))

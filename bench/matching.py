@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from bench.config import merge_conf
+from bench.config import Range, merge_conf
 
 
 @dataclass
@@ -82,6 +82,10 @@ class Matcher:
         min_size: smallest ``(H, W)`` the matcher handles; smaller input gives an empty
             result with a warning instead of an exception.
         differentiable, needs_gpu: flags for ``bench list``.
+        conf_ranges: allowed range of numeric options (:class:`bench.config.Range`),
+            checked when the matcher is built.
+        memory_per_pixel: peak bytes per pixel of one image while matching a pair,
+            for the harness's memory estimate per worker (measured for built-ins).
     """
 
     name: ClassVar[str] = ""
@@ -91,9 +95,11 @@ class Matcher:
     differentiable: ClassVar[bool] = False
     needs_gpu: ClassVar[bool] = False
     min_size: ClassVar[tuple[int, int]] = (16, 16)
+    conf_ranges: ClassVar[dict[str, Range]] = {}
+    memory_per_pixel: ClassVar[float] = 100.0
 
     def __init__(self, seed: int = 0, **conf: Any) -> None:
-        self.conf = merge_conf(self.default_conf, conf, f"matcher {self.name!r}")
+        self.conf = merge_conf(self.default_conf, conf, f"matcher {self.name!r}", self.conf_ranges)
         self.seed = int(seed)
 
     @classmethod

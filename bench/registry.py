@@ -37,6 +37,11 @@ class UnknownNameError(KeyError):
         return str(self.args[0])
 
 
+class PluginLoadError(RuntimeError):
+    """A registered plugin's module or class cannot be loaded (a broken entry point, a
+    missing dependency); the message names the plugin, where it is declared and why."""
+
+
 @dataclass
 class _Entry:
     name: str
@@ -48,13 +53,14 @@ class _Entry:
 
     def load(self) -> Any:
         if self.obj is None:
+            if self.error is None:
+                try:
+                    self.obj = self.loader()
+                except Exception as exc:  # keep it, so `bench list` can say why
+                    self.error = exc
             if self.error is not None:
-                raise self.error
-            try:
-                self.obj = self.loader()
-            except Exception as exc:  # keep it, so `bench list` can say why
-                self.error = exc
-                raise
+                raise PluginLoadError(f"{self.kind} {self.name!r} ({self.source}) cannot be loaded: "
+                                      f"{type(self.error).__name__}: {self.error}") from self.error
         return self.obj
 
 
@@ -134,8 +140,9 @@ def try_get(kind: str, name: str) -> tuple[Any | None, str | None]:
         return get(kind, name), None
     except UnknownNameError:
         raise
-    except Exception as exc:  # an optional dependency missing, a broken plugin
-        return None, f"{type(exc).__name__}: {exc}"
+    except PluginLoadError as exc:  # an optional dependency missing, a broken plugin
+        cause = exc.__cause__ or exc
+        return None, f"{type(cause).__name__}: {cause}"
 
 
 def source(kind: str, name: str) -> str:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from bench.config import merge_conf
+from bench.config import Range, merge_conf
 
 LOG_FLOOR = 1e-3  # the paper's code clamps image values below at 1e-3 before the log
 
@@ -42,10 +42,12 @@ class Transform(nn.Module):
     pairwise: ClassVar[bool] = False
     differentiable: ClassVar[bool] = True
     input_kind: ClassVar[str] = "rgb float (B, 3, H, W) in [0, 1]"
+    conf_ranges: ClassVar[dict[str, Range]] = {}  # allowed range of numeric options
+    memory_per_pixel: ClassVar[float] = 32.0  # peak bytes per pixel of one image (memory estimate)
 
     def __init__(self, **conf: Any) -> None:
         super().__init__()
-        self.conf = merge_conf(self.default_conf, conf, f"transform {self.name!r}")
+        self.conf = merge_conf(self.default_conf, conf, f"transform {self.name!r}", self.conf_ranges)
 
     @classmethod
     def availability(cls) -> str | None:

@@ -12,6 +12,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
+from bench.config import Range
 from bench.matching import Matcher, MatchResult
 
 FM_METHODS = {
@@ -27,6 +28,12 @@ VERIFY_CONF: dict[str, Any] = {
     "ransac_threshold": 1.0,  # pixels, point-to-epipolar-line distance
     "confidence": 0.999,
     "max_iters": 2000,
+}
+VERIFY_RANGES: dict[str, Range] = {
+    "ratio": Range(0, 1, high_open=True, note="0 disables the ratio test"),
+    "ransac_threshold": Range(0, low_open=True),
+    "confidence": Range(0, 1, low_open=True, high_open=True),
+    "max_iters": Range(1),
 }
 
 

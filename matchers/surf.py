@@ -7,7 +7,8 @@ matcher reports itself unavailable with the reason and the fix.
 import cv2
 
 from bench.registry import register
-from matchers._opencv import VERIFY_CONF, OpenCVMatcher
+from bench.config import Range
+from matchers._opencv import VERIFY_CONF, VERIFY_RANGES, OpenCVMatcher
 
 NONFREE_HELP = (
     "SURF is not in this OpenCV build ({version}): PyPI's opencv-contrib-python(-headless) wheels "
@@ -21,6 +22,7 @@ NONFREE_HELP = (
 class SURF(OpenCVMatcher):
     description = "OpenCV SURF (needs an OpenCV build with OPENCV_ENABLE_NONFREE)"
     default_conf = {"hessian_threshold": 100.0, "extended": False, **VERIFY_CONF}
+    conf_ranges = {"hessian_threshold": Range(0), **VERIFY_RANGES}
 
     @classmethod
     def availability(cls):

@@ -256,3 +256,253 @@ class TestChanceLevel:
         configure_parser(p)
         with pytest.raises(ConfigError, match="--inlier-floor -1"):
             table_main(p.parse_args(["x", "--inlier-floor", "-1"]))
+
+
+# ----------------------------------------------------------------------------- arguments and resources
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--limit", "-5"], "--limit -5: expected a positive number of pairs"),
+    (["--limit", "0"], "--limit 0: expected a positive number of pairs"),
+    (["--workers", "-1"], "--workers -1: expected 0 \\(run in this process\\), a positive count"),
+    (["--resize", "0x0"], "height and width must be positive, got '0x0'"),
+    (["--matcher-opt", "max_features=-10"], "matcher 'orb' option 'max_features': -10 is out of range; expected >= 1"),
+    (["--matcher-opt", "ratio=5"], "option 'ratio': 5.0 is out of range; expected >= 0 and < 1 \\(0 disables"),
+    (["--matcher-opt", "confidence=1"], "option 'confidence': 1.0 is out of range; expected > 0 and < 1"),
+    (["--transform-opt", "clip=2"], "transform 'gray': unknown option 'clip'; it takes no options"),
+    (["--transform", "clahe", "--transform-opt", "tile_grid=0"], "option 'tile_grid': 0 is out of range"),
+    (["--split", "foo"], "has no splits: every pair is a test pair; leave out --split \\(got 'foo'\\)"),
+    (["--query-offset", "5"], "lists its pairs; --query-offset: for routes datasets only"),
+    (["--map-condition", "a", "--query-condition", "b"], "--map-condition, --query-condition: for routes"),
+])
+def test_bad_arguments_get_one_clear_line(tmp_path, capsys, args, message):
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet", *args]) == 2
+    err = capsys.readouterr().err
+    assert __import__("re").search(message, err), err
+    assert err.startswith("error: ") and "Traceback" not in err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_bad_out_folder_is_one_line(tmp_path, capsys):
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    (tmp_path / "file").write_text("x")
+    for out, message in ((tmp_path / "file", "exists and is not a folder"),
+                         (tmp_path / "file" / "sub", "cannot create the results folder \\(Not a directory\\)")):
+        assert main(["run", "--dataset", str(spec), "--out", str(out), "--quiet", "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert __import__("re").search(f"error: --out {out}: {message}", err), err
+
+
+def test_broken_entry_point_is_one_line(tmp_path, capsys, monkeypatch):
+    from bench import registry
+
+    entry = registry._Entry("broken", "matcher", "entry point no_such_pkg.mod:Broken",
+                            loader=lambda: __import__("no_such_pkg.mod"))
+    registry._REGISTRY.scan_entry_points()
+    monkeypatch.setitem(registry._REGISTRY.entries["matcher"], "broken", entry)
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    assert main(["run", "--matcher", "broken", "--dataset", str(spec), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == ("error: matcher 'broken' (entry point no_such_pkg.mod:Broken) cannot be loaded: "
+                           "ModuleNotFoundError: No module named 'no_such_pkg'")
+    assert main(["list", "broken"]) == 0
+    assert "unavailable: ModuleNotFoundError: No module named 'no_such_pkg'" in capsys.readouterr().out
+
+
+def test_cli_shows_real_import_errors(monkeypatch, tmp_path):
+    import sys
+
+    import bench.cli as cli
+
+    # A missing optional third-party package: that subcommand says so, the others work.
+    (tmp_path / "needs_extra.py").write_text("import some_optional_extra_pkg\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("needs_extra", "x"))
+    assert cli.main(["perf"]) == 2
+    # A bug in bench's own code is not "not available in this build".
+    (tmp_path / "buggy_sub.py").write_text("from bench.config import no_such_name\n")
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("buggy_sub", "x"))
+    sys.modules.pop("buggy_sub", None)
+    with pytest.raises(ImportError, match="no_such_name"):
+        cli.build_parser()
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("bench.no_such_module", "x"))
+    with pytest.raises(ModuleNotFoundError, match="bench.no_such_module"):
+        cli.build_parser()
+
+
+def test_toml_is_imported_in_one_place():
+    root = Path(__file__).resolve().parents[1]
+    users = [p.relative_to(root).as_posix() for d in ("bench", "matchers", "transforms") for p in (root / d).rglob("*.py")
+             if "import tomllib" in p.read_text() or "import tomli" in p.read_text()]
+    assert users == ["bench/config.py"]
+
+
+class TestWorkers:
+    def test_plan(self, monkeypatch):
+        import bench.executor as ex
+
+        monkeypatch.setattr(ex, "default_workers", lambda: 16)
+        assert ex.plan_workers(0, 10) == (0, [])  # 0: in this process, recorded as 0
+        assert ex.plan_workers(None, 10) == (10, [])  # one per core, never more than items
+        assert ex.plan_workers(1000, 5000) == (16, ["--workers 1000 is more than the 16 cores here; using 16"])
+        gib = 2**30
+        n, notes = ex.plan_workers(4, 10, 3 * gib, available=8 * gib, advice="Use --resize.")
+        assert n == 2 and notes == ["memory: about 3.0 GiB per worker, 8.0 GiB available; using 2 worker(s) "
+                                    "instead of 4. Use --resize."]
+        n, notes = ex.plan_workers(1, 10, 30 * gib, available=8 * gib, advice="Use --resize.")
+        assert n == 1 and notes == ["memory: about 30.0 GiB per worker, 8.0 GiB available; even one worker may "
+                                    "not fit. Use --resize."]
+
+    def test_estimate_grows_with_the_images_and_the_front_end(self, tmp_path):
+        from bench.datasets import load_dataset
+        from bench.evaluate import WORKER_BASE_BYTES, estimate_worker_memory
+        from bench.images import ResizePolicy
+        from bench.pairs import test_pairs
+
+        spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+        ds = load_dataset(str(spec))
+        pairs = test_pairs(ds)
+        orb = estimate_worker_memory(ds, pairs, "orb", "gray")
+        sift = estimate_worker_memory(ds, pairs, "sift", "gray")
+        assert orb == pytest.approx(WORKER_BASE_BYTES + 48 * 48 * (2 * 3 * 2 + 16 + 32))
+        assert sift - WORKER_BASE_BYTES == pytest.approx(48 * 48 * (12 + 240 + 32))
+        big = load_dataset(str(spec), resize=ResizePolicy.parse("480x480"))
+        assert estimate_worker_memory(big, pairs, "sift", "gray") - WORKER_BASE_BYTES > 90 * (sift - WORKER_BASE_BYTES)
+
+    def test_run_caps_workers_to_fit_memory(self, faulty, tmp_path, monkeypatch, capsys):
+        import bench.executor as ex
+        from bench.evaluate import WORKER_BASE_BYTES
+
+        plugin, spec = faulty
+        monkeypatch.setattr(ex, "available_memory", lambda: int(1.5 * WORKER_BASE_BYTES / 0.9))
+        monkeypatch.setattr(ex, "default_workers", lambda: 4)
+        df = bench.run("orb", "gray", str(spec), workers=2, out=tmp_path / "o", progress=False, verbose=True)
+        err = capsys.readouterr().err
+        assert "memory: about 0.4 GiB per worker" in err and "using 1 worker(s) instead of 2" in err
+        assert "--resize HxW or --height H" in err
+        assert json.loads((Path(df.attrs["run_dir"]) / "provenance.json").read_text())["workers"] == 1
+
+
+WATCHED = '''
+import os, sys, time
+sys.path.insert(0, {root!r})
+from bench.executor import parallel_imap
+from tests.test_robustness import slow_pid
+
+if __name__ == "__main__":
+    for pid in parallel_imap(slow_pid, range(40), workers=2, progress=False, ordered=False):
+        print(pid, flush=True)
+'''
+
+
+def slow_pid(_):
+    import time
+
+    time.sleep(0.2)
+    return os.getpid()
+
+
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(WATCHED.format(root=str(Path(__file__).resolve().parents[1])))
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    pids = set()
+    deadline = time.time() + 120
+    while len(pids) < 2 and time.time() < deadline:
+        pids.add(int(proc.stdout.readline()))
+    assert len(pids) == 2
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        try:  # a zombie waiting for its (dead) parent's reaper counts as gone
+            return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.time() + 15
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in pids)
+
+
+def test_sigterm_stops_like_ctrl_c(monkeypatch, capsys):
+    import signal
+    import time
+
+    import bench.cli as cli
+
+    def handler(args):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+        return 0
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setitem(cli.LOCAL, "list", (cli.configure_list, handler))
+    assert cli.main(["list"]) == 130
+    assert "interrupted: finished pairs are kept" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) == before
+
+
+class TestRunFolder:
+    def test_torn_last_record_is_repaired_before_appending(self, faulty, tmp_path, capsys):
+        plugin, spec = faulty
+        kw = dict(matcher_conf={"fault": "raise", "marker": "/nonexistent"})
+        df = _run(plugin, spec, tmp_path / "o", **kw)
+        records = Path(df.attrs["run_dir"]) / "pairs.jsonl"
+        lines = records.read_text().splitlines(True)
+        records.write_text("".join(lines[:2]) + lines[2][:25])  # killed while writing the third record
+        capsys.readouterr()
+        again = _run(plugin, spec, tmp_path / "o", **kw)
+        assert "removed a torn last record (25 bytes" in capsys.readouterr().err
+        text = records.read_text()
+        assert text.endswith("\n") and all(json.loads(line) for line in text.splitlines())
+        assert len(text.splitlines()) == 4
+        prov = json.loads((Path(again.attrs["run_dir"]) / "provenance.json").read_text())
+        assert (prov["pairs_reused"], prov["pairs_evaluated"]) == (2, 2)
+        # and a third run reuses everything: nothing silently recomputed forever
+        _run(plugin, spec, tmp_path / "o", **kw)
+        assert json.loads((Path(again.attrs["run_dir"]) / "provenance.json").read_text())["pairs_reused"] == 4
+
+    def test_second_run_waits_for_the_first_then_reuses(self, faulty, tmp_path, capsys):
+        import threading
+        import time
+
+        from bench.store import RunStore
+
+        plugin, spec = faulty
+        kw = dict(matcher_conf={"fault": "raise", "marker": "/nonexistent"})
+        df = _run(plugin, spec, tmp_path / "o", **kw)
+        run_dir = Path(df.attrs["run_dir"])
+        store = RunStore(run_dir.parent, run_dir.name, {}, "")
+        with store.lock():
+            with pytest.raises(ConfigError, match="another run of this config is writing here \\(pid "):
+                with RunStore(run_dir.parent, run_dir.name, {}, "").lock(wait=False):
+                    pass
+        held = threading.Event()
+
+        def hold():
+            with store.lock():
+                held.set()
+                time.sleep(1.0)
+
+        t = threading.Thread(target=hold)
+        t.start()
+        held.wait()
+        capsys.readouterr()
+        t0 = time.perf_counter()
+        _run(plugin, spec, tmp_path / "o", **kw)
+        t.join()
+        assert time.perf_counter() - t0 >= 0.5
+        assert "waiting for it to finish, then reusing its records" in capsys.readouterr().err
+        assert len((run_dir / "pairs.jsonl").read_text().splitlines()) == 4  # not computed twice

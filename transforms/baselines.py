@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import torch
 
+from bench.config import Range
 from bench.registry import register
 from bench.transform_base import Transform, check_rgb_batch, to_uint8
 from transforms.gray import luma, luma_uint8
@@ -36,6 +37,7 @@ class CLAHE(_GrayThenOpenCV):
 
     description = "Gray then CLAHE (cv2.createCLAHE), per image"
     default_conf = {"clip_limit": 2.0, "tile_grid": 8}
+    conf_ranges = {"clip_limit": Range(0, low_open=True), "tile_grid": Range(1)}
 
     def enhance(self, gray: np.ndarray) -> np.ndarray:
         tiles = int(self.conf["tile_grid"])

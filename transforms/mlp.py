@@ -28,6 +28,7 @@ class MLP(LearnedTransform):
     description = "per-pixel MLP (1x1 convs + PReLU, 5x16) from RGB to gray, pair-rescaled"
     pairwise = False
     default_conf = dict(MLP_CONF)
+    memory_per_pixel = 260.0  # hidden activations of every pixel (measured, float32)
     context_channels = 0
 
     def __init__(self, **conf):

@@ -6,11 +6,11 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
+from bench.config import load_toml
 from bench.datasets import cache_dir
 
 ALL_CONDITIONS = ["clone", "morning", "sunset", "overcast", "night"]
@@ -86,8 +86,7 @@ def _show(args) -> int:
     import cv2
 
     spec_file = _spec_path(args.dataset)
-    with open(spec_file, "rb") as f:
-        spec = tomllib.load(f)
+    spec = load_toml(spec_file)
     root = Path(_expand(spec["root"]))
     if not root.is_absolute():
         root = spec_file.parent / root

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import math
 import sys
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numba import njit
+
+from bench.config import load_toml
 
 from . import kernels, spectra
 from .spectra import MAT
@@ -33,8 +34,7 @@ KERNEL_MATS = np.array([MAT[m] for m in ("asphalt", "kerb", "grass", "concrete",
 
 def load_conditions(path: Path | None = None) -> dict:
     """The condition table: {name: {param: value}} plus "camera"."""
-    with open(path or CONDITIONS_FILE, "rb") as f:
-        return tomllib.load(f)
+    return load_toml(path or CONDITIONS_FILE)
 
 
 @dataclass
