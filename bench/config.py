@@ -136,6 +136,10 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); a TOML file must be UTF-8") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder; expected a TOML file") from None
 
 
 def dump_toml(data: Mapping[str, Any]) -> str:
@@ -151,7 +155,7 @@ def dump_toml(data: Mapping[str, Any]) -> str:
             return '"none"'
         if isinstance(v, (list, tuple)):
             return "[" + ", ".join(scalar(x) for x in v) + "]"
-        return json.dumps(str(v))
+        return _toml_string(str(v))
 
     def table(prefix: str, d: Mapping[str, Any]) -> None:
         plain = {k: v for k, v in d.items() if not isinstance(v, Mapping)}
@@ -168,4 +172,11 @@ def dump_toml(data: Mapping[str, Any]) -> str:
 
 
 def _key(k: str) -> str:
-    return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
+    return k if k.isascii() and k.replace("_", "").replace("-", "").isalnum() else _toml_string(k)
+
+
+def _toml_string(s: str) -> str:
+    """A TOML basic string. JSON's escapes are TOML's, except that JSON writes a
+    character beyond U+FFFF as a surrogate pair, which TOML rejects: keep those
+    characters as they are (UTF-8) and escape only the controls TOML forbids raw."""
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")

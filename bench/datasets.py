@@ -255,6 +255,9 @@ class RoutesDataset(Dataset):
         self.intrinsics_pattern = r.get("layout.intrinsics", str, None)
         self.route_names = [str(x) for x in r.get("routes", list)]
         self.condition_names = [str(x) for x in r.get("conditions", list)]
+        for field_name, listed in (("routes", self.route_names), ("conditions", self.condition_names)):
+            if not listed:
+                raise ConfigError(f"{self.spec_path}: field '{field_name}' is empty; list at least one")
         self.frames = r.get("frames", int, None)
         self.splits = {k: [str(x) for x in v] for k, v in r.get("splits", dict, {"test": self.route_names}).items()}
         for split, routes in self.splits.items():

@@ -9,6 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bench.config import ConfigError
+
 
 class ImageError(ValueError):
     """An image file is missing, unreadable or not what the harness can use."""
@@ -29,17 +31,17 @@ class ResizePolicy:
     @classmethod
     def parse(cls, resize: str | None = None, height: int | None = None, width_multiple: int = 1, where: str = "resize") -> "ResizePolicy":
         if resize is not None and height is not None:
-            raise ValueError(f"{where}: give either resize = 'HxW' or height = H, not both")
+            raise ConfigError(f"{where}: give either resize = 'HxW' or height = H, not both")
         size = None
         if resize is not None:
             m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(resize))
             if not m:
-                raise ValueError(f"{where}: expected 'HxW' such as '192x640', got {resize!r}")
+                raise ConfigError(f"{where}: expected 'HxW' such as '192x640', got {resize!r}")
             size = (int(m.group(1)), int(m.group(2)))
             if min(size) <= 0:
-                raise ValueError(f"{where}: height and width must be positive, got {resize!r}")
+                raise ConfigError(f"{where}: height and width must be positive, got {resize!r}")
         if height is not None and int(height) <= 0:
-            raise ValueError(f"{where}: height must be a positive integer, got {height!r}")
+            raise ConfigError(f"{where}: height must be a positive integer, got {height!r}")
         return cls(size, int(height) if height is not None else None, int(width_multiple))
 
     @property

@@ -1,0 +1,131 @@
+"""Property-based fuzzing of the spec parser and the ground-truth readers: any input
+either loads or fails with the project's own error (ConfigError, naming the file),
+never with a traceback from deep inside (KeyError, TypeError, UnicodeDecodeError, ...)."""
+
+import atexit
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from bench.config import ConfigError, dump_toml  # noqa: E402
+from bench.images import ImageError  # noqa: E402
+
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+OWN_ERRORS = (ConfigError, ImageError)
+
+text = st.text(st.characters(blacklist_categories=("Cs",)), max_size=12)  # TOML has no lone surrogates
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+                    text, st.sampled_from(["pairs", "routes", "folder-pairs", "hpatches", "folders",
+                                                           "192x640", "0x0", "a.png", "{route}/{frame}.png", "GBRG"]))
+values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                       st.dictionaries(text, inner, max_size=4)),
+                      max_leaves=12)
+names = st.lists(st.sampled_from(["a", "b", "day", "night", "r0", ""]), max_size=3)
+maybe = lambda strategy: st.one_of(strategy, strategy, strategy, values)  # noqa: E731  mostly plausible, sometimes anything
+images = st.fixed_dictionaries({}, optional={"resize": maybe(st.sampled_from(["8x8", "0x4", "x", "4x4x4"])),
+                                             "height": maybe(st.integers(-2, 64)), "width_multiple": values})
+common = {"root": maybe(st.sampled_from([".", "nowhere", "${NO_SUCH_VAR}", "${HOME:-.}", ""])), "images": maybe(images),
+          "description": maybe(text), "licence": maybe(text), "bayer": maybe(st.sampled_from(["GBRG", "XXXX", ""]))}
+pair_entry = st.fixed_dictionaries({"image1": maybe(text), "image2": maybe(text)},
+                                   optional={"gt": st.sampled_from(["none", "identity", "homography", "corr", 3]),
+                                             "gt_file": values, "id": values, "sequence": values, "extra": values})
+layout = st.fixed_dictionaries({}, optional={
+    "image": maybe(st.sampled_from(["{route}/{condition}/{frame:03d}.png", "{nope}", "{frame:q}", "*.png"])),
+    "poses": maybe(st.sampled_from(["{route}/xyz.txt", "{condition}.csv"])), "poses_format": maybe(st.just("xyz")),
+    "pairs": maybe(st.just("*")), "gt_file": values, "image1": values, "image2": values, "typo": values})
+protocol = st.fixed_dictionaries({}, optional={
+    "condition_pairs": maybe(st.lists(names, max_size=3)), "query_offset": maybe(st.integers(-3, 3)),
+    "correspondence": maybe(st.sampled_from(["index", "nearest", "x"])), "frame_step": values, "train_window": values})
+by_kind = {
+    "pairs": {"pairs": maybe(st.lists(pair_entry, max_size=3))},
+    "routes": {"routes": maybe(names), "conditions": maybe(names), "layout": maybe(layout), "frames": values,
+               "splits": maybe(st.dictionaries(st.sampled_from(["test", "train"]), names)), "protocol": maybe(protocol)},
+    "folder-pairs": {"layout": maybe(layout), "gt": maybe(st.sampled_from(["none", "homography", "x"])),
+                     "conditions": values},
+    "hpatches": {"sequences": maybe(names), "images_per_sequence": maybe(st.integers(-1, 7))},
+    "folders": {"routes": maybe(names), "conditions": maybe(names), "layout": maybe(layout), "gps_origin": values},
+}
+specs = st.sampled_from(sorted(by_kind) + ["nope"]).flatmap(lambda kind: st.fixed_dictionaries(
+    {"name": maybe(text), "kind": st.just(kind)}, optional={**common, **by_kind.get(kind, {})}))
+
+
+_DIR = Path(tempfile.mkdtemp(prefix="bench-fuzz-"))
+atexit.register(shutil.rmtree, _DIR, True)
+
+
+def _write(data: bytes, name: str) -> Path:
+    path = _DIR / name
+    path.write_bytes(data)
+    return path
+
+
+def _load_and_list(path: Path) -> None:
+    from bench.datasets import load_dataset
+    from bench.pairs import test_pairs
+
+    try:
+        ds = load_dataset(str(path))
+        ds.describe()
+        test_pairs(ds)
+    except OWN_ERRORS as exc:
+        assert str(path) in str(exc) or "dataset" in str(exc) or "image" in str(exc), exc
+
+
+@FUZZ
+@given(specs)
+def test_structured_specs_load_or_fail_cleanly(spec):
+    try:
+        text = dump_toml(spec)
+    except Exception:  # not representable as TOML: nothing to test
+        return
+    _load_and_list(_write(text.encode(), "spec.toml"))
+
+
+@FUZZ
+@given(st.one_of(st.binary(max_size=200), st.text(max_size=200).map(str.encode)))
+def test_any_bytes_as_a_spec_fail_cleanly(data):
+    _load_and_list(_write(data, "spec.toml"))
+
+
+numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64).map(repr), st.integers().map(str),
+                    st.sampled_from(["nan", "inf", "-inf", "1e400", "0x10", "#", ",", "1,2", "--1", "", "1_0"]))
+number_lines = st.lists(st.lists(numbers, max_size=6).map(" ".join), max_size=14).map("\n".join)
+
+
+@FUZZ
+@given(st.one_of(number_lines, st.binary(max_size=120).map(lambda b: b.decode("latin-1"))))
+def test_homography_reader(text):
+    from bench.metrics import read_homography
+
+    path = _write(text.encode("utf-8", "surrogatepass"), "H")
+    try:
+        H = read_homography(path)
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+        return
+    assert H.shape == (3, 3) and np.isfinite(H).all() and np.linalg.matrix_rank(H) == 3
+
+
+@FUZZ
+@given(st.one_of(number_lines, st.binary(max_size=120).map(lambda b: b.decode("latin-1"))),
+       st.lists(st.floats(-50, 300), min_size=4, max_size=4))
+def test_correspondence_reader_and_metric(text, point):
+    from bench.metrics import ground_truth_metrics, read_correspondences
+
+    path = _write(text.encode("utf-8", "surrogatepass"), "corrs.txt")
+    try:
+        c = read_correspondences(path)
+        assert c.ndim == 2 and c.shape[1] == 4 and np.isfinite(c).all()
+        m = ground_truth_metrics({"type": "correspondences", "file": str(path)}, np.array([point[:2]]),
+                                 np.array([point[2:]]), (100, 100), (50, 50), (100, 100), (60, 40))
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+        return
+    assert 0.0 <= m["gt_consistent"] <= 1.0 and m["gt_error_px"] >= 0
