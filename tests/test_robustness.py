@@ -1,0 +1,508 @@
+"""Runs survive faulty plugins, bad input and concurrent use, and never report a wrong
+number silently (issue 12): per-pair failures, MatchResult checks at the harness
+boundary, dead workers, run identity of plugin code, the run folder's lock and tail."""
+
+import json
+import os
+import textwrap
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+import bench
+from bench.cli import main
+from bench.config import ConfigError
+from bench.evaluate import MatchResultError, check_match_result
+from bench.matching import MatchResult
+from bench.store import PairFailures
+from tests.conftest import textured_rgb
+
+FAULTY = '''
+import os
+import numpy as np
+from bench.matching import Matcher, MatchResult
+from bench.registry import register
+
+@register("matcher", "faulty")
+class Faulty(Matcher):
+    """Counts a fixed grid of points as matches; misbehaves on images marked white at (0, 0)."""
+    description = "test plugin that fails on purpose"
+    default_conf = {"fault": "raise", "marker": ""}
+
+    def _match(self, img1, img2):
+        pts = np.stack(np.meshgrid(np.arange(8.0, 40.0, 4), np.arange(8.0, 40.0, 4)), -1).reshape(-1, 2)
+        good = MatchResult.from_point_matches(pts, pts, np.arange(len(pts)) % 2 == 0)
+        marked = img2[0, 0] == 255 and (not self.conf["marker"] or os.path.exists(self.conf["marker"]))
+        if not marked:
+            return good
+        fault = self.conf["fault"]
+        if fault == "raise":
+            raise RuntimeError("plugin bug on this pair")
+        if fault == "keyerror":
+            return {}["missing"]
+        if fault == "kill":
+            os.kill(os.getpid(), 9)
+        if fault == "none":
+            return None
+        if fault == "tuple":
+            return good.keypoints1, good.keypoints2
+        if fault == "nan":
+            good.keypoints1[3] = np.nan
+        if fault == "intmask":
+            good.inlier_mask = good.inlier_mask.astype(np.int64) * 7
+        if fault == "shortmask":
+            good.inlier_mask = good.inlier_mask[:-1]
+        if fault == "outside":
+            good.keypoints2[0] = (500.0, 10.0)
+        if fault == "badindex":
+            good.matches[0, 1] = len(good.keypoints2)
+        return good
+'''
+
+PAIRS = 4
+BAD = 2  # index of the pair whose second image is marked
+
+
+def write_pairs(root: Path, n: int = PAIRS, bad: int = BAD) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    lines = ['name = "fx"', 'kind = "pairs"', 'root = "."']
+    for i in range(n):
+        a, b = textured_rgb(48, 48, seed=2 * i), textured_rgb(48, 48, seed=2 * i + 1)
+        a[0, 0] = 0
+        b[0, 0] = 255 if i == bad else 0
+        cv2.imwrite(str(root / f"a{i}.png"), a)
+        cv2.imwrite(str(root / f"b{i}.png"), b)
+        lines += ["[[pairs]]", f'id = "p{i}"', f'sequence = "s{i % 2}"', f'image1 = "a{i}.png"', f'image2 = "b{i}.png"']
+    spec = root / "fx.toml"
+    spec.write_text("\n".join(lines) + "\n")
+    return spec
+
+
+@pytest.fixture
+def faulty(tmp_path):
+    plugin = tmp_path / "faulty.py"
+    plugin.write_text(FAULTY)
+    return plugin, write_pairs(tmp_path / "data")
+
+
+def _run(plugin, spec, out, **kw):
+    return bench.run("faulty", "gray", str(spec), workers=kw.pop("workers", 1), out=out, progress=False,
+                     verbose=False, plugins=(str(plugin),), **kw)
+
+
+class TestOneBadPair:
+    def test_other_pairs_evaluated_and_failure_recorded(self, faulty, tmp_path):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match=r"1 of 4 pairs failed.*pair p2 \(faulty x gray\): RuntimeError: plugin bug") as err:
+            _run(plugin, spec, tmp_path / "out")
+        table = err.value.table
+        run_dir = Path(table.attrs["run_dir"])
+        df = pd.read_csv(run_dir / "pairs.csv", keep_default_na=False, na_values=[""])
+        assert list(df["pair_id"]) == ["p0", "p1", "p2", "p3"]
+        ok = df[df["pair_id"] != "p2"]
+        assert (ok["inliers"] == 32).all() and ok["error"].isna().all()
+        assert df.loc[df["pair_id"] == "p2", "error"].item() == "RuntimeError: plugin bug on this pair"
+        assert np.isnan(df.loc[df["pair_id"] == "p2", "inliers"].item())
+        errors = (run_dir / "errors.txt").read_text()
+        assert "pair p2" in errors and "matcher faulty, transform gray" in errors and "b2.png" in errors
+        assert "Traceback" in errors and 'raise RuntimeError("plugin bug on this pair")' in errors
+        recs = [json.loads(line) for line in (run_dir / "pairs.jsonl").read_text().splitlines()]
+        bad = [r for r in recs if r.get("error")]
+        assert len(bad) == 1 and bad[0]["pair_id"] == "p2" and "Traceback" in bad[0]["traceback"]
+        summary = pd.read_csv(run_dir / "summary.csv").set_index("sequence")
+        # p2 is in sequence s0 with p0: one evaluated, one failed; s1 has no failure
+        assert (summary.loc["s0", "n"], summary.loc["s0", "failed"]) == (1, 1)
+        assert (summary.loc["s1", "n"], summary.loc["s1", "failed"]) == (2, 0)
+        assert "1 failed pair(s) left out" in (run_dir / "summary.md").read_text()
+        assert json.loads((run_dir / "provenance.json").read_text())["pairs_failed"] == 1
+
+    def test_rerun_retries_only_the_failed_pairs(self, faulty, tmp_path):
+        plugin, spec = faulty
+        marker = tmp_path / "still-broken"
+        marker.touch()
+        with pytest.raises(PairFailures):
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "raise", "marker": str(marker)})
+        marker.unlink()  # the cause goes away (a file fixed, a disk remounted): same config
+        df = _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "raise", "marker": str(marker)})
+        run_dir = Path(df.attrs["run_dir"])
+        prov = json.loads((run_dir / "provenance.json").read_text())
+        assert (prov["pairs_evaluated"], prov["pairs_reused"], prov["pairs_failed"]) == (1, 3, 0)
+        assert (df["inliers"] == 32).all() and "error" not in df
+        assert not (run_dir / "errors.txt").exists()
+
+    def test_cli_exits_non_zero_and_fail_fast_stops(self, faulty, tmp_path, capsys):
+        plugin, spec = faulty
+        base = ["run", "--plugin", str(plugin), "--matcher", "faulty", "--dataset", str(spec), "--workers", "0",
+                "--quiet"]
+        assert main(base + ["--out", str(tmp_path / "a")]) == 1
+        err = capsys.readouterr().err
+        assert "1 of 4 pairs failed" in err and "errors.txt" in err
+        assert main(base + ["--out", str(tmp_path / "b"), "--fail-fast"]) == 1
+        assert "stopped at the first failed pair (--fail-fast)" in capsys.readouterr().err
+        (run_dir,) = (tmp_path / "b").iterdir()
+        recs = (run_dir / "pairs.jsonl").read_text().splitlines()
+        assert len(recs) == 3 and json.loads(recs[-1])["pair_id"] == "p2"  # p3 never started
+        assert not (run_dir / "summary.md").exists()
+
+    @pytest.mark.parametrize("fault, message", [
+        ("keyerror", "KeyError: 'missing'"),
+        ("none", "MatchResultError: matcher 'faulty' returned NoneType"),
+        ("tuple", "MatchResultError: matcher 'faulty' returned tuple"),
+        ("nan", r"1 non-finite keypoints1 \(first: row 3"),
+        ("intmask", "inlier_mask of dtype int64"),
+        ("shortmask", r"inlier_mask .* shape \(63,\); expected a boolean array of shape \(64,\)"),
+        ("outside", "1 keypoints2 outside the 48x48 image"),
+        ("badindex", "match 0 index 64 out of range for 64 keypoints2"),
+    ])
+    def test_bad_results_fail_their_pair_with_the_reason(self, faulty, tmp_path, fault, message):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="pair p2") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": fault})
+        (rec,) = err.value.failed
+        assert rec["pair_id"] == "p2"
+        assert __import__("re").search(message, rec["error"]), rec["error"]
+        assert (err.value.table["error"].notna()).sum() == 1
+
+    def test_dead_worker_is_replaced(self, faulty, tmp_path):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="WorkerDied: the worker process died \\(signal SIGKILL\\)") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "kill"}, workers=2)
+        df = err.value.table.set_index("pair_id")
+        assert df["error"].notna().tolist() == [False, False, True, False]
+        assert (df.drop(index="p2")["inliers"] == 32).all()
+
+
+class TestCheckMatchResult:
+    def test_a_valid_result_passes(self):
+        r = MatchResult.from_point_matches(np.array([[0.0, 0.0], [31.5, 15.0]]), np.array([[1.0, 1.0], [2.0, 2.0]]),
+                                           np.array([True, False]))
+        assert check_match_result(r, (16, 32), (16, 32), "m") is r
+        assert check_match_result(MatchResult.empty(), (16, 32), (16, 32), "m").num_inliers == 0
+
+    def test_integer_mask_would_have_miscounted(self):
+        r = MatchResult.from_point_matches(np.zeros((3, 2)), np.zeros((3, 2)), np.ones(3, bool))
+        r.inlier_mask = np.array([0, 2, 0])  # np.count_nonzero says 1; as indices it selects rows 0, 2, 0
+        with pytest.raises(MatchResultError, match="inlier_mask of dtype int64"):
+            check_match_result(r, (8, 8), (8, 8), "m")
+
+    def test_float_matches_are_refused(self):
+        r = MatchResult.from_point_matches(np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2, bool))
+        r.matches = r.matches.astype(float)
+        with pytest.raises(MatchResultError, match="integer array"):
+            check_match_result(r, (8, 8), (8, 8), "m")
+
+
+class TestRunIdentity:
+    def test_editing_a_plugin_file_gives_a_new_run(self, faulty, tmp_path):
+        plugin, spec = faulty
+        first = _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "/nonexistent"})
+        plugin.write_text(FAULTY.replace("np.arange(len(pts)) % 2 == 0", "np.arange(len(pts)) % 4 == 0"))
+        second = _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "/nonexistent"})
+        assert second.attrs["run_id"] != first.attrs["run_id"]
+        assert (first["inliers"] == 32).all() and (second["inliers"] == 16).all()  # not the stale records
+        prov = json.loads((Path(second.attrs["run_dir"]) / "provenance.json").read_text())
+        assert prov["plugins"]["matcher"]["module"] == "bench_plugin_faulty"
+        assert len(prov["plugins"]["matcher"]["file_sha1"]) == 12
+        assert "third_party_packages" in prov["plugins"]
+
+    def test_installed_package_is_identified_by_name_and_version(self, monkeypatch):
+        import bench.evaluate as ev
+
+        monkeypatch.setattr(ev, "_distributions", lambda: {"matchers": ["matchbench", "numpy"]})
+        ident = ev.code_identity("matcher", "orb")
+        assert ident == {"module": "matchers.orb", "package": "numpy", "version": np.__version__}
+
+    @pytest.mark.parametrize("name", ["../../escape", "/abs/path", "a/../../b", ".hidden"])
+    def test_dataset_name_cannot_leave_out(self, tmp_path, name):
+        spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+        spec.write_text(spec.read_text().replace('name = "fx"', f'name = "{name}"'))
+        out = tmp_path / "deep" / "out"
+        df = bench.run("orb", "gray", str(spec), workers=0, out=out, progress=False, verbose=False)
+        run_dir = Path(df.attrs["run_dir"]).resolve()
+        assert run_dir.parent == out.resolve() and (run_dir / "pairs.csv").is_file()
+        assert not run_dir.name.startswith(".")
+        assert [p.name for p in (tmp_path / "deep").iterdir()] == ["out"]
+
+
+class TestChanceLevel:
+    @staticmethod
+    def runs():
+        def pairs(chance, good):
+            return pd.DataFrame({"sequence": ["night", "night", "day", "day"], "conditions": ["a-b"] * 4,
+                                 "inliers": [chance, chance, good, good], "matches": [50] * 4})
+        return [("gray", pairs(8, 40)), ("clahe", pairs(10, 30))]
+
+    def test_no_bold_where_nothing_localised(self):
+        from bench.report import tables
+
+        md = tables(self.runs(), "md")
+        assert "| night / a-b | 8 (0)† | 10 (0)† |" in md  # both at chance level: marked, none bold
+        assert "| day / a-b | **40 (0)** | 30 (0) |" in md
+        assert "† below 15 inliers, chance level" in md
+        tex = tables(self.runs(), "tex")
+        assert r"night / a-b & 8 (0)$\dag$ & 10 (0)$\dag$ \\" in tex
+        off = tables(self.runs(), "md", inlier_floor=0)
+        assert "| night / a-b | 8 (0) | **10 (0)** |" in off
+        assert "night,a-b,8 (0),10 (0)" in tables(self.runs(), "csv")  # no marks in CSV cells
+
+    def test_cli_option(self, tmp_path, capsys):
+        from bench.report import configure_parser, main as table_main
+        import argparse
+
+        p = argparse.ArgumentParser()
+        configure_parser(p)
+        with pytest.raises(ConfigError, match="--inlier-floor -1"):
+            table_main(p.parse_args(["x", "--inlier-floor", "-1"]))
+
+
+# ----------------------------------------------------------------------------- arguments and resources
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--limit", "-5"], "--limit -5: expected a positive number of pairs"),
+    (["--limit", "0"], "--limit 0: expected a positive number of pairs"),
+    (["--workers", "-1"], "--workers -1: expected 0 \\(run in this process\\), a positive count"),
+    (["--resize", "0x0"], "height and width must be positive, got '0x0'"),
+    (["--matcher-opt", "max_features=-10"], "matcher 'orb' option 'max_features': -10 is out of range; expected >= 1"),
+    (["--matcher-opt", "ratio=5"], "option 'ratio': 5.0 is out of range; expected >= 0 and < 1 \\(0 disables"),
+    (["--matcher-opt", "confidence=1"], "option 'confidence': 1.0 is out of range; expected > 0 and < 1"),
+    (["--transform-opt", "clip=2"], "transform 'gray': unknown option 'clip'; it takes no options"),
+    (["--transform", "clahe", "--transform-opt", "tile_grid=0"], "option 'tile_grid': 0 is out of range"),
+    (["--split", "foo"], "no split 'foo'; its splits are test, all"),
+    (["--query-offset", "5"], "lists explicit pairs: a query offset applies to routes datasets only"),
+    (["--map-condition", "a", "--query-condition", "b"], "no pair has conditions a-b; its pairs' conditions are"),
+])
+def test_bad_arguments_get_one_clear_line(tmp_path, capsys, args, message):
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet", *args]) == 2
+    err = capsys.readouterr().err
+    assert __import__("re").search(message, err), err
+    assert err.startswith("error: ") and "Traceback" not in err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_bad_out_folder_is_one_line(tmp_path, capsys):
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    (tmp_path / "file").write_text("x")
+    for out, message in ((tmp_path / "file", "exists and is not a folder"),
+                         (tmp_path / "file" / "sub", "cannot create the results folder \\(Not a directory\\)")):
+        assert main(["run", "--dataset", str(spec), "--out", str(out), "--quiet", "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert __import__("re").search(f"error: --out {out}: {message}", err), err
+
+
+def test_broken_entry_point_is_one_line(tmp_path, capsys, monkeypatch):
+    from bench import registry
+
+    entry = registry._Entry("broken", "matcher", "entry point no_such_pkg.mod:Broken",
+                            loader=lambda: __import__("no_such_pkg.mod"))
+    registry._REGISTRY.scan_entry_points()
+    monkeypatch.setitem(registry._REGISTRY.entries["matcher"], "broken", entry)
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    assert main(["run", "--matcher", "broken", "--dataset", str(spec), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == ("error: matcher 'broken' (entry point no_such_pkg.mod:Broken) cannot be loaded: "
+                           "ModuleNotFoundError: No module named 'no_such_pkg'")
+    assert main(["list", "broken"]) == 0
+    assert "unavailable: ModuleNotFoundError: No module named 'no_such_pkg'" in capsys.readouterr().out
+
+
+def test_cli_shows_real_import_errors(monkeypatch, tmp_path):
+    import sys
+
+    import bench.cli as cli
+
+    # A missing optional third-party package: that subcommand says so, the others work.
+    (tmp_path / "needs_extra.py").write_text("import some_optional_extra_pkg\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("needs_extra", "x"))
+    assert cli.main(["perf"]) == 2
+    # A bug in bench's own code is not "not available in this build".
+    (tmp_path / "buggy_sub.py").write_text("from bench.config import no_such_name\n")
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("buggy_sub", "x"))
+    sys.modules.pop("buggy_sub", None)
+    with pytest.raises(ImportError, match="no_such_name"):
+        cli.build_parser()
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("bench.no_such_module", "x"))
+    with pytest.raises(ModuleNotFoundError, match="bench.no_such_module"):
+        cli.build_parser()
+
+
+def test_toml_is_imported_in_one_place():
+    root = Path(__file__).resolve().parents[1]
+    users = [p.relative_to(root).as_posix() for d in ("bench", "matchers", "transforms") for p in (root / d).rglob("*.py")
+             if "import tomllib" in p.read_text() or "import tomli" in p.read_text()]
+    assert users == ["bench/config.py"]
+
+
+class TestWorkers:
+    def test_plan(self, monkeypatch):
+        import bench.executor as ex
+
+        monkeypatch.setattr(ex, "default_workers", lambda: 16)
+        assert ex.plan_workers(0, 10) == (0, [])  # 0: in this process, recorded as 0
+        assert ex.plan_workers(None, 10) == (10, [])  # one per core, never more than items
+        assert ex.plan_workers(1000, 5000) == (16, ["--workers 1000 is more than the 16 cores here; using 16"])
+        gib = 2**30
+        n, notes = ex.plan_workers(4, 10, 3 * gib, available=8 * gib, advice="Use --resize.")
+        assert n == 2 and notes == ["memory: about 3.0 GiB per worker, 8.0 GiB available; using 2 worker(s) "
+                                    "instead of 4. Use --resize."]
+        n, notes = ex.plan_workers(1, 10, 30 * gib, available=8 * gib, advice="Use --resize.")
+        assert n == 1 and notes == ["memory: about 30.0 GiB per worker, 8.0 GiB available; even one worker may "
+                                    "not fit. Use --resize."]
+
+    def test_estimate_grows_with_the_images_and_the_front_end(self, tmp_path):
+        from bench.datasets import load_dataset
+        from bench.evaluate import WORKER_BASE_BYTES, estimate_worker_memory
+        from bench.images import ResizePolicy
+        from bench.pairs import test_pairs
+
+        spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+        ds = load_dataset(str(spec))
+        pairs = test_pairs(ds)
+        orb = estimate_worker_memory(ds, pairs, "orb", "gray")
+        sift = estimate_worker_memory(ds, pairs, "sift", "gray")
+        assert orb == pytest.approx(WORKER_BASE_BYTES + 48 * 48 * (2 * 3 * 2 + 16 + 32))
+        assert sift - WORKER_BASE_BYTES == pytest.approx(48 * 48 * (12 + 240 + 32))
+        big = load_dataset(str(spec), resize=ResizePolicy.parse("480x480"))
+        assert estimate_worker_memory(big, pairs, "sift", "gray") - WORKER_BASE_BYTES > 90 * (sift - WORKER_BASE_BYTES)
+
+    def test_run_caps_workers_to_fit_memory(self, faulty, tmp_path, monkeypatch, capsys):
+        import bench.executor as ex
+        from bench.evaluate import WORKER_BASE_BYTES
+
+        plugin, spec = faulty
+        monkeypatch.setattr(ex, "available_memory", lambda: int(1.5 * WORKER_BASE_BYTES / 0.9))
+        monkeypatch.setattr(ex, "default_workers", lambda: 4)
+        df = bench.run("orb", "gray", str(spec), workers=2, out=tmp_path / "o", progress=False, verbose=True)
+        err = capsys.readouterr().err
+        assert "memory: about 0.4 GiB per worker" in err and "using 1 worker(s) instead of 2" in err
+        assert "--resize HxW or --height H" in err
+        assert json.loads((Path(df.attrs["run_dir"]) / "provenance.json").read_text())["workers"] == 1
+
+
+WATCHED = '''
+import os, sys, time
+sys.path.insert(0, {root!r})
+from bench.executor import parallel_imap
+from tests.test_robustness import slow_pid
+
+if __name__ == "__main__":
+    for pid in parallel_imap(slow_pid, range(40), workers=2, progress=False, ordered=False):
+        print(pid, flush=True)
+'''
+
+
+def slow_pid(_):
+    import time
+
+    time.sleep(0.2)
+    return os.getpid()
+
+
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(WATCHED.format(root=str(Path(__file__).resolve().parents[1])))
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    pids = set()
+    deadline = time.time() + 120
+    while len(pids) < 2 and time.time() < deadline:
+        pids.add(int(proc.stdout.readline()))
+    assert len(pids) == 2
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        try:  # a zombie waiting for its (dead) parent's reaper counts as gone
+            return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.time() + 15
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in pids)
+
+
+def test_sigterm_stops_like_ctrl_c(monkeypatch, capsys):
+    import signal
+    import time
+
+    import bench.cli as cli
+
+    def handler(args):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+        return 0
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setitem(cli.LOCAL, "list", (cli.configure_list, handler))
+    assert cli.main(["list"]) == 130
+    assert "interrupted: finished pairs are kept" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) == before
+
+
+class TestRunFolder:
+    def test_torn_last_record_is_repaired_before_appending(self, faulty, tmp_path, capsys):
+        plugin, spec = faulty
+        kw = dict(matcher_conf={"fault": "raise", "marker": "/nonexistent"})
+        df = _run(plugin, spec, tmp_path / "o", **kw)
+        records = Path(df.attrs["run_dir"]) / "pairs.jsonl"
+        lines = records.read_text().splitlines(True)
+        records.write_text("".join(lines[:2]) + lines[2][:25])  # killed while writing the third record
+        capsys.readouterr()
+        again = _run(plugin, spec, tmp_path / "o", **kw)
+        assert "removed a torn last record (25 bytes" in capsys.readouterr().err
+        text = records.read_text()
+        assert text.endswith("\n") and all(json.loads(line) for line in text.splitlines())
+        assert len(text.splitlines()) == 4
+        prov = json.loads((Path(again.attrs["run_dir"]) / "provenance.json").read_text())
+        assert (prov["pairs_reused"], prov["pairs_evaluated"]) == (2, 2)
+        # and a third run reuses everything: nothing silently recomputed forever
+        _run(plugin, spec, tmp_path / "o", **kw)
+        assert json.loads((Path(again.attrs["run_dir"]) / "provenance.json").read_text())["pairs_reused"] == 4
+
+    def test_second_run_waits_for_the_first_then_reuses(self, faulty, tmp_path, capsys):
+        import threading
+        import time
+
+        from bench.store import RunStore
+
+        plugin, spec = faulty
+        kw = dict(matcher_conf={"fault": "raise", "marker": "/nonexistent"})
+        df = _run(plugin, spec, tmp_path / "o", **kw)
+        run_dir = Path(df.attrs["run_dir"])
+        store = RunStore(run_dir.parent, run_dir.name, {}, "")
+        with store.lock():
+            with pytest.raises(ConfigError, match="another run of this config is writing here \\(pid "):
+                with RunStore(run_dir.parent, run_dir.name, {}, "").lock(wait=False):
+                    pass
+        held = threading.Event()
+
+        def hold():
+            with store.lock():
+                held.set()
+                time.sleep(1.0)
+
+        t = threading.Thread(target=hold)
+        t.start()
+        held.wait()
+        capsys.readouterr()
+        t0 = time.perf_counter()
+        _run(plugin, spec, tmp_path / "o", **kw)
+        t.join()
+        assert time.perf_counter() - t0 >= 0.5
+        assert "waiting for it to finish, then reusing its records" in capsys.readouterr().err
+        assert len((run_dir / "pairs.jsonl").read_text().splitlines()) == 4  # not computed twice
