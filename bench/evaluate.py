@@ -181,6 +181,7 @@ def run(
         print(f"[bench] {run_id}: {len(pairs)} pairs ({len(pairs) - len(todo)} reused), "
               f"{ds.name} split {kwargs.get('split', 'test')}, resize {ds.resize.describe()}", file=sys.stderr)
     t0 = time.perf_counter()
+    _warm_up_once(matcher, workers, len(todo))
     fresh: list[dict] = []
     for rec in parallel_imap(evaluate_pair, todo, workers, init_worker, (job,), desc=run_id, progress=progress):
         store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
@@ -195,6 +196,16 @@ def run(
     table.attrs["run_dir"] = str(store.dir)
     table.attrs["run_id"] = run_id
     return table
+
+
+def _warm_up_once(matcher: str, workers: int | None, todo: int) -> None:
+    """Compile a matcher's kernels (``warmup()``, e.g. viso2's numba cache) here, once,
+    before a pool starts: otherwise every worker compiles the same kernels at once."""
+    from bench.executor import default_workers
+
+    cls = registry.get("matcher", matcher)
+    if todo > 1 and (default_workers() if workers is None else workers) > 1 and hasattr(cls, "warmup"):
+        cls.warmup()
 
 
 def _fingerprint(ds: Dataset, pairs: list[Pair]) -> str:

@@ -5,9 +5,17 @@
   the bare calls on the same pairs (``cv2.imread`` + resize + gray + detect/describe +
   match + ``cv2.findFundamentalMat`` for the OpenCV front ends; ``cv2.imread`` + resize +
   the transform's uint8 path + the matcher call for others), and their ratio: the
-  harness overhead. viso2 also prints the reference implementation's time on its suite.
-  Matchers may offer ``warmup()`` (compile seconds), ``perf_suite()`` (labelled image
-  pairs) and ``profile_stages(img1, img2)`` (seconds per stage); they are reported too.
+  harness overhead. Matchers may offer ``warmup()`` (compile seconds), ``perf_suite()``
+  (labelled image pairs) and ``profile_stages(img1, img2)`` (seconds per stage); they
+  are reported too.
+* ``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add ../base main``):
+  the perf suite is also timed by that checkout's code in a second process on the same
+  decoded images, calls alternating between the two (3 warm-ups each, then the median
+  of ``--repeat`` calls per pair, at least 5), and the ratio this/baseline is printed
+  with a check that both give the same counts. This is the only comparison that holds
+  on a shared machine: both sides see the same load.
+* Times a matcher publishes for another machine (viso2's ``timing.csv`` of the C++
+  reference) are printed as such, never as a ratio.
 * ``--synth``: the synthetic renderer's own report.
 """
 
@@ -27,6 +35,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pairs", type=int, default=20, help="number of pairs to time")
     p.add_argument("--repeat", type=int, default=3, help="timing repeats (median taken)")
     p.add_argument("--synth", action="store_true", help="time the synthetic renderer")
+    p.add_argument("--baseline", default=None, metavar="DIR",
+                   help="checkout of another commit: time its code side by side on the perf suite")
+    p.add_argument("--warmups", type=int, default=3, help="untimed calls per pair and side before timing")
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -95,17 +106,7 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     if hasattr(cls, "warmup"):
         lines.append(f"first-call compile/load: {cls.warmup():.2f} s")
     if hasattr(cls, "perf_suite"):
-        m = bench.matcher(name)
-        reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
-        for label, a, b in cls.perf_suite():
-            m.match(a, b)
-            t = _median_time(lambda: m.match(a, b), max(5, args.repeat))
-            ref = reference.get(label)
-            vs = f" (reference implementation {ref:.1f} ms: ratio {t * 1e3 / ref:.2f})" if ref else ""
-            lines.append(f"{label}: median {t * 1e3:.1f} ms per pair{vs}")
-            if hasattr(m, "profile_stages"):
-                stages = m.profile_stages(a, b)
-                lines.append("  stages: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in stages.items()))
+        lines += _suite_lines(name, cls, args)
     dataset = args.dataset or _default_dataset()
     config, ds, pairs, job = resolve(name, args.transform, dataset)
     pairs = pairs[: args.pairs]
@@ -137,6 +138,170 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     lines.append(f"{bare_label + ':':16s}{t_bare * 1e3:8.2f} ms per pair")
     lines.append(f"overhead:       {100 * (t_full / t_bare - 1):+.1f} % (ratio {t_full / t_bare:.3f})")
     return lines
+
+
+def _suite_lines(name: str, cls, args: argparse.Namespace) -> list[str]:
+    import bench
+
+    suite = cls.perf_suite()
+    m = bench.matcher(name)
+    repeat = max(5, args.repeat)
+    lines = []
+    if args.baseline:
+        with BaselineMatcher(args.baseline, name, suite) as base:
+            lines.append(f"side by side with {base.describe()}: calls alternate, {args.warmups} warm-ups, "
+                         f"median of {repeat}")
+            lines.append(f"  first-call compile/load of the baseline: {base.warmup_s:.2f} s")
+            for i, (label, a, b) in enumerate(suite):
+                t_new, t_base, same = _alternate(lambda: m.match(a, b), lambda: base.match(i), repeat, args.warmups)
+                lines.append(f"{label}: {t_new * 1e3:.1f} ms per pair vs baseline {t_base * 1e3:.1f} ms, "
+                             f"ratio {t_new / t_base:.2f} ({same})")
+                lines += _stage_lines(m, a, b)
+    else:
+        for label, a, b in suite:
+            m.match(a, b)
+            t = _median_time(lambda: m.match(a, b), repeat)
+            lines.append(f"{label}: median {t * 1e3:.1f} ms per pair")
+            lines += _stage_lines(m, a, b)
+    reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
+    if reference:
+        lines.append("reference implementation, measured elsewhere, not comparable: "
+                     + ", ".join(f"{label} {ms:.1f} ms" for label, ms in reference.items()))
+    return lines
+
+
+def _stage_lines(m, a, b) -> list[str]:
+    if not hasattr(m, "profile_stages"):
+        return []
+    stages = m.profile_stages(a, b)
+    return ["  stages: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in stages.items())]
+
+
+def _alternate(new, base, repeat: int, warmups: int) -> tuple[float, float, str]:
+    """Median seconds of ``new()`` and ``base()`` called in turn (who goes first alternates).
+
+    ``base()`` returns ``(seconds, inliers, matches)`` timed on its side; the last
+    string says whether the two gave the same counts.
+    """
+    for _ in range(warmups):
+        new()
+        base()
+    t_new, t_base = [], []
+    counts = set()
+    for r in range(repeat):
+        for side in ((0, 1) if r % 2 == 0 else (1, 0)):
+            if side == 0:
+                t0 = time.perf_counter()
+                res = new()
+                t_new.append(time.perf_counter() - t0)
+                counts.add(("new", res.num_inliers, res.num_matches))
+            else:
+                seconds, inl, mat = base()
+                t_base.append(seconds)
+                counts.add(("base", inl, mat))
+    got = {side: (i, m) for side, i, m in counts}
+    if len(counts) == 2 and got["new"] == got["base"]:
+        same = f"same counts {got['new'][0]}/{got['new'][1]}"
+    else:
+        same = "COUNTS DIFFER: " + ", ".join(f"{s} {i}/{m}" for s, i, m in sorted(counts))
+    return statistics.median(t_new), statistics.median(t_base), same
+
+
+# The baseline side: runs with the other checkout first on sys.path and answers pickled
+# requests on its stdin/stdout; whatever the code under test prints goes to stderr.
+_BASELINE_SERVER = r"""
+import os, pickle, sys, time
+sys.path.insert(0, os.getcwd())
+reply = os.fdopen(os.dup(1), "wb")
+os.dup2(2, 1)
+requests = sys.stdin.buffer
+import bench
+from bench.executor import single_thread
+single_thread()
+name, suite = pickle.load(requests)
+matcher = bench.matcher(name)
+cls = type(matcher)
+t0 = time.perf_counter()
+if hasattr(cls, "warmup"):
+    cls.warmup()
+warm = time.perf_counter() - t0
+import inspect
+pickle.dump(([bench.__file__, inspect.getfile(cls)], warm), reply); reply.flush()
+while True:
+    i = pickle.load(requests)
+    if i is None:
+        break
+    a, b = suite[i]
+    t0 = time.perf_counter()
+    res = matcher.match(a, b)
+    pickle.dump((time.perf_counter() - t0, res.num_inliers, res.num_matches), reply); reply.flush()
+"""
+
+
+class BaselineMatcher:
+    """A matcher of another checkout (``root``), in its own process, timed on request.
+
+    Args:
+        root: the other checkout's repository root (it must import as ``bench``).
+        name: registry name of the matcher.
+        suite: ``[(label, img1, img2)]`` sent once; :meth:`match` takes an index into it.
+    """
+
+    def __init__(self, root: str, name: str, suite) -> None:
+        from pathlib import Path
+
+        self.root = Path(root).resolve()
+        if not (self.root / "bench" / "__init__.py").is_file():
+            raise SystemExit(f"error: --baseline {root}: no bench/__init__.py there; give the root of a checkout "
+                             "(e.g. git worktree add ../base main)")
+        self.name = name
+        self.suite = [(a, b) for _, a, b in suite]
+
+    def __enter__(self) -> "BaselineMatcher":
+        import os
+        import pickle
+        import subprocess
+
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(self.root), os.environ.get("PYTHONPATH", "")])}
+        self.proc = subprocess.Popen([sys.executable, "-c", _BASELINE_SERVER], cwd=self.root, env=env,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        pickle.dump((self.name, self.suite), self.proc.stdin)
+        self.proc.stdin.flush()
+        try:
+            files, self.warmup_s = pickle.load(self.proc.stdout)
+        except EOFError:
+            raise SystemExit(f"error: --baseline {self.root}: its matcher {self.name!r} failed to start "
+                             "(see the messages above)") from None
+        outside = [f for f in files if not str(f).startswith(str(self.root))]
+        if outside:
+            self.__exit__()
+            raise SystemExit(f"error: --baseline {self.root}: the baseline process imported {outside[0]}, "
+                             "not code of the baseline checkout")
+        return self
+
+    def match(self, i: int) -> tuple[float, int, int]:
+        import pickle
+
+        pickle.dump(i, self.proc.stdin)
+        self.proc.stdin.flush()
+        return pickle.load(self.proc.stdout)
+
+    def describe(self) -> str:
+        import subprocess
+
+        commit = subprocess.run(["git", "-C", str(self.root), "rev-parse", "--short", "HEAD"],
+                                capture_output=True, text=True).stdout.strip()
+        return f"baseline {self.root} (commit {commit or 'unknown'})"
+
+    def __exit__(self, *exc) -> None:
+        import pickle
+
+        try:
+            pickle.dump(None, self.proc.stdin)
+            self.proc.stdin.close()
+        except (BrokenPipeError, OSError):
+            pass
+        self.proc.wait(timeout=30)
 
 
 def _run_quiet(matcher: str, transform: str, ds, out: str, limit: int) -> None:

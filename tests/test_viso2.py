@@ -233,6 +233,85 @@ def test_pool_sampling_without_replacement():
     assert all(len(set(row)) == 8 for row in idx.tolist()) and idx.min() >= 0 and idx.max() < 12
 
 
+def test_pool_sampling_equals_list_deletion():
+    """Pool positions map to indices exactly as taking ``pool.pop(j)`` from a list would."""
+    from matchers.viso2.ransac import pool_positions, pool_to_indices
+
+    for n in (8, 10, 37, 1300):
+        positions = pool_positions(n, 200)
+        want = []
+        for row in positions.tolist():
+            pool = list(range(n))
+            want.append([pool.pop(j) for j in row])
+        np.testing.assert_array_equal(pool_to_indices(positions, n), want)
+
+
+class TestRansacHypotheses:
+    """The compiled RANSAC (QR null vector, Jacobi rank 2, early exit) against batched LAPACK."""
+
+    @staticmethod
+    def _sampson_all(fs, xp, xc):
+        up, vp, uc, vc = (a.astype(np.float64) for a in (xp[:, 0], xp[:, 1], xc[:, 0], xc[:, 1]))
+        f = fs[:, :, :, None]
+        a0 = f[:, 0, 0] * up + f[:, 0, 1] * vp + f[:, 0, 2]
+        a1 = f[:, 1, 0] * up + f[:, 1, 1] * vp + f[:, 1, 2]
+        a2 = f[:, 2, 0] * up + f[:, 2, 1] * vp + f[:, 2, 2]
+        b0 = f[:, 0, 0] * uc + f[:, 1, 0] * vc + f[:, 2, 0]
+        b1 = f[:, 0, 1] * uc + f[:, 1, 1] * vc + f[:, 2, 1]
+        e = uc * a0 + vc * a1 + a2
+        with np.errstate(all="ignore"):
+            return np.abs(e * e / (a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1)) < 1e-5
+
+    def test_every_hypothesis_counts_as_lapack(self, ref):
+        """On the dump pairs and both RNGs: each of the 400 hypotheses has LAPACK's inlier count,
+        F agrees to 1e-9 where the 8x9 system is well conditioned, and the mask is the one of
+        the first maximum of the full counts (the early exit changes nothing)."""
+        from matchers.viso2.ransac import (design_matrices, fundamental_from_samples, fundamental_matrices,
+                                           normalize, pool_positions, pool_to_indices, ransac_inliers)
+
+        checked = well_conditioned = 0
+        for path in _dumps(ref):
+            m = np.load(path)["matches_stage4"]
+            if len(m) < 10:
+                continue
+            pp, pc = m[:, 0:2].astype(np.float32), m[:, 3:5].astype(np.float32)
+            (xp, _), (xc, _) = normalize(pp), normalize(pc)
+            for rng in ("reference", np.random.default_rng(5)):
+                samples = pool_to_indices(pool_positions(len(m), 400, rng), len(m))
+                a = design_matrices(xp, xc, samples)
+                lapack = fundamental_from_samples(a)
+                ours = fundamental_matrices(xp, xc, samples)
+                inl_lapack, inl_ours = self._sampson_all(lapack, xp, xc), self._sampson_all(ours, xp, xc)
+                np.testing.assert_array_equal(inl_ours.sum(1), inl_lapack.sum(1), err_msg=path.stem)
+                sv = np.linalg.svd(a, compute_uv=False)
+                good = sv[:, -1] > 1e-4 * sv[:, 0]
+                sign = np.sign((ours * lapack).sum(axis=(1, 2)))[:, None, None]
+                # (On pure-shift and self pairs nearly every system is rank-deficient: the null space
+                # has several dimensions and F is arbitrary within it, but the counts agree.)
+                if good.any():
+                    assert np.abs(ours * sign - lapack)[good].max() < 1e-9, path.stem
+                well_conditioned += int(good.sum())
+                if isinstance(rng, str):
+                    mask, _ = ransac_inliers(pp, pc, 400, 1e-5)
+                    np.testing.assert_array_equal(mask, inl_lapack[np.argmax(inl_lapack.sum(1))], err_msg=path.stem)
+                checked += 1
+        assert checked >= 8 and well_conditioned > 1000
+
+    def test_model_is_rank_two_and_fits_inliers(self):
+        from matchers.viso2.ransac import ransac_inliers
+
+        rng = np.random.default_rng(0)
+        pts = rng.uniform(20, 600, (300, 2)).astype(np.float32)
+        moved = np.round(pts * 0.98 + [6.0, -3.0]).astype(np.float32)  # zoom + shift
+        moved[:40] = rng.uniform(20, 600, (40, 2))  # 40 outliers
+        mask, f = ransac_inliers(pts, moved, 400, 1e-5)
+        assert np.linalg.matrix_rank(f, tol=1e-9 * np.abs(f).max()) == 2
+        assert mask[40:].mean() > 0.5 and mask[:40].mean() < 0.2
+        h = lambda p: np.c_[p, np.ones(len(p))]  # noqa: E731
+        residual = np.abs(np.einsum("ij,jk,ik->i", h(moved[mask]), f, h(pts[mask])))
+        assert residual.max() < 1e-3 * np.abs(f).max() * 600
+
+
 def _texture(h=192, w=256, seed=0):
     rng = np.random.default_rng(seed)
     small = rng.normal(128, 45, (h // 4 + 4, w // 4 + 4)).clip(0, 255)

@@ -8,6 +8,7 @@ This module imports numpy only; the numba stages load on first use.
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,25 @@ PERF_PAIRS = (
     ("256x192 ishift", "images/texC_256x192.png", "images/texC_256x192_ishift3_4.png"),
     ("256x192 rot3", "images/texC_256x192.png", "images/texC_256x192_rot3.png"),
 )
+
+
+#: Seconds to compile every kernel from an empty numba cache (2-core machine, loaded).
+COMPILE_SECONDS = 15
+
+_compile_announced = False
+
+
+def _announce_compile() -> None:
+    """Say once per process, before the first pair, when the kernels are about to compile."""
+    global _compile_announced
+    if _compile_announced:
+        return
+    _compile_announced = True
+    from .pipeline import kernel_cache_dir, kernels_cached
+
+    if kernels_cached() is False:
+        print(f"compiling viso2 kernels, about {COMPILE_SECONDS} s, once (cached in {kernel_cache_dir()})",
+              file=sys.stderr, flush=True)
 
 
 def reference_dir() -> Path | None:
@@ -89,6 +109,7 @@ class Viso2(Matcher):
     def _run(self, img1: np.ndarray, img2: np.ndarray, times: dict[str, float] | None) -> MatchResult:
         from .pipeline import run_pair
 
+        _announce_compile()
         img1 = np.ascontiguousarray(img1)
         img2 = np.ascontiguousarray(img2)
         res = run_pair(img1, img2, self.conf, self._rng(), times)

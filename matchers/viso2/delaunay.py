@@ -18,17 +18,17 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _rot(e):
     return (e & ~3) | ((e + 1) & 3)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _rotinv(e):
     return (e & ~3) | ((e + 3) & 3)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _sym(e):
     return e ^ 2
 
@@ -169,11 +169,14 @@ def _merge(st, onext, org, dead, px, py, ldo, ldi, rdi, rdo):
 
 
 @nb.njit(cache=True)
-def _divide_and_conquer(st, onext, org, dead, px, py, keys):
+def _divide_and_conquer(st, onext, org, dead, px, py, keys, order):
     # The recursion is unrolled (numba's disk cache does not handle recursive
-    # functions well): nodes are created parents-first, so solving them in reverse
-    # creation order always finds both children solved. Disjoint subtrees do not
-    # interact, so the order between them does not change the result.
+    # functions well): nodes are created parents-first, level by level, so solving
+    # them in reverse creation order always finds both children solved. Disjoint
+    # subtrees do not interact, so the order between them does not change the result.
+    # All nodes of one level cut along the same axis (cuts alternate with depth), so
+    # one pass over the points in that axis' global order hands every child its points
+    # already sorted: no sort (and no allocation) per node.
     n = px.shape[0]
     depth = int(np.log2(n)) + 3
     buf = np.empty(n * depth, np.int64)
@@ -181,27 +184,38 @@ def _divide_and_conquer(st, onext, org, dead, px, py, keys):
     start = np.empty(maxnodes, np.int64)
     length = np.empty(maxnodes, np.int64)
     axis = np.empty(maxnodes, np.int64)
+    fill = np.empty(maxnodes, np.int64)
     kids = np.full((maxnodes, 2), -1, np.int64)
-    buf[:n] = np.argsort(keys[0])
+    owner = np.empty(n, np.int64)
+    for t in range(n):
+        buf[t] = order[0, t]
     start[0] = 0; length[0] = n; axis[0] = 0
     nodes = 1
     used = n
-    k = 0
-    while k < nodes:
-        m = length[k]
-        if m > 3:
-            ids = buf[start[k]:start[k] + m]
+    first, last = 0, 1  # the current level's nodes
+    while first < last:
+        for t in range(n):
+            owner[t] = -1
+        for k in range(first, last):
+            m = length[k]
+            if m <= 3:
+                continue
             half = m // 2
-            child = 1 - axis[k]
             for side in range(2):
-                part = ids[:half] if side == 0 else ids[half:]
-                sorted_part = part[np.argsort(keys[child][part])]
-                start[nodes] = used; length[nodes] = sorted_part.shape[0]; axis[nodes] = child
-                buf[used:used + sorted_part.shape[0]] = sorted_part
-                used += sorted_part.shape[0]
+                size = half if side == 0 else m - half
+                start[nodes] = used; length[nodes] = size; axis[nodes] = 1 - axis[k]; fill[nodes] = used
+                used += size
                 kids[k, side] = nodes
                 nodes += 1
-        k += 1
+            for t in range(m):
+                owner[buf[start[k] + t]] = kids[k, 0] if t < half else kids[k, 1]
+        if nodes > last:
+            for p in order[1 - axis[first]]:
+                c = owner[p]
+                if c >= 0:
+                    buf[fill[c]] = p
+                    fill[c] += 1
+        first, last = last, nodes
     out = np.empty((nodes, 2), np.int64)
     for k in range(nodes - 1, -1, -1):
         m = length[k]
@@ -222,19 +236,14 @@ def _divide_and_conquer(st, onext, org, dead, px, py, keys):
 
 
 @nb.njit(cache=True)
-def _triangulate(px, py):
+def _triangulate(px, py, keys, order):
     n = px.shape[0]
-    keys = np.empty((2, n), np.int64)
-    big = np.int64(1) << 24
-    for i in range(n):
-        keys[0, i] = px[i] * big + py[i]  # vertical cuts: x, then y
-        keys[1, i] = py[i] * big + px[i]  # horizontal cuts: y, then x
     cap = 3 * n * (int(np.log2(n)) + 2) + 16
     onext = np.empty(4 * cap, np.int64)
-    org = np.full(4 * cap, -1, np.int64)
+    org = np.empty(4 * cap, np.int64)  # only edges made by _make_edge are read
     dead = np.zeros(cap, np.bool_)
     st = np.zeros(1, np.int64)
-    _divide_and_conquer(st, onext, org, dead, px, py, keys)
+    _divide_and_conquer(st, onext, org, dead, px, py, keys, order)
     tris = np.empty((2 * n + 4, 3), np.int64)
     m = 0
     for q in range(st[0]):
@@ -266,4 +275,8 @@ def triangulate(points: np.ndarray) -> np.ndarray:
         return np.zeros((0, 3), np.int64)
     px = np.ascontiguousarray(p[:, 0], np.int64)
     py = np.ascontiguousarray(p[:, 1], np.int64)
-    return _triangulate(px, py)
+    # Sort keys of the cuts: vertical cuts split by (x, y), horizontal ones by (y, x).
+    keys = np.stack([px * (1 << 24) + py, py * (1 << 24) + px])
+    order = np.argsort(keys, axis=1, kind="stable")  # keys are distinct: any sort agrees
+    return _triangulate(px, py, keys, np.ascontiguousarray(order, np.int64))
+

@@ -11,7 +11,7 @@ from .params import MARGIN, sparse_nms_n  # noqa: F401  (re-exported)
 DESC_OFFSETS = np.array(
     [(-3, -1), (-3, 1), (-1, -1), (-1, 1), (3, -1), (3, 1), (1, -1), (1, 1),
      (-1, -5), (-1, 5), (1, -5), (1, 5), (-5, -3), (-5, 3), (5, -3), (5, 3)],
-    np.int64,
+    np.int32,
 )
 
 
@@ -44,37 +44,42 @@ def _nms(f1, f2, n, tau, margin):
     while i < width - n - margin:
         j = n + margin
         while j < rows - n - margin:
-            # Block extrema, u-major scan; the first occurrence wins ties.
-            cand = np.empty((4, 3), np.int32)  # (u, v, value) for the 4 classes
-            for c in range(4):
-                f = f1 if c < 2 else f2
-                cand[c, 0] = i
-                cand[c, 1] = j
-                cand[c, 2] = f[j, i]
+            # Block extrema, u-major scan; the first occurrence wins ties. Classes:
+            # 0 F1 min, 1 F1 max, 2 F2 min, 3 F2 max; (u, v, value) each, in scalars.
+            u0 = u1 = u2 = u3 = i
+            v0 = v1 = v2 = v3 = j
+            a0 = a1 = f1[j, i]
+            b2 = b3 = f2[j, i]
             for u in range(i, i + n + 1):
                 for v in range(j, j + n + 1):
                     a = f1[v, u]
                     b = f2[v, u]
-                    if a < cand[0, 2]:
-                        cand[0, 0] = u; cand[0, 1] = v; cand[0, 2] = a
-                    if a > cand[1, 2]:
-                        cand[1, 0] = u; cand[1, 1] = v; cand[1, 2] = a
-                    if b < cand[2, 2]:
-                        cand[2, 0] = u; cand[2, 1] = v; cand[2, 2] = b
-                    if b > cand[3, 2]:
-                        cand[3, 0] = u; cand[3, 1] = v; cand[3, 2] = b
+                    if a < a0:
+                        u0 = u; v0 = v; a0 = a
+                    if a > a1:
+                        u1 = u; v1 = v; a1 = a
+                    if b < b2:
+                        u2 = u; v2 = v; b2 = b
+                    if b > b3:
+                        u3 = u; v3 = v; b3 = b
             for c in range(4):
-                f = f1 if c < 2 else f2
+                if c == 0:
+                    f = f1; cu = u0; cv = v0; val = a0
+                elif c == 1:
+                    f = f1; cu = u1; cv = v1; val = a1
+                elif c == 2:
+                    f = f2; cu = u2; cv = v2; val = b2
+                else:
+                    f = f2; cu = u3; cv = v3; val = b3
                 is_max = c % 2 == 1
-                val = cand[c, 2]
                 if is_max:
                     if val < tau:
                         continue
                 elif val > -tau:
                     continue
-                if _is_extremum(f, cand[c, 0], cand[c, 1], val, i, j, n, umax, vmax, is_max):
-                    out[count, 0] = cand[c, 0]
-                    out[count, 1] = cand[c, 1]
+                if _is_extremum(f, cu, cv, val, i, j, n, umax, vmax, is_max):
+                    out[count, 0] = cu
+                    out[count, 1] = cv
                     out[count, 2] = c
                     count += 1
             j += n + 1
@@ -96,6 +101,18 @@ def nms(f1: np.ndarray, f2: np.ndarray, n: int, tau: int, margin: int = MARGIN) 
     return _nms(np.ascontiguousarray(f1), np.ascontiguousarray(f2), int(n), int(tau), int(margin))
 
 
+@nb.njit(cache=True)
+def _descriptors(du, dv, pts, offsets):
+    out = np.empty((pts.shape[0], 2 * offsets.shape[0]), np.uint8)
+    for k in range(pts.shape[0]):
+        u = pts[k, 0]
+        v = pts[k, 1]
+        for o in range(offsets.shape[0]):
+            out[k, 2 * o] = du[v + offsets[o, 1], u + offsets[o, 0]]
+            out[k, 2 * o + 1] = dv[v + offsets[o, 1], u + offsets[o, 0]]
+    return out
+
+
 def descriptors(du: np.ndarray, dv: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """32-byte descriptors sampled from the detection-grid Sobel images.
 
@@ -105,9 +122,4 @@ def descriptors(du: np.ndarray, dv: np.ndarray, pts: np.ndarray) -> np.ndarray:
     Returns:
         ``(K, 32)`` uint8, interleaved ``du, dv`` per offset of :data:`DESC_OFFSETS`.
     """
-    uu = pts[:, 0:1].astype(np.int64) + DESC_OFFSETS[None, :, 0]
-    vv = pts[:, 1:2].astype(np.int64) + DESC_OFFSETS[None, :, 1]
-    out = np.empty((len(pts), 16, 2), np.uint8)
-    out[:, :, 0] = du[vv, uu]
-    out[:, :, 1] = dv[vv, uu]
-    return out.reshape(len(pts), 32)
+    return _descriptors(du, dv, np.ascontiguousarray(pts, np.int32), DESC_OFFSETS)

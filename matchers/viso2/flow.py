@@ -166,7 +166,10 @@ def _prior(matches, bu, bv, binsize, radius, min_range):
             e = (min_range - (hi_v[b] - lo_v[b]) + 1) // 2
             lo_v[b] -= e; hi_v[b] += e
         out[b, 0] = lo_u[b]; out[b, 1] = hi_u[b]; out[b, 2] = lo_v[b]; out[b, 3] = hi_v[b]
-    return out, nb_ - seen.sum()
+    empty = 0
+    for b in range(nb_):
+        empty += not seen[b]
+    return out, empty
 
 
 def search_prior(matches: np.ndarray, width: int, height: int, binsize: int, radius: int,
@@ -192,20 +195,12 @@ _SMALL_DV = ((0, -1), (-1, 0), (1, 0), (0, 1))
 
 
 @nb.njit(cache=True)
-def _small_sad(du1, dv1, x1, y1, du2, dv2, x2, y2):
-    s = 0
-    for o in _SMALL_DU:
-        s += abs(np.int32(du1[y1 + o[1], x1 + o[0]]) - np.int32(du2[y2 + o[1], x2 + o[0]]))
-    for o in _SMALL_DV:
-        s += abs(np.int32(dv1[y1 + o[1], x1 + o[0]]) - np.int32(dv2[y2 + o[1], x2 + o[0]]))
-    return s
-
-
-@nb.njit(cache=True)
 def _refine(matches, pdu, pdv, cdu, cdv, margin):
     height, width = pdu.shape
     out = matches.copy()
     moved = 0
+    ndu = len(_SMALL_DU)
+    cur = np.empty(ndu + len(_SMALL_DV), np.int32)  # the cur point's small descriptor
     for k in range(matches.shape[0]):
         up = matches[k, 0]
         vp = matches[k, 1]
@@ -213,12 +208,22 @@ def _refine(matches, pdu, pdv, cdu, cdv, margin):
         vc = matches[k, 4]
         if up - 2 < margin or up + 2 > width - 1 - margin or vp - 2 < margin or vp + 2 > height - 1 - margin:
             continue
+        for o in range(ndu):
+            cur[o] = cdu[vc + _SMALL_DU[o][1], uc + _SMALL_DU[o][0]]
+        for o in range(len(_SMALL_DV)):
+            cur[ndu + o] = cdv[vc + _SMALL_DV[o][1], uc + _SMALL_DV[o][0]]
         best = 1 << 30
         bdu = 0
         bdv = 0
         for dv in range(-2, 3):
             for du in range(-2, 3):
-                s = _small_sad(cdu, cdv, uc, vc, pdu, pdv, up + du, vp + dv)
+                x = up + du
+                y = vp + dv
+                s = 0
+                for o in range(ndu):
+                    s += abs(cur[o] - np.int32(pdu[y + _SMALL_DU[o][1], x + _SMALL_DU[o][0]]))
+                for o in range(len(_SMALL_DV)):
+                    s += abs(cur[ndu + o] - np.int32(pdv[y + _SMALL_DV[o][1], x + _SMALL_DV[o][0]]))
                 if s < best:
                     best = s
                     bdu = du

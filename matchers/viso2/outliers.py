@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 
@@ -18,6 +19,21 @@ def delaunay_triangles(points: np.ndarray) -> np.ndarray:
     return triangulate(points)
 
 
+@nb.njit(cache=True)
+def _edge_support(matches, triangles, tolerance):
+    support = np.zeros(matches.shape[0], np.int64)
+    for t in range(triangles.shape[0]):
+        for e in range(3):
+            a = triangles[t, e]
+            b = triangles[t, (e + 1) % 3]
+            du = (matches[a, 3] - matches[a, 0]) - (matches[b, 3] - matches[b, 0])
+            dv = (matches[a, 4] - matches[a, 1]) - (matches[b, 4] - matches[b, 1])
+            if abs(du) + abs(dv) < tolerance:
+                support[a] += 1
+                support[b] += 1
+    return support
+
+
 def flow_support(matches: np.ndarray, triangles: np.ndarray, tolerance: float) -> np.ndarray:
     """Per-match support: +1 for each triangle edge whose endpoint flows agree.
 
@@ -28,12 +44,8 @@ def flow_support(matches: np.ndarray, triangles: np.ndarray, tolerance: float) -
     Returns:
         ``(M,)`` int64 support counts (interior edges count once per triangle).
     """
-    flow = (matches[:, 3:5] - matches[:, 0:2]).astype(np.float64)
-    a = triangles[:, [0, 1, 2]].ravel()
-    b = triangles[:, [1, 2, 0]].ravel()
-    ok = np.abs(flow[a] - flow[b]).sum(axis=1) < tolerance
-    n = len(matches)
-    return np.bincount(a[ok], minlength=n) + np.bincount(b[ok], minlength=n)
+    m = np.ascontiguousarray(matches, np.int64).reshape(-1, 6)
+    return _edge_support(m, np.ascontiguousarray(triangles, np.int64).reshape(-1, 3), float(tolerance))
 
 
 def remove_outliers(matches: np.ndarray, tolerance: float = 5, min_support: int = 4) -> np.ndarray:

@@ -1,9 +1,10 @@
 """Stand-alone timing of the viso2 port: ``python -m matchers.viso2.perf``.
 
 Prints the first-call compile (or cache-load) time, the median time per pair of
-each perf-suite pair after warm-up, the per-stage times, and the ratio to the
-reference's ``ref_ms_median5`` in ``shared/reference/viso2/timing.csv`` for the
-same pairs. Timings on a shared 2-core machine are noisy; compare ratios only.
+each perf-suite pair after warm-up and the per-stage times. The reference's
+``ref_ms_median5`` (``timing.csv``) was measured on another machine: it is shown
+for orientation, not as a ratio. To compare two commits, time them side by side:
+``python -m bench perf --matcher viso2 --baseline DIR``.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> None:
             times.append(time.perf_counter() - t0)
         ms = 1e3 * statistics.median(times)
         ref = ref_ms.get(label)
-        ratio = f", reference {ref:.2f} ms, ratio {ms / ref:.2f}x" if ref else ""
+        ratio = f" (reference {ref:.2f} ms, measured elsewhere, not comparable)" if ref else ""
         print(f"{label} ({img1.shape[0]}x{img1.shape[1]}): {res.num_inliers}/{res.num_matches} inliers, "
               f"median {ms:.2f} ms{ratio}")
         stages = matcher.profile_stages(img1, img2)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import delaunay, features, filters, flow, outliers, ransac
 from .features import MARGIN, descriptors, nms, sparse_nms_n
 from .filters import blob_checker, half_resolution, sobel5
 from .flow import match_pass, num_bins, refine_integer, search_prior
@@ -19,6 +20,32 @@ from .outliers import remove_outliers
 from .ransac import ransac_inliers
 
 CLASS_NAMES = ("blobmin", "blobmax", "cornermin", "cornermax")
+
+
+#: The compiled kernels a pair goes through (their callees are compiled with them).
+ENTRY_KERNELS = (filters._sobel5, filters._blob_checker, features._nms, features._descriptors,
+                 flow._match_pass, flow._prior, flow._refine, delaunay._triangulate,
+                 outliers._edge_support, ransac._ransac)
+
+
+def kernels_cached() -> bool | None:
+    """Whether numba's disk cache holds a current build of every entry kernel.
+
+    Reads numba's cache index (a private numba API, hence None when it cannot tell);
+    compiles nothing.
+    """
+    try:
+        return all(bool(k._cache._cache_file._load_index()) for k in ENTRY_KERNELS)
+    except Exception:  # noqa: BLE001 - numba internals moved: cannot tell
+        return None
+
+
+def kernel_cache_dir() -> str:
+    """Where numba keeps the compiled kernels (``__pycache__`` here, or ``NUMBA_CACHE_DIR``)."""
+    try:
+        return str(ENTRY_KERNELS[0]._cache.cache_path)
+    except Exception:  # noqa: BLE001
+        return "numba's cache"
 
 
 class _Timer:
