@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 import time
 import warnings
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +21,12 @@ from bench.config import ConfigError, stable_hash
 from bench.datasets import Dataset, Pair, load_dataset
 from bench.executor import parallel_imap
 from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
+from bench.matching import FeatureCache
 from bench.metrics import ground_truth_metrics
 from bench.store import RunStore, provenance
 
 DEFAULT_DATASET = "synth"
+IMAGE_CACHE_SIZE = 32  # decoded images kept per worker (an image's pairs run back to back)
 
 
 def make_transform(name: str, conf: dict | None = None, weights: str | None = None):
@@ -56,11 +59,29 @@ def init_worker(job: dict) -> None:
     _STATE["bayer"] = job["bayer"]
     _STATE["transform"] = make_transform(job["transform"], job["transform_conf"], job["weights"]).eval()
     _STATE["matcher"] = make_matcher(job["matcher"], job["seed"], job["matcher_conf"])
+    # Per-run, per-worker caches (pairs sharing an image are scheduled to one worker):
+    # decoded images by path, and the matcher's per-image features by image bytes.
+    _STATE["features"] = FeatureCache(_STATE["matcher"])
+    _STATE["images"] = OrderedDict()
 
 
 def _load(path: str) -> tuple[np.ndarray, tuple[int, int]]:
+    images = _STATE.get("images")
+    if images is not None and path in images:
+        images.move_to_end(path)
+        return images[path]
     raw = read_rgb(path, _STATE["bayer"])
-    return resize_rgb(raw, _STATE["resize"]), raw.shape[:2]
+    loaded = resize_rgb(raw, _STATE["resize"]), raw.shape[:2]
+    if images is not None:
+        images[path] = loaded
+        if len(images) > IMAGE_CACHE_SIZE:
+            images.popitem(last=False)
+    return loaded
+
+
+def pair_images(pair: Pair) -> tuple[str, str]:
+    """The affinity keys of a pair for the scheduler: pairs sharing an image meet in one worker."""
+    return pair.image1, pair.image2
 
 
 def evaluate_pair(pair: Pair) -> dict:
@@ -75,9 +96,12 @@ def evaluate_pair(pair: Pair) -> dict:
             "or --resize HxW)"
         )
     gray1, gray2 = _STATE["transform"].apply_uint8(img1, img2)
+    cache = _STATE.get("features")
+    before = cache.extractions if cache is not None else 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = _STATE["matcher"].match(gray1, gray2)
+        result = _STATE["matcher"].match(gray1, gray2, cache=cache)
+    extractions = cache.extractions - before if cache is not None and _STATE["matcher"].splits() else 2
     record = {
         "pair_id": pair.pair_id, "sequence": pair.sequence, "conditions": pair.conditions,
         "map_index": pair.map_index, "query_index": pair.query_index,
@@ -86,7 +110,7 @@ def evaluate_pair(pair: Pair) -> dict:
         "qz": pair.query_position[2] if pair.query_position else np.nan,
         "inliers": result.num_inliers, "matches": result.num_matches,
         "keypoints1": len(result.keypoints1), "keypoints2": len(result.keypoints2),
-        "height": img1.shape[0], "width": img1.shape[1],
+        "height": img1.shape[0], "width": img1.shape[1], "extractions": extractions,
         "seconds": time.perf_counter() - t0,
         "warning": "; ".join(str(w.message) for w in caught) or result.info.get("warning", ""),
     }
@@ -183,7 +207,8 @@ def run(
     t0 = time.perf_counter()
     _warm_up_once(matcher, workers, len(todo))
     fresh: list[dict] = []
-    for rec in parallel_imap(evaluate_pair, todo, workers, init_worker, (job,), desc=run_id, progress=progress):
+    for rec in parallel_imap(evaluate_pair, todo, workers, init_worker, (job,), desc=run_id, progress=progress,
+                             affinity=pair_images):
         store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
         fresh.append(rec)
     done.update({r["pair_id"]: r for r in fresh})

@@ -12,7 +12,8 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from functools import partial
+from typing import Any, Callable, Hashable, Iterable, Iterator, Sequence
 
 
 def default_workers() -> int:
@@ -47,17 +48,31 @@ def parallel_imap(
     desc: str | None = None,
     progress: bool = True,
     chunksize: int = 1,
+    affinity: Callable[[Any], Iterable[Hashable]] | None = None,
 ) -> Iterator[Any]:
     """Yield ``fn(item)`` for each item, in order, computed by ``workers`` processes.
 
     ``workers`` <= 1 runs in this process (after calling ``initializer`` here), which
     is what tests and debuggers want. ``fn`` and ``initializer`` must be importable
     module-level functions.
+
+    ``affinity(item)`` gives keys (e.g. the images of a pair): items sharing a key run
+    back to back in one worker, so a per-worker cache sees them together (see
+    :func:`bench.schedule.affinity_units`). Results then come in that schedule's
+    order, not the input order.
     """
     from tqdm.auto import tqdm
 
     items = list(items)
     workers = default_workers() if workers is None else int(workers)
+    if affinity is not None:
+        from bench.schedule import affinity_units
+
+        units = affinity_units(items, affinity, max(1, workers))
+        yield from _imap_units(fn, [[items[i] for i in unit] for unit in units], workers, initializer, initargs,
+                               tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False,
+                                    dynamic_ncols=True))
+        return
     bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
     try:
         if workers <= 1 or len(items) <= 1:
@@ -73,6 +88,31 @@ def parallel_imap(
             for result in pool.map(fn, items, chunksize=max(1, chunksize)):
                 yield result
                 bar.update()
+    finally:
+        bar.close()
+
+
+def _run_unit(fn: Callable[[Any], Any], unit: list) -> list:
+    return [fn(item) for item in unit]
+
+
+def _imap_units(fn, units: list[list], workers: int, initializer, initargs, bar) -> Iterator[Any]:
+    """:func:`parallel_imap` over units: each unit runs in one worker, its items in order."""
+    try:
+        if workers <= 1 or len(units) <= 1:
+            if initializer is not None:
+                initializer(*initargs)
+            for unit in units:
+                for item in unit:
+                    yield fn(item)
+                    bar.update()
+            return
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(min(workers, len(units)), mp_context=ctx, initializer=init_worker_process,
+                                 initargs=(initializer, initargs)) as pool:
+            for results in pool.map(partial(_run_unit, fn), units):
+                yield from results
+                bar.update(len(results))
     finally:
         bar.close()
 

@@ -1,14 +1,24 @@
-"""The front-end contract: :class:`Matcher` and its :class:`MatchResult`.
+"""The front-end contract: :class:`Matcher`, its :class:`MatchResult`, and :class:`FeatureCache`.
 
 A matcher takes two 2-D ``uint8`` gray images of the same size and returns its
 matches and the geometric-verification inliers. Subclasses set ``name``,
-``description`` and ``default_conf`` and implement :meth:`Matcher._match`.
-This module imports only numpy so that listing matchers stays cheap.
+``description`` and ``default_conf`` and implement either
+
+* :meth:`Matcher._match` (the whole pair in one step), or
+* the split hloc and glue-factory use: :meth:`Matcher._extract` (one image -> its
+  features, any picklable object) and :meth:`Matcher._match_features` (two feature
+  objects -> the result). Then ``match`` is ``_match_features(_extract(a), _extract(b))``
+  and a :class:`FeatureCache` can reuse an image's features across the pairs it is in.
+
+A plugin that only has ``_match`` works everywhere; it just cannot reuse features.
+This module imports only numpy and hashlib so that listing matchers stays cheap.
 """
 
 from __future__ import annotations
 
+import hashlib
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -101,15 +111,20 @@ class Matcher:
         """None when usable here, else a sentence saying why not and what to install."""
         return None
 
-    def match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
-        """Match two gray images ``(H, W)`` uint8 of the same size."""
+    @classmethod
+    def splits(cls) -> bool:
+        """True when the plugin has the per-image step (``_extract`` and ``_match_features``)."""
+        return cls._extract is not Matcher._extract and cls._match_features is not Matcher._match_features
+
+    def match(self, img1: np.ndarray, img2: np.ndarray, cache: "FeatureCache | None" = None) -> MatchResult:
+        """Match two gray images ``(H, W)`` uint8 of the same size.
+
+        With a ``cache`` (of this matcher) and a plugin that :meth:`splits`, each image's
+        features come from the cache when the same image bytes were seen before; the
+        result is the same either way.
+        """
         for i, img in ((1, img1), (2, img2)):
-            if not isinstance(img, np.ndarray) or img.ndim != 2 or img.dtype != np.uint8:
-                raise InputError(
-                    f"matcher {self.name!r}: image {i} must be a 2-D uint8 array, got "
-                    f"{getattr(img, 'dtype', type(img).__name__)} with shape {getattr(img, 'shape', '?')}"
-                    " (apply a transform such as 'gray' first)"
-                )
+            self._check_image(img, i)
         if img1.shape != img2.shape:
             raise InputError(
                 f"matcher {self.name!r}: images differ in size, {img1.shape} vs {img2.shape}; "
@@ -120,10 +135,84 @@ class Matcher:
             msg = f"matcher {self.name!r}: image {w}x{h} is smaller than the minimum {self.min_size[1]}x{self.min_size[0]}; 0 inliers"
             warnings.warn(msg, stacklevel=2)
             return MatchResult.empty(msg)
+        if cache is not None and self.splits():
+            return self._match_features(cache.features(img1), cache.features(img2))
         return self._match(img1, img2)
 
+    def extract(self, img: np.ndarray) -> Any:
+        """Features of one ``(H, W)`` uint8 image (plugins that :meth:`splits` only)."""
+        if not self.splits():
+            raise NotImplementedError(f"matcher {self.name!r} has no per-image step; use match(img1, img2)")
+        self._check_image(img, 1)
+        return self._extract(img)
+
+    def match_features(self, features1: Any, features2: Any) -> MatchResult:
+        """The per-pair step on two :meth:`extract` results (of images of one size)."""
+        if not self.splits():
+            raise NotImplementedError(f"matcher {self.name!r} has no per-image step; use match(img1, img2)")
+        return self._match_features(features1, features2)
+
+    def _check_image(self, img: Any, i: int) -> None:
+        if not isinstance(img, np.ndarray) or img.ndim != 2 or img.dtype != np.uint8:
+            raise InputError(
+                f"matcher {self.name!r}: image {i} must be a 2-D uint8 array, got "
+                f"{getattr(img, 'dtype', type(img).__name__)} with shape {getattr(img, 'shape', '?')}"
+                " (apply a transform such as 'gray' first)"
+            )
+
     def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
+        if self.splits():
+            return self._match_features(self._extract(img1), self._extract(img2))
+        raise NotImplementedError(f"matcher {type(self).__name__} implements neither _match nor _extract/_match_features")
+
+    def _extract(self, img: np.ndarray) -> Any:
+        """Optional per-image step: ``(H, W)`` uint8 (checked) -> features. Must be a pure
+        function of the image bytes and ``conf``: cached results are shared between pairs."""
+        raise NotImplementedError
+
+    def _match_features(self, features1: Any, features2: Any) -> MatchResult:
+        """Optional per-pair step on two ``_extract`` results; must not modify them."""
         raise NotImplementedError
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.conf})"
+
+
+class FeatureCache:
+    """Per-image results of one matcher, keyed by the image bytes, least recently used
+    dropped first. One lives in each worker for the duration of a run.
+
+    Keying by the bytes (not the file) keeps it correct for any transform, including
+    those whose output for an image depends on its partner (a pair rescaling): such an
+    image simply misses. ``extractions`` and ``hits`` count what happened.
+
+    Args:
+        matcher: the matcher whose ``_extract`` fills the cache.
+        size: at most this many images' features are kept.
+    """
+
+    def __init__(self, matcher: Matcher, size: int = 32) -> None:
+        self.matcher = matcher
+        self.size = int(size)
+        self.extractions = 0
+        self.hits = 0
+        self._items: OrderedDict[tuple, Any] = OrderedDict()
+
+    @staticmethod
+    def key(img: np.ndarray) -> tuple:
+        data = np.ascontiguousarray(img)
+        return img.shape, str(img.dtype), hashlib.blake2b(data.data, digest_size=16).digest()
+
+    def features(self, img: np.ndarray) -> Any:
+        """``matcher._extract(img)``, computed once per distinct image (while it is kept)."""
+        key = self.key(img)
+        if key in self._items:
+            self._items.move_to_end(key)
+            self.hits += 1
+            return self._items[key]
+        feats = self.matcher._extract(img)
+        self.extractions += 1
+        self._items[key] = feats
+        if len(self._items) > self.size:
+            self._items.popitem(last=False)
+        return feats

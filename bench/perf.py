@@ -14,6 +14,11 @@
   of ``--repeat`` calls per pair, at least 5), and the ratio this/baseline is printed
   with a check that both give the same counts. This is the only comparison that holds
   on a shared machine: both sides see the same load.
+* ``--full-run`` (with ``--baseline``): whole ``bench run`` invocations of the test split
+  (``--dataset``, default synth; all cores), this checkout and the baseline in turn,
+  ``--repeat`` each in fresh run folders: wall time, pairs per second, detections per
+  pair (the ``extractions`` column; a checkout without it detects both images of every
+  pair) and whether every pair's inliers and matches are the same.
 * Times a matcher publishes for another machine (viso2's ``timing.csv`` of the C++
   reference) are printed as such, never as a ratio.
 * ``--synth``: the synthetic renderer's own report.
@@ -38,6 +43,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--baseline", default=None, metavar="DIR",
                    help="checkout of another commit: time its code side by side on the perf suite")
     p.add_argument("--warmups", type=int, default=3, help="untimed calls per pair and side before timing")
+    p.add_argument("--full-run", action="store_true",
+                   help="with --baseline: time whole bench run invocations of the test split, both checkouts in turn")
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -304,6 +311,48 @@ class BaselineMatcher:
         self.proc.wait(timeout=30)
 
 
+def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
+    """``bench run`` of the whole test split, this checkout and ``args.baseline`` alternating."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    import pandas as pd
+
+    here = Path(__file__).resolve().parents[1]
+    sides = {"this": here, "baseline": BaselineMatcher(args.baseline, name, []).root}
+    walls: dict[str, list[float]] = {side: [] for side in sides}
+    tables: dict[str, pd.DataFrame] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(max(1, args.repeat)):
+            for side in (("this", "baseline") if r % 2 == 0 else ("baseline", "this")):
+                root = sides[side]
+                out = Path(tmp) / f"{side}-{r}"
+                cmd = [sys.executable, "-m", "bench", "run", "--matcher", name, "--transform", args.transform,
+                       "--out", str(out), "--quiet"] + (["--dataset", args.dataset] if args.dataset else [])
+                env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+                t0 = time.perf_counter()
+                done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
+                walls[side].append(time.perf_counter() - t0)
+                if done.returncode != 0:
+                    raise SystemExit(f"error: bench run in {root} failed:\n{done.stderr[-2000:]}")
+                tables[side] = pd.read_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
+    lines = [f"full bench run, {args.transform}, {len(tables['this'])} pairs, {args.repeat} runs per side "
+             f"alternating with baseline {sides['baseline']}:"]
+    for side, wall in walls.items():
+        t = tables[side]
+        per_pair = t["extractions"].mean() if "extractions" in t else 2.0
+        note = "" if "extractions" in t else " (no per-image step: both images of every pair)"
+        lines.append(f"  {side:8s} median wall {statistics.median(wall):7.1f} s "
+                     f"({len(t) / statistics.median(wall):6.1f} pairs/s), detections per pair {per_pair:.2f}{note}")
+    ratio = statistics.median(walls["this"]) / statistics.median(walls["baseline"])
+    cols = ["inliers", "matches"]
+    same = tables["this"].index.equals(tables["baseline"].index) and tables["this"][cols].equals(tables["baseline"][cols])
+    lines.append(f"  ratio this/baseline {ratio:.2f}; per-pair inliers and matches "
+                 + ("identical" if same else "DIFFER"))
+    return lines
+
+
 def _run_quiet(matcher: str, transform: str, ds, out: str, limit: int) -> None:
     import contextlib
     import io
@@ -318,9 +367,12 @@ def main(args: argparse.Namespace) -> int:
     if not args.matcher and not args.synth:
         print("error: give --matcher NAME (repeatable) and/or --synth", file=sys.stderr)
         return 2
+    if args.full_run and not args.baseline:
+        print("error: --full-run compares against a checkout: give --baseline DIR", file=sys.stderr)
+        return 2
     out: list[str] = []
     for name in args.matcher:
-        out += perf_matcher(name, args)
+        out += full_run_lines(name, args) if args.full_run else perf_matcher(name, args)
     if args.synth:
         from bench.synth import perf_report
 

@@ -84,11 +84,13 @@ class OpenCVMatcher(Matcher):
     def create(self) -> Any:
         raise NotImplementedError
 
-    def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
-        kp1, d1 = self._features.detectAndCompute(img1, None)
-        kp2, d2 = self._features.detectAndCompute(img2, None)
-        xy1 = np.array([k.pt for k in kp1], np.float32).reshape(-1, 2)
-        xy2 = np.array([k.pt for k in kp2], np.float32).reshape(-1, 2)
+    def _extract(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Keypoints ``(N, 2)`` float32 ``(x, y)`` and descriptors ``(N, D)`` (None if none)."""
+        kps, desc = self._features.detectAndCompute(img, None)
+        return np.array([k.pt for k in kps], np.float32).reshape(-1, 2), desc
+
+    def _match_features(self, features1, features2) -> MatchResult:
+        (xy1, d1), (xy2, d2) = features1, features2
         matches = match_descriptors(d1, d2, self.norm, self.conf["ratio"], self.conf["cross_check"])
         mask, F = fundamental_inliers(xy1[matches[:, 0]], xy2[matches[:, 1]], self.conf, self.seed)
-        return MatchResult(xy1, xy2, matches, mask, F, {"keypoints": (len(kp1), len(kp2))})
+        return MatchResult(xy1, xy2, matches, mask, F, {"keypoints": (len(xy1), len(xy2))})

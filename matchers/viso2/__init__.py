@@ -103,16 +103,26 @@ class Viso2(Matcher):
     def _rng(self):
         return "reference" if self.conf["rng"] == "reference" else np.random.default_rng(self.seed)
 
-    def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
-        return self._run(img1, img2, None)
+    def _extract(self, img: np.ndarray):
+        from .pipeline import extract_features
+
+        _announce_compile()
+        return extract_features(np.ascontiguousarray(img), self.conf)
+
+    def _match_features(self, features1, features2) -> MatchResult:
+        from .pipeline import match_features
+
+        return self._result(match_features(features1, features2, self.conf, self._rng()))
 
     def _run(self, img1: np.ndarray, img2: np.ndarray, times: dict[str, float] | None) -> MatchResult:
         from .pipeline import run_pair
 
         _announce_compile()
-        img1 = np.ascontiguousarray(img1)
-        img2 = np.ascontiguousarray(img2)
-        res = run_pair(img1, img2, self.conf, self._rng(), times)
+        return self._result(run_pair(np.ascontiguousarray(img1), np.ascontiguousarray(img2), self.conf,
+                                     self._rng(), times))
+
+    @staticmethod
+    def _result(res) -> MatchResult:
         info: dict[str, Any] = dict(res.counts)
         if not res.counts["matching_ran"]:
             # libviso2 would reuse the previous call's match list here (spec §13.1).
@@ -165,11 +175,17 @@ class Viso2(Matcher):
             ms = {r["pair_id"]: float(r["ref_ms_median5"]) for r in csv.DictReader(fh)}
         return {label: ms[ids[(a, b)]] for label, a, b in PERF_PAIRS if ids.get((a, b)) in ms}
 
-    def profile_stages(self, img1: np.ndarray, img2: np.ndarray) -> dict[str, float]:
-        """Seconds per stage for one pair (both images' feature stages summed)."""
-        times: dict[str, float] = {}
+    def profile_stages(self, img1: np.ndarray, img2: np.ndarray, repeat: int = 5) -> dict[str, float]:
+        """Seconds per stage for one pair (both images' feature stages summed), the median
+        of ``repeat`` runs per stage (single runs on a shared machine are mostly noise)."""
+        import statistics
+
         self.match(img1, img2)  # make sure nothing below includes compilation
-        t0 = time.perf_counter()
-        self._run(img1, img2, times)
-        times["total"] = time.perf_counter() - t0
-        return times
+        runs: list[dict[str, float]] = []
+        for _ in range(max(1, repeat)):
+            times: dict[str, float] = {}
+            t0 = time.perf_counter()
+            self._run(img1, img2, times)
+            times["total"] = time.perf_counter() - t0
+            runs.append(times)
+        return {k: statistics.median(r[k] for r in runs) for k in runs[0]}

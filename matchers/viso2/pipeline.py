@@ -74,11 +74,13 @@ class ImageFeatures:
         sparse, dense: ``(pos (K, 3) int32 [u, v, class] full-res, desc (K, 32) uint8)``;
             ``sparse`` is empty without ``multi_stage``.
         sobel_full: ``(du, dv)`` full-resolution ``(H, W)`` uint8, or None when refinement is off.
+        shape: ``(H, W)`` of the image.
     """
 
     sparse: tuple[np.ndarray, np.ndarray]
     dense: tuple[np.ndarray, np.ndarray]
     sobel_full: tuple[np.ndarray, np.ndarray] | None
+    shape: tuple[int, int] = (0, 0)
 
 
 def _empty_features() -> tuple[np.ndarray, np.ndarray]:
@@ -113,7 +115,7 @@ def extract_features(img: np.ndarray, conf: dict, timer: _Timer | None = None) -
     with timer("descriptors"):
         dense = _to_feature_list(dense_pts, du, dv, step)
         sparse = _to_feature_list(sparse_pts, du, dv, step) if sparse_pts is not None else _empty_features()
-    return ImageFeatures(sparse, dense, sobel_full)
+    return ImageFeatures(sparse, dense, sobel_full, (int(img.shape[0]), int(img.shape[1])))
 
 
 @dataclass
@@ -205,9 +207,17 @@ def run_pair(img1: np.ndarray, img2: np.ndarray, conf: dict, rng="reference",
         times: if given, seconds per stage are added to it.
     """
     timer = _Timer(times)
-    height, width = img1.shape
     prev = extract_features(img1, conf, timer)
     cur = extract_features(img2, conf, timer)
+    return match_features(prev, cur, conf, rng, times)
+
+
+def match_features(prev: ImageFeatures, cur: ImageFeatures, conf: dict, rng="reference",
+                   times: dict[str, float] | None = None) -> PipelineResult:
+    """The per-pair part of :func:`run_pair` on two :func:`extract_features` results
+    (of images of one size); reads them only."""
+    timer = _Timer(times)
+    height, width = prev.shape
     counts = {**_feature_counts("img1", prev), **_feature_counts("img2", cur)}
     ran = can_match(prev, cur, conf["multi_stage"])
     counts["matching_ran"] = int(ran)
