@@ -65,56 +65,36 @@ def parallel_imap(
 
     items = list(items)
     workers = default_workers() if workers is None else int(workers)
+    bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
+    run, unpack = fn, (lambda result: (result,))
     if affinity is not None:
         from bench.schedule import affinity_units
 
-        units = affinity_units(items, affinity, max(1, workers))
-        yield from _imap_units(fn, [[items[i] for i in unit] for unit in units], workers, initializer, initargs,
-                               tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False,
-                                    dynamic_ncols=True))
-        return
-    bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
+        # Each unit is one task; its results come back as a list.
+        items = [[items[i] for i in unit] for unit in affinity_units(items, affinity, max(1, workers))]
+        run, unpack, chunksize = partial(_run_unit, fn), (lambda results: results), 1
     try:
         if workers <= 1 or len(items) <= 1:
             if initializer is not None:
                 initializer(*initargs)
             for item in items:
-                yield fn(item)
-                bar.update()
+                for result in unpack(run(item)):
+                    yield result
+                    bar.update()
             return
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx, initializer=init_worker_process,
                                  initargs=(initializer, initargs)) as pool:
-            for result in pool.map(fn, items, chunksize=max(1, chunksize)):
-                yield result
-                bar.update()
+            for results in pool.map(run, items, chunksize=max(1, chunksize)):
+                for result in unpack(results):
+                    yield result
+                    bar.update()
     finally:
         bar.close()
 
 
 def _run_unit(fn: Callable[[Any], Any], unit: list) -> list:
     return [fn(item) for item in unit]
-
-
-def _imap_units(fn, units: list[list], workers: int, initializer, initargs, bar) -> Iterator[Any]:
-    """:func:`parallel_imap` over units: each unit runs in one worker, its items in order."""
-    try:
-        if workers <= 1 or len(units) <= 1:
-            if initializer is not None:
-                initializer(*initargs)
-            for unit in units:
-                for item in unit:
-                    yield fn(item)
-                    bar.update()
-            return
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(units)), mp_context=ctx, initializer=init_worker_process,
-                                 initargs=(initializer, initargs)) as pool:
-            for results in pool.map(partial(_run_unit, fn), units):
-                yield from results
-                bar.update(len(results))
-    finally:
-        bar.close()
 
 
 def parallel_map(fn, items, workers=None, initializer=None, initargs=(), desc=None, progress=True, chunksize=1) -> list:
