@@ -30,7 +30,8 @@ import threading
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from functools import partial
+from typing import Any, Callable, Hashable, Iterable, Iterator, Sequence
 
 from bench.config import ConfigError
 
@@ -170,6 +171,7 @@ def parallel_imap(
     chunksize: int = 1,
     ordered: bool = True,
     on_crash: Callable[[Any, str], Any] | None = None,
+    affinity: Callable[[Any], Iterable[Hashable]] | None = None,
 ) -> Iterator[Any]:
     """Yield ``fn(item)`` for each item, computed by ``workers`` processes.
 
@@ -180,26 +182,51 @@ def parallel_imap(
     dies is replaced, and the item that killed it yields ``on_crash(item, message)``
     (without ``on_crash``: :class:`WorkerDied`). ``chunksize`` is accepted for
     compatibility; items are submitted one by one.
+
+    ``affinity(item)`` gives keys (e.g. the images of a pair): items sharing a key run
+    back to back in one worker, so a per-worker cache sees them together (see
+    :func:`bench.schedule.affinity_units`). Results then come in that schedule's
+    order, not the input order; a unit whose worker died gives ``on_crash`` for each
+    of its items.
     """
     from tqdm.auto import tqdm
 
     items = list(items)
     workers = default_workers() if workers is None else int(workers)
     bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
+    if affinity is not None:
+        from bench.schedule import affinity_units
+
+        # Each unit is one task; its results come back as a list.
+        tasks: list = [[items[i] for i in unit] for unit in affinity_units(items, affinity, max(1, workers))]
+        run: Callable[[Any], Any] = partial(_run_unit, fn)
+        crash = None if on_crash is None else partial(_crash_unit, on_crash)
+    else:
+        tasks, run, crash = items, fn, on_crash
     try:
-        if workers <= 1 or len(items) <= 1:
+        if workers <= 1 or len(tasks) <= 1:
             if initializer is not None:
                 initializer(*initargs)
-            for item in items:
-                yield fn(item)
+            results: Iterator[Any] = (run(task) for task in tasks)
+        else:
+            results = _pool_imap(run, tasks, min(workers, len(tasks)), initializer, initargs, ordered, crash)
+        for result in results:
+            for one in (result if affinity is not None else (result,)):
+                yield one
                 bar.update()
-            return
-        yield from _pool_imap(fn, items, min(workers, len(items)), initializer, initargs, bar, ordered, on_crash)
     finally:
         bar.close()
 
 
-def _pool_imap(fn, items, workers, initializer, initargs, bar, ordered, on_crash) -> Iterator[Any]:
+def _run_unit(fn: Callable[[Any], Any], unit: list) -> list:
+    return [fn(item) for item in unit]
+
+
+def _crash_unit(on_crash: Callable[[Any, str], Any], unit: list, message: str) -> list:
+    return [on_crash(item, message) for item in unit]
+
+
+def _pool_imap(fn, items, workers, initializer, initargs, ordered, on_crash) -> Iterator[Any]:
     ctx = mp.get_context("spawn")
     todo = deque(range(len(items)))
     suspects: deque[int] = deque()  # in flight when a worker died: retried one at a time
@@ -233,7 +260,6 @@ def _pool_imap(fn, items, workers, initializer, initargs, bar, ordered, on_crash
                         broken = True
                         continue
                     ready[inflight.pop(fut)] = fut.result()  # fn's own exception propagates
-                    bar.update()
                 yield from flush()
         except BaseException:
             _stop(pool)
@@ -245,7 +271,6 @@ def _pool_imap(fn, items, workers, initializer, initargs, bar, ordered, on_crash
         for fut, idx in list(inflight.items()):
             if fut.done() and not fut.cancelled() and fut.exception() is None:
                 ready[inflight.pop(fut)] = fut.result()
-                bar.update()
         lost = sorted(inflight.values())
         if INIT_FAILED_EXIT in codes:
             raise WorkerDied("the worker processes could not start: their initializer failed (traceback above)")
@@ -254,7 +279,6 @@ def _pool_imap(fn, items, workers, initializer, initargs, bar, ordered, on_crash
             if on_crash is None:
                 raise WorkerDied(f"{items[lost[0]]!r}: {message}")
             ready[lost[0]] = on_crash(items[lost[0]], message)
-            bar.update()
         else:
             suspects.extend(lost)
         print(f"[bench] a worker process died; replacing it ({len(todo) + len(suspects)} items left)", file=sys.stderr)
