@@ -117,22 +117,27 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, help="evaluate only the first N pairs (smoke tests)")
     p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from bench.executor import add_executor_options
+
+    add_executor_options(p)
 
 
 def main_run(args: argparse.Namespace) -> int:
     from bench.config import parse_options
     from bench.evaluate import run
+    from bench.executor import executor_from_args
     from bench.images import ResizePolicy
 
-    run(
-        args.matcher, args.transform, args.dataset, split=args.split, map_condition=args.map_condition,
-        query_condition=args.query_condition, query_offset=args.query_offset,
-        matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
-        transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
-        no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
-        resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
-        plugins=tuple(args.plugin), progress=not args.quiet,
-    )
+    with executor_from_args(args):
+        run(
+            args.matcher, args.transform, args.dataset, split=args.split, map_condition=args.map_condition,
+            query_condition=args.query_condition, query_offset=args.query_offset,
+            matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
+            transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
+            no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
+            resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
+            plugins=tuple(args.plugin), progress=not args.quiet,
+        )
     return 0
 
 

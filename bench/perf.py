@@ -9,6 +9,9 @@
   Matchers may offer ``warmup()`` (compile seconds), ``perf_suite()`` (labelled image
   pairs) and ``profile_stages(img1, img2)`` (seconds per stage); they are reported too.
 * ``--synth``: the synthetic renderer's own report.
+* ``--executors``: pairs per second of ``bench run`` of the first ``--matcher`` (default
+  orb) on every test pair, local process pool vs a local Ray instance, side by side
+  (:func:`bench.ray_executor.compare_executors`).
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pairs", type=int, default=20, help="number of pairs to time")
     p.add_argument("--repeat", type=int, default=3, help="timing repeats (median taken)")
     p.add_argument("--synth", action="store_true", help="time the synthetic renderer")
+    p.add_argument("--executors", action="store_true", help="pairs/s: local pool vs Ray (needs matchbench[ray])")
+    p.add_argument("--workers", type=int, default=None, help="--executors: processes / Ray CPUs (default: all cores)")
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -150,10 +155,16 @@ def _run_quiet(matcher: str, transform: str, ds, out: str, limit: int) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.matcher and not args.synth:
-        print("error: give --matcher NAME (repeatable) and/or --synth", file=sys.stderr)
+    if not args.matcher and not args.synth and not args.executors:
+        print("error: give --matcher NAME (repeatable), --synth and/or --executors", file=sys.stderr)
         return 2
     out: list[str] = []
+    if args.executors:
+        from bench.ray_executor import compare_executors
+
+        print("\n".join(compare_executors(args.matcher[0] if args.matcher else "orb", args.transform,
+                                          args.dataset or _default_dataset(), args.workers, args.repeat)))
+        return 0
     for name in args.matcher:
         out += perf_matcher(name, args)
     if args.synth:

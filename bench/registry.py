@@ -143,11 +143,22 @@ def source(kind: str, name: str) -> str:
     return _REGISTRY.entries[kind][name].source
 
 
+_FILE_ALIASES: dict[str, str] = {}
+
+
+def alias_plugin_file(original: str, local_copy: str) -> None:
+    """Load ``local_copy`` whenever the ``.py`` plugin ``original`` is asked for: an
+    executor's worker on a node that cannot see the driver's file loads the copy the
+    driver shipped, under the same module name."""
+    _FILE_ALIASES[str(original)] = str(local_copy)
+
+
 def load_plugin(spec: str) -> None:
     """Import a plugin given as a module path (``my_pkg.matcher``) or a ``.py`` file.
 
     The module registers its classes with :func:`register` when imported.
     """
+    spec = _FILE_ALIASES.get(str(spec), str(spec))
     path = Path(spec)
     if spec.endswith(".py") or path.is_file():
         if not path.is_file():

@@ -1,0 +1,259 @@
+"""Ray backend of the executor interface (``--executor ray``; ``pip install matchbench[ray]``).
+
+Each :meth:`RayExecutor.imap` starts one actor per CPU it may use (``workers``, or all
+CPUs of the cluster); an actor runs ``initializer(*initargs)`` once, like a process of
+the local pool, and then evaluates batches of items. Items go out in batches large
+enough that Ray's per-task cost (about a millisecond) stays small against the work of
+a batch, at most two batches in flight per actor; results come back to the driver in
+item order, so the driver writes exactly what a local run writes.
+
+What the workers need (see ``docs/scaling.md``):
+
+* matchbench installed (same version) on every node; a local Ray instance shares
+  this machine's installation;
+* the dataset's images at the same path on every node (a shared file system), or a
+  ``--data-root`` valid on the workers;
+* ``--plugin`` modules importable there; ``--plugin file.py`` files are shipped by the
+  driver and loaded from a node-local copy when the node does not have the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections import deque
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+#: Items per batch are chosen so each actor gets about this many batches of a call
+#: (keeps every actor busy to the end) but never fewer items than ``min_batch``.
+BATCHES_PER_ACTOR = 4
+
+
+def _require_ray():
+    try:
+        import ray
+    except ImportError:  # pragma: no cover - exercised only without the extra
+        raise RuntimeError("--executor ray needs Ray: pip install 'matchbench[ray]' (or pip install ray)") from None
+    return ray
+
+
+def _plugin_files(plugins: Sequence[str]) -> list[tuple[str, str, bytes]]:
+    """``(spec as given, resolved path, source)`` of each ``.py`` plugin, read on the driver."""
+    out = []
+    for spec in plugins:
+        path = Path(spec)
+        if spec.endswith(".py") or path.is_file():
+            if not path.is_file():
+                raise FileNotFoundError(f"plugin file {spec!r} does not exist; pass a .py file or an importable module path")
+            out.append((str(spec), str(path.resolve()), path.read_bytes()))
+    return out
+
+
+def _install_plugin_copies(files: list[tuple[str, str, bytes]]) -> None:
+    """On a worker: where the driver's plugin file is missing or differs, write the shipped
+    source to a node-local file of the same name and point the registry at it."""
+    import tempfile
+
+    from bench import registry
+
+    for spec, resolved, source in files:
+        here = Path(resolved)
+        if here.is_file() and here.read_bytes() == source:
+            continue
+        digest = hashlib.sha1(source).hexdigest()[:12]
+        copy = Path(tempfile.gettempdir()) / "matchbench-plugins" / digest / here.name
+        if not copy.is_file():
+            from bench.store import atomic_write
+
+            atomic_write(copy, source)
+        registry.alias_plugin_file(spec, str(copy))
+        registry.alias_plugin_file(resolved, str(copy))
+
+
+class _Worker:
+    """Actor body: one per CPU; state built once by the initializer."""
+
+    def __init__(self, init: tuple) -> None:
+        from bench.executor import single_thread
+
+        plugin_files, initializer, initargs = init
+        single_thread()
+        _install_plugin_copies(plugin_files)
+        if initializer is not None:
+            initializer(*initargs)
+
+    def ready(self) -> bool:
+        return True
+
+    def run(self, fn, batch: list) -> list:
+        return [fn(item) for item in batch]
+
+
+class RayExecutor:
+    """Map over a Ray cluster (or a local Ray instance) with per-actor initialisation.
+
+    Args:
+        address: None starts a local instance of ``workers`` CPUs (all cores when
+            None); ``"auto"`` joins the cluster this node belongs to;
+            ``"ray://host:port"`` connects through Ray Client.
+        workers: most actors per :meth:`imap` call (None: every CPU of the cluster).
+        plugins: ``--plugin`` specs; ``.py`` files are shipped to the workers.
+        min_batch: fewest items per task.
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, workers: int | None = None, plugins: Sequence[str] = (),
+                 min_batch: int = 4) -> None:
+        self.address = address
+        self.workers = workers
+        self.min_batch = max(1, int(min_batch))
+        self.plugin_files = _plugin_files(plugins)
+        self._ray = None
+        self._started_here = False
+
+    # -- cluster ------------------------------------------------------------
+    def _connect(self):
+        if self._ray is not None:
+            return self._ray
+        ray = _require_ray()
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True,
+                                      "configure_logging": False}
+            if self.address:
+                kwargs["address"] = self.address
+            elif self.workers:
+                kwargs["num_cpus"] = int(self.workers)
+            try:
+                ray.init(**kwargs)
+            except ConnectionError as exc:
+                raise RuntimeError(f"--ray-address {self.address}: cannot connect to a Ray cluster ({exc}); "
+                                   "start one with `ray start --head`, or leave --ray-address out for a local instance") from None
+            self._started_here = True
+        self._ray = ray
+        return ray
+
+    def cluster_cpus(self) -> int:
+        ray = self._connect()
+        return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+    def describe(self) -> dict:
+        return {"executor": self.name, "address": self.address or "local", "cpus": self.cluster_cpus()}
+
+    def close(self) -> None:
+        if self._started_here and self._ray is not None and self._ray.is_initialized():
+            self._ray.shutdown()
+        self._ray = None
+        self._started_here = False
+
+    def __enter__(self) -> "RayExecutor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- mapping ------------------------------------------------------------
+    def batch_size(self, n_items: int, n_actors: int, chunksize: int = 1) -> int:
+        """Items per task for ``n_items`` over ``n_actors``."""
+        return max(self.min_batch, int(chunksize), math.ceil(n_items / max(1, n_actors * BATCHES_PER_ACTOR)))
+
+    def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
+             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1) -> Iterator[Any]:
+        """Yield ``fn(item)`` for each item, in order."""
+        from tqdm.auto import tqdm
+
+        items = list(items)
+        if not items:
+            return
+        ray = self._connect()
+        n_actors = min(self.workers or self.cluster_cpus(), len(items))
+        size = self.batch_size(len(items), n_actors, chunksize)
+        batches = [items[i:i + size] for i in range(0, len(items), size)]
+        n_actors = min(n_actors, len(batches))
+        actor_cls = ray.remote(num_cpus=1)(_Worker)
+        # Initializer and its arguments go to the object store once, not once per actor.
+        init_ref = ray.put((self.plugin_files, initializer, initargs))
+        fn_ref = ray.put(fn)
+        actors = [actor_cls.remote(init_ref) for _ in range(n_actors)]
+        bar = tqdm(total=len(items), desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+        pending: dict[Any, tuple[int, Any]] = {}  # ref -> (batch index, actor)
+        done: dict[int, list] = {}
+        queue = deque(range(len(batches)))
+        next_out = 0
+        try:
+            def submit(actor) -> None:
+                if queue:
+                    b = queue.popleft()
+                    pending[actor.run.remote(fn_ref, batches[b])] = (b, actor)
+
+            for actor in actors:  # two in flight each: the next batch is queued while one runs
+                submit(actor)
+                submit(actor)
+            while next_out < len(batches):
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                ref = ready[0]
+                b, actor = pending.pop(ref)
+                done[b] = ray.get(ref)  # re-raises the worker's exception here
+                bar.update(len(done[b]))
+                submit(actor)
+                while next_out in done:
+                    yield from done.pop(next_out)
+                    next_out += 1
+        finally:
+            bar.close()
+            for actor in actors:  # also drops batches still queued on them
+                ray.kill(actor)
+
+
+# ----------------------------------------------------------------------------- measurement
+
+
+def compare_executors(matcher: str = "orb", transform: str = "gray", dataset: str = "synth", workers: int | None = None,
+                      repeat: int = 2, limit: int | None = None) -> list[str]:
+    """Pairs per second of ``bench run`` on the local pool and on a local Ray instance,
+    measured alternately in this process (``bench perf --executors``).
+
+    Every timed run writes a fresh run folder (nothing reused). The Ray instance is
+    started once before the timings, as a cluster would be; its start is reported on
+    its own line, the actors' start is inside each Ray timing as the pool's spawn is
+    inside each local one. Records (less their ``seconds``) must agree.
+    """
+    import contextlib
+    import io
+    import statistics
+    import tempfile
+    import time
+
+    import bench
+    from bench.executor import LocalExecutor, default_workers, use
+
+    workers = workers or default_workers()
+    t0 = time.perf_counter()
+    ray_ex = RayExecutor(workers=workers)
+    ray_ex.cluster_cpus()
+    ray_start = time.perf_counter() - t0
+    times: dict[str, list[float]] = {"local": [], "ray": []}
+    tables = {}
+    try:
+        for _ in range(repeat):
+            for name, ex in (("local", LocalExecutor(workers)), ("ray", ray_ex)):
+                with tempfile.TemporaryDirectory() as out, contextlib.redirect_stdout(io.StringIO()), use(ex):
+                    t = time.perf_counter()
+                    df = bench.run(matcher, transform, dataset, workers=workers, out=out, progress=False, verbose=False,
+                                   limit=limit)
+                    times[name].append(time.perf_counter() - t)
+                tables[name] = df.drop(columns="seconds")
+    finally:
+        ray_ex.close()
+    n = len(tables["local"])
+    same = tables["local"].equals(tables["ray"])
+    med = {k: statistics.median(v) for k, v in times.items()}
+    lines = [f"== executors: {matcher} x {transform} on {dataset}, {n} pairs, {workers} workers/CPUs, "
+             f"median of {repeat} alternating runs (each a fresh run folder)",
+             f"local Ray instance start: {ray_start:.1f} s (once per session; a cluster is already up)"]
+    for k in ("local", "ray"):
+        lines.append(f"{k:6s}: {n / med[k]:7.1f} pairs/s  ({med[k]:.2f} s; runs: " + ", ".join(f"{t:.2f}" for t in times[k]) + ")")
+    lines.append(f"Ray overhead: {100 * (med['ray'] / med['local'] - 1):+.1f} % (time ratio {med['ray'] / med['local']:.3f}); "
+                 f"records identical: {'yes' if same else 'NO'}")
+    return lines

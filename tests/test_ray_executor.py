@@ -1,0 +1,102 @@
+"""The Ray backend of the executor interface, on a local Ray instance of 2 CPUs."""
+
+import functools
+import json
+import os
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ray = pytest.importorskip("ray")
+
+import bench  # noqa: E402
+from bench import registry  # noqa: E402
+from bench.cli import main  # noqa: E402
+from bench.executor import LocalExecutor, active, make_executor, use  # noqa: E402
+from bench.ray_executor import RayExecutor  # noqa: E402
+from bench.store import SUMMARY_FILES  # noqa: E402
+from tests.test_run import PLUGIN, write_routes  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ray_local(tmp_path_factory):
+    """One local Ray instance of 2 CPUs for the module (starting one costs seconds)."""
+    # Workers inherit the environment Ray starts with: the tests' temporary cache.
+    os.environ["BENCH_CACHE"] = str(tmp_path_factory.getbasetemp() / "bench-cache")
+    ex = RayExecutor(workers=2)
+    ex.cluster_cpus()
+    yield ex
+    ex.close()
+
+
+@pytest.fixture
+def routes_spec(tmp_path):
+    return write_routes(tmp_path / "data")
+
+
+def _records(run_dir: Path) -> list[dict]:
+    """pairs.jsonl in file order without the wall-clock ``seconds`` of each pair."""
+    recs = [json.loads(line) for line in (Path(run_dir) / "pairs.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in recs]
+
+
+class TestRayExecutor:
+    def test_map_keeps_item_order_across_batches(self, ray_local):
+        items = list(range(-37, 0))
+        assert ray_local.batch_size(len(items), 2) == 5  # 37 items, 2 actors, 4 batches each
+        assert list(ray_local.imap(abs, items, progress=False)) == [abs(i) for i in items]
+
+    def test_empty_input(self, ray_local):
+        assert list(ray_local.imap(abs, [], progress=False)) == []
+
+    def test_worker_error_reaches_the_driver(self, ray_local):
+        with pytest.raises(ValueError, match="invalid literal"):
+            list(ray_local.imap(int, ["1", "2", "x", "4"], progress=False))
+
+    def test_records_and_summaries_identical_to_a_local_run(self, ray_local, routes_spec, tmp_path):
+        local = bench.run("orb", "gray", str(routes_spec), workers=2, out=tmp_path / "local", progress=False, verbose=False)
+        with use(ray_local):
+            assert active() is ray_local
+            remote = bench.run("orb", "gray", str(routes_spec), out=tmp_path / "ray", progress=False, verbose=False)
+        assert active() is None
+        a, b = Path(local.attrs["run_dir"]), Path(remote.attrs["run_dir"])
+        assert a.name == b.name  # same config, same run id
+        assert _records(a) == _records(b) and len(_records(a)) == len(local)
+        for name in SUMMARY_FILES:
+            if name == "pairs.csv":  # holds the per-pair seconds too
+                pd.testing.assert_frame_equal(pd.read_csv(a / name).drop(columns="seconds"),
+                                              pd.read_csv(b / name).drop(columns="seconds"))
+            else:
+                assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+    def test_plugin_file_shipped_to_workers_that_lack_it(self, ray_local, tmp_path):
+        plugin = tmp_path / "shipped" / "ray_matcher.py"
+        plugin.parent.mkdir()
+        plugin.write_text(PLUGIN.replace("count-bright", "count-bright-ray"))
+        ex = RayExecutor(workers=2, plugins=[str(plugin)])  # reads the file now
+        plugin.unlink()  # the workers cannot see it: they must load the shipped copy
+        source = functools.partial(registry.source, "matcher")
+        out = list(ex.imap(source, ["count-bright-ray"] * 3, registry.load_plugins, ([str(plugin)],), progress=False))
+        assert out == ["decorator"] * 3
+        ex.close()  # joined the module's instance: leaves it running
+        assert ray.is_initialized()
+
+    def test_cli_run_on_ray_with_a_plugin(self, ray_local, routes_spec, tmp_path):
+        plugin = tmp_path / "plugins" / "my_matcher.py"
+        plugin.parent.mkdir()
+        plugin.write_text(PLUGIN)
+        rc = main(["run", "--plugin", str(plugin), "--matcher", "count-bright", "--matcher-opt", "threshold=170",
+                   "--dataset", str(routes_spec), "--executor", "ray", "--out", str(tmp_path / "res"), "--quiet"])
+        assert rc == 0
+        (run_dir,) = (tmp_path / "res").iterdir()
+        df = pd.read_csv(run_dir / "pairs.csv")
+        assert len(df) == 10 and (df.loc[df["conditions"] == "day-day", "inliers"] > 0).all()
+
+
+def test_make_executor_choices():
+    assert isinstance(make_executor("local", 3), LocalExecutor)
+    with pytest.raises(ValueError, match="unknown executor 'spark'"):
+        make_executor("spark")
+    with pytest.raises(ValueError, match="--ray-address needs --executor ray"):
+        make_executor("local", address="auto")
