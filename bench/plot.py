@@ -1,0 +1,425 @@
+"""``bench plot``: the paper's figures from run folders (or grid folders) alone.
+
+* ``box-<dataset>-<matcher>``: inlier distributions per test sequence and condition
+  pair, one box per transform (the paper's Fig. 4);
+* ``route-<dataset>-<matcher>-<sequence>``: inliers along the route, one panel per
+  condition pair, with the 10/20/30 thresholds and, under the curves, the stretches
+  each transform drives on dead reckoning (what Table II summarises);
+* ``outputs-<dataset>``: RGB and every transform's output for a map and a query image
+  of sample pairs (the paper's Fig. 5);
+* ``proxy-<dataset>-<matcher>-<transform>``: proxy estimate vs actual inliers, copied
+  from the training folder of the run's checkpoint (drawn there by ``bench train``).
+
+PNG (200 dpi) and PDF; sized for a paper column (3.5 in) or the page width (7.16 in),
+8 pt text. Each transform keeps its colour in every figure (:func:`transform_colour`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+
+from bench.metrics import DEFAULT_THRESHOLDS
+
+COLUMN_IN = 3.5
+PAGE_IN = 7.16
+
+#: Fixed colours of the built-in transforms (colour-blind-safe Okabe-Ito and Tol
+#: hues); other names get a stable colour from their name's hash.
+TRANSFORM_COLOURS = {
+    "gray": "#666666", "clahe": "#882255", "equalize": "#999933",
+    "sumlog-theory": "#56B4E9", "sumlog-fixed": "#88CCEE", "sumlog": "#0072B2", "sumlog-e": "#009E73",
+    "mlp": "#E69F00", "mlp-e": "#D55E00",
+}
+_FALLBACK = ["#117733", "#999933", "#DDCC77", "#CC6677", "#44AA99", "#332288", "#661100", "#6699CC"]
+
+
+def transform_colour(name: str) -> str:
+    """The colour of a transform in every figure (``name@matcher`` uses ``name``'s)."""
+    base = name.split("@")[0].split(" (")[0]
+    if base in TRANSFORM_COLOURS:
+        return TRANSFORM_COLOURS[base]
+    return _FALLBACK[zlib.crc32(base.encode()) % len(_FALLBACK)]
+
+
+@dataclass
+class RunInfo:
+    """One run folder, as the figures need it."""
+
+    run_dir: Path
+    config: dict
+    pairs: pd.DataFrame
+    label: str  # transform column name (report.run_label), seed-suffixed when seeds mix
+
+    @property
+    def dataset(self) -> str:
+        return self.config["dataset"]["name"]
+
+    @property
+    def matcher(self) -> str:
+        return self.config["matcher"]["name"]
+
+    @property
+    def transform(self) -> str:
+        return self.config["transform"]["name"]
+
+    @property
+    def checkpoint(self) -> Path | None:
+        w = self.config["transform"].get("weights")
+        return Path(w["path"]) if isinstance(w, dict) and w.get("path") else None
+
+
+def load_runs(paths: list[str | Path]) -> list[RunInfo]:
+    """Run folders from run folders and grid folders (``cells.csv``), in the order given."""
+    from bench.report import load_run
+
+    dirs: list[Path] = []
+    for p in map(Path, paths):
+        if (p / "cells.csv").is_file():
+            from bench.grid import load_grid
+
+            dirs += [Path(d) for d in load_grid(p)["run_dir"]]
+        else:
+            dirs.append(p)
+    runs = []
+    for d in dirs:
+        label, config, pairs = load_run(d)
+        runs.append(RunInfo(d, config, pairs, label))
+    seeds = {}
+    for r in runs:
+        seeds.setdefault((r.dataset, r.matcher, r.label), set()).add(r.config.get("seed", 0))
+    for r in runs:
+        if len(seeds[(r.dataset, r.matcher, r.label)]) > 1:
+            r.label = f"{r.label} s{r.config.get('seed', 0)}"
+    return runs
+
+
+def _groups(runs: list[RunInfo]) -> dict[tuple[str, str], list[RunInfo]]:
+    out: dict[tuple[str, str], list[RunInfo]] = {}
+    for r in runs:
+        out.setdefault((r.dataset, r.matcher), []).append(r)
+    return out
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "legend.fontsize": 7,
+                         "xtick.labelsize": 7, "ytick.labelsize": 7, "axes.spines.top": False,
+                         "axes.spines.right": False, "savefig.bbox": "tight", "savefig.pad_inches": 0.02,
+                         "pdf.fonttype": 42})
+    return plt
+
+
+def _save(fig, out: Path, stem: str) -> list[Path]:
+    from bench.store import atomic_write
+    import io
+
+    paths = []
+    for ext, dpi in (("png", 200), ("pdf", None)):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, dpi=dpi)
+        path = out / f"{stem}.{ext}"
+        atomic_write(path, buf.getvalue())
+        paths.append(path)
+    return paths
+
+
+def _safe(s: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(s))
+
+
+def _legend(fig, labels: list[str], title: str, ncol: int | None = None) -> None:
+    """One legend above the panels (the figure uses constrained layout)."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=transform_colour(lab), edgecolor="black", linewidth=0.5, label=lab) for lab in labels]
+    fig.legend(handles=handles, loc="outside upper center", ncol=ncol or min(len(labels), 5), frameon=False,
+               handlelength=1.2, columnspacing=1.0, title=title, title_fontsize=7)
+
+
+# ----------------------------------------------------------------------------- box plots
+
+
+def box_plots(runs: list[RunInfo], out: Path) -> list[Path]:
+    """Inlier distributions per sequence (rows) and condition pair (x), a box per transform."""
+    plt = _plt()
+    written = []
+    for (dataset, matcher), group in _groups(runs).items():
+        seqs = list(dict.fromkeys(s for r in group for s in r.pairs["sequence"].astype(str)))
+        conds = list(dict.fromkeys(c for r in group for c in r.pairs["conditions"].astype(str)))
+        width = COLUMN_IN if len(conds) * len(group) <= 12 else PAGE_IN
+        fig, axes = plt.subplots(len(seqs), 1, figsize=(width, 0.6 + 1.5 * len(seqs)), squeeze=False, sharex=True,
+                                 layout="constrained")
+        step = 0.8 / len(group)
+        for ax, seq in zip(axes[:, 0], seqs):
+            for k, r in enumerate(group):
+                sub = r.pairs[r.pairs["sequence"].astype(str) == seq]
+                data = [sub.loc[sub["conditions"].astype(str) == c, "inliers"].to_numpy(float) for c in conds]
+                pos = np.arange(len(conds)) - 0.4 + step * (k + 0.5)
+                keep = [i for i, d in enumerate(data) if len(d)]
+                if not keep:
+                    continue
+                bp = ax.boxplot([data[i] for i in keep], positions=pos[keep], widths=step * 0.85, patch_artist=True,
+                                showfliers=True, flierprops={"markersize": 1.5, "alpha": 0.5},
+                                medianprops={"color": "black", "linewidth": 0.8},
+                                boxprops={"linewidth": 0.5}, whiskerprops={"linewidth": 0.5}, capprops={"linewidth": 0.5})
+                for patch in bp["boxes"]:
+                    patch.set_facecolor(transform_colour(r.label))
+            ax.set_title(f"{seq}", loc="left", pad=2)
+            ax.set_ylabel("inliers")
+            ax.set_ylim(bottom=0)
+            ax.grid(axis="y", linewidth=0.3, alpha=0.6)
+        axes[-1, 0].set_xticks(np.arange(len(conds)))
+        axes[-1, 0].set_xticklabels([c.replace("-", "\n") if len(conds) > 3 else c for c in conds])
+        axes[-1, 0].set_xlabel("map / query condition")
+        _legend(fig, [r.label for r in group], f"inliers per condition pair: {dataset}, {matcher}")
+        written += _save(fig, out, f"box-{_safe(dataset)}-{_safe(matcher)}")
+        plt.close(fig)
+    return written
+
+
+# ----------------------------------------------------------------------------- routes
+
+
+def _along(sub: pd.DataFrame) -> tuple[np.ndarray, str]:
+    """Distance along the route (m) of each query frame, or the frame index without positions."""
+    if "qx" in sub and sub["qx"].notna().all():
+        pos = sub[["qx", "qy", "qz"]].to_numpy(float)
+        return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))]), "distance along route (m)"
+    return sub["query_index"].to_numpy(float), "query frame"
+
+
+def _stretches(ok: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, stop)`` index ranges of consecutive False values."""
+    out, start = [], None
+    for i, v in enumerate(ok):
+        if not v and start is None:
+            start = i
+        if v and start is not None:
+            out.append((start, i))
+            start = None
+    if start is not None:
+        out.append((start, len(ok)))
+    return out
+
+
+def route_plots(runs: list[RunInfo], out: Path, thresholds=DEFAULT_THRESHOLDS) -> list[Path]:
+    """Inliers along each test route, a panel per condition pair, dead-reckoning stretches below."""
+    plt = _plt()
+    written = []
+    shades = np.linspace(0.25, 0.9, len(thresholds))  # darker bar: failing a lower threshold
+    for (dataset, matcher), group in _groups(runs).items():
+        have = [r for r in group if (r.pairs["query_index"] >= 0).any()]
+        if not have:
+            continue
+        seqs = list(dict.fromkeys(s for r in have for s in r.pairs["sequence"].astype(str)))
+        for seq in seqs:
+            conds = list(dict.fromkeys(c for r in have for c in r.pairs.loc[r.pairs["sequence"].astype(str) == seq, "conditions"].astype(str)))
+            ncol = 1 if len(conds) == 1 else 2
+            nrow = -(-len(conds) // ncol)
+            fig, axes = plt.subplots(nrow, ncol, figsize=(COLUMN_IN if ncol == 1 else PAGE_IN, 0.7 + 1.4 * nrow),
+                                     squeeze=False, sharey=True, layout="constrained")
+            ymax = max(1.0, max(float(r.pairs["inliers"].max()) for r in have))
+            # Linear up to the highest threshold, logarithmic above: the thresholds stay
+            # apart however many inliers the easy pairs have. Bars share the band below 0.
+            lin = float(max(thresholds))
+            bar_h = 0.6 * lin / (len(have) + 0.5) / 1.3
+            for ax, cond in zip(axes.ravel(), conds):
+                for k, r in enumerate(have):
+                    sub = r.pairs[(r.pairs["sequence"].astype(str) == seq) & (r.pairs["conditions"].astype(str) == cond)]
+                    sub = sub.sort_values("query_index")
+                    if sub.empty:
+                        continue
+                    x, xlabel = _along(sub)
+                    y = sub["inliers"].to_numpy(float)
+                    colour = transform_colour(r.label)
+                    ax.plot(x, y, color=colour, linewidth=0.9, marker="." if len(x) < 40 else None, markersize=3)
+                    y0 = -(k + 1) * bar_h * 1.3
+                    # one bar per transform under the axis: where it is on dead reckoning
+                    for t, alpha in zip(sorted(thresholds, reverse=True), shades):
+                        for a, b in _stretches(y >= t):
+                            left = x[a - 1] if a > 0 else x[a]  # measured from the last frame that localised
+                            right = x[b - 1] if b - 1 > a - 1 else x[a]
+                            ax.add_patch(plt.Rectangle((left, y0), max(right - left, 0.004 * (x.max() - x.min() + 1)),
+                                                       bar_h, facecolor=colour, alpha=float(alpha), linewidth=0))
+                for t in thresholds:
+                    ax.axhline(t, color="0.4", linestyle=(0, (3, 2)), linewidth=0.5)
+                ax.set_yscale("symlog", linthresh=lin, linscale=1.5)
+                ax.set_ylim(-(len(have) + 0.5) * bar_h * 1.3, max(ymax * 1.3, lin * 1.5))
+                ax.set_yticks([t for t in (0, *thresholds, 100, 300, 1000, 3000, 10000) if t <= ymax * 1.3 or t <= lin])
+                ax.set_yticklabels([str(t) for t in ax.get_yticks().astype(int)])
+                ax.yaxis.set_minor_locator(plt.NullLocator())
+                ax.set_title(cond, loc="left", pad=2)
+                ax.set_xlabel(xlabel)
+                ax.grid(axis="y", linewidth=0.3, alpha=0.4)
+            for ax in axes[:, 0]:
+                ax.set_ylabel("inliers")
+            for ax in axes.ravel()[len(conds):]:
+                ax.set_visible(False)
+            _legend(fig, [r.label for r in have],
+                    f"inliers along {seq} ({dataset}, {matcher}); dashed: {'/'.join(map(str, thresholds))} inliers; "
+                    "bars: dead reckoning below them (darker = lower)")
+            written += _save(fig, out, f"route-{_safe(dataset)}-{_safe(matcher)}-{_safe(seq)}")
+            plt.close(fig)
+    return written
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def _sample_pairs(runs: list[RunInfo], n: int) -> list[str]:
+    """Pair ids to show: the first pair of the ``n`` condition pairs with the fewest
+    inliers on average over the runs (appearance change is what the figure is about)."""
+    both = pd.concat([r.pairs[["pair_id", "conditions", "inliers"]] for r in runs])
+    order = both.groupby("conditions", sort=False)["inliers"].mean().sort_values().index[:n]
+    first = runs[0].pairs
+    return [str(first.loc[first["conditions"] == c, "pair_id"].iloc[len(first.loc[first["conditions"] == c]) // 2]) for c in order]
+
+
+def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
+    """RGB and each transform's output (rows) for map and query images of sample pairs."""
+    from bench.datasets import load_dataset
+    from bench.evaluate import make_transform
+    from bench.images import ResizePolicy, read_rgb, resize_rgb
+    from bench.pairs import test_pairs
+
+    plt = _plt()
+    written = []
+    by_ds: dict[str, list[RunInfo]] = {}
+    for r in runs:
+        by_ds.setdefault(r.dataset, []).append(r)
+    for dataset, group in by_ds.items():
+        cfg = group[0].config
+        stored = {k: (None if v == "none" else v) for k, v in cfg["dataset"]["resize"].items()}  # TOML has no None
+        resize = ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in stored.items()})
+        try:
+            ds = load_dataset(cfg["dataset"]["spec"], resize=resize)
+            wanted = _sample_pairs(group, n_pairs)
+            pairs = {p.pair_id: p for p in test_pairs(ds, cfg.get("split", "test"))}
+            chosen = [pairs[w] for w in wanted if w in pairs]
+        except Exception as exc:  # the data may not be on this machine: the other figures still come
+            print(f"[plot] outputs-{dataset}: skipped, cannot load the dataset's images ({exc})", file=sys.stderr)
+            continue
+        if not chosen:
+            continue
+        distinct: dict[tuple, RunInfo] = {}
+        for r in group:  # one row per distinct transform; a checkpoint trained per matcher is its own row
+            distinct.setdefault((r.transform, repr(r.config["transform"].get("conf")), str(r.checkpoint)), r)
+        labels = [r.label for r in distinct.values()]
+        transforms = {(r.label if labels.count(r.label) == 1 else f"{r.label} ({r.matcher})"): r for r in distinct.values()}
+        rows = ["RGB"] + list(transforms)
+        imgs = {p.pair_id: [resize_rgb(read_rgb(p.image1, ds.bayer), ds.resize), resize_rgb(read_rgb(p.image2, ds.bayer), ds.resize)]
+                for p in chosen}
+        h, w = next(iter(imgs.values()))[0].shape[:2]
+        ncol = 2 * len(chosen)
+        fig_w = PAGE_IN if ncol > 2 else COLUMN_IN
+        left, right, top, bottom, wspace, hspace = 0.07, 0.995, 0.0, 0.005, 0.03, 0.06
+        img_w = fig_w * (right - left) / (ncol + wspace * (ncol - 1))
+        title_in = 0.16
+        fig_h = (len(rows) * img_w * h / w * (1 + hspace)) / (1 - bottom) + title_in
+        top = 1 - title_in / fig_h
+        fig, axes = plt.subplots(len(rows), ncol, figsize=(fig_w, fig_h), squeeze=False)
+        for row, name in enumerate(rows):
+            t = None
+            if name != "RGB":
+                r = transforms[name]
+                t = make_transform(r.transform, r.config["transform"].get("conf") or {}, str(r.checkpoint) if r.checkpoint else None).eval()
+            for j, p in enumerate(chosen):
+                a, b = imgs[p.pair_id]
+                shown = (a, b) if t is None else t.apply_uint8(a, b)
+                for k, img in enumerate(shown):
+                    ax = axes[row, 2 * j + k]
+                    ax.imshow(img, cmap=None if img.ndim == 3 else "gray", vmin=0, vmax=255, interpolation="nearest")
+                    ax.set_xticks([])
+                    ax.set_yticks([])
+                    for s in ax.spines.values():
+                        s.set_visible(name != "RGB")
+                        s.set_color(transform_colour(name))
+                        s.set_linewidth(1.5)
+                    if row == 0:
+                        ax.set_title(f"{p.conditions.split('-')[k] if '-' in p.conditions else ''} "
+                                     f"({'map' if k == 0 else 'query'})", fontsize=7, pad=2)
+                    if 2 * j + k == 0:
+                        ax.set_ylabel(name.replace("-", "-\n") if len(name) > 7 else name, fontsize=7)
+        fig.subplots_adjust(wspace=wspace, hspace=hspace, left=left, right=right, top=top, bottom=bottom)
+        written += _save(fig, out, f"outputs-{_safe(dataset)}")
+        plt.close(fig)
+    return written
+
+
+# ----------------------------------------------------------------------------- proxy
+
+
+def proxy_figures(runs: list[RunInfo], out: Path) -> list[Path]:
+    """The training folder's proxy scatters of each run with a checkpoint, copied."""
+    written = []
+    seen = set()
+    for r in runs:
+        ckpt = r.checkpoint
+        if ckpt is None or ckpt in seen:
+            continue
+        seen.add(ckpt)
+        stem = f"proxy-{_safe(r.dataset)}-{_safe(r.matcher)}-{_safe(r.label)}"
+        src = ckpt.parent / "fidelity.png"
+        if not src.is_file():
+            print(f"[plot] {stem}: no {src} (trained elsewhere?); skipped", file=sys.stderr)
+            continue
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, out / f"{stem}.png")
+        written.append(out / f"{stem}.png")
+    return written
+
+
+# ----------------------------------------------------------------------------- entry points
+
+FIGURES: dict[str, Callable[[list[RunInfo], Path], list[Path]]] = {
+    "box": box_plots, "route": route_plots, "outputs": output_grid, "proxy": proxy_figures,
+}
+
+
+def draw(paths: list[str | Path], out: Path, kinds=tuple(FIGURES)) -> list[Path]:
+    """Every figure of ``kinds`` for run or grid folders ``paths`` into ``out``."""
+    runs = load_runs(paths)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for kind in kinds:
+        written += FIGURES[kind](runs, out)
+    return written
+
+
+def grid_figures(folder: Path, log=print) -> list[Path]:
+    written = draw([folder], folder / "figures")
+    log(f"{len(written)} figure files in {folder / 'figures'}")
+    return written
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", help="run folders (results/<run-id>) and/or grid folders (results/grid-<hash>)")
+    p.add_argument("--out", help="figures folder (default: <grid>/figures for one grid folder, else results/figures)")
+    p.add_argument("--figure", action="append", choices=sorted(FIGURES), default=[],
+                   help="which figures (repeatable; default all)")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.out:
+        out = Path(args.out)
+    elif len(args.runs) == 1 and (Path(args.runs[0]) / "cells.csv").is_file():
+        out = Path(args.runs[0]) / "figures"
+    else:
+        out = Path("results") / "figures"
+    for path in draw(args.runs, out, tuple(args.figure) or tuple(FIGURES)):
+        print(path)
+    return 0
