@@ -1,4 +1,4 @@
-"""``python -m bench``: list, run, table, train, data, headroom, perf, plot.
+"""``python -m bench``: list, run, table, train, data, headroom, perf, grid, plot.
 
 Each subcommand lives in its own module exposing ``configure_parser(parser)`` and
 ``main(args) -> int``; modules are imported only for the subcommand that runs, except
@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "data": ("bench.synth.cli", "render the synthetic routes (data synth) or show a frame (data show)"),
     "headroom": ("bench.headroom", "grid-search the best constant SumLog weights for a matcher (before training)"),
     "perf": ("bench.perf", "speed benchmarks of matchers, the harness and the renderer"),
+    "grid": ("bench.grid", "run a whole experiment (matchers x transforms x datasets x seeds) into one report folder"),
     "plot": ("bench.plot", "figures (box plots, route plots, transform outputs, proxy scatter) from run or grid folders"),
 }
 

@@ -62,7 +62,8 @@ def parallel_imap(
 
     backend = active()
     if backend is not None and not isinstance(backend, LocalExecutor):
-        yield from backend.imap(fn, items, initializer, initargs, desc=desc, progress=progress, chunksize=chunksize)
+        yield from backend.imap(fn, items, initializer, initargs, desc=desc, progress=progress, chunksize=chunksize,
+                                workers=workers)
         return
     if backend is not None and workers is None:
         workers = backend.workers
@@ -103,7 +104,9 @@ class Executor(Protocol):
     name: str
 
     def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
-             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1) -> Iterator[Any]: ...
+             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1,
+             workers: int | None = None) -> Iterator[Any]:
+        """``workers``: at most this many workers for this call (None: the backend's own)."""
 
     def close(self) -> None: ...
 
@@ -116,9 +119,9 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers
 
-    def imap(self, fn, items, initializer=None, initargs=(), desc=None, progress=True, chunksize=1):
+    def imap(self, fn, items, initializer=None, initargs=(), desc=None, progress=True, chunksize=1, workers=None):
         with use(self):
-            yield from parallel_imap(fn, items, self.workers, initializer, initargs, desc, progress, chunksize)
+            yield from parallel_imap(fn, items, workers or self.workers, initializer, initargs, desc, progress, chunksize)
 
     def close(self) -> None:
         pass

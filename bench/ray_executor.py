@@ -159,15 +159,17 @@ class RayExecutor:
         return max(self.min_batch, int(chunksize), math.ceil(n_items / max(1, n_actors * BATCHES_PER_ACTOR)))
 
     def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
-             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1) -> Iterator[Any]:
-        """Yield ``fn(item)`` for each item, in order."""
+             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1,
+             workers: int | None = None) -> Iterator[Any]:
+        """Yield ``fn(item)`` for each item, in order, on at most ``workers`` actors
+        (None: the executor's ``workers``, else every CPU of the cluster)."""
         from tqdm.auto import tqdm
 
         items = list(items)
         if not items:
             return
         ray = self._connect()
-        n_actors = min(self.workers or self.cluster_cpus(), len(items))
+        n_actors = min(workers or self.workers or self.cluster_cpus(), len(items))
         size = self.batch_size(len(items), n_actors, chunksize)
         batches = [items[i:i + size] for i in range(0, len(items), size)]
         n_actors = min(n_actors, len(batches))

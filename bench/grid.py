@@ -1,0 +1,448 @@
+"""``bench grid``: a whole experiment (front ends x transforms x datasets x seeds) in one command.
+
+Every cell is one ``bench run``. The grid first trains what needs training (a learned
+transform without ``weights``; the stage-1 proxy of a front end and dataset is trained
+once and shared by every transform trained for it), then evaluates every cell, reusing
+finished runs and pairs, and writes one report folder ``<out>/grid-<hash>/``:
+
+* ``grid.toml``: the experiment, resolved (rerun it with ``bench grid --config``);
+* ``cells.csv``: one row per cell: run folder, checkpoint, pairs, timings;
+* ``report.md`` and ``report.tex``: Table I (inlier mean and sample std, pairs per row)
+  and Table II (maximum distance on dead reckoning) across all cells, per dataset;
+* ``figures/``: box plots, inliers along the route, transform outputs and proxy
+  scatters as PNG and PDF (see :mod:`bench.plot`).
+
+The hash covers what defines the experiment (cells, split, limit, protocol, resize),
+not where data or results live. An interrupted grid resumes where it stopped: a cell's
+finished pairs are kept in its run folder, a trained checkpoint is reused.
+
+The experiment file (TOML; every key optional, command-line flags override it)::
+
+    datasets = ["synth"]                # spec names or paths
+    seeds = [0]
+    split = "test"
+    limit = 0                           # 0: every pair
+    matchers = ["orb", {name = "sift", conf = {max_features = 1000}}]
+    transforms = ["gray", "mlp-e", {name = "sumlog", weights = "path/to/best.pt"}]
+
+A matcher or transform is a registry name, or a table with ``name`` and optionally
+``conf`` (options merged over its ``default_conf``), ``label`` (column name in the
+report) and, for a transform, ``weights`` (a checkpoint; skips training).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from bench.config import ConfigError, dump_toml, load_toml, stable_hash
+from bench.metrics import DEFAULT_THRESHOLDS
+from bench.store import atomic_write
+
+#: A row of Table I is "at chance level" when no cell reaches this mean inlier count
+#: (the lowest localisation threshold of Table II): nothing localises, so a best
+#: value would only mark noise and is not bold.
+CHANCE_INLIERS = DEFAULT_THRESHOLDS[0]
+
+GRID_KEYS = {"datasets", "seeds", "split", "limit", "matchers", "transforms", "query_offset", "resize", "height",
+             "data_root", "plugins", "out", "workers", "no_train"}
+
+
+@dataclass(frozen=True)
+class Component:
+    """A matcher or transform of the grid: registry name, options, optional weights."""
+
+    name: str
+    conf: tuple = ()  # sorted (key, value) items: hashable, order-free
+    weights: str | None = None
+    label: str | None = None
+
+    @property
+    def conf_dict(self) -> dict:
+        return dict(self.conf)
+
+    def ident(self) -> dict:
+        return {"name": self.name, "conf": self.conf_dict, "weights": self.weights}
+
+
+@dataclass(frozen=True)
+class Cell:
+    dataset: str
+    matcher: Component
+    transform: Component
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.dataset}/{self.matcher.label or self.matcher.name}/{self.transform.label or self.transform.name}/s{self.seed}"
+
+
+@dataclass
+class GridSpec:
+    """A resolved experiment; :meth:`cells` is the cross product in a stable order."""
+
+    matchers: list[Component]
+    transforms: list[Component]
+    datasets: list[str] = field(default_factory=lambda: ["synth"])
+    seeds: list[int] = field(default_factory=lambda: [0])
+    split: str = "test"
+    limit: int | None = None
+    query_offset: int | None = None
+    resize: str | None = None
+    height: int | None = None
+    data_root: str | None = None
+    plugins: list[str] = field(default_factory=list)
+    out: str = "results"
+    workers: int | None = None
+    no_train: bool = False
+
+    def cells(self) -> list[Cell]:
+        return [Cell(d, m, t, s) for d in self.datasets for m in self.matchers for s in self.seeds for t in self.transforms]
+
+    def identity(self) -> dict:
+        """What the grid hash covers."""
+        return {"datasets": self.datasets, "seeds": self.seeds, "split": self.split, "limit": self.limit,
+                "query_offset": self.query_offset, "resize": self.resize, "height": self.height,
+                "matchers": [m.ident() for m in self.matchers], "transforms": [t.ident() for t in self.transforms]}
+
+    @property
+    def grid_hash(self) -> str:
+        return stable_hash(self.identity(), 10)
+
+    @property
+    def folder(self) -> Path:
+        return Path(self.out) / f"grid-{self.grid_hash}"
+
+    def to_toml(self) -> str:
+        def comp(c: Component, with_weights: bool) -> dict:
+            d: dict[str, Any] = {"name": c.name}
+            if c.conf:
+                d["conf"] = c.conf_dict
+            if c.label:
+                d["label"] = c.label
+            if with_weights and c.weights:
+                d["weights"] = c.weights
+            return d
+
+        head = {k: v for k, v in {"datasets": self.datasets, "seeds": self.seeds, "split": self.split,
+                                  "limit": self.limit or 0, "query_offset": self.query_offset, "resize": self.resize,
+                                  "height": self.height, "plugins": self.plugins}.items() if v is not None}
+        # dump_toml writes scalars and tables; the component lists are arrays of tables.
+        text = f"# bench grid experiment {self.grid_hash}\n" + dump_toml(head)
+        for key, items, ww in (("matchers", self.matchers, False), ("transforms", self.transforms, True)):
+            for c in items:
+                text += f"\n[[{key}]]\n" + dump_toml(comp(c, ww)).replace("[conf]", f"[{key}.conf]")
+        return text
+
+
+def _component(entry: Any, where: str, allow_weights: bool) -> Component:
+    if isinstance(entry, str):
+        return Component(entry)
+    if not isinstance(entry, dict) or "name" not in entry:
+        raise ConfigError(f"{where}: expected a registry name or a table with 'name' (and optional conf, label"
+                          + (", weights" if allow_weights else "") + f"), got {entry!r}")
+    allowed = {"name", "conf", "label"} | ({"weights"} if allow_weights else set())
+    unknown = set(entry) - allowed
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    conf = entry.get("conf", {})
+    if not isinstance(conf, dict):
+        raise ConfigError(f"{where}.conf: expected a table of options, got {conf!r}")
+    return Component(str(entry["name"]), tuple(sorted(conf.items())), entry.get("weights") or None, entry.get("label"))
+
+
+def _list(value: Any, where: str, kind=str) -> list:
+    items = value if isinstance(value, list) else [value]
+    try:
+        return [kind(v) for v in items]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: expected a list of {kind.__name__}, got {value!r}") from None
+
+
+def load_spec(path: str | Path | None = None, overrides: dict | None = None) -> GridSpec:
+    """A :class:`GridSpec` from an experiment file and/or overrides (CLI flags win)."""
+    raw: dict[str, Any] = load_toml(path) if path else {}
+    where = str(path) if path else "bench grid"
+    unknown = set(raw) - GRID_KEYS
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; an experiment file may hold {sorted(GRID_KEYS)}")
+    raw.update({k: v for k, v in (overrides or {}).items() if v not in (None, [], ())})
+    matchers = [_component(e, f"{where}: matchers[{i}]", False) for i, e in enumerate(_list(raw.get("matchers", []), "matchers", lambda x: x))]
+    transforms = [_component(e, f"{where}: transforms[{i}]", True) for i, e in enumerate(_list(raw.get("transforms", []), "transforms", lambda x: x))]
+    if not matchers or not transforms:
+        raise ConfigError(f"{where}: a grid needs at least one matcher and one transform "
+                          "(--matcher/--transform, or matchers = [...] and transforms = [...] in the experiment file)")
+    for label, comps in (("matcher", matchers), ("transform", transforms)):
+        keys = [c.label or c.name for c in comps]
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        if dup:
+            raise ConfigError(f"{where}: {label} {dup} listed twice; give each a distinct label = \"...\"")
+    limit = int(raw.get("limit") or 0) or None
+    return GridSpec(
+        matchers=matchers, transforms=transforms,
+        datasets=_list(raw.get("datasets", ["synth"]), "datasets"), seeds=_list(raw.get("seeds", [0]), "seeds", int),
+        split=str(raw.get("split", "test")), limit=limit,
+        query_offset=int(raw["query_offset"]) if raw.get("query_offset") is not None else None,
+        resize=raw.get("resize"), height=raw.get("height"), data_root=raw.get("data_root"),
+        plugins=_list(raw.get("plugins", []), "plugins"), out=str(raw.get("out", "results")),
+        workers=int(raw["workers"]) if raw.get("workers") is not None else None, no_train=bool(raw.get("no_train", False)),
+    )
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def _run_kwargs(spec: GridSpec, cell: Cell) -> dict:
+    from bench.images import ResizePolicy
+
+    return dict(split=spec.split, query_offset=spec.query_offset, matcher_conf=cell.matcher.conf_dict,
+                transform_conf=cell.transform.conf_dict, weights=cell.transform.weights, seed=cell.seed,
+                data_root=spec.data_root, resize=ResizePolicy.parse(spec.resize, spec.height, where="grid resize/height"),
+                plugins=tuple(spec.plugins), limit=spec.limit, no_train=spec.no_train)
+
+
+def _needs_training(cell: Cell) -> bool:
+    from bench import registry
+
+    return bool(registry.get("transform", cell.transform.name).trainable and not cell.transform.weights)
+
+
+def train_cell(spec: GridSpec, cell: Cell) -> str:
+    """Train (or find) the checkpoint of a learned transform cell; returns its path.
+
+    The only place the grid reaches training: through the evaluation's own
+    find-or-train step (:func:`bench.evaluate.resolve`), so a grid trains exactly
+    what ``bench run`` of the same cell would.
+    """
+    from bench.evaluate import resolve
+
+    kwargs = {**_run_kwargs(spec, cell), "limit": 1}
+    config = resolve(cell.matcher.name, cell.transform.name, cell.dataset, **kwargs)[0]
+    return config["transform"]["weights"]["path"]
+
+
+def run_cell(spec: GridSpec, cell: Cell, progress: bool, workers: int | None = None) -> dict:
+    """Evaluate one cell (resuming its run folder); one row of ``cells.csv``."""
+    from bench.evaluate import run
+
+    t0 = time.perf_counter()
+    table = run(cell.matcher.name, cell.transform.name, cell.dataset, workers=workers or spec.workers, out=spec.out,
+                progress=progress, verbose=True, **_run_kwargs(spec, cell))
+    run_dir = Path(table.attrs["run_dir"])
+    prov = json.loads((run_dir / "provenance.json").read_text())
+    config = load_toml(run_dir / "config.toml")
+    weights = config["transform"].get("weights")
+    return {
+        "dataset": config["dataset"]["name"], "dataset_spec": cell.dataset, "matcher": cell.matcher.label or cell.matcher.name,
+        "transform": cell.transform.label or cell.transform.name, "seed": cell.seed, "run_id": table.attrs["run_id"],
+        "run_dir": str(run_dir), "checkpoint": weights.get("path", "") if isinstance(weights, dict) else "",
+        "pairs": len(table), "pairs_evaluated": prov.get("pairs_evaluated"), "pairs_reused": prov.get("pairs_reused"),
+        "eval_seconds": round(prov.get("wall_seconds", float("nan")), 3), "cell_seconds": round(time.perf_counter() - t0, 3),
+        "median_pair_seconds": round(float(table["seconds"].median()), 5) if len(table) else float("nan"),
+        "mean_inliers": round(float(table["inliers"].mean()), 3) if len(table) else float("nan"),
+    }
+
+
+def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[Cell, dict]:
+    """``cells.csv`` rows of every cell. The first cell of each dataset runs alone: it
+    renders or checks the data the others then share. The rest run one after another
+    on the local pool, or side by side on Ray, whose scheduler hands free CPUs to
+    whichever cell has work."""
+    from bench.executor import active
+
+    rows: dict[Cell, dict] = {}
+    first = {c.dataset: c for c in reversed(cells)}
+    rest = [c for c in cells if first[c.dataset] is not c]
+    for cell in first.values():
+        rows[cell] = run_cell(spec, cell, progress)
+    backend = active()
+    parallel = 1
+    if backend is not None and getattr(backend, "name", "") == "ray" and rest:
+        parallel = min(len(rest), backend.cluster_cpus())
+    if parallel > 1:
+        # CPUs split between the cells running at once: no cell waits for actors
+        # another one holds.
+        share = max(1, backend.cluster_cpus() // parallel)
+        log(f"evaluating {len(rest)} cells side by side on Ray ({parallel} at a time, {share} CPUs each)")
+        with ThreadPoolExecutor(parallel) as pool:
+            for cell, row in zip(rest, pool.map(lambda c: run_cell(spec, c, False, workers=share), rest)):
+                rows[cell] = row
+    else:
+        for cell in rest:
+            rows[cell] = run_cell(spec, cell, progress)
+    return rows
+
+
+def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log=None) -> Path:
+    """Train, evaluate and report every cell of ``spec``; returns the report folder."""
+    from bench import registry
+
+    log = log or (lambda msg: print(f"[grid] {msg}", file=sys.stderr))
+    registry.load_plugins(spec.plugins)
+    for c in spec.matchers:  # unknown names fail before any work
+        registry.get("matcher", c.name)
+    for c in spec.transforms:
+        registry.get("transform", c.name)
+    folder = spec.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write(folder / "grid.toml", spec.to_toml())
+    cells = spec.cells()
+    log(f"{folder}: {len(cells)} cells ({len(spec.datasets)} datasets x {len(spec.matchers)} matchers x "
+        f"{len(spec.transforms)} transforms x {len(spec.seeds)} seeds)")
+
+    train_seconds: dict[Cell, float] = {}
+    to_train = [c for c in cells if _needs_training(c)]
+    for i, cell in enumerate(to_train, 1):
+        log(f"training {i}/{len(to_train)}: {cell.key}")
+        t0 = time.perf_counter()
+        train_cell(spec, cell)
+        train_seconds[cell] = round(time.perf_counter() - t0, 3)
+
+    # Each run's own summary would go to stdout; the grid prints one report at the end.
+    with contextlib.redirect_stdout(io.StringIO()):
+        rows = _evaluate(spec, cells, progress, log)
+    table = pd.DataFrame([{**rows[c], "train_seconds": train_seconds.get(c, 0.0)} for c in cells])
+    atomic_write(folder / "cells.csv", table.to_csv(index=False))
+    write_report(folder, table)
+    if figures:
+        from bench.plot import grid_figures
+
+        grid_figures(folder, log=log)
+    log(f"report: {folder / 'report.md'}")
+    return folder
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def cell_labels(cells: pd.DataFrame) -> list[str]:
+    """Column names: the transform, prefixed by the matcher when the cells mix matchers,
+    suffixed by the seed when they mix seeds."""
+    many_m = cells["matcher"].nunique() > 1
+    many_s = cells["seed"].nunique() > 1
+    return [(f"{m}/" if many_m else "") + str(t) + (f" s{s}" if many_s else "")
+            for m, t, s in zip(cells["matcher"], cells["transform"], cells["seed"])]
+
+
+def _no_contest(values: pd.DataFrame, decimals: int) -> pd.Series:
+    """Rows where marking a best value says nothing: fewer than two values, or all equal."""
+    rounded = values.round(decimals)
+    return (rounded.notna().sum(axis=1) < 2) | (rounded.nunique(axis=1) <= 1)
+
+
+def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAULT_THRESHOLDS) -> str:
+    """Table I (mean, sample std, pairs per row) and Table II of ``runs`` as ``fmt`` text.
+
+    No value is bold in a row with nothing to compare (one value, or all equal), and
+    none in a Table I row where every mean is below :data:`CHANCE_INLIERS`.
+    """
+    from bench.report import KEYS, _best, _best_per_threshold, render, table_two
+
+    means, stds, counts = {}, {}, {}
+    for label, pairs in runs:
+        g = pairs.groupby(KEYS, sort=False)["inliers"]
+        means[label], stds[label], counts[label] = g.mean(), g.std(ddof=1), g.count()
+    means, stds, counts = pd.DataFrame(means), pd.DataFrame(stds), pd.DataFrame(counts)
+    cells = means.round(0).astype("Int64").astype(str) + " (" + stds.round(0).astype("Int64").astype(str) + ")"
+    cells = cells.where(means.notna(), "-").where(stds.notna() | means.isna(), means.round(0).astype("Int64").astype(str) + " (-)")
+    lo, hi = counts.min(axis=1).astype("Int64"), counts.max(axis=1).astype("Int64")
+    pairs_col = [str(a) if a == b else f"{a}-{b}" for a, b in zip(lo, hi)]
+    bold = _best(means, True)
+    quiet = _no_contest(means, 0) | (means.max(axis=1) < CHANCE_INLIERS)
+    bold.loc[quiet] = False
+    cells.insert(0, "pairs", pairs_col)
+    bold.insert(0, "pairs", False)
+    out = [render(cells, bold, fmt, "Table I: inlier feature matches, mean (sample std); pairs per row")]
+    dr = table_two(runs, thresholds)
+    if not dr.empty:
+        dcells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
+        dbold = _best_per_threshold(dr)
+        for t in dr.columns.get_level_values(0).unique():
+            quiet = _no_contest(dr[t], 1)
+            for c in dr[t].columns:
+                dbold.loc[quiet, (t, c)] = False
+        out.append(render(dcells, dbold, fmt, "Table II: maximum distance on dead reckoning (m) at >= N inliers"))
+    return "\n".join(out)
+
+
+def write_report(folder: Path, cells: pd.DataFrame) -> None:
+    """``report.md`` and ``report.tex`` of a grid folder from its ``cells.csv`` rows."""
+    md = [f"# Grid {folder.name}\n", f"{len(cells)} cells; run folders and timings in `cells.csv`, "
+          "figures in `figures/`.\n"]
+    tex = [f"% bench grid {folder.name}: {len(cells)} cells"]
+    # One section per dataset and front end: a row compares transforms for one front end.
+    for (dataset, matcher), sub in cells.groupby(["dataset", "matcher"], sort=False):
+        runs = [(label, pd.read_csv(Path(d) / "pairs.csv", keep_default_na=False, na_values=[""]))
+                for label, d in zip(cell_labels(sub), sub["run_dir"])]
+        md += [f"## {dataset}, {matcher}\n", grid_tables(runs, "md")]
+        tex += [f"% {dataset}, {matcher}",
+                grid_tables(runs, "tex").replace("\\caption{", f"\\caption{{{_tex(dataset)}, {_tex(matcher)}: ")]
+    atomic_write(folder / "report.md", "\n".join(md))
+    atomic_write(folder / "report.tex", "\n".join(tex))
+
+
+def _tex(s: str) -> str:
+    return str(s).replace("_", r"\_")
+
+
+def load_grid(folder: str | Path) -> pd.DataFrame:
+    """``cells.csv`` of a grid folder."""
+    path = Path(folder) / "cells.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no cells.csv; is this a finished grid folder (results/grid-<hash>/)?")
+    return pd.read_csv(path, keep_default_na=False, na_values=[""])
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="experiment file (TOML; see docs/grid.md); flags below override its keys")
+    p.add_argument("--matcher", action="append", default=[], help="front end (repeatable)")
+    p.add_argument("--transform", action="append", default=[], help="transform (repeatable)")
+    p.add_argument("--dataset", action="append", default=[], help="spec name or path (repeatable; default synth)")
+    p.add_argument("--seed", action="append", type=int, default=[], help="seed (repeatable; default 0)")
+    p.add_argument("--split", default=None)
+    p.add_argument("--limit", type=int, help="evaluate only the first N pairs of each cell")
+    p.add_argument("--query-offset", type=int)
+    p.add_argument("--resize", help="HxW for every image")
+    p.add_argument("--height", type=int)
+    p.add_argument("--data-root")
+    p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
+    p.add_argument("--out", default=None, help="results folder (default results/)")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    from bench.executor import add_executor_options
+
+    add_executor_options(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.executor import make_executor, use
+
+    overrides = {"matchers": args.matcher, "transforms": args.transform, "datasets": args.dataset, "seeds": args.seed,
+                 "split": args.split, "limit": args.limit, "query_offset": args.query_offset, "resize": args.resize,
+                 "height": args.height, "data_root": args.data_root, "plugins": args.plugin, "out": args.out,
+                 "workers": args.workers, "no_train": args.no_train or None}
+    spec = load_spec(args.config, overrides)
+    executor = make_executor(args.executor, spec.workers, args.ray_address, spec.plugins)
+    try:
+        with use(executor):
+            folder = run_grid(spec, progress=not args.quiet, figures=not args.no_figures)
+    finally:
+        executor.close()
+    print((folder / "report.md").read_text())
+    print(f"grid folder: {folder}")
+    return 0

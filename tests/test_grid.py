@@ -1,0 +1,201 @@
+"""``bench grid``: experiment files and flags, training first, reuse, resume, report folder."""
+
+import json
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench.cli import main
+from bench.config import ConfigError
+from bench.grid import GridSpec, grid_tables, load_spec, run_grid
+from tests.test_run import write_routes
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def routes_spec(tmp_path):
+    return write_routes(tmp_path / "data")
+
+
+class TestSpec:
+    def test_file_entries_and_flag_overrides(self, tmp_path):
+        f = tmp_path / "exp.toml"
+        f.write_text(textwrap.dedent("""
+            datasets = ["synth-tiny"]
+            seeds = [0, 1]
+            limit = 5
+            matchers = ["orb", {name = "sift", conf = {max_features = 300}, label = "sift-300"}]
+            transforms = ["gray", {name = "sumlog", weights = "w.pt"}]
+        """))
+        spec = load_spec(f)
+        assert [m.label or m.name for m in spec.matchers] == ["orb", "sift-300"]
+        assert spec.matchers[1].conf_dict == {"max_features": 300} and spec.transforms[1].weights == "w.pt"
+        assert spec.limit == 5 and spec.seeds == [0, 1]
+        assert len(spec.cells()) == 2 * 2 * 2
+        flags = load_spec(f, {"matchers": ["akaze"], "seeds": [], "limit": None})
+        assert [m.name for m in flags.matchers] == ["akaze"] and flags.seeds == [0, 1]  # empty flag keeps the file's
+        assert flags.grid_hash != spec.grid_hash
+
+    def test_hash_ignores_order_of_options_and_where_results_go(self, tmp_path):
+        a = load_spec(None, {"matchers": [{"name": "orb", "conf": {"a": 1, "b": 2}}], "transforms": ["gray"]})
+        b = load_spec(None, {"matchers": [{"name": "orb", "conf": {"b": 2, "a": 1}}], "transforms": ["gray"],
+                             "out": str(tmp_path), "data_root": "/elsewhere"})
+        assert a.grid_hash == b.grid_hash and b.folder == tmp_path / f"grid-{a.grid_hash}"
+
+    def test_written_experiment_reloads_to_the_same_grid(self, tmp_path):
+        spec = load_spec(None, {"matchers": ["orb", {"name": "sift", "conf": {"max_features": 300}}],
+                                "transforms": ["gray", {"name": "mlp-e", "weights": "x.pt", "label": "mine"}],
+                                "seeds": [3], "limit": 4})
+        f = tmp_path / "grid.toml"
+        f.write_text(spec.to_toml())
+        again = load_spec(f)
+        assert again.grid_hash == spec.grid_hash and again.cells() == spec.cells()
+
+    def test_documented_example_parses(self):
+        spec = load_spec(ROOT / "docs" / "grid-example.toml")
+        assert {m.name for m in spec.matchers} >= {"orb", "viso2"} and any(t.name == "mlp-e" for t in spec.transforms)
+
+    @pytest.mark.parametrize("text, match", [
+        ("matchers = ['orb']\ntransforms = ['gray']\nsplits = 1", "unknown key.*splits"),
+        ("matchers = ['orb']", "at least one matcher and one transform"),
+        ("matchers = ['orb', 'orb']\ntransforms = ['gray']", "listed twice"),
+        ("matchers = [{conf = {a = 1}}]\ntransforms = ['gray']", "matchers\\[0\\].*'name'"),
+        ("matchers = ['orb']\ntransforms = [{name = 'gray', weigths = 'x'}]", "unknown key.*weigths"),
+    ])
+    def test_bad_files_name_the_problem(self, tmp_path, text, match):
+        f = tmp_path / "bad.toml"
+        f.write_text(text)
+        with pytest.raises(ConfigError, match=match) as exc:
+            load_spec(f)
+        assert str(f) in str(exc.value)
+
+
+class TestTables:
+    def _runs(self):
+        def pairs(rows):
+            return pd.DataFrame([{"sequence": s, "conditions": c, "inliers": v, "query_index": i}
+                                 for i, (s, c, v) in enumerate(rows)])
+        a = pairs([("r", "day-day", 100), ("r", "day-day", 110), ("r", "day-day", 120),
+                   ("r", "day-night", 2), ("r", "day-night", 3), ("r", "dusk-dusk", 40)])
+        b = pairs([("r", "day-day", 50), ("r", "day-day", 60), ("r", "day-day", 70),
+                   ("r", "day-night", 5), ("r", "day-night", 4), ("r", "dusk-dusk", 40)])
+        return [("gray", a), ("clahe", b)]
+
+    def test_pairs_sample_std_and_bold_rules(self):
+        md = grid_tables(self._runs(), "md")
+        rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in md.splitlines()
+                if line.startswith("| r /")}
+        assert rows["r / day-day"] == ["3", "**110 (10)**", "60 (10)"]  # sample std of 100, 110, 120 is 10
+        assert rows["r / day-night"] == ["2", "2 (1)", "4 (1)"]  # below 10 inliers everywhere: chance, no bold
+        assert rows["r / dusk-dusk"] == ["1", "40 (-)", "40 (-)"]  # a tie: nothing to mark; one pair: no std
+
+    def test_one_column_has_nothing_to_compare(self):
+        md = grid_tables(self._runs()[:1], "md")
+        assert "**" not in md
+
+    def test_tex(self):
+        tex = grid_tables(self._runs(), "tex")
+        assert "\\textbf{110 (10)}" in tex and "pairs" in tex and "\\toprule" in tex
+
+
+def _checkpoint(tmp_path):
+    """A SumLog checkpoint (constant weights, not trained) with the fidelity plot a
+    training folder holds, in the layout ``bench train`` writes."""
+    import bench
+
+    folder = tmp_path / "models" / "sumlog-x"
+    folder.mkdir(parents=True)
+    t = bench.transform("sumlog", init_weights=[1.0, 0.6, 0.4])
+    t.save_checkpoint(folder / "best.pt", {"matcher": "orb", "dataset": {"name": "tiny"}, "preset": "quick"})
+    (folder / "fidelity.png").write_bytes(_png())
+    return folder / "best.pt"
+
+
+def _png() -> bytes:
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.new("RGB", (8, 8), (200, 10, 10)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+class TestRunGrid:
+    def test_trains_first_reuses_resumes_and_reports(self, routes_spec, tmp_path, monkeypatch, capsys):
+        import bench.train as T
+
+        ckpt = _checkpoint(tmp_path)
+        calls = []
+
+        def find_or_train(transform, matcher, matcher_conf, ds, transform_conf=None, **kw):
+            # training happens before any cell is evaluated
+            calls.append((transform, matcher, kw.get("seed"), sorted(p.name for p in out.glob("tiny-*"))))
+            return ckpt
+
+        monkeypatch.setattr(T, "find_or_train", find_or_train)
+        out = tmp_path / "results"
+        spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "clahe", "sumlog"],
+                                "datasets": [str(routes_spec)], "out": str(out), "workers": 1})
+        folder = run_grid(spec, progress=False, log=lambda m: None)
+        assert folder == out / f"grid-{spec.grid_hash}"
+        assert calls[0] == ("sumlog", "orb", 0, [])  # trained before any run folder existed
+        cells = pd.read_csv(folder / "cells.csv")
+        assert list(cells["transform"]) == ["gray", "clahe", "sumlog"]
+        assert (cells["pairs"] == 10).all() and (cells["pairs_evaluated"] == 10).all()
+        assert cells.loc[2, "checkpoint"] == str(ckpt) and pd.isna(cells.loc[0, "checkpoint"])
+        assert cells.loc[2, "train_seconds"] > 0 and cells.loc[0, "train_seconds"] == 0
+        for d in cells["run_dir"]:
+            assert (Path(d) / "summary.csv").is_file()
+        md = (folder / "report.md").read_text()
+        assert "| Test sequence | pairs | gray | clahe | sumlog |" in md and "| r1 / day-day | 5 |" in md
+        gray = pd.read_csv(Path(cells.loc[0, "run_dir"]) / "pairs.csv")
+        dd = gray.loc[gray["conditions"] == "day-day", "inliers"]
+        assert f"{dd.mean():.0f} ({dd.std(ddof=1):.0f})" in md
+        assert "\\begin{tabular}" in (folder / "report.tex").read_text()
+        figs = {p.name for p in (folder / "figures").iterdir()}
+        assert {"box-tiny-orb.png", "box-tiny-orb.pdf", "route-tiny-orb-r1.png", "outputs-tiny.png",
+                "proxy-tiny-orb-sumlog.png"} <= figs
+        assert (folder / "grid.toml").is_file()
+
+        # a second call reuses every finished run and pair
+        again = run_grid(spec, progress=False, figures=False, log=lambda m: None)
+        cells2 = pd.read_csv(again / "cells.csv")
+        assert (cells2["pairs_evaluated"] == 0).all() and (cells2["pairs_reused"] == 10).all()
+        pd.testing.assert_series_equal(cells["mean_inliers"], cells2["mean_inliers"])
+
+        # interrupted inside a cell: only its missing pairs are evaluated again
+        clahe_dir = Path(cells.loc[1, "run_dir"])
+        lines = (clahe_dir / "pairs.jsonl").read_text().splitlines()
+        (clahe_dir / "pairs.jsonl").write_text("\n".join(lines[:4]) + "\n" + lines[4][:10])  # cut mid-line
+        run_grid(spec, progress=False, figures=False, log=lambda m: None)
+        cells3 = pd.read_csv(folder / "cells.csv")
+        assert cells3["pairs_evaluated"].tolist() == [0, 6, 0]
+
+    def test_missing_checkpoint_with_no_train_fails_before_evaluating(self, routes_spec, tmp_path):
+        out = tmp_path / "results"
+        spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "mlp"], "datasets": [str(routes_spec)],
+                                "out": str(out), "no_train": True, "workers": 1})
+        with pytest.raises(FileNotFoundError, match="no trained 'mlp' checkpoint"):
+            run_grid(spec, progress=False, log=lambda m: None)
+        assert not list(out.glob("tiny-*"))
+
+    def test_cli_flags(self, routes_spec, tmp_path, capsys):
+        rc = main(["grid", "--matcher", "orb", "--transform", "gray", "--transform", "equalize", "--dataset",
+                   str(routes_spec), "--limit", "4", "--workers", "1", "--out", str(tmp_path / "r"), "--quiet",
+                   "--no-figures"])
+        assert rc == 0
+        text = capsys.readouterr().out
+        assert "## tiny, orb" in text and "| pairs | gray | equalize |" in text
+        (folder,) = (tmp_path / "r").glob("grid-*")
+        assert len(pd.read_csv(folder / "cells.csv")) == 2 and not (folder / "figures").exists()
+
+    def test_unknown_matcher_fails_before_work(self, routes_spec, tmp_path, capsys):
+        rc = main(["grid", "--matcher", "orbb", "--transform", "gray", "--dataset", str(routes_spec),
+                   "--out", str(tmp_path / "r")])
+        assert rc == 2 and "orb" in capsys.readouterr().err
+        assert not (tmp_path / "r").exists()
