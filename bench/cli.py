@@ -1,4 +1,4 @@
-"""``python -m bench``: list, run, table, train, data, headroom, perf.
+"""``python -m bench``: list, run, table, train, data, headroom, perf, grid, plot.
 
 Each subcommand lives in its own module exposing ``configure_parser(parser)`` and
 ``main(args) -> int``; modules are imported only for the subcommand that runs, except
@@ -23,6 +23,8 @@ SUBCOMMANDS = {
     "data": ("bench.synth.cli", "render the synthetic routes (data synth) or show a frame (data show)"),
     "headroom": ("bench.headroom", "grid-search the best constant SumLog weights for a matcher (before training)"),
     "perf": ("bench.perf", "speed benchmarks of matchers, the harness and the renderer"),
+    "grid": ("bench.grid", "run a whole experiment (matchers x transforms x datasets x seeds) into one report folder"),
+    "plot": ("bench.plot", "figures (box plots, route plots, transform outputs, proxy scatter) from run or grid folders"),
 }
 
 
@@ -127,11 +129,15 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, help="evaluate only the first N pairs (smoke tests)")
     p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from bench.executor import add_executor_options
+
+    add_executor_options(p)
 
 
 def main_run(args: argparse.Namespace) -> int:
     from bench.config import parse_options
     from bench.evaluate import run
+    from bench.executor import executor_from_args
     from bench.images import ResizePolicy
 
     dataset = args.dataset
@@ -141,16 +147,17 @@ def main_run(args: argparse.Namespace) -> int:
 
         dataset = load_dataset(dataset or DEFAULT_DATASET, args.data_root,
                                ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), args.dataset_set)
-    run(
-        args.matcher, args.transform, dataset, split=args.split, map_condition=args.map_condition,
-        query_condition=args.query_condition, query_offset=args.query_offset,
-        matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
-        transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
-        no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
-        resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
-        plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
-        fail_fast=args.fail_fast,
-    )
+    with executor_from_args(args):
+        run(
+            args.matcher, args.transform, dataset, split=args.split, map_condition=args.map_condition,
+            query_condition=args.query_condition, query_offset=args.query_offset,
+            matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
+            transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
+            no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
+            resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
+            plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
+            fail_fast=args.fail_fast,
+        )
     return 0
 
 

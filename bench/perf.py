@@ -22,6 +22,9 @@
 * Times a matcher publishes for another machine (viso2's ``timing.csv`` of the C++
   reference) are printed as such, never as a ratio.
 * ``--synth``: the synthetic renderer's own report.
+* ``--executors``: pairs per second of ``bench run`` of the first ``--matcher`` (default
+  orb) on every test pair, local process pool vs a local Ray instance, side by side
+  (:func:`bench.ray_executor.compare_executors`).
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmups", type=int, default=3, help="untimed calls per pair and side before timing")
     p.add_argument("--full-run", action="store_true",
                    help="with --baseline: time whole bench run invocations of the test split, both checkouts in turn")
+    p.add_argument("--executors", action="store_true", help="pairs/s: local pool vs Ray (needs matchbench[ray])")
+    p.add_argument("--workers", type=int, default=None, help="--executors: processes / Ray CPUs (default: all cores)")
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -364,13 +369,19 @@ def _run_quiet(matcher: str, transform: str, ds, out: str, limit: int) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.matcher and not args.synth:
-        print("error: give --matcher NAME (repeatable) and/or --synth", file=sys.stderr)
+    if not args.matcher and not args.synth and not args.executors:
+        print("error: give --matcher NAME (repeatable), --synth and/or --executors", file=sys.stderr)
         return 2
     if args.full_run and not args.baseline:
         print("error: --full-run compares against a checkout: give --baseline DIR", file=sys.stderr)
         return 2
     out: list[str] = []
+    if args.executors:
+        from bench.ray_executor import compare_executors
+
+        print("\n".join(compare_executors(args.matcher[0] if args.matcher else "orb", args.transform,
+                                          args.dataset or _default_dataset(), args.workers, args.repeat)))
+        return 0
     for name in args.matcher:
         out += full_run_lines(name, args) if args.full_run else perf_matcher(name, args)
     if args.synth:
