@@ -12,16 +12,19 @@ from typing import Any
 #: :func:`bench.learn.proxy.triplet_weights`); the paper weighs every pair alike (1,
 #: kept by ``paper``). Two thirds of the proxy's samples are self pairs, whose high
 #: counts dominate an unweighted loss, while Eq. 7 is steered by cross-condition pairs.
+#: ``proxy_size`` runs the proxy on area-downsampled images (``None``: the images' own
+#: size): at 96x320 a proxy step costs about a quarter of one at 192x640, which is what
+#: lets ``quick`` fit a CPU; it still learns the matcher's full-resolution counts.
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "epochs": 3, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,
         "max_train_pairs": 192, "max_val_pairs": 32, "max_fidelity_pairs": 96,
-        "encoder_size": [48, 160], "cross_weight": 3.0,
+        "encoder_size": [48, 160], "cross_weight": 3.0, "proxy_size": [96, 320],
     },
     "paper": {
         "epochs": 10, "proxy_epochs": 10, "batch_size": 8, "lr": 1e-4, "proxy_lr": 1e-4,
         "max_train_pairs": 0, "max_val_pairs": 0, "max_fidelity_pairs": 0,
-        "encoder_size": None, "cross_weight": 1.0,
+        "encoder_size": None, "cross_weight": 1.0, "proxy_size": None,
     },
 }
 
@@ -57,6 +60,7 @@ class TrainConfig:
     max_fidelity_pairs: int | None = None
     encoder_size: list[int] | None = None
     cross_weight: float | None = None
+    proxy_size: list[int] | None = None
     out: str | None = None
     resume: bool = True
 

@@ -44,6 +44,7 @@ def proxy_schedule(cfg) -> dict:
     keys = ("proxy_epochs", "batch_size", "proxy_lr", "max_train_pairs", "max_val_pairs")
     out = {k: getattr(cfg, k) for k in keys}
     out["cross_weight"] = cfg.cross_weight
+    out["proxy_size"] = cfg.proxy_size
     if cfg.train_split != "train":  # the usual split keeps the short key
         out["train_split"] = cfg.train_split
     out["output"] = "softplus"  # proxies with a linear output (before 0.2) are not reused

@@ -32,7 +32,8 @@ class MatcherProxy(nn.Module):
     """Predicts inlier counts for gray image pairs.
 
     Args:
-        image_size: ``(H, W)`` of the images it will see (sizes the final kernel).
+        image_size: ``(H, W)`` it works at (sizes the final kernel); inputs of another
+            size are area-resized to it.
         count_scale: typical count, e.g. the mean self-match count of the labels.
         **conf: architecture options, see ``default_conf``.
 
@@ -63,7 +64,15 @@ class MatcherProxy(nn.Module):
         return cls(tuple(cfg.pop("image_size")), cfg.pop("count_scale"), **cfg)
 
     def forward_scaled(self, gray1: torch.Tensor, gray2: torch.Tensor) -> torch.Tensor:
-        """Predicted counts divided by ``count_scale``, never negative; ``(B,)``."""
+        """Predicted counts divided by ``count_scale``, never negative; ``(B,)``.
+
+        Images of another size than ``image_size`` are area-resized to it first (a
+        preset may run the proxy below the matcher's resolution to save compute; the
+        counts it learns are still those of the matcher at full resolution).
+        """
+        if tuple(gray1.shape[-2:]) != self.image_size:
+            gray1 = F.interpolate(gray1, size=self.image_size, mode="area")
+            gray2 = F.interpolate(gray2, size=self.image_size, mode="area")
         return F.softplus(self.net(to_signed(gray1), to_signed(gray2))[:, 0])
 
     def forward(self, gray1: torch.Tensor, gray2: torch.Tensor) -> torch.Tensor:

@@ -139,7 +139,9 @@ class Trainer:
         # Predicting counts in units of the mean self-match count keeps the
         # regression target near 1 at the start.
         scale = float(max(1.0, np.mean(self.train_labels[:, [0, 2]])))
-        proxy = MatcherProxy(self.image_size, scale).to(self.device)
+        # Never above the images' own size: the proxy may work below the matcher's resolution, not above.
+        size = tuple(min(int(a), b) for a, b in zip(cfg.proxy_size, self.image_size)) if cfg.proxy_size else self.image_size
+        proxy = MatcherProxy(size, scale).to(self.device)
         opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
         best = math.inf
         if state is not None:
