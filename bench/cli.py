@@ -109,6 +109,7 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", help="checkpoint of a trainable transform")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--device", help="torch device of a matcher with a 'device' option (kornia-*): auto, cpu, cuda")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results", help="results folder (default: results/)")
     p.add_argument("--data-root", help="folder that relative dataset roots resolve against")
@@ -124,10 +125,13 @@ def main_run(args: argparse.Namespace) -> int:
     from bench.evaluate import run
     from bench.images import ResizePolicy
 
+    matcher_conf = parse_options(args.matcher_opt, "--matcher-opt")
+    if args.device:
+        matcher_conf["device"] = args.device  # a matcher without the option refuses it by name
     run(
         args.matcher, args.transform, args.dataset, split=args.split, map_condition=args.map_condition,
         query_condition=args.query_condition, query_offset=args.query_offset,
-        matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
+        matcher_conf=matcher_conf,
         transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
         no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
         resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,

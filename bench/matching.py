@@ -103,6 +103,12 @@ class Matcher:
 
     def match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
         """Match two gray images ``(H, W)`` uint8 of the same size."""
+        early = self.check_pair(img1, img2)
+        return early if early is not None else self._match(img1, img2)
+
+    def check_pair(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult | None:
+        """Raise :class:`InputError` for images :meth:`match` does not take; an empty result
+        (with a warning) for images below ``min_size``; None when the pair is fine."""
         for i, img in ((1, img1), (2, img2)):
             if not isinstance(img, np.ndarray) or img.ndim != 2 or img.dtype != np.uint8:
                 raise InputError(
@@ -118,9 +124,9 @@ class Matcher:
         h, w = img1.shape
         if h < self.min_size[0] or w < self.min_size[1]:
             msg = f"matcher {self.name!r}: image {w}x{h} is smaller than the minimum {self.min_size[1]}x{self.min_size[0]}; 0 inliers"
-            warnings.warn(msg, stacklevel=2)
+            warnings.warn(msg, stacklevel=3)
             return MatchResult.empty(msg)
-        return self._match(img1, img2)
+        return None
 
     def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
         raise NotImplementedError

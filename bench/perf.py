@@ -136,7 +136,23 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     lines.append(f"bench run:      {t_full * 1e3:8.2f} ms per pair")
     lines.append(f"{bare_label + ':':16s}{t_bare * 1e3:8.2f} ms per pair")
     lines.append(f"overhead:       {100 * (t_full / t_bare - 1):+.1f} % (ratio {t_full / t_bare:.3f})")
+    if hasattr(matcher, "match_batch"):
+        lines += _perf_batched(matcher, args.transform, pairs, ds.resize, args.repeat)
     return lines
+
+
+def _perf_batched(matcher, transform_name: str, pairs, resize, repeat: int) -> list[str]:
+    """Matching alone on decoded gray pairs: one pair per call vs ``match_batch``."""
+    import bench
+
+    transform = bench.transform(transform_name).eval()
+    grays = [transform.apply_uint8(_bare_read(p.image1, resize), _bare_read(p.image2, resize)) for p in pairs]
+    matcher.match_batch(grays)  # warm (kernels, allocator)
+    t_one = _median_time(lambda: [matcher.match(*g) for g in grays], repeat) / len(grays)
+    t_batch = _median_time(lambda: matcher.match_batch(grays), repeat) / len(grays)
+    where = f"{getattr(matcher, 'device', 'cpu')}, batch_size {matcher.conf.get('batch_size', '?')}"
+    return [f"matching only, one pair per call: {t_one * 1e3:8.2f} ms per pair ({where})",
+            f"matching only, match_batch:       {t_batch * 1e3:8.2f} ms per pair (ratio {t_batch / t_one:.3f})"]
 
 
 def _run_quiet(matcher: str, transform: str, ds, out: str, limit: int) -> None:
