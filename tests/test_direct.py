@@ -1,0 +1,153 @@
+"""The direct objective: ground-truth geometry of pairs and the smooth inlier surrogate."""
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import bench
+from bench.learn.direct import Geometry, geometry_from_poses, pairwise_errors, soft_counts, soft_inlier_count
+from tests.conftest import textured_rgb
+
+K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+
+
+def pose(yaw: float, t) -> np.ndarray:
+    """Camera-to-world pose: OpenCV camera axes, rotated by ``yaw`` about the camera's y axis."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    T[:3, 3] = t
+    return T
+
+
+def project(T_wc: np.ndarray, X: np.ndarray) -> np.ndarray:
+    Xc = (np.linalg.inv(T_wc) @ np.c_[X, np.ones(len(X))].T)[:3].T
+    x = Xc @ K.T
+    return x[:, :2] / x[:, 2:]
+
+
+class TestGeometry:
+    def test_projected_points_have_zero_sampson_error(self):
+        rng = np.random.default_rng(0)
+        X = rng.uniform([-3, -2, 4], [3, 2, 12], (30, 3))
+        T1, T2 = pose(0.0, [0, 0, 0]), pose(0.1, [0.4, 0.05, 1.0])
+        geo = geometry_from_poses(T1, T2, K)
+        assert geo.kind == "fundamental"
+        x1, x2 = (torch.tensor(project(T, X)) for T in (T1, T2))
+        err = pairwise_errors(x1, x2, geo)
+        assert err.shape == (30, 30)
+        assert err.diagonal().max() < 1e-6
+        # a wrong partner is off its epipolar line by pixels, not by rounding
+        assert torch.median(err[~torch.eye(30, dtype=bool)]) > 1.0
+        # the swapped geometry scores the pair in the other order
+        np.testing.assert_allclose(pairwise_errors(x2, x1, geo.swapped()).diagonal(), 0, atol=1e-6)
+
+    def test_no_baseline_gives_the_rotation_homography(self):
+        rng = np.random.default_rng(1)
+        X = rng.uniform([-3, -2, 4], [3, 2, 12], (10, 3))
+        T1, T2 = pose(0.0, [1, 2, 3]), pose(0.05, [1, 2, 3])
+        geo = geometry_from_poses(T1, T2, K)
+        assert geo.kind == "homography"
+        x1, x2 = (torch.tensor(project(T, X)) for T in (T1, T2))
+        assert pairwise_errors(x1, x2, geo).diagonal().max() < 1e-6
+
+
+def tiny_features(n=6, d=8, seed=0, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    xy = torch.rand(n, 2, generator=g, dtype=dtype) * 40
+    desc = torch.rand(n, d, generator=g, dtype=dtype)
+    scores = torch.rand(n, generator=g, dtype=dtype) * 0.05 + 0.01
+    return xy, scores, desc
+
+
+class TestSoftInlierCount:
+    def test_known_answer_identical_features(self):
+        xy, scores, desc = tiny_features(n=20, d=16)
+        strong = torch.full_like(scores, 10.0)  # weights ~1
+        count = soft_inlier_count(xy, strong, desc, xy, strong, desc, Geometry.identity(), {"temperature": 0.001})
+        assert count.ndim == 0
+        assert 19.0 < float(count) <= 20.0
+        # the same matches against the wrong geometry (points moved 10 px) count nothing
+        moved = Geometry("homography", np.array([[1, 0, 10.0], [0, 1, 0], [0, 0, 1]]))
+        assert float(soft_inlier_count(xy, strong, desc, xy, strong, desc, moved, {"temperature": 0.001})) < 1e-3
+        # weak detections count less: responses of 0.001 in image 1 weigh 0.001 / (0.001 + 0.005)
+        weak = soft_inlier_count(xy, torch.full_like(scores, 0.001), desc, xy, strong, desc, Geometry.identity(),
+                                 {"temperature": 0.001, "score_half": 0.005})
+        assert float(weak) == pytest.approx(float(count) / 6, rel=1e-3)
+
+    def test_empty_input_is_zero_and_differentiable(self):
+        xy, scores, desc = tiny_features()
+        desc = desc.requires_grad_()
+        empty = soft_inlier_count(xy[:0], scores[:0], desc[:0], xy, scores, desc, Geometry.identity())
+        assert float(empty.detach()) == 0.0
+        empty.backward()
+        assert desc.grad is not None and float(desc.grad.abs().sum()) == 0.0
+
+    def test_gradcheck_double(self):
+        xy1, s1, d1 = tiny_features(5, 8, seed=0)
+        xy2, s2, d2 = tiny_features(6, 8, seed=1)
+        xy2[:4] = xy1[:4] + 0.3  # some candidates lie near the ground truth
+        geo = Geometry("homography", np.eye(3))
+        conf = {"temperature": 0.1, "sigma_px": 1.0, "score_half": 0.02}
+        inputs = tuple(t.clone().requires_grad_() for t in (s1, d1, s2, d2))
+        fn = lambda a, b, c, d: soft_inlier_count(xy1, a, b, xy2, c, d, geo, conf)  # noqa: E731
+        assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-5)
+
+    def test_gradcheck_double_fundamental(self):
+        xy1, s1, d1 = tiny_features(4, 8, seed=2)
+        xy2, s2, d2 = tiny_features(4, 8, seed=3)
+        geo = geometry_from_poses(pose(0, [0, 0, 0]), pose(0.02, [0.5, 0, 0.2]), K)
+        inputs = tuple(t.clone().requires_grad_() for t in (d1, s2))
+        fn = lambda b, c: soft_inlier_count(xy1, s1, b, xy2, c, d2, geo, {"temperature": 0.1, "sigma_px": 20.0})  # noqa: E731
+        assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-5)
+
+
+SHIFT = (4, 2)
+
+
+def rgb_pair(h=64, w=96):
+    a = textured_rgb(h, w, seed=2)
+    M = np.float32([[1, 0, SHIFT[0]], [0, 1, SHIFT[1]]])
+    b = cv2.warpAffine(a, M, (w, h), borderMode=cv2.BORDER_REFLECT)
+    to = lambda x: torch.from_numpy(x).permute(2, 0, 1)[None].float() / 255  # noqa: E731
+    return to(a), to(b)
+
+
+SHIFTED = Geometry("homography", np.array([[1, 0, SHIFT[0]], [0, 1, SHIFT[1]], [0, 0, 1.0]]))
+
+
+@pytest.fixture(scope="module")
+def kornia_sift():
+    return bench.matcher("kornia-sift", max_features=300, device="cpu")
+
+
+class TestThroughTheFrontEnd:
+    @pytest.mark.parametrize("transform", ["sumlog-e", "mlp-e", "sumlog"])
+    def test_gradient_reaches_every_transform_parameter(self, transform, kornia_sift):
+        torch.manual_seed(0)
+        t = bench.transform(transform, image_size=[64, 96])
+        rgb1, rgb2 = rgb_pair()
+        g1, g2 = t(rgb1, rgb2)
+        count = soft_counts(kornia_sift, g1, g2, [SHIFTED])
+        assert count.shape == (1,) and float(count) > 5
+        count.sum().backward()
+        missing = [n for n, p in t.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()
+                   or float(p.grad.abs().sum()) == 0.0]
+        assert not missing, f"no gradient reached {missing}"
+
+    def test_true_geometry_scores_higher_than_a_wrong_one_and_is_deterministic(self, kornia_sift):
+        rgb1, rgb2 = rgb_pair()
+        gray = bench.transform("gray")
+        g1, g2 = gray(rgb1, rgb2)
+        with torch.no_grad():
+            right = soft_counts(kornia_sift, g1, g2, [SHIFTED])
+            again = soft_counts(kornia_sift, g1, g2, [SHIFTED])
+            wrong = soft_counts(kornia_sift, g1, g2, [Geometry.identity()])
+        assert float(right) == float(again)
+        assert float(right) > 5 * float(wrong)
+
+    def test_non_differentiable_matcher_is_refused(self):
+        g = torch.zeros(1, 1, 32, 32)
+        with pytest.raises(Exception, match="differentiable front end"):
+            soft_counts(bench.matcher("orb"), g, g, [Geometry.identity()])
