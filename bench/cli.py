@@ -121,6 +121,7 @@ def configure_run(p: argparse.ArgumentParser) -> None:
                    help="processes (default: one per core, capped by a memory estimate; 0: in this process)")
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first pair that fails (default: record it, evaluate the others, exit 1)")
+    p.add_argument("--device", help="torch device of a matcher with a 'device' option (kornia-*): auto, cpu, cuda")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results", help="results folder (default: results/)")
     p.add_argument("--data-root", help="folder that relative dataset roots resolve against")
@@ -147,11 +148,14 @@ def main_run(args: argparse.Namespace) -> int:
 
         dataset = load_dataset(dataset or DEFAULT_DATASET, args.data_root,
                                ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), args.dataset_set)
+    matcher_conf = parse_options(args.matcher_opt, "--matcher-opt")
+    if args.device:
+        matcher_conf["device"] = args.device  # a matcher without the option refuses it by name
     with executor_from_args(args):
         run(
             args.matcher, args.transform, dataset, split=args.split, map_condition=args.map_condition,
             query_condition=args.query_condition, query_offset=args.query_offset,
-            matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
+            matcher_conf=matcher_conf,
             transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
             no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
             resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,

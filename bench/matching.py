@@ -129,6 +129,16 @@ class Matcher:
         features come from the cache when the same image bytes were seen before; the
         result is the same either way.
         """
+        early = self.check_pair(img1, img2)
+        if early is not None:
+            return early
+        if cache is not None and self.splits():
+            return self._match_features(cache.features(img1), cache.features(img2))
+        return self._match(img1, img2)
+
+    def check_pair(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult | None:
+        """Raise :class:`InputError` for images :meth:`match` does not take; an empty result
+        (with a warning) for images below ``min_size``; None when the pair is fine."""
         for i, img in ((1, img1), (2, img2)):
             self._check_image(img, i)
         if img1.shape != img2.shape:
@@ -139,11 +149,9 @@ class Matcher:
         h, w = img1.shape
         if h < self.min_size[0] or w < self.min_size[1]:
             msg = f"matcher {self.name!r}: image {w}x{h} is smaller than the minimum {self.min_size[1]}x{self.min_size[0]}; 0 inliers"
-            warnings.warn(msg, stacklevel=2)
+            warnings.warn(msg, stacklevel=3)
             return MatchResult.empty(msg)
-        if cache is not None and self.splits():
-            return self._match_features(cache.features(img1), cache.features(img2))
-        return self._match(img1, img2)
+        return None
 
     def extract(self, img: np.ndarray) -> Any:
         """Features of one ``(H, W)`` uint8 image (plugins that :meth:`splits` only)."""
