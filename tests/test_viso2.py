@@ -1,4 +1,5 @@
-"""The viso2 port against the reference figures in shared/reference/viso2."""
+"""The viso2 port against the reference figures in tests/data/viso2-reference
+(or the folder ``$BENCH_VISO2_REFERENCE`` names)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,10 @@ def ref() -> Path:
     from matchers.viso2 import reference_dir
 
     found = reference_dir()
-    assert found is not None, "viso2 reference figures missing: tests/data/viso2-reference is part of the repository"
+    assert found is not None, (
+        "viso2 reference figures missing: tests/data/viso2-reference is part of the repository, "
+        "or $BENCH_VISO2_REFERENCE names a folder without pairs.csv"
+    )
     return found
 
 

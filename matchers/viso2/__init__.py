@@ -1,7 +1,7 @@
 """``viso2``: clean-room port of libviso2's flow matcher with monocular 8-point RANSAC.
 
-Written from the behavioural spec ``shared/specs/libviso2-matcher.md`` and the
-reference figures in ``shared/reference/viso2/`` only (see README.md here).
+Written from a behavioural description of libviso2 and measured reference outputs
+only (see docs/viso2.md; the reference figures are in tests/data/viso2-reference).
 This module imports numpy only; the numba stages load on first use.
 """
 
@@ -29,14 +29,12 @@ PERF_PAIRS = (
 
 
 def reference_dir() -> Path | None:
-    """The reference figures: ``$BENCH_SHARED_DIR/reference/viso2`` when set, else the
-    copy in ``tests/data/viso2-reference``, else ``shared/reference/viso2`` beside the
-    repository; None when none of them holds ``pairs.csv``."""
-    repo = Path(__file__).resolve().parents[2]
-    env = os.environ.get("BENCH_SHARED_DIR")
-    candidates = [Path(env) / "reference" / "viso2"] if env else []
-    candidates += [repo / "tests" / "data" / "viso2-reference", repo.parent / "shared" / "reference" / "viso2"]
-    return next((p for p in candidates if (p / "pairs.csv").is_file()), None)
+    """The reference figures: ``$BENCH_VISO2_REFERENCE`` when set (a folder in the layout
+    of ``tests/data/viso2-reference``), else that shipped copy; None when the chosen
+    folder holds no ``pairs.csv``."""
+    env = os.environ.get("BENCH_VISO2_REFERENCE")
+    path = Path(env) if env else Path(__file__).resolve().parents[2] / "tests" / "data" / "viso2-reference"
+    return path if (path / "pairs.csv").is_file() else None
 
 
 class Viso2(Matcher):

@@ -2,7 +2,7 @@
 
 Prints the first-call compile (or cache-load) time, the median time per pair of
 each perf-suite pair after warm-up, the per-stage times, and the ratio to the
-reference's ``ref_ms_median5`` in ``shared/reference/viso2/timing.csv`` for the
+reference's ``ref_ms_median5`` in ``timing.csv`` of the reference figures (``tests/data/viso2-reference``) for the
 same pairs. Timings on a shared 2-core machine are noisy; compare ratios only.
 """
 
