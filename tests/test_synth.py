@@ -1,5 +1,5 @@
-"""Checks of the synthetic route generator (../shared/specs/synthetic-routes.md, last
-section). Everything renders the tiny preset (2 routes x 4 frames) into a temp dir."""
+"""Checks of the synthetic route generator (the realism checks of docs/synthetic.md).
+Everything renders the tiny preset (2 routes x 4 frames) into a temp dir."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from bench.synth import ensure, realism, render, spectra  # noqa: E402
+from tests import _realism as realism  # noqa: E402
+from bench.synth import ensure, render, spectra  # noqa: E402
 from bench.synth.generate import _Route, resolve_params  # noqa: E402
 
 CONDS = ["clone", "morning", "sunset", "overcast", "night"]

@@ -1,6 +1,6 @@
 """Presets, file layout and the resumable, deterministic ``ensure`` entry point.
 
-Layout under ``root`` (see ../shared/specs/synthetic-routes.md):
+Layout under ``root`` (described in docs/synthetic.md):
   <route>/<condition>/rgb/000000.png     8-bit sRGB (H, W, 3)
   <route>/<condition>/depth/000000.png   16-bit z-depth in mm, 0 = sky, 65535 = farther
   <route>/poses.txt                      12 numbers per row, row-major 3x4 T_world_camera

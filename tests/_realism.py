@@ -1,4 +1,4 @@
-"""Matching measurements used by the realism checks (tests and the report table).
+"""Matching measurements of the synthetic routes' realism checks (tests/test_synth.py).
 
 Independent of the harness's matchers on purpose: OpenCV ORB (or SIFT), brute-force
 matching with Lowe's ratio test, and a RANSAC fundamental matrix, on 8-bit images.
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.headroom import weight_grid  # noqa: F401  (the one grid, shared with bench headroom)
+from bench.headroom import weight_grid  # noqa: F401  (re-exported: the one grid, shared with bench headroom)
 
 GRAY_WEIGHTS = np.array([0.299, 0.587, 0.114])
 
