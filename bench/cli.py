@@ -140,7 +140,10 @@ LOCAL = {"list": (configure_list, main_list), "run": (configure_run, main_run)}
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from bench import __version__
+
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"matchbench {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -50,12 +50,16 @@ def git_state() -> dict[str, Any]:
 def provenance(seed: int, extra: dict | None = None) -> dict[str, Any]:
     import cv2
 
-    versions = {}
+    from bench import __version__
+
+    versions: dict[str, str | None] = {}
     for pkg in PACKAGES:
         try:
             versions[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             versions[pkg] = None
+    # An editable install's metadata keeps the version it was installed with; the code's own is current.
+    versions["matchbench"] = __version__
     build = next((ln.strip() for ln in cv2.getBuildInformation().splitlines() if "General configuration" in ln), cv2.__version__)
     device = {"platform": platform.platform(), "machine": platform.machine(), "python": sys.version.split()[0],
               "cpus": os.cpu_count()}
