@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # that ships on the CI/dev machines instead of pulling a CUDA build.
 TORCH ?= torch>=2.3,<2.14
 
-.PHONY: run test install install-dev perf clean
+.PHONY: run test typecheck results install install-dev perf clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,15 @@ run: install
 
 test: install-dev
 	$(PY) -m pytest -q
+
+# mypy on the public API (the files listed under [tool.mypy] in pyproject.toml).
+typecheck: install-dev
+	$(PY) -m mypy
+
+# Runs the tables of docs/results.toml (finished run folders under results/ are
+# reused) and regenerates docs/results.md. Never edit that page by hand.
+results: install
+	$(PY) -m bench.results_page
 
 perf: install
 	$(PY) -m bench perf --matcher orb --matcher sift

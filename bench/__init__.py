@@ -15,12 +15,21 @@ Importing ``bench`` is cheap: torch, OpenCV and plugins load on first use.
 
 from __future__ import annotations
 
-from typing import Any
+import os
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # for annotations only: importing these at run time is what stays lazy
+    import pandas as pd
+
+    from bench.datasets import Dataset
+    from bench.matching import Matcher
+    from bench.transform_base import Transform
 
 __version__ = "0.2.0"  # the one place the version is written (pyproject.toml reads it); see CHANGELOG.md
 
 
-def run(matcher: str = "orb", transform: str = "gray", dataset=None, **kwargs: Any):
+def run(matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None,
+        **kwargs: Any) -> pd.DataFrame:
     """Evaluate a transform x matcher on a dataset; returns the per-pair DataFrame.
 
     See :func:`bench.evaluate.run` for the keyword arguments.
@@ -30,21 +39,24 @@ def run(matcher: str = "orb", transform: str = "gray", dataset=None, **kwargs: A
     return _run(matcher, transform, dataset, **kwargs)
 
 
-def matcher(name: str, seed: int = 0, **conf: Any):
+def matcher(name: str, seed: int = 0, **conf: Any) -> Matcher:
     """A ready matcher from the registry, ``conf`` merged over its ``default_conf``."""
     from bench.evaluate import make_matcher
 
-    return make_matcher(name, seed, conf)
+    built: Matcher = make_matcher(name, seed, conf)
+    return built
 
 
-def transform(name: str, checkpoint: str | None = None, **conf: Any):
+def transform(name: str, checkpoint: str | None = None, **conf: Any) -> Transform:
     """A ready transform from the registry (trainable ones loaded from ``checkpoint``)."""
     from bench.evaluate import make_transform
 
-    return make_transform(name, conf, checkpoint)
+    built: Transform = make_transform(name, conf, checkpoint)
+    return built
 
 
-def dataset(name_or_spec: str, data_root: str | None = None, resize: str | None = None, height: int | None = None):
+def dataset(name_or_spec: str | os.PathLike, data_root: str | os.PathLike | None = None, resize: str | None = None,
+            height: int | None = None) -> Dataset:
     """A dataset from a named spec in ``datasets_spec/`` or a path to a ``.toml`` spec."""
     from bench.datasets import load_dataset
     from bench.images import ResizePolicy

@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 
@@ -70,7 +70,7 @@ def expand_env(text: str) -> str:
         if value is None:
             if default is None:
                 raise ConfigError(f"environment variable {name} is not set (used in a dataset root)")
-            return default
+            return str(default)
         return value
 
     return _ENV.sub(sub, text)
@@ -110,11 +110,11 @@ class SpecReader:
                 )
 
 
-def _as_tuple(t):
+def _as_tuple(t: type | tuple[type, ...]) -> tuple[type, ...]:
     return t if isinstance(t, tuple) else (t,)
 
 
-def _type_name(t) -> str:
+def _type_name(t: type | tuple[type, ...]) -> str:
     names = {str: "a string", int: "an integer", float: "a number", list: "a list", dict: "a table", bool: "true/false"}
     return " or ".join(names.get(x, x.__name__) for x in _as_tuple(t))
 
@@ -183,7 +183,7 @@ class Dataset:
 
     def load_image(self, path: str | os.PathLike) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB, resized by the dataset's policy."""
-        return resize_rgb(read_rgb(path, self.bayer), self.resize)
+        return resize_rgb(read_rgb(Path(path), self.bayer), self.resize)
 
     def prepare(self, pairs: list[Pair]) -> None:
         """Make sure every file the pairs need exists (generators render here)."""
@@ -208,7 +208,8 @@ def load_dataset(name_or_path: str | os.PathLike, data_root: str | os.PathLike |
         cls = registry.get("dataset", kind)
     except registry.UnknownNameError as exc:
         raise ConfigError(f"{path}: field 'kind': {exc}") from None
-    return cls(spec, path, data_root=data_root, resize=resize)
+    dataset: Dataset = cls(spec, path, data_root=data_root, resize=resize)
+    return dataset
 
 
 # --------------------------------------------------------------------------- routes
@@ -244,18 +245,19 @@ class RoutesDataset(Dataset):
         "condition_pairs": None, "correspondence": "index", "query_offset": 1, "train_window": 3, "frame_step": 1,
     }
 
-    def __init__(self, spec, spec_path, data_root=None, resize=None):
+    def __init__(self, spec: dict, spec_path: Path, data_root: str | os.PathLike | None = None,
+                 resize: ResizePolicy | None = None) -> None:
         super().__init__(spec, spec_path, data_root, resize)
         r = self.reader
         r.check_known({"image", "poses", "poses_format", "intrinsics"}, r.get("layout", dict), "layout.")
-        self.image_pattern = r.get("layout.image", str)
+        self.image_pattern: str = r.get("layout.image", str)
         poses = r.get("layout.poses", (str, list))
         self.pose_patterns = [poses] if isinstance(poses, str) else list(poses)
         self.poses_format = r.get("layout.poses_format", str, "kitti")
         self.intrinsics_pattern = r.get("layout.intrinsics", str, None)
         self.route_names = [str(x) for x in r.get("routes", list)]
         self.condition_names = [str(x) for x in r.get("conditions", list)]
-        self.frames = r.get("frames", int, None)
+        self.frames: int | None = r.get("frames", int, None)
         self.splits = {k: [str(x) for x in v] for k, v in r.get("splits", dict, {"test": self.route_names}).items()}
         for split, routes in self.splits.items():
             unknown = set(routes) - set(self.route_names)
@@ -352,7 +354,8 @@ class PairsDataset(Dataset):
     pair_fields = {"sequence", "conditions", "image1", "image2", "gt", "gt_file", "id"}
     gt_types = ("none", "identity", "homography", "correspondences")
 
-    def __init__(self, spec, spec_path, data_root=None, resize=None):
+    def __init__(self, spec: dict, spec_path: Path, data_root: str | os.PathLike | None = None,
+                 resize: ResizePolicy | None = None) -> None:
         super().__init__(spec, spec_path, data_root, resize)
         self.entries = self.reader.get("pairs", list)
         if not self.entries:
@@ -369,7 +372,7 @@ class PairsDataset(Dataset):
             if gt in ("homography", "correspondences") and "gt_file" not in e:
                 raise ConfigError(f"{self.spec_path}: pairs[{i}] has gt = {gt!r} but no gt_file")
 
-    def _missing(self, i: int, f: str):
+    def _missing(self, i: int, f: str) -> NoReturn:
         raise ConfigError(f"{self.spec_path}: pairs[{i}] is missing field '{f}' (expected a string path)")
 
     def pairs(self, split: str = "test") -> list[Pair]:

@@ -58,7 +58,8 @@ class MatchResult:
 
     @classmethod
     def from_point_matches(
-        cls, pts1: np.ndarray, pts2: np.ndarray, inlier_mask: np.ndarray, model=None, **info
+        cls, pts1: np.ndarray, pts2: np.ndarray, inlier_mask: np.ndarray, model: np.ndarray | None = None,
+        **info: Any,
     ) -> "MatchResult":
         """Build from already-paired points ``(M, 2)``: match i pairs row i with row i."""
         pts1 = np.asarray(pts1, np.float32).reshape(-1, 2)

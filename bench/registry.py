@@ -50,6 +50,8 @@ class _Entry:
         if self.obj is None:
             if self.error is not None:
                 raise self.error
+            if self.loader is None:  # a decorator entry always has its obj
+                raise RuntimeError(f"{self.kind} {self.name!r}: registered without a class or a loader")
             try:
                 self.obj = self.loader()
             except Exception as exc:  # keep it, so `bench list` can say why
@@ -99,7 +101,7 @@ def register(kind: str, name: str | None = None) -> Callable[[type], type]:
         key = name or getattr(cls, "name", None)
         if not key:
             raise ValueError(f"{cls.__qualname__} has no 'name'; pass one to register()")
-        cls.name = key
+        cls.name = key  # type: ignore[attr-defined]  # every plugin base class declares `name`
         _REGISTRY.entries[kind][key] = _Entry(key, kind, "decorator", obj=cls)
         return cls
 
@@ -156,6 +158,8 @@ def load_plugin(spec: str) -> None:
             )
         module_name = f"bench_plugin_{path.stem}"
         mod_spec = importlib.util.spec_from_file_location(module_name, path.resolve())
+        if mod_spec is None or mod_spec.loader is None:
+            raise ImportError(f"plugin file {spec!r} cannot be loaded as a Python module")
         module = importlib.util.module_from_spec(mod_spec)
         sys.modules[module_name] = module
         mod_spec.loader.exec_module(module)
