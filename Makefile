@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # that ships on the CI/dev machines instead of pulling a CUDA build.
 TORCH ?= torch>=2.3,<2.14
 
-.PHONY: run test typecheck results install install-dev perf clean
+.PHONY: run test lint typecheck format results install install-dev perf clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,9 +28,18 @@ run: install
 test: install-dev
 	$(PY) -m pytest -q
 
+# ruff's rule set and the reasons for what is off: [tool.ruff] in pyproject.toml.
+lint: install-dev
+	$(PY) -m ruff check .
+
 # mypy on the public API (the files listed under [tool.mypy] in pyproject.toml).
 typecheck: install-dev
 	$(PY) -m mypy
+
+# Rewrites files in place; CI does not check formatting yet (see CONTRIBUTING.md).
+format: install-dev
+	$(PY) -m ruff format .
+	$(PY) -m ruff check --fix .
 
 # Runs the tables of docs/results.toml (finished run folders under results/ are
 # reused) and regenerates docs/results.md. Never edit that page by hand.

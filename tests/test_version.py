@@ -23,7 +23,7 @@ class TestVersion:
 
     def test_changelog_has_an_entry_for_the_version(self):
         """Bumping the version without saying what changed (or the reverse) fails here."""
-        headings = re.findall(r"^## (\S+)", (ROOT / "CHANGELOG.md").read_text(), re.M)
+        headings = re.findall(r"^## (\S+)", (ROOT / "CHANGELOG.md").read_text(), re.MULTILINE)
         released = [h for h in headings if h != "Unreleased"]
         assert released and released[0] == bench.__version__, (headings, bench.__version__)
 
