@@ -179,6 +179,3 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
         "gt_median_error_px": float(np.median(err)) if len(err) else nan,
     }
 
-
-def load_pairs(run_dir: str | Path) -> pd.DataFrame:
-    return pd.read_csv(Path(run_dir) / "pairs.csv")

@@ -140,11 +140,6 @@ def try_get(kind: str, name: str) -> tuple[Any | None, str | None]:
         return None, f"{type(exc).__name__}: {exc}"
 
 
-def source(kind: str, name: str) -> str:
-    _REGISTRY.scan_entry_points()
-    return _REGISTRY.entries[kind][name].source
-
-
 def load_plugin(spec: str) -> None:
     """Import a plugin given as a module path (``my_pkg.matcher``) or a ``.py`` file.
 

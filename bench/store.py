@@ -18,7 +18,6 @@ from typing import Any, Iterable
 from bench.config import ConfigError, dump_toml, load_toml
 
 PACKAGES = ("matchbench", "numpy", "torch", "opencv-contrib-python-headless", "kornia", "pandas", "scipy", "numba")
-SUMMARY_FILES = ("pairs.csv", "summary.csv", "summary.md", "summary.tex")
 
 
 def atomic_write(path: Path, text: str | bytes) -> None:

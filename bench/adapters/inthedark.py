@@ -100,7 +100,6 @@ class InTheDark(AdapterRoutes):
         if self.condition_names != ["map", "repeat"]:
             raise ConfigError(f"{self.spec_path}: field 'conditions' must be ['map', 'repeat'] for kind inthedark")
         self._chains: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._links: dict[int, dict[int, tuple[int, int]]] = {}
 
     # -- runs on disk -------------------------------------------------------------------
     @staticmethod

@@ -2,11 +2,10 @@
 material reflectances and camera sensitivities.
 
 Everything is sampled on ``WAVELENGTHS`` (31 bands, 400-700 nm, 10 nm apart).
-Shading multiplies reflectance and illuminant spectra band by band and integrates
-against the three sensor curves; because each texel's reflectance is a non-negative
-combination of three basis spectra of its material, that integral is precomputed
-per (illuminant, material, basis, channel) in :func:`response_table` and is exact,
-not an RGB approximation.
+Shading (``bench.synth.render.shade``) multiplies each pixel's reflectance spectrum (a
+non-negative mix of its material's three basis spectra) by each illuminant's spectrum
+band by band and integrates against the three sensor curves: colour comes from the
+spectra, not from an RGB approximation.
 """
 
 from __future__ import annotations
@@ -106,17 +105,6 @@ def sensors(peaks: list[float] | tuple[float, ...], sigma: float) -> np.ndarray:
     s = np.stack([_gauss(p, sigma) for p in peaks])
     w = planck(6500.0)
     return s / (s @ w)[:, None]
-
-
-def response_table(illuminants: np.ndarray, sens: np.ndarray) -> np.ndarray:
-    """Camera response of every (illuminant, material, basis) combination.
-
-    illuminants: (n_ill, 31) luminance-normalised spectra; sens: (3, 31).
-    Returns (n_ill, n_materials, 3 bases, 3 channels) float64: the sensor response of
-    basis reflectance b of material m under unit-luminance illuminant i.
-    """
-    basis = basis_array()  # (M, 3, 31)
-    return np.einsum("iw,mbw,cw->imbc", illuminants, basis, sens)
 
 
 def theory_alpha(peaks: list[float] | tuple[float, ...]) -> tuple[float, float]:
