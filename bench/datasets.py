@@ -15,7 +15,7 @@ import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 
@@ -71,7 +71,7 @@ def expand_env(text: str) -> str:
         if value is None:
             if default is None:
                 raise ConfigError(f"environment variable {name} is not set (used in a dataset root)")
-            return default
+            return str(default)
         return value
 
     return _ENV.sub(sub, text)
@@ -111,11 +111,11 @@ class SpecReader:
                 )
 
 
-def _as_tuple(t):
+def _as_tuple(t: type | tuple[type, ...]) -> tuple[type, ...]:
     return t if isinstance(t, tuple) else (t,)
 
 
-def _type_name(t) -> str:
+def _type_name(t: type | tuple[type, ...]) -> str:
     names = {str: "a string", int: "an integer", float: "a number", list: "a list", dict: "a table", bool: "true/false"}
     return " or ".join(names.get(x, x.__name__) for x in _as_tuple(t))
 
@@ -254,7 +254,7 @@ class Dataset:
 
     def load_image(self, path: str | os.PathLike) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB, resized by the dataset's policy."""
-        return resize_rgb(read_rgb(path, self.bayer), self.resize)
+        return resize_rgb(read_rgb(Path(path), self.bayer), self.resize)
 
     def prepare(self, pairs: list[Pair]) -> None:
         """Make sure every file the pairs need exists (generators render here)."""
@@ -348,7 +348,8 @@ def load_dataset(name_or_path: str | os.PathLike, data_root: str | os.PathLike |
     except registry.UnknownNameError as exc:
         raise ConfigError(f"{path}: field 'kind': {exc}") from None
     if not overrides:
-        return cls(spec, path, data_root=data_root, resize=resize)
+        dataset: Dataset = cls(spec, path, data_root=data_root, resize=resize)
+        return dataset
     parsed = parse_overrides(list(overrides)) if isinstance(overrides, (list, tuple)) else dict(overrides)
     ds = cls(apply_overrides(spec, parsed, cls, path), path, data_root=data_root, resize=resize)
     ds.overrides = parsed
@@ -390,7 +391,8 @@ class RoutesDataset(Dataset):
         "condition_pairs": None, "correspondence": "index", "query_offset": 1, "train_window": 3, "frame_step": 1,
     }
 
-    def __init__(self, spec, spec_path, data_root=None, resize=None):
+    def __init__(self, spec: dict, spec_path: Path, data_root: str | os.PathLike | None = None,
+                 resize: ResizePolicy | None = None) -> None:
         super().__init__(spec, spec_path, data_root, resize)
         r = self.reader
         r.check_known({"image", "poses", "poses_format", "intrinsics"}, r.get("layout", dict), "layout.")
@@ -399,7 +401,7 @@ class RoutesDataset(Dataset):
         if not self.image_patterns or (len(self.image_patterns) > 1 and not self.image_pattern_fallbacks):
             raise ConfigError(f"{self.spec_path}: field 'layout.image' must be one path pattern for kind {self.kind!r}, "
                               f"got {image!r}")
-        self.image_pattern = self.image_patterns[0]
+        self.image_pattern: str = self.image_patterns[0]
         poses = r.get("layout.poses", (str, list))
         self.pose_patterns = [poses] if isinstance(poses, str) else list(poses)
         self.poses_format = r.get("layout.poses_format", str, "kitti")
@@ -409,7 +411,7 @@ class RoutesDataset(Dataset):
         for field_name, listed in (("routes", self.route_names), ("conditions", self.condition_names)):
             if not listed:
                 raise ConfigError(f"{self.spec_path}: field '{field_name}' is empty; list at least one")
-        self.frames = r.get("frames", int, None)
+        self.frames: int | None = r.get("frames", int, None)
         self.splits = {k: [str(x) for x in v] for k, v in r.get("splits", dict, {"test": self.route_names}).items()}
         for split, routes in self.splits.items():
             unknown = set(routes) - set(self.route_names)
@@ -641,7 +643,8 @@ class PairsDataset(Dataset):
     pair_fields = {"sequence", "conditions", "image1", "image2", "gt", "gt_file", "id", "split"}
     gt_types = ("none", "identity", "homography", "correspondences")
 
-    def __init__(self, spec, spec_path, data_root=None, resize=None):
+    def __init__(self, spec: dict, spec_path: Path, data_root: str | os.PathLike | None = None,
+                 resize: ResizePolicy | None = None) -> None:
         super().__init__(spec, spec_path, data_root, resize)
         self.sequence_splits = self._read_sequence_splits()
         self.entries = self.reader.get("pairs", list)
@@ -671,7 +674,7 @@ class PairsDataset(Dataset):
             out[str(name)] = list(seqs)
         return out
 
-    def _missing(self, i: int, f: str):
+    def _missing(self, i: int, f: str) -> NoReturn:
         raise ConfigError(f"{self.spec_path}: pairs[{i}] is missing field '{f}' (expected a string path)")
 
     def _entry_splits(self, i: int, e: dict) -> list[str]:
