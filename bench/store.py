@@ -29,6 +29,7 @@ from typing import Any, Iterable
 from bench.config import ConfigError, dump_toml, load_toml
 
 PACKAGES = ("matchbench", "numpy", "torch", "opencv-contrib-python-headless", "kornia", "pandas", "scipy", "numba")
+SUMMARY_FILES = ("pairs.csv", "summary.csv", "summary.md", "summary.tex")
 
 
 class PairFailures(RuntimeError):
