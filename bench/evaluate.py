@@ -30,7 +30,6 @@ from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
 class MatchResultError(ValueError):
     """A matcher returned something the harness cannot count (checked at the boundary)."""
 
-
 DEFAULT_DATASET = "synth"
 
 
@@ -194,7 +193,7 @@ def resolve(
         if given:
             raise ConfigError(f"dataset {ds.name!r} (kind {ds.kind!r}, spec {ds.spec_path}) lists its pairs; "
                               f"{', '.join(given)}: for routes datasets only; leave out")
-        if split != "test" and not getattr(ds, "splits", None):  # a pairs kind may declare its own splits
+        if split != "test":
             raise ConfigError(f"dataset {ds.name!r} (kind {ds.kind!r}, spec {ds.spec_path}) has no splits: every pair "
                               f"is a test pair; leave out --split (got {split!r})")
     tcls = registry.get("transform", transform)
@@ -298,8 +297,9 @@ def run(
                     break
             else:
                 done[rec["pair_id"]] = rec
+        errors_text = _errors_text(failed)
         if failed:
-            store.write("errors.txt", _errors_text(failed))
+            store.write("errors.txt", errors_text)
         else:
             store.remove("errors.txt")
         by_id = {r["pair_id"]: r for r in failed}
