@@ -1,0 +1,105 @@
+"""Process-level robustness of `bench run` (issue 12), end to end in subprocesses:
+SIGTERM stops a run as Ctrl-C does (workers gone, records kept, rerun resumes), and
+a plugin that cannot start in the worker processes fails the run once, clearly,
+instead of being blamed on every pair."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import bench
+from tests.test_robustness import write_pairs
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SLOW = '''
+import multiprocessing, os, time
+import numpy as np
+from bench.matching import Matcher, MatchResult
+from bench.registry import register
+
+@register("matcher", "sleepy")
+class Sleepy(Matcher):
+    """Sleeps per pair and leaves its pid in pid_dir; with fail_in_workers it cannot start in a worker."""
+    description = "test plugin"
+    default_conf = {"seconds": 0.5, "pid_dir": "", "fail_in_workers": False}
+
+    def __init__(self, seed=0, **conf):
+        super().__init__(seed, **conf)
+        if self.conf["fail_in_workers"] and multiprocessing.current_process().name != "MainProcess":
+            raise RuntimeError("this plugin cannot start in a worker")
+
+    def _match(self, img1, img2):
+        if self.conf["pid_dir"]:
+            open(os.path.join(self.conf["pid_dir"], str(os.getpid())), "w").close()
+        time.sleep(self.conf["seconds"])
+        pts = np.zeros((3, 2), np.float32)
+        return MatchResult.from_point_matches(pts, pts, np.ones(3, bool))
+'''
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_sigterm_stops_workers_keeps_records_and_resumes(tmp_path):
+    plugin = tmp_path / "sleepy.py"
+    plugin.write_text(SLOW)
+    spec = write_pairs(tmp_path / "data", n=12, bad=-1)
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "bench", "run", "--plugin", str(plugin), "--matcher", "sleepy", "--matcher-opt",
+           f"pid_dir={str(pids)!r}", "--dataset", str(spec), "--workers", "2", "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 180
+    records = None
+    while time.time() < deadline:
+        found = list(out.glob("*/pairs.jsonl"))
+        if found and found[0].read_text().count("\n") >= 2:
+            records = found[0]
+            break
+        time.sleep(0.2)
+    assert records is not None, proc.communicate(timeout=30)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted: finished pairs are kept" in err and "Traceback" not in err
+    workers = [int(p.name) for p in pids.iterdir()]
+    assert len(workers) == 2 and proc.pid not in workers
+    time.sleep(1.0)
+    assert not any(_alive(p) for p in workers)
+    kept = [json.loads(line) for line in records.read_text().splitlines()]
+    assert 2 <= len(kept) < 12 and not (records.parent / "summary.md").exists()
+    df = bench.run("sleepy", "gray", str(spec), workers=0, out=out, progress=False, verbose=False,
+                   plugins=(str(plugin),), matcher_conf={"pid_dir": str(pids)})
+    prov = json.loads((records.parent / "provenance.json").read_text())
+    assert prov["pairs_reused"] == len(kept) and len(df) == 12
+
+
+def test_plugin_that_cannot_start_in_workers_fails_once(tmp_path):
+    from bench.executor import WorkerDied
+
+    plugin = tmp_path / "sleepy.py"
+    plugin.write_text(SLOW)
+    spec = write_pairs(tmp_path / "data", n=4, bad=-1)
+    t0 = time.perf_counter()
+    with pytest.raises(WorkerDied, match="the worker processes could not start: their initializer failed"):
+        bench.run("sleepy", "gray", str(spec), workers=2, out=tmp_path / "out", progress=False, verbose=False,
+                  plugins=(str(plugin),), matcher_conf={"fail_in_workers": True, "seconds": 0.0})
+    assert time.perf_counter() - t0 < 120
+    (run_dir,) = (tmp_path / "out").iterdir()
+    assert not (run_dir / "pairs.jsonl").exists() or not (run_dir / "pairs.jsonl").read_text()
