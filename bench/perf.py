@@ -74,26 +74,13 @@ def _bare_read(path: str, resize, code=None):
 
 
 def bare_opencv(matcher, path1: str, path2: str, resize) -> int:
-    """The same work as a bench run of an OpenCV matcher, with no harness around it."""
+    """The same work as a bench run of an OpenCV matcher, with no harness around it:
+    OpenCV's own decoding and gray conversion, then the plugin's ``bare_match`` perf hook
+    (bare OpenCV calls, no MatchResult)."""
     import cv2
-    import numpy as np
 
     grays = [_bare_read(path, resize, cv2.COLOR_BGR2GRAY) for path in (path1, path2)]
-    f = matcher._features
-    kp1, d1 = f.detectAndCompute(grays[0], None)
-    kp2, d2 = f.detectAndCompute(grays[1], None)
-    if d1 is None or d2 is None or len(d1) < 2 or len(d2) < 2:
-        return 0
-    knn = cv2.BFMatcher(matcher.norm).knnMatch(d1, d2, k=2)
-    good = [m for m, n in (p for p in knn if len(p) == 2) if m.distance < matcher.conf["ratio"] * n.distance]
-    if len(good) < 8:
-        return 0
-    p1 = np.float32([kp1[m.queryIdx].pt for m in good])
-    p2 = np.float32([kp2[m.trainIdx].pt for m in good])
-    cv2.setRNGSeed(0)
-    _, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, matcher.conf["ransac_threshold"],
-                                     matcher.conf["confidence"], matcher.conf["max_iters"])
-    return int(mask.sum()) if mask is not None else 0
+    return int(matcher.bare_match(grays[0], grays[1]))
 
 
 def _default_dataset() -> str:
@@ -110,7 +97,6 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     from bench import registry
     from bench.evaluate import resolve
     from bench.executor import single_thread
-    from matchers._opencv import OpenCVMatcher
 
     single_thread()
     lines = [f"== {name}"]
@@ -124,7 +110,7 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     pairs = pairs[: args.pairs]
     ds.prepare(pairs)
     matcher = bench.matcher(name)
-    if isinstance(matcher, OpenCVMatcher) and args.transform == "gray":
+    if hasattr(matcher, "bare_match") and args.transform == "gray":
         def bare():
             for p in pairs:
                 bare_opencv(matcher, p.image1, p.image2, ds.resize)

@@ -91,6 +91,25 @@ class OpenCVMatcher(Matcher):
     def create(self) -> Any:
         raise NotImplementedError
 
+    def bare_match(self, gray1: np.ndarray, gray2: np.ndarray) -> int:
+        """Perf hook (``bench perf``): the inlier count from bare OpenCV calls (detect,
+        brute-force ratio test, ``findFundamentalMat``), no harness and no MatchResult:
+        the baseline the harness overhead is measured against."""
+        kp1, d1 = self._features.detectAndCompute(gray1, None)
+        kp2, d2 = self._features.detectAndCompute(gray2, None)
+        if d1 is None or d2 is None or len(d1) < 2 or len(d2) < 2:
+            return 0
+        knn = cv2.BFMatcher(self.norm).knnMatch(d1, d2, k=2)
+        good = [m for m, n in (p for p in knn if len(p) == 2) if m.distance < self.conf["ratio"] * n.distance]
+        if len(good) < 8:
+            return 0
+        p1 = np.float32([kp1[m.queryIdx].pt for m in good])
+        p2 = np.float32([kp2[m.trainIdx].pt for m in good])
+        cv2.setRNGSeed(0)
+        _, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, self.conf["ransac_threshold"],
+                                         self.conf["confidence"], self.conf["max_iters"])
+        return int(mask.sum()) if mask is not None else 0
+
     def _extract(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Keypoints ``(N, 2)`` float32 ``(x, y)`` and descriptors ``(N, D)`` (None if none)."""
         kps, desc = self._features.detectAndCompute(img, None)
