@@ -173,9 +173,11 @@ def check_match_result(result: Any, shape1: tuple[int, int], shape2: tuple[int, 
 
 
 def _pair_fields(pair: Pair) -> dict:
+    # The same trace columns as a successful record (paths relative to the dataset root,
+    # native frame ids), plus the absolute paths for errors.txt.
     return {"pair_id": pair.pair_id, "sequence": pair.sequence, "conditions": pair.conditions,
-            "map_index": pair.map_index, "query_index": pair.query_index,
-            "image1": pair.image1, "image2": pair.image2}
+            "map_index": pair.map_index, "query_index": pair.query_index, **pair.trace,
+            "path1": pair.image1, "path2": pair.image2}
 
 
 def evaluate_pair_or_error(pair: Pair) -> dict:
@@ -383,14 +385,14 @@ def _distributions() -> dict:
 
 def _table_row(rec: dict) -> dict:
     """A record as a row of ``pairs.csv`` (the traceback stays in the records and errors.txt)."""
-    return {k: v for k, v in rec.items() if k not in ("traceback", "image1", "image2", "matcher", "transform")}
+    return {k: v for k, v in rec.items() if k not in ("traceback", "path1", "path2", "matcher", "transform")}
 
 
 def _errors_text(failed: list[dict]) -> str:
     parts = [f"{len(failed)} failed pair(s); a rerun of the same command retries only these.\n"]
     for r in failed:
         parts.append(f"\n=== pair {r['pair_id']} (sequence {r['sequence']}, {r['conditions']}): matcher {r['matcher']}, "
-                     f"transform {r['transform']}\nimages: {r.get('image1')} | {r.get('image2')}\n{r['error']}\n"
+                     f"transform {r['transform']}\nimages: {r.get('path1')} | {r.get('path2')}\n{r['error']}\n"
                      + (r.get("traceback") or ""))
     return "".join(parts)
 

@@ -216,7 +216,9 @@ def parallel_imap(
     else:
         tasks, run, crash = items, fn, on_crash
     try:
-        if workers <= 1 or len(tasks) <= 1:
+        # In process only for one item or one worker: several items, even in one affinity
+        # unit, go to a worker so that a crash in native code cannot take this process down.
+        if workers <= 1 or len(items) <= 1:
             if initializer is not None:
                 initializer(*initargs)
             results: Iterator[Any] = (run(task) for task in tasks)

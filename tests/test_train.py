@@ -124,8 +124,10 @@ class TestTraining:
         for f in ("latest.pt", "history.json", "fidelity.json", "fidelity.png"):
             assert (folder / f).is_file(), f
         hist = json.loads((folder / "history.json").read_text())
-        assert [r["epoch"] for r in hist] == [1, 2]
+        assert [r["epoch"] for r in hist] == [0, 1, 2]  # the start is a candidate too
         meta = C.checkpoint_meta(path)
+        best_epoch = max(hist, key=lambda r: r["val_cross_inliers"])["epoch"]  # first of ties
+        assert meta["epoch"] == best_epoch
         assert meta["matcher"] == "test-orb-tiny" and meta["seed"] == 0
         assert meta["matcher_conf"] == {"features": 150}
         assert meta["dataset"]["name"] == "in-memory"
@@ -173,7 +175,7 @@ class TestTraining:
         TR.train(cfg, pairsets=_tiny_sets(), log=logs.append)
         assert any("resuming mlp at epoch 2" in m for m in logs)
         hist = json.loads((path2 / "history.json").read_text())
-        assert [r["epoch"] for r in hist] == [1, 2]
+        assert [r["epoch"] for r in hist] == [0, 1, 2]
 
     def test_untrainable_transform_rejected(self, tmp_path, cache):
         with pytest.raises(ConfigError, match="nothing to train"):

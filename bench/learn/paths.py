@@ -75,6 +75,7 @@ def transform_dir(cfg, mdir: Path) -> Path:
     """Folder of one trained transform, keyed by the transform's
     :meth:`~bench.transform_base.LearnedTransform.training_key` and the schedule."""
     conf = learned_transform_class(cfg.transform).training_key(cfg.transform_conf)
-    key = {"conf": conf, "epochs": cfg.epochs,
+    # "select": the best checkpoint is chosen among the epochs and the start (epoch 0).
+    key = {"conf": conf, "select": "start-and-epochs", "epochs": cfg.epochs,
            "lr": cfg.lr, "bs": cfg.batch_size, "enc": cfg.encoder_size, "proxy": proxy_schedule(cfg)}
     return mdir / f"{cfg.transform}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"

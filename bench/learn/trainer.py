@@ -265,6 +265,19 @@ class Trainer:
             start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
             self.log(f"stage 2: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
         gray_val = float(np.mean(self.val_labels[:, 1]))
+        if start_epoch == 0:
+            # The starting point (after the warm start) is a candidate too: a proxy that an
+            # adversarial transform fools can lead every epoch below it (measured: viso2
+            # MLP-E fell from 176 to 158 validation inliers over three epochs while the proxy
+            # said 242-253), and then the honest result is the start, not the last epoch.
+            val = self._transform_val(transform, proxy)
+            row = {"epoch": 0, "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
+                   "val_gray_cross_inliers": gray_val, "weights": val.get("weights")}
+            history.append(row)
+            best = val["actual"]
+            save_checkpoint(best_path, transform, {**self._meta(0, row), "best": True}, proxy)
+            self.log(f"stage 2 start: val cross-pair inliers {val['actual']:.1f} (Gray {gray_val:.1f}), "
+                     f"proxy says {val['pred']:.1f}")
         lab = torch.from_numpy(self.train_labels).float().to(self.device)
         rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
         for epoch in range(start_epoch, cfg.epochs):
@@ -297,7 +310,7 @@ class Trainer:
                      + (f", weights {val['weights']}" if val.get("weights") else ""))
             finished = epoch + 1 == cfg.epochs
             meta = self._meta(epoch + 1, row)
-            if val["actual"] > best or not best_path.is_file():
+            if val["actual"] > best:
                 best = val["actual"]
                 save_checkpoint(best_path, transform, {**meta, "best": True}, proxy)
             save_checkpoint(latest, transform, meta, proxy,
