@@ -127,6 +127,12 @@ def stable_hash(obj: Any, length: int = 8) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:length]
 
 
+def loads_toml(text: str) -> dict[str, Any]:
+    """Parse TOML text (raises :data:`TOMLDecodeError`)."""
+    data: dict[str, Any] = tomllib.loads(text)
+    return data
+
+
 def load_toml(path: str | Path) -> dict:
     path = Path(path)
     try:

@@ -276,14 +276,15 @@ def parse_override_value(raw: str) -> Any:
     ``[["clone", "night"]]``), else a comma-separated list of strings (``0001,0002``), else
     the text itself. Dates stay text (``2014-12-10-18-10-50`` is a folder name)."""
     import datetime
-    import tomllib
+
+    from bench.config import TOMLDecodeError, loads_toml
 
     raw = raw.strip()
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
+        value = loads_toml(f"v = {raw}")["v"]
         if not isinstance(value, (datetime.date, datetime.time)):
             return value
-    except tomllib.TOMLDecodeError:
+    except TOMLDecodeError:
         pass
     if "," in raw:
         return [x.strip() for x in raw.split(",") if x.strip()]

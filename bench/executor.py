@@ -212,7 +212,7 @@ def parallel_imap(
         # Each unit is one task; its results come back as a list.
         tasks: list = [[items[i] for i in unit] for unit in affinity_units(items, affinity, max(1, workers))]
         run: Callable[[Any], Any] = partial(_run_unit, fn)
-        crash = None if on_crash is None else partial(_crash_unit, on_crash)
+        crash = None if on_crash is None else partial(_crash_unit, fn, initializer, initargs, on_crash)
     else:
         tasks, run, crash = items, fn, on_crash
     try:
@@ -236,8 +236,13 @@ def _run_unit(fn: Callable[[Any], Any], unit: list) -> list:
     return [fn(item) for item in unit]
 
 
-def _crash_unit(on_crash: Callable[[Any, str], Any], unit: list, message: str) -> list:
-    return [on_crash(item, message) for item in unit]
+def _crash_unit(fn: Callable[[Any], Any], initializer: Callable | None, initargs: tuple,
+                on_crash: Callable[[Any, str], Any], unit: list, message: str) -> list:
+    """A unit whose worker died: its items again, one by one in a fresh worker, so that
+    only the item that kills it gets ``on_crash`` and the others their results."""
+    if len(unit) == 1:
+        return [on_crash(unit[0], message)]
+    return list(_pool_imap(fn, unit, 1, initializer, initargs, True, on_crash))
 
 
 def _pool_imap(fn, items, workers, initializer, initargs, ordered, on_crash) -> Iterator[Any]:
