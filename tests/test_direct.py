@@ -130,7 +130,7 @@ class TestThroughTheFrontEnd:
         rgb1, rgb2 = rgb_pair()
         g1, g2 = t(rgb1, rgb2)
         count = soft_counts(kornia_sift, g1, g2, [SHIFTED])
-        assert count.shape == (1,) and float(count) > 5
+        assert count.shape == (1,) and float(count.detach()) > 5
         count.sum().backward()
         missing = [n for n, p in t.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()
                    or float(p.grad.abs().sum()) == 0.0]
@@ -151,3 +151,65 @@ class TestThroughTheFrontEnd:
         g = torch.zeros(1, 1, 32, 32)
         with pytest.raises(Exception, match="differentiable front end"):
             soft_counts(bench.matcher("orb"), g, g, [Geometry.identity()])
+
+
+@pytest.mark.slow
+class TestDirectTraining:
+    """``bench train --objective direct`` end to end on the tiny synthetic routes at 48x160."""
+
+    def _cfg(self, tmp_path, **kw):
+        from bench.learn.config import TrainConfig
+
+        base = dict(transform="sumlog", matcher="kornia-sift", matcher_conf={"max_features": 150, "device": "cpu"},
+                    dataset="synth-tiny", objective="direct", epochs=1, batch_size=2, lr=1e-2, max_train_pairs=2,
+                    max_val_pairs=2, max_fidelity_pairs=2, workers=-1, out=str(tmp_path / "models"))
+        return TrainConfig(**{**base, **kw})
+
+    def test_end_to_end(self, tmp_path):
+        import json
+
+        from bench.learn.checkpoint import checkpoint_meta, load_trained_transform
+        from bench.learn.trainer import train
+
+        ds = bench.dataset("synth-tiny", resize="48x160")
+        logs = []
+        path = train(self._cfg(tmp_path), dataset=ds, log=logs.append)
+        folder = path.parent
+        assert "direct" in folder.name
+        for f in ("best.pt", "latest.pt", "history.json", "fidelity.json", "fidelity.png", "fidelity_gray.json",
+                  "fidelity_gray.png"):
+            assert (folder / f).is_file(), f
+        meta = checkpoint_meta(path)
+        assert meta["objective"] == "direct" and meta["matcher"] == "kornia-sift"
+        for key in ("fidelity", "fidelity_gray"):
+            fid = meta[key]
+            assert fid["n"] == 6 and set(fid["by_kind"]) <= {"self", "same-condition", "cross-condition"}
+            assert "pearson_r" in fid and json.loads((folder / f"{key}.json").read_text())["n"] == 6
+        hist = json.loads((folder / "history.json").read_text())
+        assert [r["epoch"] for r in hist] == [1] and np.isfinite(hist[0]["train_soft_mean"])
+        t = load_trained_transform(path)
+        assert t.name == "sumlog"
+        # finished: the same config returns at once
+        logs.clear()
+        assert train(self._cfg(tmp_path), dataset=ds, log=logs.append) == path
+        assert any("already trained" in m for m in logs)
+
+    def test_non_differentiable_front_end_refused(self, tmp_path):
+        from bench.config import ConfigError
+        from bench.learn.trainer import train
+
+        with pytest.raises(ConfigError, match=r"matcher 'orb' is not differentiable; use --objective proxy.*kornia-sift"):
+            train(self._cfg(tmp_path, matcher="orb", matcher_conf={}), log=lambda m: None)
+
+    def test_cli_options(self):
+        import argparse
+
+        from bench.config import ConfigError
+        from bench.learn.cli import _surrogate_conf, configure_parser
+
+        args = configure_parser(argparse.ArgumentParser()).parse_args(
+            ["--matcher", "kornia-sift", "--transform", "sumlog", "--objective", "direct", "--surrogate-opt",
+             "temperature=0.02"])
+        assert args.objective == "direct" and _surrogate_conf(args.surrogate_opt) == {"temperature": 0.02}
+        with pytest.raises(ConfigError, match="unknown option 'temp'"):
+            _surrogate_conf(["temp=1"])

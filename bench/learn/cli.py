@@ -6,7 +6,7 @@ import argparse
 
 from bench.config import parse_options
 from bench.learn.checkpoint import checkpoint_meta
-from bench.learn.config import PRESETS, TrainConfig
+from bench.learn.config import OBJECTIVES, PRESETS, TrainConfig
 from bench.learn.fidelity import describe
 from bench.learn.trainer import train
 
@@ -30,6 +30,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--cross-weight", type=float, default=None,
                         help="weight of cross-condition pairs in the proxy loss (preset default)")
     parser.add_argument("--max-pairs", type=int, default=None, help="subsample training pairs (0 = all)")
+    parser.add_argument("--objective", choices=OBJECTIVES, default="proxy",
+                        help="proxy: the paper's (any front end); direct: through a differentiable front end's "
+                             "smooth inlier surrogate against ground-truth geometry (kornia-*)")
+    parser.add_argument("--surrogate-opt", action="append", default=[], metavar="KEY=VALUE",
+                        help="option of the direct surrogate (temperature, score_half, sigma_px)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=0, help="label worker processes (0 = one per CPU, -1 = in process)")
@@ -49,15 +54,26 @@ def main(args: argparse.Namespace) -> int:
         workers=args.workers, epochs=args.epochs, proxy_epochs=args.proxy_epochs, batch_size=args.batch_size,
         lr=lr, proxy_lr=args.proxy_lr if args.proxy_lr is not None else lr, max_train_pairs=args.max_pairs,
         cross_weight=args.cross_weight,
-        out=args.out, resume=not args.no_resume,
+        out=args.out, resume=not args.no_resume, objective=args.objective,
+        surrogate_conf=_surrogate_conf(args.surrogate_opt),
     )
     path = train(cfg)
     meta = checkpoint_meta(path)
     fid = meta.get("fidelity", {})
     fid_gray = meta.get("fidelity_gray", {})
     print(f"best checkpoint: {path}")
+    estimate = "surrogate" if args.objective == "direct" else "proxy"
     if fid_gray:
-        print(f"proxy fidelity on held-out Gray pairs: {describe(fid_gray)}")
+        print(f"{estimate} fidelity on held-out Gray pairs: {describe(fid_gray)}")
     if fid:
-        print(f"proxy fidelity on held-out {args.transform} outputs: {describe(fid)}")
+        print(f"{estimate} fidelity on held-out {args.transform} outputs: {describe(fid)}")
     return 0
+
+
+def _surrogate_conf(options: list[str]) -> dict:
+    from bench.config import merge_conf
+    from bench.learn.direct import SURROGATE_CONF
+
+    given = parse_options(options, "--surrogate-opt")
+    merged = merge_conf(SURROGATE_CONF, given, "--surrogate-opt")  # refuses unknown keys, coerces types
+    return {k: merged[k] for k in given}

@@ -24,6 +24,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+OBJECTIVES = ("proxy", "direct")
+
+
 @dataclass
 class TrainConfig:
     """Everything that determines a training run (stored in its checkpoints).
@@ -55,11 +58,17 @@ class TrainConfig:
     cross_weight: float | None = None
     out: str | None = None
     resume: bool = True
+    #: "proxy" (the paper's, any front end) or "direct" (through a differentiable front
+    #: end's smooth inlier surrogate, bench.learn.direct); surrogate_conf: its options.
+    objective: str = "proxy"
+    surrogate_conf: dict[str, Any] = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
         """A copy with every ``None`` schedule field filled from the preset."""
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {self.objective!r}; choose one of {OBJECTIVES}")
         d = asdict(self)
         for k, v in PRESETS[self.preset].items():
             if d.get(k) is None:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from bench.config import ConfigError
+from bench.learn.trainer import Trainer, _batches
 
 #: Options of the surrogate (``bench train --objective direct``), with defaults.
 SURROGATE_CONF: dict[str, Any] = {
@@ -138,8 +139,9 @@ def soft_counts(matcher, gray1, gray2, geometries: list[Geometry], conf: dict[st
     """``(B,)`` surrogate counts of a differentiable ``matcher`` on gray batches.
 
     Args:
-        matcher: a front end with ``features(gray (B, 1, H, W)) -> [Features]`` (the kornia
-            matchers); gradients flow from the counts to ``gray1`` and ``gray2``.
+        matcher: a differentiable front end: ``features(gray (B, 1, H, W))`` returns one
+            object per image with ``xy``, ``scores`` and ``descriptors`` tensors (the kornia
+            matchers' ``Features``); gradients flow from the counts to ``gray1``, ``gray2``.
         gray1, gray2: ``(B, 1, H, W)`` in [0, 1].
         geometries: one :class:`Geometry` per pair (image 1 -> image 2).
     """
@@ -150,9 +152,16 @@ def soft_counts(matcher, gray1, gray2, geometries: list[Geometry], conf: dict[st
                           "--objective direct needs a differentiable front end (bench list shows which)")
     feats = matcher.features(torch.cat([gray1, gray2]))
     n = gray1.shape[0]
+    return feature_soft_counts(feats[:n], feats[n:], geometries, conf)
+
+
+def feature_soft_counts(feats1, feats2, geometries: list[Geometry], conf: dict[str, Any] | None = None):
+    """``(B,)`` :func:`soft_inlier_count` of already extracted features, pair by pair."""
+    import torch
+
     return torch.stack([
         soft_inlier_count(f1.xy, f1.scores, f1.descriptors, f2.xy, f2.scores, f2.descriptors, geo, conf)
-        for f1, f2, geo in zip(feats[:n], feats[n:], geometries)
+        for f1, f2, geo in zip(feats1, feats2, geometries)
     ])
 
 
@@ -201,3 +210,197 @@ def pair_geometry(ds, pair, used_hw: tuple[int, int]) -> Geometry:
         f"dataset {getattr(ds, 'name', '?')!r}, pair {pair.pair_id}: no ground-truth geometry for the direct objective "
         "(needs poses and [layout] intrinsics of a routes dataset, or an identity/homography gt); "
         "train with --objective proxy instead")
+
+
+# ----------------------------------------------------------------------------- training (bench train --objective direct)
+
+
+def require_differentiable(matcher_name: str) -> None:
+    """ConfigError unless ``matcher_name`` is a differentiable front end."""
+    from bench import registry
+
+    cls = registry.get("matcher", matcher_name)
+    if not getattr(cls, "differentiable", False):
+        usable = [n for n in registry.names("matcher")
+                  if getattr(registry.try_get("matcher", n)[0], "differentiable", False)]
+        raise ConfigError(
+            f"--objective direct trains through the front end itself, and matcher {matcher_name!r} is not "
+            f"differentiable; use --objective proxy for it, or a differentiable matcher ({', '.join(usable) or 'none here'})")
+
+
+class _Geometries:
+    """Ground truth of a pair set's pairs, and of its self pairs (identity)."""
+
+    def __init__(self, ds, ps) -> None:
+        if len(ps) and len(getattr(ps, "pairs", [])) != len(ps):
+            raise ConfigError("--objective direct needs the dataset pairs behind a pair set (PairSet.pairs)")
+        self.pairs = [pair_geometry(ds, p, ps.image_size) for p in getattr(ps, "pairs", [])]
+
+    def __getitem__(self, idx) -> list[Geometry]:
+        return [self.pairs[i] for i in idx]
+
+
+class DirectTrainer(Trainer):
+    """Trains a learned transform by gradient ascent on :func:`soft_counts` of the real
+    (differentiable) front end, with no proxy. The best epoch is chosen on real
+    validation inliers, as for the proxy objective.
+    """
+
+    def __init__(self, cfg, ds, train, val, heldout, dataset_info, folder, log=print) -> None:
+        super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
+        from bench.evaluate import make_matcher
+
+        require_differentiable(cfg.matcher)
+        conf = dict(cfg.matcher_conf)
+        if "device" in conf:
+            conf["device"] = str(self.device)
+        self.front_end = make_matcher(cfg.matcher, cfg.seed, conf)
+        self.geo = {name: _Geometries(ds, ps) for name, ps in (("train", train), ("val", val), ("held", heldout))}
+
+    # -- real counts and surrogate counts ----------------------------------------------------
+
+    def _features(self, g1, g2):
+        """Features of 8-bit-valued gray batches ``(B, 1, H, W)`` x 2, no gradient: the
+        front end's own (``match`` on the uint8 images extracts the same)."""
+        import torch
+
+        with torch.no_grad():
+            feats = self.front_end.features(torch.cat([g1, g2]))
+        return feats[: len(g1)], feats[len(g1):]
+
+    def _counts(self, f1, f2, geometries) -> tuple[np.ndarray, np.ndarray]:
+        """``(B,)`` real inlier counts (the front end's verification of these features) and
+        ``(B,)`` surrogate counts."""
+        import torch
+
+        real = np.array([self.front_end.verify(a, b).num_inliers for a, b in zip(f1, f2)])
+        with torch.no_grad():
+            soft = feature_soft_counts(f1, f2, geometries, self.cfg.surrogate_conf).cpu().numpy()
+        return real, soft
+
+    def _outputs(self, transform, ps, idx):
+        import torch
+
+        if transform is None:
+            return ps.gray_batch(idx, self.device)
+        with torch.no_grad():
+            o1, o2 = transform(*ps.rgb_batch(idx, self.device))
+        # the front end sees 8-bit images; score the surrogate on the same
+        return tuple(torch.floor(o.clamp(0, 1) * 255 + 0.5) / 255 for o in (o1, o2))
+
+    def _val(self, transform) -> dict:
+        """Mean real and surrogate cross-pair counts on the validation pairs."""
+        real, soft = [], []
+        for idx in self._chunks(len(self.val_set)):
+            r, s = self._counts(*self._features(*self._outputs(transform, self.val_set, idx)), self.geo["val"][idx])
+            real.append(r)
+            soft.append(s)
+        return {"actual": float(np.mean(np.concatenate(real))), "pred": float(np.mean(np.concatenate(soft)))}
+
+    def _chunks(self, n: int) -> list[np.ndarray]:
+        step = max(2, self.cfg.batch_size)
+        return [np.arange(i, min(n, i + step)) for i in range(0, n, step)]
+
+    def fidelity(self, transform, stem: str, title: str) -> dict:
+        """Surrogate vs real counts on held-out (I1, I1), (I1, I2), (I2, I2) triplets:
+        ``<stem>.json`` and ``<stem>.png`` in the run folder, like the proxy's."""
+        from bench.learn.fidelity import describe, save_fidelity, triplet_kinds
+
+        ps, geo = (self.held_set, self.geo["held"]) if len(self.held_set) else (self.val_set, self.geo["val"])
+        pred, actual = [], []
+        for idx in self._chunks(len(ps)):
+            f1, f2 = self._features(*self._outputs(transform, ps, idx))
+            same = [Geometry.identity()] * len(idx)
+            cols = [self._counts(a, b, gs) for a, b, gs in ((f1, f1, same), (f1, f2, geo[idx]), (f2, f2, same))]
+            actual.append(np.stack([c[0] for c in cols], 1))
+            pred.append(np.stack([c[1] for c in cols], 1))
+        stats = save_fidelity(self.folder, np.concatenate(pred), np.concatenate(actual).astype(float),
+                              triplet_kinds(ps.cross), title, stem=stem)
+        self.log(f"surrogate fidelity ({title}, {len(ps)} pairs): {describe(stats)} -> {self.folder / (stem + '.png')}")
+        return stats
+
+    # -- the training loop -----------------------------------------------------------------
+
+    def run(self) -> Path:
+        import json
+        import math
+        import time
+
+        import torch
+        from tqdm.auto import tqdm
+
+        from bench.learn.checkpoint import load_checkpoint, save_checkpoint, torch_save_atomic
+        from bench.store import atomic_write
+
+        cfg, folder = self.cfg, self.folder
+        latest, best_path = folder / "latest.pt", folder / "best.pt"
+        transform = self._make_transform().to(self.device)
+        opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
+        start_epoch, best, history = 0, -math.inf, []
+        if cfg.resume and latest.is_file():
+            obj = load_checkpoint(latest)
+            st = obj.get("state", {})
+            if st.get("finished"):
+                self.log(f"already trained: {best_path}")
+                return best_path
+            transform.load_state_dict(obj["transform_state"])
+            opt.load_state_dict(st["t_opt"])
+            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
+            self.log(f"direct: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
+        gray = self._val(None)
+        self.log(f"direct: Gray on validation: real cross-pair inliers {gray['actual']:.1f}, surrogate {gray['pred']:.1f}")
+        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
+        for epoch in range(start_epoch, cfg.epochs):
+            t0 = time.time()
+            gains = []
+            bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng), desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
+            for idx in bar:
+                transform.train()
+                o1, o2 = transform(*self.train_set.rgb_batch(idx, self.device))
+                counts = soft_counts(self.front_end, o1, o2, self.geo["train"][idx], cfg.surrogate_conf)
+                opt.zero_grad()
+                (-counts.mean()).backward()  # Adam's steps do not depend on the loss scale
+                opt.step()
+                gains.append(float(counts.detach().mean()))
+                bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
+            transform.eval()
+            val = self._val(transform)
+            with torch.no_grad():
+                summary = transform.summary() or {}
+            row = {"epoch": epoch + 1, "train_soft_mean": float(np.mean(gains)) if gains else math.nan,
+                   "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
+                   "val_gray_cross_inliers": gray["actual"], "weights": summary.get("weights"),
+                   "seconds": time.time() - t0}
+            history.append(row)
+            self.log(f"direct epoch {epoch + 1}: val cross-pair inliers {val['actual']:.1f} (Gray {gray['actual']:.1f}), "
+                     f"surrogate {val['pred']:.1f}, {row['seconds']:.0f} s")
+            meta = {**self._meta(epoch + 1, row), "objective": "direct", "surrogate_conf": dict(cfg.surrogate_conf)}
+            if val["actual"] > best or not best_path.is_file():
+                best = val["actual"]
+                save_checkpoint(best_path, transform, {**meta, "best": True})
+            save_checkpoint(latest, transform, meta, state={"t_opt": opt.state_dict(), "epoch": epoch + 1, "best": best,
+                                                            "history": history, "finished": False})
+            atomic_write(folder / "history.json", json.dumps(history, indent=1))
+        from bench.learn.checkpoint import load_trained_transform
+
+        best_t = load_trained_transform(best_path, str(self.device))
+        fid_gray = self.fidelity(None, "fidelity_gray", f"direct surrogate ({cfg.matcher}) on Gray pairs (held-out)")
+        fid = self.fidelity(best_t, "fidelity", f"direct surrogate ({cfg.matcher}) on {cfg.transform} outputs (held-out)")
+        obj = load_checkpoint(best_path)
+        obj["meta"].update(fidelity=fid, fidelity_gray=fid_gray)
+        torch_save_atomic(obj, best_path)
+        obj = load_checkpoint(latest)
+        obj["state"]["finished"] = True
+        torch_save_atomic(obj, latest)
+        return best_path
+
+
+def train_direct(cfg, ds, train, val, heldout, dataset_info: dict, folder: Path, log=print) -> Path:
+    """Run (or resume) direct training; returns the path of ``best.pt``."""
+    if ds is None:
+        raise ConfigError("--objective direct needs a dataset with ground-truth geometry, not in-memory pair sets")
+    trainer = DirectTrainer(cfg, ds, train, val, heldout, dataset_info, folder, log)
+    try:
+        return trainer.run()
+    finally:
+        trainer.close()

@@ -42,8 +42,9 @@ class PairSet:
     """
 
     def __init__(self, rgb_pairs: Sequence[tuple[np.ndarray, np.ndarray]], ids: Sequence[str] | None = None,
-                 cross: Sequence[bool] | None = None) -> None:
+                 cross: Sequence[bool] | None = None, pairs: Sequence | None = None) -> None:
         self.rgb = list(rgb_pairs)
+        self.pairs = list(pairs or [])  # the dataset Pairs, when built from a dataset (ground truth)
         self.ids = list(ids) if ids is not None else [str(i) for i in range(len(self.rgb))]
         self.cross = np.asarray(cross if cross is not None else [True] * len(self.rgb), bool)
         if len(self.cross) != len(self.rgb):
@@ -209,6 +210,6 @@ def load_pairsets(cfg, dataset=None, eval_pairs: Sequence | None = None) -> tupl
 
     def make(ps) -> PairSet:
         return PairSet([(load(p.image1), load(p.image2)) for p in ps], [p.pair_id for p in ps],
-                       [is_cross_condition(p) for p in ps])
+                       [is_cross_condition(p) for p in ps], ps)
 
     return ds, make(train), make(val), make(held)

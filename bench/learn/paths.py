@@ -74,4 +74,12 @@ def transform_dir(cfg, mdir: Path) -> Path:
     conf = learned_transform_class(cfg.transform).training_key(cfg.transform_conf)
     key = {"conf": conf, "epochs": cfg.epochs,
            "lr": cfg.lr, "bs": cfg.batch_size, "enc": cfg.encoder_size, "proxy": proxy_schedule(cfg)}
+    objective = getattr(cfg, "objective", "proxy")
+    if objective != "proxy":  # proxy-trained folders keep their names
+        from bench.learn.direct import SURROGATE_CONF
+
+        key.pop("proxy")
+        key.update(objective=objective, surrogate={**SURROGATE_CONF, **cfg.surrogate_conf},
+                   pairs=[cfg.max_train_pairs, cfg.max_val_pairs])
+        return mdir / f"{cfg.transform}-{objective}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"
     return mdir / f"{cfg.transform}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"

@@ -372,6 +372,11 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
         from bench.executor import default_workers
 
         torch.set_num_threads(default_workers())
+    if cfg.objective == "direct":
+        from bench.learn.direct import require_differentiable
+
+        require_differentiable(cfg.matcher)  # before any data is loaded
+    ds = None
     if pairsets is None:
         ds, tr, va, he = load_pairsets(cfg, dataset, eval_pairs)
         dataset_info = {"name": ds.name, "spec": str(getattr(ds, "spec_path", "")), "id": dataset_id(ds)}
@@ -380,6 +385,16 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
         dataset_info = dataset_info or {"name": "in-memory", "id": "in-memory"}
     folder = transform_dir(cfg, model_dir(cfg, dataset_info["id"]))
     folder.mkdir(parents=True, exist_ok=True)
+    if cfg.objective == "direct":
+        from bench.learn.direct import train_direct
+
+        log(f"training {cfg.transform} directly through {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
+            f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs, {cfg.epochs} epochs, batch {cfg.batch_size}, "
+            f"device {_device(cfg.device)}")
+        t0 = time.time()
+        path = train_direct(cfg, ds, tr, va, he, dataset_info, folder, log)
+        log(f"direct training done in {time.time() - t0:.0f} s; best checkpoint {path}")
+        return path
     log(f"training {cfg.transform} for matcher {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
         f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs of {tr.image_size[1]}x{tr.image_size[0]}, "
         f"{cfg.proxy_epochs} proxy + {cfg.epochs} transform epochs, batch {cfg.batch_size}, device {_device(cfg.device)}")
