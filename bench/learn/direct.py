@@ -337,14 +337,11 @@ class DirectTrainer(Trainer):
         transform = self._make_transform().to(self.device)
         opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
         start_epoch, best, history = 0, -math.inf, []
-        if cfg.resume and latest.is_file():
-            obj = load_checkpoint(latest)
-            st = obj.get("state", {})
+        st = self._resume(latest, {"transform_state": transform}, {"t_opt": opt})
+        if st is not None:
             if st.get("finished"):
                 self.log(f"already trained: {best_path}")
                 return best_path
-            transform.load_state_dict(obj["transform_state"])
-            opt.load_state_dict(st["t_opt"])
             start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
             self.log(f"direct: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
         gray = self._val(None)

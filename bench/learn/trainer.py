@@ -241,16 +241,11 @@ class Trainer:
         t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
         p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
         start_epoch, best, history = 0, -math.inf, []
-        if cfg.resume and latest.is_file():
-            obj = load_checkpoint(latest)
-            st = obj.get("state", {})
+        st = self._resume(latest, {"transform_state": transform, "proxy_state": proxy}, {"t_opt": t_opt, "p_opt": p_opt})
+        if st is not None:
             if st.get("finished"):
                 self.log(f"already trained: {best_path}")
                 return best_path
-            transform.load_state_dict(obj["transform_state"])
-            proxy.load_state_dict(obj["proxy_state"])
-            t_opt.load_state_dict(st["t_opt"])
-            p_opt.load_state_dict(st["p_opt"])
             start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
             self.log(f"stage 2: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
         gray_val = float(np.mean(self.val_labels[:, 1]))
@@ -308,6 +303,22 @@ class Trainer:
         obj["state"]["finished"] = True
         torch_save_atomic(obj, latest)
         return best_path
+
+    def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
+        """The state of an earlier run in this folder: None to start afresh, ``{"finished":
+        True}`` when it completed; else ``modules`` (checkpoint key -> module) and
+        ``optimizers`` (state key -> optimiser) are restored from ``latest`` first."""
+        if not (self.cfg.resume and latest.is_file()):
+            return None
+        obj = load_checkpoint(latest)
+        st = obj.get("state", {})
+        if st.get("finished"):
+            return {"finished": True}
+        for key, module in modules.items():
+            module.load_state_dict(obj[key])
+        for key, opt in optimizers.items():
+            opt.load_state_dict(st[key])
+        return st
 
     def _proxy_step(self, proxy, p_opt, lab, idx, o1, o2, fut, triplet_batch) -> float:
         """One proxy update on Gray pairs plus the transform's outputs, real labels."""
