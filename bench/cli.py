@@ -1,4 +1,4 @@
-"""``python -m bench``: list, run, table, train, data, headroom, perf.
+"""``python -m bench``: list, run, table, train, data, headroom, perf, grid, plot.
 
 Each subcommand lives in its own module exposing ``configure_parser(parser)`` and
 ``main(args) -> int``; modules are imported only for the subcommand that runs, except
@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from bench.config import ConfigError
+from bench.store import PairFailures
 
 SUBCOMMANDS = {
     "list": ("bench.cli", "list registered matchers, transforms and datasets"),
@@ -21,6 +23,8 @@ SUBCOMMANDS = {
     "data": ("bench.synth.cli", "render the synthetic routes (data synth) or show a frame (data show)"),
     "headroom": ("bench.headroom", "grid-search the best constant SumLog weights for a matcher (before training)"),
     "perf": ("bench.perf", "speed benchmarks of matchers, the harness and the renderer"),
+    "grid": ("bench.grid", "run a whole experiment (matchers x transforms x datasets x seeds) into one report folder"),
+    "plot": ("bench.plot", "figures (box plots, route plots, transform outputs, proxy scatter) from run or grid folders"),
 }
 
 
@@ -100,7 +104,10 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", default="orb")
     p.add_argument("--transform", default="gray")
     p.add_argument("--dataset", default=None, help="spec name or path (default: the synthetic routes, 'synth')")
-    p.add_argument("--split", default="test")
+    p.add_argument("--split", default="test", help="which pairs (default test); unknown names list the valid ones")
+    p.add_argument("--set", action="append", default=[], dest="dataset_set", metavar="KEY=VALUE",
+                   help="override a dataset spec field, e.g. --set routes=0001,0002 or "
+                        "--set protocol.max_distance_m=10 (docs/datasets.md, Overriding spec fields)")
     p.add_argument("--map-condition")
     p.add_argument("--query-condition")
     p.add_argument("--query-offset", type=int, help="query frame = map frame + offset (routes; spec default 1)")
@@ -110,7 +117,10 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
     p.add_argument("--train-dataset", help="where a learned transform is trained (default: this dataset if it has "
                    "a 'train' split, else synth)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes (default: one per core, capped by a memory estimate; 0: in this process)")
+    p.add_argument("--fail-fast", action="store_true",
+                   help="stop at the first pair that fails (default: record it, evaluate the others, exit 1)")
     p.add_argument("--device", help="torch device of a matcher with a 'device' option (kornia-*): auto, cpu, cuda")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results", help="results folder (default: results/)")
@@ -120,25 +130,38 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, help="evaluate only the first N pairs (smoke tests)")
     p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from bench.executor import add_executor_options
+
+    add_executor_options(p)
 
 
 def main_run(args: argparse.Namespace) -> int:
     from bench.config import parse_options
     from bench.evaluate import run
+    from bench.executor import executor_from_args
     from bench.images import ResizePolicy
 
+    dataset = args.dataset
+    if args.dataset_set:
+        from bench.datasets import load_dataset
+        from bench.evaluate import DEFAULT_DATASET
+
+        dataset = load_dataset(dataset or DEFAULT_DATASET, args.data_root,
+                               ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), args.dataset_set)
     matcher_conf = parse_options(args.matcher_opt, "--matcher-opt")
     if args.device:
         matcher_conf["device"] = args.device  # a matcher without the option refuses it by name
-    run(
-        args.matcher, args.transform, args.dataset, split=args.split, map_condition=args.map_condition,
-        query_condition=args.query_condition, query_offset=args.query_offset,
-        matcher_conf=matcher_conf,
-        transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
-        no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
-        resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
-        plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
-    )
+    with executor_from_args(args):
+        run(
+            args.matcher, args.transform, dataset, split=args.split, map_condition=args.map_condition,
+            query_condition=args.query_condition, query_offset=args.query_offset,
+            matcher_conf=matcher_conf,
+            transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
+            no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
+            resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
+            plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
+            fail_fast=args.fail_fast,
+        )
     return 0
 
 
@@ -146,7 +169,10 @@ LOCAL = {"list": (configure_list, main_list), "run": (configure_run, main_run)}
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from bench import __version__
+
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"matchbench {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -155,8 +181,13 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             try:
                 importlib.import_module(module).configure_parser(p)
-            except (ImportError, AttributeError) as exc:
-                p.set_defaults(_unavailable=f"'{name}' is not available in this build ({exc})")
+            except ModuleNotFoundError as exc:
+                # Only a missing optional third-party package makes a subcommand
+                # unavailable; a bug in bench's own modules must show as itself.
+                if not exc.name or exc.name.split(".")[0] in ("bench", "matchers", "transforms"):
+                    raise
+                p.set_defaults(_unavailable=f"'{name}' is not available in this build: it needs the package "
+                                            f"{exc.name!r} (pip install {exc.name})")
     return parser
 
 
@@ -166,13 +197,32 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args._unavailable}", file=sys.stderr)
         return 2
     handler = LOCAL[args.command][1] if args.command in LOCAL else importlib.import_module(SUBCOMMANDS[args.command][0]).main
+    previous = _terminate_like_interrupt()
     try:
         return int(handler(args) or 0)
     except KeyboardInterrupt:
         print("\ninterrupted: finished pairs are kept; rerun the same command to resume", file=sys.stderr)
         return 130
-    except (ConfigError, FileNotFoundError, KeyError, ValueError, RuntimeError) as exc:
+    except PairFailures as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except (ConfigError, FileNotFoundError, KeyError, ValueError, RuntimeError, OSError) as exc:
         if isinstance(exc, KeyError) and type(exc).__name__ != "UnknownNameError":
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate_like_interrupt():
+    """SIGTERM (``kill``, a scheduler's timeout) stops a command as Ctrl-C does: workers
+    are terminated, finished pairs kept. Returns the handler it replaced."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread (an embedding application): leave it alone
+        return None

@@ -6,34 +6,76 @@ from __future__ import annotations
 import ast
 import hashlib
 import json
+import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+# The one place TOML is imported: tomllib from Python 3.11, the tomli backport on 3.10.
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
+
+TOMLDecodeError = tomllib.TOMLDecodeError
 
 
 class ConfigError(ValueError):
     """A configuration value or field is wrong; the message says where and what to do."""
 
 
-def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner: str) -> dict:
+@dataclass(frozen=True)
+class Range:
+    """Allowed values of a numeric option: ``low <= v <= high`` (``<`` where open); None
+    means unbounded. ``note`` says what a special value means (``"0 disables it"``)."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    note: str = ""
+
+    def describe(self) -> str:
+        lo = "" if self.low is None else f"{'>' if self.low_open else '>='} {self.low:g}"
+        hi = "" if self.high is None else f"{'<' if self.high_open else '<='} {self.high:g}"
+        text = " and ".join(x for x in (lo, hi) if x) or "any number"
+        return text + (f" ({self.note})" if self.note else "")
+
+    def contains(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            return False
+        if self.high is not None and (value > self.high or (self.high_open and value == self.high)):
+            return False
+        return True
+
+
+def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner: str,
+               ranges: Mapping[str, Range] | None = None) -> dict:
     """``default`` updated with ``user``; an unknown key is an error listing the valid keys.
 
     Values are coerced to the type of the default when that is unambiguous
     (``"500"`` -> 500 for an int default), so CLI strings and TOML values behave alike.
+    A key with a :class:`Range` in ``ranges`` must fall inside it (a plugin's
+    ``conf_ranges``), so ``max_features=-10`` is an error naming the option and its range
+    rather than a traceback from inside OpenCV.
     """
     conf = dict(default)
     for key, value in (user or {}).items():
         if key not in default:
+            if not default:
+                raise ConfigError(f"{owner}: unknown option {key!r}; it takes no options")
             raise ConfigError(
                 f"{owner}: unknown option {key!r}. Valid options: "
                 + ", ".join(f"{k} (default {default[k]!r})" for k in default)
             )
         conf[key] = _coerce(value, default[key], f"{owner} option {key!r}")
+    for key, allowed in (ranges or {}).items():
+        value = conf.get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and not allowed.contains(value):
+            raise ConfigError(f"{owner} option {key!r}: {value!r} is out of range; expected {allowed.describe()}")
     return conf
 
 
@@ -89,11 +131,16 @@ def load_toml(path: str | Path) -> dict:
     path = Path(path)
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            data: dict[str, Any] = tomllib.load(fh)
+            return data
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); a TOML file must be UTF-8") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder; expected a TOML file") from None
 
 
 def dump_toml(data: Mapping[str, Any]) -> str:
@@ -109,7 +156,7 @@ def dump_toml(data: Mapping[str, Any]) -> str:
             return '"none"'
         if isinstance(v, (list, tuple)):
             return "[" + ", ".join(scalar(x) for x in v) + "]"
-        return json.dumps(str(v))
+        return _toml_string(str(v))
 
     def table(prefix: str, d: Mapping[str, Any]) -> None:
         plain = {k: v for k, v in d.items() if not isinstance(v, Mapping)}
@@ -126,4 +173,11 @@ def dump_toml(data: Mapping[str, Any]) -> str:
 
 
 def _key(k: str) -> str:
-    return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
+    return k if k.isascii() and k.replace("_", "").replace("-", "").isalnum() else _toml_string(k)
+
+
+def _toml_string(s: str) -> str:
+    """A TOML basic string. JSON's escapes are TOML's, except that JSON writes a
+    character beyond U+FFFF as a surrogate pair, which TOML rejects: keep those
+    characters as they are (UTF-8) and escape only the controls TOML forbids raw."""
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")

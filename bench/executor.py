@@ -1,22 +1,103 @@
-"""The executor interface: map a function over items on a local process pool.
+"""The executor interface: map a function over items on a local process pool or Ray.
 
-Evaluation grids and label generation both go through :func:`parallel_imap`, so a
-different backend (Ray, a cluster) replaces one function. Workers are started with
+Evaluation and the headroom grid go through :func:`parallel_imap`. Which backend
+runs it is chosen by the caller with :func:`use` (``bench run --executor ray``): the
+local process pool below (:class:`LocalExecutor`, the default), or
+:class:`bench.ray_executor.RayExecutor`. A backend only maps; the driver consumes
+the results in order and is the only process that writes the run store. Workers are started with
 ``spawn`` (safe with torch and OpenMP threads in the parent), run single-threaded
 OpenCV and torch so N workers use N cores, and call an initializer once to build
 their heavy state (matcher, transform, dataset) instead of receiving it per item.
+
+Robustness of the local pool:
+
+* a worker process that dies (killed for memory, a crash in native code) is
+  replaced: the pool is restarted, the items that were in flight are retried one at
+  a time to find the one that killed it, and that item gets ``on_crash(item,
+  message)`` (or :class:`WorkerDied` is raised) while every other item is computed;
+* workers exit by themselves when the parent process dies (SIGKILL included), so
+  no orphan keeps its memory; they ignore SIGINT, which the parent handles by
+  terminating them;
+* :func:`plan_workers` checks a requested worker count: negative is an error, more
+  than the cores is capped, and a memory estimate per worker caps the count so that
+  the pool fits the memory available.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor
-from typing import Any, Callable, Iterable, Iterator, Sequence
+import signal
+import sys
+import threading
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+from functools import partial
+from typing import Any, Callable, Hashable, Iterable, Iterator, Protocol, Sequence
+
+from bench.config import ConfigError
+
+PARENT_POLL_SECONDS = 0.5
+INIT_FAILED_EXIT = 70  # exit status of a worker whose initializer raised
+
+
+class WorkerDied(RuntimeError):
+    """A worker process died while computing an item (and no ``on_crash`` was given)."""
 
 
 def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to new processes (Linux ``MemAvailable``), None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def plan_workers(requested: int | None, items: int, bytes_per_worker: float | None = None,
+                 available: int | None = None, advice: str = "") -> tuple[int, list[str]]:
+    """``(workers, warnings)``: how many processes to start for ``items`` items.
+
+    ``requested`` None means one per core; 0 means in this process (no pool, for
+    debugging); a negative count is an error. More than the cores is capped at the
+    cores (each worker is single-threaded, so more only adds memory). When
+    ``bytes_per_worker`` is given, the count is capped so the pool fits 90% of
+    ``available`` (default: the memory available now); ``advice`` (what to change,
+    e.g. ``--resize``) is added to the warning, which also fires when even one worker
+    does not fit.
+    """
+    notes: list[str] = []
+    if requested is not None and int(requested) < 0:
+        raise ConfigError(f"--workers {requested}: expected 0 (run in this process), a positive count, or nothing "
+                          "(one per core)")
+    cores = default_workers()
+    workers = cores if requested is None else int(requested)
+    if workers > cores:
+        notes.append(f"--workers {workers} is more than the {cores} cores here; using {cores}")
+        workers = cores
+    if bytes_per_worker:
+        avail = available_memory() if available is None else available
+        if avail:
+            fits = int(0.9 * avail // bytes_per_worker)
+            need = f"about {bytes_per_worker / 2**30:.1f} GiB per worker, {avail / 2**30:.1f} GiB available"
+            if fits < 1:
+                notes.append(f"memory: {need}; even one worker may not fit. {advice}".rstrip())
+            elif max(1, workers) > fits:
+                notes.append(f"memory: {need}; using {fits} worker(s) instead of {max(1, workers)}. {advice}".rstrip())
+                workers = fits
+    return min(workers, max(1, items)) if workers else 0, notes
 
 
 def single_thread() -> None:
@@ -32,10 +113,55 @@ def single_thread() -> None:
         pass
 
 
-def init_worker_process(initializer: Callable | None, initargs: tuple) -> None:
+def _exit_with_parent(parent: int) -> None:
+    """Exit this worker as soon as ``parent`` is gone (it may have been SIGKILLed)."""
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            threading.Event().wait(PARENT_POLL_SECONDS)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def init_worker_process(initializer: Callable | None, initargs: tuple, parent: int | None = None) -> None:
+    # The parent turns Ctrl-C / SIGTERM into an orderly shutdown and terminates us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is not None:
+        _exit_with_parent(parent)
     single_thread()
     if initializer is not None:
-        initializer(*initargs)
+        try:
+            initializer(*initargs)
+        except BaseException:
+            import traceback
+
+            traceback.print_exc()
+            sys.stderr.flush()
+            os._exit(INIT_FAILED_EXIT)  # the parent tells this from a worker killed mid-item
+
+
+def _crash_message(exitcodes: list[int | None]) -> str:
+    # The pool's other workers were terminated by us (SIGTERM): report the odd one out.
+    codes = sorted((c for c in exitcodes if c not in (None, 0)), key=lambda c: c == -signal.SIGTERM)
+    how = ""
+    if codes:
+        c = codes[0]
+        how = f" (signal {signal.Signals(-c).name})" if c < 0 and -c in signal.valid_signals() else f" (exit code {c})"
+    return (f"the worker process died{how} while computing this item: killed by the system (out of memory?) "
+            "or a crash in native code")
+
+
+def _stop(pool: ProcessPoolExecutor) -> list[int | None]:
+    """Shut ``pool`` down without waiting for running items; exit codes of its processes."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(5)
+    return [p.exitcode for p in procs]
 
 
 def parallel_imap(
@@ -47,36 +173,229 @@ def parallel_imap(
     desc: str | None = None,
     progress: bool = True,
     chunksize: int = 1,
+    ordered: bool = True,
+    on_crash: Callable[[Any, str], Any] | None = None,
+    affinity: Callable[[Any], Iterable[Hashable]] | None = None,
 ) -> Iterator[Any]:
-    """Yield ``fn(item)`` for each item, in order, computed by ``workers`` processes.
+    """Yield ``fn(item)`` for each item, computed by ``workers`` processes.
 
+    Results come in input order, or as they finish with ``ordered=False``.
     ``workers`` <= 1 runs in this process (after calling ``initializer`` here), which
     is what tests and debuggers want. ``fn`` and ``initializer`` must be importable
-    module-level functions.
+    module-level functions. An exception raised by ``fn`` propagates; a worker that
+    dies is replaced, and the item that killed it yields ``on_crash(item, message)``
+    (without ``on_crash``: :class:`WorkerDied`). ``chunksize`` is accepted for
+    compatibility; items are submitted one by one.
+
+    ``affinity(item)`` gives keys (e.g. the images of a pair): items sharing a key run
+    back to back in one worker, so a per-worker cache sees them together (see
+    :func:`bench.schedule.affinity_units`). Results then come in that schedule's
+    order, not the input order; a unit whose worker died gives ``on_crash`` for each
+    of its items.
     """
     from tqdm.auto import tqdm
 
+    backend = active()
+    if backend is not None and not isinstance(backend, LocalExecutor):
+        # Another backend maps in order; worker affinity and crash records are the local pool's.
+        yield from backend.imap(fn, items, initializer, initargs, desc=desc, progress=progress, chunksize=chunksize,
+                                workers=workers)
+        return
+    if backend is not None and workers is None:
+        workers = backend.workers
     items = list(items)
     workers = default_workers() if workers is None else int(workers)
     bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
+    if affinity is not None:
+        from bench.schedule import affinity_units
+
+        # Each unit is one task; its results come back as a list.
+        tasks: list = [[items[i] for i in unit] for unit in affinity_units(items, affinity, max(1, workers))]
+        run: Callable[[Any], Any] = partial(_run_unit, fn)
+        crash = None if on_crash is None else partial(_crash_unit, on_crash)
+    else:
+        tasks, run, crash = items, fn, on_crash
     try:
-        if workers <= 1 or len(items) <= 1:
+        if workers <= 1 or len(tasks) <= 1:
             if initializer is not None:
                 initializer(*initargs)
-            for item in items:
-                yield fn(item)
-                bar.update()
-            return
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx, initializer=init_worker_process,
-                                 initargs=(initializer, initargs)) as pool:
-            for result in pool.map(fn, items, chunksize=max(1, chunksize)):
-                yield result
+            results: Iterator[Any] = (run(task) for task in tasks)
+        else:
+            results = _pool_imap(run, tasks, min(workers, len(tasks)), initializer, initargs, ordered, crash)
+        for result in results:
+            for one in (result if affinity is not None else (result,)):
+                yield one
                 bar.update()
     finally:
         bar.close()
 
 
+def _run_unit(fn: Callable[[Any], Any], unit: list) -> list:
+    return [fn(item) for item in unit]
+
+
+def _crash_unit(on_crash: Callable[[Any, str], Any], unit: list, message: str) -> list:
+    return [on_crash(item, message) for item in unit]
+
+
+def _pool_imap(fn, items, workers, initializer, initargs, ordered, on_crash) -> Iterator[Any]:
+    ctx = mp.get_context("spawn")
+    todo = deque(range(len(items)))
+    suspects: deque[int] = deque()  # in flight when a worker died: retried one at a time
+    ready: dict[int, Any] = {}
+    next_out = 0
+
+    def flush() -> Iterator[Any]:
+        nonlocal next_out
+        if ordered:
+            while next_out in ready:
+                yield ready.pop(next_out)
+                next_out += 1
+        else:
+            for idx in sorted(ready):
+                yield ready.pop(idx)
+
+    while todo or suspects:
+        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker_process,
+                                   initargs=(initializer, initargs, os.getpid()))
+        inflight: dict[Any, int] = {}
+        broken = False
+        try:
+            while (todo or suspects or inflight) and not broken:
+                alone = bool(suspects)
+                while len(inflight) < (1 if alone else 2 * workers) and (suspects if alone else todo):
+                    idx = suspects.popleft() if alone else todo.popleft()
+                    inflight[pool.submit(fn, items[idx])] = idx
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    if isinstance(fut.exception(), BrokenProcessPool):
+                        broken = True
+                        continue
+                    ready[inflight.pop(fut)] = fut.result()  # fn's own exception propagates
+                yield from flush()
+        except BaseException:
+            _stop(pool)
+            raise
+        codes = _stop(pool)
+        if not broken:
+            continue
+        # Items that finished before the pool broke keep their results.
+        for fut, idx in list(inflight.items()):
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                ready[inflight.pop(fut)] = fut.result()
+        lost = sorted(inflight.values())
+        if INIT_FAILED_EXIT in codes:
+            raise WorkerDied("the worker processes could not start: their initializer failed (traceback above)")
+        if alone and len(lost) == 1:
+            message = _crash_message(codes)
+            if on_crash is None:
+                raise WorkerDied(f"{items[lost[0]]!r}: {message}")
+            ready[lost[0]] = on_crash(items[lost[0]], message)
+        else:
+            suspects.extend(lost)
+        print(f"[bench] a worker process died; replacing it ({len(todo) + len(suspects)} items left)", file=sys.stderr)
+        yield from flush()
+    yield from flush()
+
+
 def parallel_map(fn, items, workers=None, initializer=None, initargs=(), desc=None, progress=True, chunksize=1) -> list:
     """List form of :func:`parallel_imap`."""
     return list(parallel_imap(fn, items, workers, initializer, initargs, desc, progress, chunksize))
+
+
+# ----------------------------------------------------------------------------- backends
+
+
+class Executor(Protocol):
+    """A backend for :func:`parallel_imap`: an ordered map whose workers each call
+    ``initializer(*initargs)`` once before their first item. ``fn``, ``initializer``
+    and the items must be picklable; results come back to the calling process."""
+
+    name: str
+
+    def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
+             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1,
+             workers: int | None = None) -> Iterator[Any]:
+        """``workers``: at most this many workers for this call (None: the backend's own)."""
+
+    def close(self) -> None: ...
+
+
+class LocalExecutor:
+    """The local process pool of :func:`parallel_imap` (``workers`` None: all cores)."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers
+
+    def imap(self, fn, items, initializer=None, initargs=(), desc=None, progress=True, chunksize=1, workers=None):
+        with use(self):
+            yield from parallel_imap(fn, items, workers or self.workers, initializer, initargs, desc, progress, chunksize)
+
+    def close(self) -> None:
+        pass
+
+    def describe(self) -> dict:
+        return {"executor": self.name, "workers": self.workers or default_workers()}
+
+
+_ACTIVE: list[Executor] = []
+
+
+def active() -> Executor | None:
+    """The backend chosen by the innermost :func:`use`, None for the default local pool."""
+    return _ACTIVE[-1] if _ACTIVE else None
+
+
+@contextmanager
+def use(executor: Executor | None):
+    """Run every :func:`parallel_imap` inside the block on ``executor`` (None: local pool)."""
+    if executor is None:
+        yield None
+        return
+    _ACTIVE.append(executor)
+    try:
+        yield executor
+    finally:
+        _ACTIVE.remove(executor)
+
+
+EXECUTORS = ("local", "ray")
+
+
+def make_executor(kind: str = "local", workers: int | None = None, address: str | None = None,
+                  plugins: Sequence[str] = ()) -> Executor:
+    """``local`` (process pool of ``workers``) or ``ray`` (``address``: None starts a local
+    Ray instance of ``workers`` CPUs, ``auto`` joins the cluster of this node,
+    ``ray://host:port`` a remote one; ``plugins``: ``--plugin`` specs shipped to the workers)."""
+    if kind == "local":
+        if address:
+            raise ValueError("--ray-address needs --executor ray")
+        return LocalExecutor(workers)
+    if kind == "ray":
+        from bench.ray_executor import RayExecutor
+
+        return RayExecutor(address=address, workers=workers, plugins=plugins)
+    raise ValueError(f"unknown executor {kind!r}; choose one of {', '.join(EXECUTORS)}")
+
+
+def add_executor_options(p) -> None:
+    """``--executor`` and ``--ray-address`` of the commands that evaluate pairs."""
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="where pairs are evaluated: local process pool (default) or a Ray cluster "
+                        "(pip install 'matchbench[ray]'); only this process writes the run store")
+    p.add_argument("--ray-address", default=None, metavar="auto|ray://HOST:PORT",
+                   help="Ray cluster to join (default: start a local Ray instance); the dataset root must be "
+                        "readable on every node (or give --data-root valid there)")
+
+
+@contextmanager
+def executor_from_args(args):
+    """The backend ``args`` ask for, active for the block and closed after it."""
+    ex = make_executor(args.executor, getattr(args, "workers", None), args.ray_address, tuple(getattr(args, "plugin", ())))
+    try:
+        with use(ex):
+            yield ex
+    finally:
+        ex.close()

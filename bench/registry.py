@@ -37,6 +37,11 @@ class UnknownNameError(KeyError):
         return str(self.args[0])
 
 
+class PluginLoadError(RuntimeError):
+    """A registered plugin's module or class cannot be loaded (a broken entry point, a
+    missing dependency); the message names the plugin, where it is declared and why."""
+
+
 @dataclass
 class _Entry:
     name: str
@@ -48,13 +53,14 @@ class _Entry:
 
     def load(self) -> Any:
         if self.obj is None:
+            if self.error is None:
+                try:
+                    self.obj = self.loader()
+                except Exception as exc:  # keep it, so `bench list` can say why
+                    self.error = exc
             if self.error is not None:
-                raise self.error
-            try:
-                self.obj = self.loader()
-            except Exception as exc:  # keep it, so `bench list` can say why
-                self.error = exc
-                raise
+                raise PluginLoadError(f"{self.kind} {self.name!r} ({self.source}) cannot be loaded: "
+                                      f"{type(self.error).__name__}: {self.error}") from self.error
         return self.obj
 
 
@@ -99,7 +105,7 @@ def register(kind: str, name: str | None = None) -> Callable[[type], type]:
         key = name or getattr(cls, "name", None)
         if not key:
             raise ValueError(f"{cls.__qualname__} has no 'name'; pass one to register()")
-        cls.name = key
+        cls.name = key  # type: ignore[attr-defined]  # every plugin base class declares `name`
         _REGISTRY.entries[kind][key] = _Entry(key, kind, "decorator", obj=cls)
         return cls
 
@@ -134,8 +140,9 @@ def try_get(kind: str, name: str) -> tuple[Any | None, str | None]:
         return get(kind, name), None
     except UnknownNameError:
         raise
-    except Exception as exc:  # an optional dependency missing, a broken plugin
-        return None, f"{type(exc).__name__}: {exc}"
+    except PluginLoadError as exc:  # an optional dependency missing, a broken plugin
+        cause = exc.__cause__ or exc
+        return None, f"{type(cause).__name__}: {cause}"
 
 
 def source(kind: str, name: str) -> str:
@@ -143,11 +150,22 @@ def source(kind: str, name: str) -> str:
     return _REGISTRY.entries[kind][name].source
 
 
+_FILE_ALIASES: dict[str, str] = {}
+
+
+def alias_plugin_file(original: str, local_copy: str) -> None:
+    """Load ``local_copy`` whenever the ``.py`` plugin ``original`` is asked for: an
+    executor's worker on a node that cannot see the driver's file loads the copy the
+    driver shipped, under the same module name."""
+    _FILE_ALIASES[str(original)] = str(local_copy)
+
+
 def load_plugin(spec: str) -> None:
     """Import a plugin given as a module path (``my_pkg.matcher``) or a ``.py`` file.
 
     The module registers its classes with :func:`register` when imported.
     """
+    spec = _FILE_ALIASES.get(str(spec), str(spec))
     path = Path(spec)
     if spec.endswith(".py") or path.is_file():
         if not path.is_file():
@@ -156,6 +174,8 @@ def load_plugin(spec: str) -> None:
             )
         module_name = f"bench_plugin_{path.stem}"
         mod_spec = importlib.util.spec_from_file_location(module_name, path.resolve())
+        if mod_spec is None or mod_spec.loader is None:
+            raise ImportError(f"plugin file {spec!r} cannot be loaded as a Python module")
         module = importlib.util.module_from_spec(mod_spec)
         sys.modules[module_name] = module
         mod_spec.loader.exec_module(module)

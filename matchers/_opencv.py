@@ -12,6 +12,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
+from bench.config import Range
 from bench.matching import Matcher, MatchResult
 
 FM_METHODS = {
@@ -27,6 +28,12 @@ VERIFY_CONF: dict[str, Any] = {
     "ransac_threshold": 1.0,  # pixels, point-to-epipolar-line distance
     "confidence": 0.999,
     "max_iters": 2000,
+}
+VERIFY_RANGES: dict[str, Range] = {
+    "ratio": Range(0, 1, high_open=True, note="0 disables the ratio test"),
+    "ransac_threshold": Range(0, low_open=True),
+    "confidence": Range(0, 1, low_open=True, high_open=True),
+    "max_iters": Range(1),
 }
 
 
@@ -84,11 +91,32 @@ class OpenCVMatcher(Matcher):
     def create(self) -> Any:
         raise NotImplementedError
 
-    def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
-        kp1, d1 = self._features.detectAndCompute(img1, None)
-        kp2, d2 = self._features.detectAndCompute(img2, None)
-        xy1 = np.array([k.pt for k in kp1], np.float32).reshape(-1, 2)
-        xy2 = np.array([k.pt for k in kp2], np.float32).reshape(-1, 2)
+    def bare_match(self, gray1: np.ndarray, gray2: np.ndarray) -> int:
+        """Perf hook (``bench perf``): the inlier count from bare OpenCV calls (detect,
+        brute-force ratio test, ``findFundamentalMat``), no harness and no MatchResult:
+        the baseline the harness overhead is measured against."""
+        kp1, d1 = self._features.detectAndCompute(gray1, None)
+        kp2, d2 = self._features.detectAndCompute(gray2, None)
+        if d1 is None or d2 is None or len(d1) < 2 or len(d2) < 2:
+            return 0
+        knn = cv2.BFMatcher(self.norm).knnMatch(d1, d2, k=2)
+        good = [m for m, n in (p for p in knn if len(p) == 2) if m.distance < self.conf["ratio"] * n.distance]
+        if len(good) < 8:
+            return 0
+        p1 = np.float32([kp1[m.queryIdx].pt for m in good])
+        p2 = np.float32([kp2[m.trainIdx].pt for m in good])
+        cv2.setRNGSeed(0)
+        _, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, self.conf["ransac_threshold"],
+                                         self.conf["confidence"], self.conf["max_iters"])
+        return int(mask.sum()) if mask is not None else 0
+
+    def _extract(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Keypoints ``(N, 2)`` float32 ``(x, y)`` and descriptors ``(N, D)`` (None if none)."""
+        kps, desc = self._features.detectAndCompute(img, None)
+        return np.array([k.pt for k in kps], np.float32).reshape(-1, 2), desc
+
+    def _match_features(self, features1, features2) -> MatchResult:
+        (xy1, d1), (xy2, d2) = features1, features2
         matches = match_descriptors(d1, d2, self.norm, self.conf["ratio"], self.conf["cross_check"])
         mask, F = fundamental_inliers(xy1[matches[:, 0]], xy2[matches[:, 1]], self.conf, self.seed)
-        return MatchResult(xy1, xy2, matches, mask, F, {"keypoints": (len(kp1), len(kp2))})
+        return MatchResult(xy1, xy2, matches, mask, F, {"keypoints": (len(xy1), len(xy2))})

@@ -139,7 +139,9 @@ class Trainer:
         # Predicting counts in units of the mean self-match count keeps the
         # regression target near 1 at the start.
         scale = float(max(1.0, np.mean(self.train_labels[:, [0, 2]])))
-        proxy = MatcherProxy(self.image_size, scale).to(self.device)
+        # Never above the images' own size: the proxy may work below the matcher's resolution, not above.
+        size = tuple(min(int(a), b) for a, b in zip(cfg.proxy_size, self.image_size)) if cfg.proxy_size else self.image_size
+        proxy = MatcherProxy(size, scale).to(self.device)
         opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
         best = math.inf
         if state is not None:
@@ -158,7 +160,7 @@ class Trainer:
                 g1, g2 = self.train_set.gray_batch(idx, self.device)
                 c = lab[torch.as_tensor(idx, device=self.device)]
                 x1, x2, y = triplet_batch(g1, g2, c[:, 0], c[:, 1], c[:, 2])
-                loss = proxy.loss(x1, x2, y)
+                loss = proxy.loss(x1, x2, y, self._weights(idx))
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -179,6 +181,15 @@ class Trainer:
                             "epoch": cfg.proxy_epochs, "best_val": best, "finished": True, "fidelity": held,
                             "schedule": proxy_schedule(cfg)}, pfile)
         return proxy
+
+    def _weights(self, idx):
+        """Proxy loss weights of the triplets of training pairs ``idx``."""
+        import torch
+
+        from bench.learn.proxy import triplet_weights
+
+        cross = torch.as_tensor(self.train_set.cross[np.asarray(idx)], device=self.device)
+        return triplet_weights(cross, self.cfg.cross_weight)
 
     def _proxy_val(self, proxy, ps: PairSet, labels: np.ndarray, gray: bool) -> dict:
         proxy.eval()
@@ -330,11 +341,12 @@ class Trainer:
         a1, a2, ya = triplet_batch(g1, g2, c_gray[:, 0], c_gray[:, 1], c_gray[:, 2])
         b1, b2, yb = triplet_batch(o1, o2, c_out[:, 0], c_out[:, 1], c_out[:, 2])
         proxy.train()
-        loss = proxy.loss(torch.cat([a1, b1]), torch.cat([a2, b2]), torch.cat([ya, yb]))
+        w = self._weights(idx)
+        loss = proxy.loss(torch.cat([a1, b1]), torch.cat([a2, b2]), torch.cat([ya, yb]), torch.cat([w, w]))
         p_opt.zero_grad()
         loss.backward()
         p_opt.step()
-        return float(loss) * float(proxy.count_scale) ** 2
+        return float(loss.detach()) * float(proxy.count_scale) ** 2
 
     def _transform_val(self, transform, proxy) -> dict:
         """Mean real (and predicted) cross-pair inliers of the transform on validation."""

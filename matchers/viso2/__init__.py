@@ -1,13 +1,14 @@
 """``viso2``: clean-room port of libviso2's flow matcher with monocular 8-point RANSAC.
 
-Written from the behavioural spec ``shared/specs/libviso2-matcher.md`` and the
-reference figures in ``shared/reference/viso2/`` only (see README.md here).
+Written from a behavioural description of libviso2 and measured reference outputs
+only (see docs/viso2.md; the reference figures are in tests/data/viso2-reference).
 This module imports numpy only; the numba stages load on first use.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -28,15 +29,32 @@ PERF_PAIRS = (
 )
 
 
+#: Seconds to compile every kernel from an empty numba cache (2-core machine, loaded).
+COMPILE_SECONDS = 15
+
+_compile_announced = False
+
+
+def _announce_compile() -> None:
+    """Say once per process, before the first pair, when the kernels are about to compile."""
+    global _compile_announced
+    if _compile_announced:
+        return
+    _compile_announced = True
+    from .pipeline import kernel_cache_dir, kernels_cached
+
+    if kernels_cached() is False:
+        print(f"compiling viso2 kernels, about {COMPILE_SECONDS} s, once (cached in {kernel_cache_dir()})",
+              file=sys.stderr, flush=True)
+
+
 def reference_dir() -> Path | None:
-    """The reference figures: ``$BENCH_SHARED_DIR/reference/viso2`` when set, else the
-    copy in ``tests/data/viso2-reference``, else ``shared/reference/viso2`` beside the
-    repository; None when none of them holds ``pairs.csv``."""
-    repo = Path(__file__).resolve().parents[2]
-    env = os.environ.get("BENCH_SHARED_DIR")
-    candidates = [Path(env) / "reference" / "viso2"] if env else []
-    candidates += [repo / "tests" / "data" / "viso2-reference", repo.parent / "shared" / "reference" / "viso2"]
-    return next((p for p in candidates if (p / "pairs.csv").is_file()), None)
+    """The reference figures: ``$BENCH_VISO2_REFERENCE`` when set (a folder in the layout
+    of ``tests/data/viso2-reference``), else that shipped copy; None when the chosen
+    folder holds no ``pairs.csv``."""
+    env = os.environ.get("BENCH_VISO2_REFERENCE")
+    path = Path(env) if env else Path(__file__).resolve().parents[2] / "tests" / "data" / "viso2-reference"
+    return path if (path / "pairs.csv").is_file() else None
 
 
 class Viso2(Matcher):
@@ -83,15 +101,26 @@ class Viso2(Matcher):
     def _rng(self):
         return "reference" if self.conf["rng"] == "reference" else np.random.default_rng(self.seed)
 
-    def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
-        return self._run(img1, img2, None)
+    def _extract(self, img: np.ndarray):
+        from .pipeline import extract_features
+
+        _announce_compile()
+        return extract_features(np.ascontiguousarray(img), self.conf)
+
+    def _match_features(self, features1, features2) -> MatchResult:
+        from .pipeline import match_features
+
+        return self._result(match_features(features1, features2, self.conf, self._rng()))
 
     def _run(self, img1: np.ndarray, img2: np.ndarray, times: dict[str, float] | None) -> MatchResult:
         from .pipeline import run_pair
 
-        img1 = np.ascontiguousarray(img1)
-        img2 = np.ascontiguousarray(img2)
-        res = run_pair(img1, img2, self.conf, self._rng(), times)
+        _announce_compile()
+        return self._result(run_pair(np.ascontiguousarray(img1), np.ascontiguousarray(img2), self.conf,
+                                     self._rng(), times))
+
+    @staticmethod
+    def _result(res) -> MatchResult:
         info: dict[str, Any] = dict(res.counts)
         if not res.counts["matching_ran"]:
             # libviso2 would reuse the previous call's match list here (spec §13.1).
@@ -144,11 +173,17 @@ class Viso2(Matcher):
             ms = {r["pair_id"]: float(r["ref_ms_median5"]) for r in csv.DictReader(fh)}
         return {label: ms[ids[(a, b)]] for label, a, b in PERF_PAIRS if ids.get((a, b)) in ms}
 
-    def profile_stages(self, img1: np.ndarray, img2: np.ndarray) -> dict[str, float]:
-        """Seconds per stage for one pair (both images' feature stages summed)."""
-        times: dict[str, float] = {}
+    def profile_stages(self, img1: np.ndarray, img2: np.ndarray, repeat: int = 5) -> dict[str, float]:
+        """Seconds per stage for one pair (both images' feature stages summed), the median
+        of ``repeat`` runs per stage (single runs on a shared machine are mostly noise)."""
+        import statistics
+
         self.match(img1, img2)  # make sure nothing below includes compilation
-        t0 = time.perf_counter()
-        self._run(img1, img2, times)
-        times["total"] = time.perf_counter() - t0
-        return times
+        runs: list[dict[str, float]] = []
+        for _ in range(max(1, repeat)):
+            times: dict[str, float] = {}
+            t0 = time.perf_counter()
+            self._run(img1, img2, times)
+            times["total"] = time.perf_counter() - t0
+            runs.append(times)
+        return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
