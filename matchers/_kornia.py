@@ -20,8 +20,9 @@ suppression and do not). That is what training a transform through the front end
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -87,6 +88,7 @@ class KorniaMatcher(Matcher):
     differentiable = True
     input_kind = "gray uint8 (H, W); gray float (B, 1, H, W) in [0, 1] through features()"
     min_size = (32, 32)
+    memory_per_pixel = 350.0  # peak of a pair at 192x640 on the CPU, both kornia front ends
     batched_extract: ClassVar[bool] = True
 
     @classmethod
@@ -140,7 +142,7 @@ class KorniaMatcher(Matcher):
 
     # -- matching and verification ------------------------------------------------------
 
-    def match_features(self, f1: Features, f2: Features) -> np.ndarray:
+    def descriptor_matches(self, f1: Features, f2: Features) -> np.ndarray:
         """``(M, 2)`` int64 index pairs of descriptor matches, sorted by image-1 index."""
         from kornia.feature import match_smnn, match_snn
 
@@ -153,14 +155,25 @@ class KorniaMatcher(Matcher):
         return idx[np.argsort(idx[:, 0], kind="stable")]
 
     def verify(self, f1: Features, f2: Features) -> MatchResult:
+        """Match two images' features and verify the matches (the per-pair step)."""
         xy1 = f1.xy.cpu().numpy().astype(np.float32).reshape(-1, 2)
         xy2 = f2.xy.cpu().numpy().astype(np.float32).reshape(-1, 2)
-        matches = self.match_features(f1, f2)
+        matches = self.descriptor_matches(f1, f2)
         mask, F = fundamental_inliers(xy1[matches[:, 0]], xy2[matches[:, 1]], self.conf, self.seed)
         return MatchResult(xy1, xy2, matches, mask, F, {"keypoints": (len(f1), len(f2)), "device": str(self.device)})
 
     def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
         return self._match_checked([(img1, img2)])[0]
+
+    # The per-image split (bench's feature cache): one image per call, no batching.
+    def _extract(self, img: np.ndarray) -> Features:
+        import torch
+
+        with torch.no_grad():
+            return self.features(gray_tensor([img], self.device))[0]
+
+    def _match_features(self, features1: Features, features2: Features) -> MatchResult:
+        return self.verify(features1, features2)
 
     def match_batch(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[MatchResult]:
         """:meth:`match` for many pairs, ``batch_size`` pairs per batch on :attr:`device`.

@@ -30,8 +30,8 @@ class KorniaSIFT(KorniaMatcher):
         c = self.conf
         if c["detector"] not in DETECTORS:
             raise ValueError(f"matcher 'kornia-sift': detector {c['detector']!r} unknown; choose one of {DETECTORS}")
-        common = dict(num_features=int(c["max_features"]), upright=bool(c["upright"]), rootsift=bool(c["rootsift"]),
-                      device=self.device, descriptor_backend=str(c["descriptor_backend"]))
+        common = {"num_features": int(c["max_features"]), "upright": bool(c["upright"]), "rootsift": bool(c["rootsift"]),
+                  "device": self.device, "descriptor_backend": str(c["descriptor_backend"])}
         if c["detector"] == "scale-space":
             if float(c["score_threshold"]):
                 raise ValueError("matcher 'kornia-sift': score_threshold applies to detector='multi-resolution' only")

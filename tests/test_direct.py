@@ -91,7 +91,7 @@ class TestSoftInlierCount:
         geo = Geometry("homography", np.eye(3))
         conf = {"temperature": 0.1, "sigma_px": 1.0, "score_half": 0.02}
         inputs = tuple(t.clone().requires_grad_() for t in (s1, d1, s2, d2))
-        fn = lambda a, b, c, d: soft_inlier_count(xy1, a, b, xy2, c, d, geo, conf)  # noqa: E731
+        fn = lambda a, b, c, d: soft_inlier_count(xy1, a, b, xy2, c, d, geo, conf)
         assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-5)
 
     def test_gradcheck_double_fundamental(self):
@@ -99,7 +99,7 @@ class TestSoftInlierCount:
         xy2, s2, d2 = tiny_features(4, 8, seed=3)
         geo = geometry_from_poses(pose(0, [0, 0, 0]), pose(0.02, [0.5, 0, 0.2]), K)
         inputs = tuple(t.clone().requires_grad_() for t in (d1, s2))
-        fn = lambda b, c: soft_inlier_count(xy1, s1, b, xy2, c, d2, geo, {"temperature": 0.1, "sigma_px": 20.0})  # noqa: E731
+        fn = lambda b, c: soft_inlier_count(xy1, s1, b, xy2, c, d2, geo, {"temperature": 0.1, "sigma_px": 20.0})
         assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-5)
 
 
@@ -110,7 +110,7 @@ def rgb_pair(h=64, w=96):
     a = textured_rgb(h, w, seed=2)
     M = np.float32([[1, 0, SHIFT[0]], [0, 1, SHIFT[1]]])
     b = cv2.warpAffine(a, M, (w, h), borderMode=cv2.BORDER_REFLECT)
-    to = lambda x: torch.from_numpy(x).permute(2, 0, 1)[None].float() / 255  # noqa: E731
+    to = lambda x: torch.from_numpy(x).permute(2, 0, 1)[None].float() / 255
     return to(a), to(b)
 
 
@@ -160,9 +160,10 @@ class TestDirectTraining:
     def _cfg(self, tmp_path, **kw):
         from bench.learn.config import TrainConfig
 
-        base = dict(transform="sumlog", matcher="kornia-sift", matcher_conf={"max_features": 150, "device": "cpu"},
-                    dataset="synth-tiny", objective="direct", epochs=1, batch_size=2, lr=1e-2, max_train_pairs=2,
-                    max_val_pairs=2, max_fidelity_pairs=2, workers=-1, out=str(tmp_path / "models"))
+        base = {"transform": "sumlog", "matcher": "kornia-sift", "matcher_conf": {"max_features": 150, "device": "cpu"},
+                "dataset": "synth-tiny", "objective": "direct", "epochs": 1, "batch_size": 2, "lr": 1e-2,
+                "max_train_pairs": 2, "max_val_pairs": 2, "max_fidelity_pairs": 2, "workers": -1,
+                "out": str(tmp_path / "models")}
         return TrainConfig(**{**base, **kw})
 
     def test_end_to_end(self, tmp_path):

@@ -105,6 +105,20 @@ def test_batch_equals_one_pair_at_a_time(matchers):
         assert got.num_inliers == want.num_inliers
 
 
+def test_per_image_step_and_cache_give_the_same_result(matchers, shifted_results):
+    from bench.matching import FeatureCache
+
+    m = matchers["kornia-sift"]
+    a, b = gray_pair()
+    assert m.splits()
+    cache = FeatureCache(m)
+    for _ in range(2):
+        r = m.match(a, b, cache=cache)
+        np.testing.assert_array_equal(r.matches, shifted_results["kornia-sift"].matches)
+        np.testing.assert_array_equal(r.inlier_mask, shifted_results["kornia-sift"].inlier_mask)
+    assert cache.extractions == 2 and cache.hits == 2
+
+
 def test_scale_space_detector_option():
     m = bench.matcher("kornia-sift", max_features=500, device="cpu", detector="scale-space")
     assert m.batched_extract

@@ -54,10 +54,10 @@ class Geometry:
     matrix: np.ndarray
 
     @classmethod
-    def identity(cls) -> "Geometry":
+    def identity(cls) -> Geometry:
         return cls("homography", np.eye(3))
 
-    def swapped(self) -> "Geometry":
+    def swapped(self) -> Geometry:
         """The geometry of the pair in the other order (image 2 first)."""
         m = self.matrix.T if self.kind == "fundamental" else np.linalg.inv(self.matrix)
         return Geometry(self.kind, m)
