@@ -252,16 +252,11 @@ class Trainer:
         t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
         p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
         start_epoch, best, history = 0, -math.inf, []
-        if cfg.resume and latest.is_file():
-            obj = load_checkpoint(latest)
-            st = obj.get("state", {})
+        st = self._resume(latest, {"transform_state": transform, "proxy_state": proxy}, {"t_opt": t_opt, "p_opt": p_opt})
+        if st is not None:
             if st.get("finished"):
                 self.log(f"already trained: {best_path}")
                 return best_path
-            transform.load_state_dict(obj["transform_state"])
-            proxy.load_state_dict(obj["proxy_state"])
-            t_opt.load_state_dict(st["t_opt"])
-            p_opt.load_state_dict(st["p_opt"])
             start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
             self.log(f"stage 2: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
         gray_val = float(np.mean(self.val_labels[:, 1]))
@@ -333,6 +328,22 @@ class Trainer:
         torch_save_atomic(obj, latest)
         return best_path
 
+    def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
+        """The state of an earlier run in this folder: None to start afresh, ``{"finished":
+        True}`` when it completed; else ``modules`` (checkpoint key -> module) and
+        ``optimizers`` (state key -> optimiser) are restored from ``latest`` first."""
+        if not (self.cfg.resume and latest.is_file()):
+            return None
+        obj = load_checkpoint(latest)
+        st = obj.get("state", {})
+        if st.get("finished"):
+            return {"finished": True}
+        for key, module in modules.items():
+            module.load_state_dict(obj[key])
+        for key, opt in optimizers.items():
+            opt.load_state_dict(st[key])
+        return st
+
     def _proxy_step(self, proxy, p_opt, lab, idx, o1, o2, fut, triplet_batch) -> float:
         """One proxy update on Gray pairs plus the transform's outputs, real labels."""
         import torch
@@ -397,6 +408,11 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
         from bench.executor import default_workers
 
         torch.set_num_threads(default_workers())
+    if cfg.objective == "direct":
+        from bench.learn.direct import require_differentiable
+
+        require_differentiable(cfg.matcher)  # before any data is loaded
+    ds = None
     if pairsets is None:
         ds, tr, va, he = load_pairsets(cfg, dataset, eval_pairs)
         dataset_info = {"name": ds.name, "spec": str(getattr(ds, "spec_path", "")), "id": dataset_id(ds)}
@@ -405,6 +421,16 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
         dataset_info = dataset_info or {"name": "in-memory", "id": "in-memory"}
     folder = transform_dir(cfg, model_dir(cfg, dataset_info["id"]))
     folder.mkdir(parents=True, exist_ok=True)
+    if cfg.objective == "direct":
+        from bench.learn.direct import train_direct
+
+        log(f"training {cfg.transform} directly through {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
+            f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs, {cfg.epochs} epochs, batch {cfg.batch_size}, "
+            f"device {_device(cfg.device)}")
+        t0 = time.time()
+        path = train_direct(cfg, ds, tr, va, he, dataset_info, folder, log)
+        log(f"direct training done in {time.time() - t0:.0f} s; best checkpoint {path}")
+        return path
     log(f"training {cfg.transform} for matcher {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
         f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs of {tr.image_size[1]}x{tr.image_size[0]}, "
         f"{cfg.proxy_epochs} proxy + {cfg.epochs} transform epochs, batch {cfg.batch_size}, device {_device(cfg.device)}")
