@@ -126,9 +126,6 @@ class LocalExecutor:
     def close(self) -> None:
         pass
 
-    def describe(self) -> dict:
-        return {"executor": self.name, "workers": self.workers or default_workers()}
-
 
 _ACTIVE: list[Executor] = []
 
@@ -176,8 +173,8 @@ def add_executor_options(p) -> None:
                    help="where pairs are evaluated: local process pool (default) or a Ray cluster "
                         "(pip install 'matchbench[ray]'); only this process writes the run store")
     p.add_argument("--ray-address", default=None, metavar="auto|ray://HOST:PORT",
-                   help="Ray cluster to join (default: start a local Ray instance); the dataset root must be "
-                        "readable on every node (or give --data-root valid there)")
+                   help="Ray cluster to join (default: start a local Ray instance); the dataset's images must be "
+                        "readable at the same path on every node (see docs/scaling.md)")
 
 
 @contextmanager

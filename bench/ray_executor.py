@@ -11,8 +11,9 @@ What the workers need (see ``docs/scaling.md``):
 
 * matchbench installed (same version) on every node; a local Ray instance shares
   this machine's installation;
-* the dataset's images at the same path on every node (a shared file system), or a
-  ``--data-root`` valid on the workers;
+* the dataset's images at the same absolute path on every node as on the driver,
+  which resolves the pairs' paths (a shared file system, or ``--data-root`` pointing at
+  a copy placed at one path everywhere);
 * ``--plugin`` modules importable there; ``--plugin file.py`` files are shipped by the
   driver and loaded from a node-local copy when the node does not have the file.
 """
@@ -137,9 +138,6 @@ class RayExecutor:
     def cluster_cpus(self) -> int:
         ray = self._connect()
         return max(1, int(ray.cluster_resources().get("CPU", 1)))
-
-    def describe(self) -> dict:
-        return {"executor": self.name, "address": self.address or "local", "cpus": self.cluster_cpus()}
 
     def close(self) -> None:
         if self._started_here and self._ray is not None and self._ray.is_initialized():
