@@ -141,7 +141,7 @@ class GridSpec:
         text = f"# bench grid experiment {self.grid_hash}\n" + dump_toml(head)
         for key, items, ww in (("matchers", self.matchers, False), ("transforms", self.transforms, True)):
             for c in items:
-                text += f"\n[[{key}]]\n" + dump_toml(comp(c, ww)).replace("[conf]", f"[{key}.conf]")
+                text += f"\n[[{key}]]\n" + dump_toml(comp(c, ww)).replace("\n[conf", f"\n[{key}.conf")
         return text
 
 
@@ -253,18 +253,18 @@ def run_cell(spec: GridSpec, cell: Cell, progress: bool, workers: int | None = N
     }
 
 
-def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[Cell, dict]:
+def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[str, dict]:
     """``cells.csv`` rows of every cell. The first cell of each dataset runs alone: it
     renders or checks the data the others then share. The rest run one after another
     on the local pool, or side by side on Ray, whose scheduler hands free CPUs to
-    whichever cell has work."""
+    whichever cell has work. Keyed by :attr:`Cell.key` (unique: labels are)."""
     from bench.executor import active
 
-    rows: dict[Cell, dict] = {}
+    rows: dict[str, dict] = {}
     first = {c.dataset: c for c in reversed(cells)}
     rest = [c for c in cells if first[c.dataset] is not c]
     for cell in first.values():
-        rows[cell] = run_cell(spec, cell, progress)
+        rows[cell.key] = run_cell(spec, cell, progress)
     backend = active()
     parallel = 1
     if backend is not None and getattr(backend, "name", "") == "ray" and rest:
@@ -276,10 +276,10 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[Ce
         log(f"evaluating {len(rest)} cells side by side on Ray ({parallel} at a time, {share} CPUs each)")
         with ThreadPoolExecutor(parallel) as pool:
             for cell, row in zip(rest, pool.map(lambda c: run_cell(spec, c, False, workers=share), rest)):
-                rows[cell] = row
+                rows[cell.key] = row
     else:
         for cell in rest:
-            rows[cell] = run_cell(spec, cell, progress)
+            rows[cell.key] = run_cell(spec, cell, progress)
     return rows
 
 
@@ -300,18 +300,18 @@ def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log
     log(f"{folder}: {len(cells)} cells ({len(spec.datasets)} datasets x {len(spec.matchers)} matchers x "
         f"{len(spec.transforms)} transforms x {len(spec.seeds)} seeds)")
 
-    train_seconds: dict[Cell, float] = {}
+    train_seconds: dict[str, float] = {}
     to_train = [c for c in cells if _needs_training(c)]
     for i, cell in enumerate(to_train, 1):
         log(f"training {i}/{len(to_train)}: {cell.key}")
         t0 = time.perf_counter()
         train_cell(spec, cell)
-        train_seconds[cell] = round(time.perf_counter() - t0, 3)
+        train_seconds[cell.key] = round(time.perf_counter() - t0, 3)
 
     # Each run's own summary would go to stdout; the grid prints one report at the end.
     with contextlib.redirect_stdout(io.StringIO()):
         rows = _evaluate(spec, cells, progress, log)
-    table = pd.DataFrame([{**rows[c], "train_seconds": train_seconds.get(c, 0.0)} for c in cells])
+    table = pd.DataFrame([{**rows[c.key], "train_seconds": train_seconds.get(c.key, 0.0)} for c in cells])
     atomic_write(folder / "cells.csv", table.to_csv(index=False))
     write_report(folder, table)
     if figures:

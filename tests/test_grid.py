@@ -48,7 +48,8 @@ class TestSpec:
 
     def test_written_experiment_reloads_to_the_same_grid(self, tmp_path):
         spec = load_spec(None, {"matchers": ["orb", {"name": "sift", "conf": {"max_features": 300}}],
-                                "transforms": ["gray", {"name": "mlp-e", "weights": "x.pt", "label": "mine"}],
+                                "transforms": ["gray", {"name": "mlp-e", "weights": "x.pt", "label": "mine"},
+                                               {"name": "sumlog-fixed", "conf": {"weights": [2.0, -1.0, -1.0]}}],
                                 "seeds": [3], "limit": 4})
         f = tmp_path / "grid.toml"
         f.write_text(spec.to_toml())
@@ -193,6 +194,15 @@ class TestRunGrid:
         assert "## tiny, orb" in text and "| pairs | gray | equalize |" in text
         (folder,) = (tmp_path / "r").glob("grid-*")
         assert len(pd.read_csv(folder / "cells.csv")) == 2 and not (folder / "figures").exists()
+
+    def test_list_valued_options(self, routes_spec, tmp_path):
+        spec = load_spec(None, {"matchers": ["orb"], "datasets": [str(routes_spec)], "out": str(tmp_path), "limit": 2,
+                                "transforms": [{"name": "sumlog-fixed", "conf": {"weights": [2.0, -1.0, -1.0]}}]})
+        folder = run_grid(spec, progress=False, figures=False, log=lambda m: None)
+        (run_dir,) = pd.read_csv(folder / "cells.csv")["run_dir"]
+        from bench.config import load_toml
+
+        assert load_toml(Path(run_dir) / "config.toml")["transform"]["conf"]["weights"] == [2.0, -1.0, -1.0]
 
     def test_unknown_matcher_fails_before_work(self, routes_spec, tmp_path, capsys):
         rc = main(["grid", "--matcher", "orbb", "--transform", "gray", "--dataset", str(routes_spec),
