@@ -319,7 +319,14 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
             distinct.setdefault((r.transform, repr(r.config["transform"].get("conf")), str(r.checkpoint)), r)
         labels = [r.label for r in distinct.values()]
         transforms = {(r.label if labels.count(r.label) == 1 else f"{r.label} ({r.matcher})"): r for r in distinct.values()}
-        rows = ["RGB"] + list(transforms)
+        models = {}
+        for name, r in transforms.items():
+            try:
+                models[name] = make_transform(r.transform, r.config["transform"].get("conf") or {},
+                                              str(r.checkpoint) if r.checkpoint else None).eval()
+            except (OSError, ValueError, KeyError, RuntimeError) as exc:  # e.g. a checkpoint moved or of a newer format
+                print(f"[plot] outputs-{dataset}: row {name!r} left out, its transform does not load ({exc})", file=sys.stderr)
+        rows = ["RGB"] + list(models)
         imgs = {p.pair_id: [resize_rgb(read_rgb(p.image1, ds.bayer), ds.resize), resize_rgb(read_rgb(p.image2, ds.bayer), ds.resize)]
                 for p in chosen}
         h, w = next(iter(imgs.values()))[0].shape[:2]
@@ -332,10 +339,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
         top = 1 - title_in / fig_h
         fig, axes = plt.subplots(len(rows), ncol, figsize=(fig_w, fig_h), squeeze=False)
         for row, name in enumerate(rows):
-            t = None
-            if name != "RGB":
-                r = transforms[name]
-                t = make_transform(r.transform, r.config["transform"].get("conf") or {}, str(r.checkpoint) if r.checkpoint else None).eval()
+            t = models.get(name)
             for j, p in enumerate(chosen):
                 a, b = imgs[p.pair_id]
                 shown = (a, b) if t is None else t.apply_uint8(a, b)
@@ -352,7 +356,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
                         ax.set_title(f"{p.conditions.split('-')[k] if '-' in p.conditions else ''} "
                                      f"({'map' if k == 0 else 'query'})", fontsize=7, pad=2)
                     if 2 * j + k == 0:
-                        ax.set_ylabel(name.replace("-", "-\n") if len(name) > 7 else name, fontsize=7)
+                        ax.set_ylabel(name.replace("-", "-\n", 1) if len(name) > 9 else name, fontsize=7)
         fig.subplots_adjust(wspace=wspace, hspace=hspace, left=left, right=right, top=top, bottom=bottom)
         written += _save(fig, out, f"outputs-{_safe(dataset)}")
         plt.close(fig)
