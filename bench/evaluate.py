@@ -328,6 +328,10 @@ def run(
             store.remove("errors.txt")
         by_id = {r["pair_id"]: r for r in failed}
         rows = [done.get(p.pair_id) or by_id.get(p.pair_id) for p in pairs]
+        if not (fail_fast and failed):
+            # Every pair has its latest record: store them in pair order, the same file
+            # whatever executor or schedule produced them.
+            store.rewrite_records(r for r in rows if r is not None)
         table = pd.DataFrame([_table_row(r) for r in rows if r is not None])
         store.write("provenance.json", _json(provenance(kwargs.get("seed", 0), {
             "run_id": store.run_id, "config_hash": config_hash, "wall_seconds": time.perf_counter() - t0,

@@ -221,7 +221,10 @@ def parallel_imap(
         if workers <= 1 or len(items) <= 1:
             if initializer is not None:
                 initializer(*initargs)
-            results: Iterator[Any] = (run(task) for task in tasks)
+            # In process, unit by unit but one item at a time: each result is stored as it
+            # comes, so an interruption loses nothing finished.
+            results: Iterator[Any] = ((fn(item) for item in task) if affinity is not None else run(task)
+                                      for task in tasks)
         else:
             results = _pool_imap(run, tasks, min(workers, len(tasks)), initializer, initargs, ordered, crash)
         for result in results:

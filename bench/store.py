@@ -232,6 +232,12 @@ class RunStore:
                 fh.write(json.dumps(rec, default=_json_default) + "\n")
                 fh.flush()
 
+    def rewrite_records(self, records: Iterable[dict]) -> None:
+        """Replace ``pairs.jsonl`` (atomically) with ``records``, one per pair in the run's
+        pair order: records land in completion order, which depends on the executor and
+        the scheduling; a finished run's records do not."""
+        atomic_write(self.records_path, "".join(json.dumps(r, default=_json_default) + "\n" for r in records))
+
     def write(self, name: str, text: str) -> None:
         atomic_write(self.dir / name, text)
 

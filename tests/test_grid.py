@@ -111,7 +111,9 @@ def _checkpoint(tmp_path):
     folder = tmp_path / "models" / "sumlog-x"
     folder.mkdir(parents=True)
     t = bench.transform("sumlog", init_weights=[1.0, 0.6, 0.4])
-    t.save_checkpoint(folder / "best.pt", {"matcher": "orb", "dataset": {"name": "tiny"}, "preset": "quick"})
+    from bench.learn.checkpoint import save_checkpoint
+
+    save_checkpoint(folder / "best.pt", t, {"matcher": "orb", "dataset": {"name": "tiny"}, "preset": "quick"})
     (folder / "fidelity.png").write_bytes(_png())
     return folder / "best.pt"
 
@@ -128,7 +130,7 @@ def _png() -> bytes:
 
 class TestRunGrid:
     def test_trains_first_reuses_resumes_and_reports(self, routes_spec, tmp_path, monkeypatch, capsys):
-        import bench.train as T
+        import bench.learn.find as T
 
         ckpt = _checkpoint(tmp_path)
         calls = []
@@ -181,7 +183,7 @@ class TestRunGrid:
         out = tmp_path / "results"
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "mlp"], "datasets": [str(routes_spec)],
                                 "out": str(out), "no_train": True, "workers": 1})
-        with pytest.raises(FileNotFoundError, match="no trained 'mlp' checkpoint"):
+        with pytest.raises(ConfigError, match="no trained 'mlp' checkpoint"):
             run_grid(spec, progress=False, log=lambda m: None)
         assert not list(out.glob("tiny-*"))
 

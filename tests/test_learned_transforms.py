@@ -73,10 +73,16 @@ class TestLearnedTransforms:
         proxy = MatcherProxy((24, 32), 50.0, init_channels=4, max_channels=8).eval()
         loss = -proxy(*t(*_rgb(3))).mean()
         loss.backward()
+        # The output layer's bias shifts both images of the pair alike, which the
+        # affine-invariant pair rescaling undoes: it is the one parameter with no effect.
+        absorbed = {f"mlp.net.{len(t.mlp.net) - 1}.bias"} if hasattr(t, "mlp") else set()
         for name, p in t.named_parameters():
             assert p.grad is not None, name
             assert torch.isfinite(p.grad).all(), name
-            assert p.grad.abs().sum() > 0, name
+            if name in absorbed:
+                assert float(p.grad.abs().sum()) < 1e-6, name
+            else:
+                assert p.grad.abs().sum() > 0, name
 
 
 class TestSumLog:
@@ -89,7 +95,7 @@ class TestSumLog:
 
     def test_known_answer_paper_options(self):
         # Weights (1, 0, 0) with the paper's options: log(max(R, 1e-3)), then Eq. 6.
-        t = SumLog(init_weights=[1.0, 0.0, 0.0], rescale="eq6", log_floor=1e-3)
+        t = SumLog(init_weights=[1.0, 0.0, 0.0], rescale="eq6", log_floor="clamp")
         rgb1, rgb2 = _rgb(1)
         a, b = t(rgb1, rgb2)
         ea, eb = pair_rescale(torch.log(rgb1[:, :1].clamp_min(1e-3)), torch.log(rgb2[:, :1].clamp_min(1e-3)))
@@ -118,8 +124,11 @@ class TestSumLog:
         a1, a2 = t(rgb1, rgb1 * 1.8)
         assert torch.allclose(a1, a2, atol=1e-5)
 
-    def test_gradcheck(self):
-        t = SumLog(init_weights=[0.3, 0.4, 0.3]).double()
+    @pytest.mark.parametrize("rescale", ["stretch", "eq6"])
+    def test_gradcheck(self, rescale):
+        # The noise floor's sigma is a property of the data (no gradient by design), so the
+        # numerical Jacobian would see it move: check the differentiable path with the clamp.
+        t = SumLog(init_weights=[0.3, 0.4, 0.3], log_floor="clamp", rescale=rescale).double()
         rgb1, rgb2 = (x.double().clamp(0.05, 1) for x in _rgb(1, 4, 5))
         rgb1.requires_grad_(True)
         f = lambda x: t(x, rgb2)[0]  # noqa: E731

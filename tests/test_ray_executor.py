@@ -36,9 +36,14 @@ def routes_spec(tmp_path):
 
 
 def _records(run_dir: Path) -> list[dict]:
-    """pairs.jsonl in file order without the wall-clock ``seconds`` of each pair."""
+    """pairs.jsonl in file order without what measures cost, not results: the wall-clock
+    ``seconds`` and the feature ``extractions`` of each pair (the local pool schedules an
+    image's pairs into one worker's feature cache, Ray does not)."""
     recs = [json.loads(line) for line in (Path(run_dir) / "pairs.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in recs]
+    return [{k: v for k, v in r.items() if k not in COST_COLUMNS} for r in recs]
+
+
+COST_COLUMNS = ("seconds", "extractions")
 
 
 class TestRayExecutor:
@@ -64,9 +69,9 @@ class TestRayExecutor:
         assert a.name == b.name  # same config, same run id
         assert _records(a) == _records(b) and len(_records(a)) == len(local)
         for name in SUMMARY_FILES:
-            if name == "pairs.csv":  # holds the per-pair seconds too
-                pd.testing.assert_frame_equal(pd.read_csv(a / name).drop(columns="seconds"),
-                                              pd.read_csv(b / name).drop(columns="seconds"))
+            if name == "pairs.csv":  # holds the per-pair costs too
+                pd.testing.assert_frame_equal(pd.read_csv(a / name).drop(columns=list(COST_COLUMNS)),
+                                              pd.read_csv(b / name).drop(columns=list(COST_COLUMNS)))
             else:
                 assert (a / name).read_bytes() == (b / name).read_bytes(), name
 

@@ -21,8 +21,9 @@ FRAMES = 6
 
 def write_routes(root: Path, conditions=("day", "dusk"), frames=FRAMES) -> Path:
     """A tiny routes dataset: one big texture, each frame a crop 4 px further along x."""
-    big = textured_rgb(96, 128 + 4 * frames, seed=3)
-    for route in ("r0", "r1"):
+    for ri, route in enumerate(("r0", "r1")):
+        # Each route its own scene: a copy of the training route would be refused as a test route.
+        big = textured_rgb(96, 128 + 4 * frames, seed=3 + ri)
         for ci, cond in enumerate(conditions):
             d = root / route / cond
             d.mkdir(parents=True)

@@ -18,30 +18,31 @@ from bench.transform_base import (
 )
 
 
-def log_response(rgb: torch.Tensor, log_floor: str | float = "noise") -> torch.Tensor:
+def log_response(rgb: torch.Tensor, log_floor: str = "noise", noise_sigmas: float = 2.0) -> torch.Tensor:
     """Per-channel log responses of ``(B, 3, H, W)`` in [0, 1].
 
-    ``log_floor``: ``"noise"`` (default) adds two noise standard deviations of each
-    image and channel before the log (:func:`~bench.transform_base.noise_floor_log`),
-    so dark noisy pixels go flat instead of becoming the strongest texture; a number
-    clamps at it as the paper's code does (``0.001``).
+    ``log_floor``: ``"noise"`` (default) adds ``noise_sigmas`` noise standard deviations
+    of each image and channel before the log (:func:`~bench.transform_base.noise_floor_log`),
+    so dark noisy pixels go flat instead of becoming the strongest texture; ``"clamp"``
+    is the paper's code, ``log(max(x, 0.001))``.
     """
     if log_floor == "noise":
-        return noise_floor_log(rgb)
-    if isinstance(log_floor, str) or float(log_floor) <= 0:
-        raise ValueError(f"log_floor must be 'noise' or a positive number (the paper's clamp: 0.001), got {log_floor!r}")
-    return safe_log(rgb, float(log_floor))
+        return noise_floor_log(rgb, float(noise_sigmas))
+    if log_floor == "clamp":
+        return safe_log(rgb)
+    raise ValueError(f"log_floor must be 'noise' or 'clamp' (the paper's log(max(x, 0.001))), got {log_floor!r}")
 
 
 def sumlog_response(rgb: torch.Tensor, weights: torch.Tensor, linearize: bool = False,
-                    log_floor: str | float = "noise") -> torch.Tensor:
+                    log_floor: str = "noise", noise_sigmas: float = 2.0) -> torch.Tensor:
     """Eq. 4: ``sum_c w_c log(rgb_c)`` with the floor of :func:`log_response`.
 
     Args:
         rgb: ``(B, 3, H, W)`` in [0, 1].
         weights: ``(3,)`` shared by the batch or ``(B, 3)`` per pair, ordered (R, G, B).
         linearize: undo the sRGB transfer curve first (log responses assume linear data).
-        log_floor: ``"noise"`` or the paper's clamp ``0.001``, see :func:`log_response`.
+        log_floor, noise_sigmas: ``"noise"`` (with its width) or the paper's ``"clamp"``,
+            see :func:`log_response`.
 
     Returns:
         ``(B, 1, H, W)`` unbounded response (map to [0, 1] with
@@ -51,7 +52,7 @@ def sumlog_response(rgb: torch.Tensor, weights: torch.Tensor, linearize: bool = 
         rgb = srgb_to_linear(rgb)
     w = weights.to(rgb.dtype)
     w = w.view(1, 3, 1, 1) if w.ndim == 1 else w.view(-1, 3, 1, 1)
-    return (log_response(rgb, log_floor) * w).sum(dim=1, keepdim=True)
+    return (log_response(rgb, log_floor, noise_sigmas) * w).sum(dim=1, keepdim=True)
 
 
 def theory_weights(peak_wavelengths_nm: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -71,7 +72,12 @@ def theory_weights(peak_wavelengths_nm: tuple[float, float, float]) -> tuple[flo
 
 #: Options every log-RGB transform has: how dark pixels are floored before the log,
 #: and how the pair's responses are mapped to [0, 1] (``"eq6"``: the paper's Eq. 6).
-LOG_CONF = {"log_floor": "noise", "rescale": DEFAULT_RESCALE}
+LOG_CONF = {"log_floor": "noise", "noise_sigmas": 2.0, "rescale": DEFAULT_RESCALE}
+
+
+def log_options(conf: dict) -> dict:
+    """The :data:`LOG_CONF` part of a transform's conf, as :func:`sumlog_response` arguments."""
+    return {"log_floor": conf["log_floor"], "noise_sigmas": conf["noise_sigmas"]}
 
 
 class _SumLogBase(Transform):
@@ -84,9 +90,8 @@ class _SumLogBase(Transform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         w = self.weight_vector()
-        lin, floor = self.conf["linearize_srgb"], self.conf["log_floor"]
-        return rescale_pair(sumlog_response(rgb1, w, lin, floor), sumlog_response(rgb2, w, lin, floor),
-                            self.conf["rescale"])
+        opts = {"linearize": self.conf["linearize_srgb"], **log_options(self.conf)}
+        return rescale_pair(sumlog_response(rgb1, w, **opts), sumlog_response(rgb2, w, **opts), self.conf["rescale"])
 
 
 @register("transform", "sumlog-fixed")

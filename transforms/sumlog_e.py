@@ -12,7 +12,7 @@ import torch
 from bench.nn import ENCODER_CONF, l1_normalize, make_encoder, to_signed
 from bench.registry import register
 from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
-from transforms.sumlog import LOG_CONF, sumlog_response
+from transforms.sumlog import LOG_CONF, log_options, sumlog_response
 
 
 @register("transform", "sumlog-e")
@@ -39,6 +39,5 @@ class SumLogE(LearnedTransform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         w = self.weights(rgb1, rgb2)
-        floor = self.conf["log_floor"]
-        return rescale_pair(sumlog_response(rgb1, w, log_floor=floor), sumlog_response(rgb2, w, log_floor=floor),
-                            self.conf["rescale"])
+        opts = log_options(self.conf)
+        return rescale_pair(sumlog_response(rgb1, w, **opts), sumlog_response(rgb2, w, **opts), self.conf["rescale"])

@@ -14,7 +14,7 @@ from torch import nn
 from bench.nn import l1_normalize
 from bench.registry import register
 from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
-from transforms.sumlog import LOG_CONF, sumlog_response
+from transforms.sumlog import LOG_CONF, log_options, sumlog_response
 
 
 @register("transform", "sumlog")
@@ -52,6 +52,5 @@ class SumLog(LearnedTransform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         w = self.weights(rgb1.shape[0])
-        floor = self.conf["log_floor"]
-        return rescale_pair(sumlog_response(rgb1, w, log_floor=floor), sumlog_response(rgb2, w, log_floor=floor),
-                            self.conf["rescale"])
+        opts = log_options(self.conf)
+        return rescale_pair(sumlog_response(rgb1, w, **opts), sumlog_response(rgb2, w, **opts), self.conf["rescale"])

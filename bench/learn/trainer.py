@@ -305,7 +305,7 @@ class Trainer:
                      + (f", weights {val['weights']}" if val.get("weights") else ""))
             finished = epoch + 1 == cfg.epochs
             meta = self._meta(epoch + 1, row)
-            if val["actual"] > best:
+            if val["actual"] > best or not best_path.is_file():  # a resumed copy may lack best.pt
                 best = val["actual"]
                 save_checkpoint(best_path, transform, {**meta, "best": True}, proxy)
             save_checkpoint(latest, transform, meta, proxy,
