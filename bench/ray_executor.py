@@ -217,7 +217,7 @@ def compare_executors(matcher: str = "orb", transform: str = "gray", dataset: st
     Every timed run writes a fresh run folder (nothing reused). The Ray instance is
     started once before the timings, as a cluster would be; its start is reported on
     its own line, the actors' start is inside each Ray timing as the pool's spawn is
-    inside each local one. Records (less their ``seconds``) must agree.
+    inside each local one. Records (less their scheduling fields) must agree.
     """
     import contextlib
     import io
@@ -243,7 +243,8 @@ def compare_executors(matcher: str = "orb", transform: str = "gray", dataset: st
                     df = bench.run(matcher, transform, dataset, workers=workers, out=out, progress=False, verbose=False,
                                    limit=limit)
                     times[name].append(time.perf_counter() - t)
-                tables[name] = df.drop(columns="seconds")
+                # how a pair was scheduled (its time; images detected by itself where workers cache features)
+                tables[name] = df.drop(columns=["seconds", "extractions"], errors="ignore")
     finally:
         ray_ex.close()
     n = len(tables["local"])

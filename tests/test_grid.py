@@ -103,6 +103,19 @@ class TestTables:
         assert "\\textbf{110 (10)}" in tex and "pairs" in tex and "\\toprule" in tex
 
 
+def _training_module():
+    """Where evaluation finds ``find_or_train`` and ``save_checkpoint``: ``bench.learn``
+    once training moved into that package, ``bench.train`` before."""
+    try:
+        import bench.learn.checkpoint as checkpoint
+        import bench.learn.find as find
+    except ImportError:
+        import bench.train as find
+
+        checkpoint = find
+    return find, checkpoint
+
+
 def _checkpoint(tmp_path):
     """A SumLog checkpoint (constant weights, not trained) with the fidelity plot a
     training folder holds, in the layout ``bench train`` writes."""
@@ -111,7 +124,8 @@ def _checkpoint(tmp_path):
     folder = tmp_path / "models" / "sumlog-x"
     folder.mkdir(parents=True)
     t = bench.transform("sumlog", init_weights=[1.0, 0.6, 0.4])
-    t.save_checkpoint(folder / "best.pt", {"matcher": "orb", "dataset": {"name": "tiny"}, "preset": "quick"})
+    _training_module()[1].save_checkpoint(folder / "best.pt", t, {"matcher": "orb", "dataset": {"name": "tiny"},
+                                                                   "preset": "quick"})
     (folder / "fidelity.png").write_bytes(_png())
     return folder / "best.pt"
 
@@ -128,8 +142,6 @@ def _png() -> bytes:
 
 class TestRunGrid:
     def test_trains_first_reuses_resumes_and_reports(self, routes_spec, tmp_path, monkeypatch, capsys):
-        import bench.train as T
-
         ckpt = _checkpoint(tmp_path)
         calls = []
 
@@ -138,7 +150,7 @@ class TestRunGrid:
             calls.append((transform, matcher, kw.get("seed"), sorted(p.name for p in out.glob("tiny-*"))))
             return ckpt
 
-        monkeypatch.setattr(T, "find_or_train", find_or_train)
+        monkeypatch.setattr(_training_module()[0], "find_or_train", find_or_train)
         out = tmp_path / "results"
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "clahe", "sumlog"],
                                 "datasets": [str(routes_spec)], "out": str(out), "workers": 1})
@@ -178,10 +190,14 @@ class TestRunGrid:
         assert cells3["pairs_evaluated"].tolist() == [0, 6, 0]
 
     def test_missing_checkpoint_with_no_train_fails_before_evaluating(self, routes_spec, tmp_path):
+        import cv2
+
+        for png in (routes_spec.parent / "r0").rglob("*.png"):  # training images unlike the test route's
+            cv2.imwrite(str(png), cv2.imread(str(png))[:, ::-1])
         out = tmp_path / "results"
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "mlp"], "datasets": [str(routes_spec)],
                                 "out": str(out), "no_train": True, "workers": 1})
-        with pytest.raises(FileNotFoundError, match="no trained 'mlp' checkpoint"):
+        with pytest.raises((FileNotFoundError, ConfigError), match="no trained .mlp. checkpoint"):
             run_grid(spec, progress=False, log=lambda m: None)
         assert not list(out.glob("tiny-*"))
 

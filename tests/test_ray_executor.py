@@ -35,10 +35,16 @@ def routes_spec(tmp_path):
     return write_routes(tmp_path / "data")
 
 
+#: Record fields that describe how a pair was scheduled, not what it gave: its wall-clock
+#: time, and (where workers cache features) how many images it had to detect itself.
+SCHEDULE_FIELDS = ("seconds", "extractions")
+
+
 def _records(run_dir: Path) -> list[dict]:
-    """pairs.jsonl in file order without the wall-clock ``seconds`` of each pair."""
+    """pairs.jsonl by pair id (a pool may append in completion order), without the
+    scheduling fields."""
     recs = [json.loads(line) for line in (Path(run_dir) / "pairs.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in recs]
+    return sorted(({k: v for k, v in r.items() if k not in SCHEDULE_FIELDS} for r in recs), key=lambda r: r["pair_id"])
 
 
 class TestRayExecutor:
@@ -64,9 +70,9 @@ class TestRayExecutor:
         assert a.name == b.name  # same config, same run id
         assert _records(a) == _records(b) and len(_records(a)) == len(local)
         for name in SUMMARY_FILES:
-            if name == "pairs.csv":  # holds the per-pair seconds too
-                pd.testing.assert_frame_equal(pd.read_csv(a / name).drop(columns="seconds"),
-                                              pd.read_csv(b / name).drop(columns="seconds"))
+            if name == "pairs.csv":  # in pair order; holds the scheduling fields too
+                pd.testing.assert_frame_equal(pd.read_csv(a / name).drop(columns=list(SCHEDULE_FIELDS), errors="ignore"),
+                                              pd.read_csv(b / name).drop(columns=list(SCHEDULE_FIELDS), errors="ignore"))
             else:
                 assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
