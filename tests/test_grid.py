@@ -180,6 +180,10 @@ class TestRunGrid:
         assert cells3["pairs_evaluated"].tolist() == [0, 6, 0]
 
     def test_missing_checkpoint_with_no_train_fails_before_evaluating(self, routes_spec, tmp_path):
+        import cv2
+
+        for png in (routes_spec.parent / "r0").rglob("*.png"):  # training images unlike the test route's
+            cv2.imwrite(str(png), cv2.imread(str(png))[:, ::-1])
         out = tmp_path / "results"
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "mlp"], "datasets": [str(routes_spec)],
                                 "out": str(out), "no_train": True, "workers": 1})

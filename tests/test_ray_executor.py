@@ -35,15 +35,19 @@ def routes_spec(tmp_path):
     return write_routes(tmp_path / "data")
 
 
+#: Record fields that describe how a pair was scheduled, not what it gave: its wall-clock
+#: time, and (where workers cache features) how many images it had to detect itself.
+SCHEDULE_FIELDS = ("seconds", "extractions")
+
+
 def _records(run_dir: Path) -> list[dict]:
-    """pairs.jsonl in file order without what measures cost, not results: the wall-clock
-    ``seconds`` and the feature ``extractions`` of each pair (the local pool schedules an
-    image's pairs into one worker's feature cache, Ray does not)."""
+    """pairs.jsonl in file order (a finished run stores them in pair order) without the
+    scheduling fields."""
     recs = [json.loads(line) for line in (Path(run_dir) / "pairs.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k not in COST_COLUMNS} for r in recs]
+    return [{k: v for k, v in r.items() if k not in SCHEDULE_FIELDS} for r in recs]
 
 
-COST_COLUMNS = ("seconds", "extractions")
+SCHEDULE_FIELDS = ("seconds", "extractions")
 
 
 class TestRayExecutor:
@@ -70,8 +74,8 @@ class TestRayExecutor:
         assert _records(a) == _records(b) and len(_records(a)) == len(local)
         for name in SUMMARY_FILES:
             if name == "pairs.csv":  # holds the per-pair costs too
-                pd.testing.assert_frame_equal(pd.read_csv(a / name).drop(columns=list(COST_COLUMNS)),
-                                              pd.read_csv(b / name).drop(columns=list(COST_COLUMNS)))
+                pd.testing.assert_frame_equal(pd.read_csv(a / name).drop(columns=list(SCHEDULE_FIELDS)),
+                                              pd.read_csv(b / name).drop(columns=list(SCHEDULE_FIELDS)))
             else:
                 assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
