@@ -59,36 +59,37 @@ def parallel_imap(
     ``affinity(item)`` gives keys (e.g. the images of a pair): items sharing a key run
     back to back in one worker, so a per-worker cache sees them together (see
     :func:`bench.schedule.affinity_units`). Results then come in that schedule's
-    order, not the input order.
+    order, not the input order; on a pool a unit's results arrive when the whole unit
+    is done, so an interruption loses at most the units in flight (64 items each).
     """
     from tqdm.auto import tqdm
 
     items = list(items)
     workers = default_workers() if workers is None else int(workers)
-    bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
-    run, unpack = fn, (lambda result: (result,))
+    units = None
     if affinity is not None:
         from bench.schedule import affinity_units
 
-        # Each unit is one task; its results come back as a list.
-        items = [[items[i] for i in unit] for unit in affinity_units(items, affinity, max(1, workers))]
-        run, unpack, chunksize = partial(_run_unit, fn), (lambda results: results), 1
+        units = [[items[i] for i in unit] for unit in affinity_units(items, affinity, max(1, workers))]
+        items = [item for unit in units for item in unit]
+    bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
     try:
         if workers <= 1 or len(items) <= 1:
             if initializer is not None:
                 initializer(*initargs)
             for item in items:
-                for result in unpack(run(item)):
-                    yield result
-                    bar.update()
+                yield fn(item)
+                bar.update()
             return
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx, initializer=init_worker_process,
                                  initargs=(initializer, initargs)) as pool:
-            for results in pool.map(run, items, chunksize=max(1, chunksize)):
-                for result in unpack(results):
-                    yield result
-                    bar.update()
+            # A unit is one task (its items in one worker, results back as one list).
+            results = (pool.map(fn, items, chunksize=max(1, chunksize)) if units is None
+                       else (r for rs in pool.map(partial(_run_unit, fn), units) for r in rs))
+            for result in results:
+                yield result
+                bar.update()
     finally:
         bar.close()
 

@@ -186,6 +186,12 @@ class FeatureCache:
     those whose output for an image depends on its partner (a pair rescaling): such an
     image simply misses. ``extractions`` and ``hits`` count what happened.
 
+    Memory only, by decision: a disk cache (keyed by image digest, transform and matcher
+    conf) would pay only when a later run feeds the same matcher the same bytes, and an
+    identical run already reuses its stored per-pair records, while each Table I column
+    (another transform) gives other bytes. Detection is a few ms per image; reading
+    features back from disk would not be much cheaper.
+
     Args:
         matcher: the matcher whose ``_extract`` fills the cache.
         size: at most this many images' features are kept.

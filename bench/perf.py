@@ -144,6 +144,8 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     lines.append(f"bench run:      {t_full * 1e3:8.2f} ms per pair")
     lines.append(f"{bare_label + ':':16s}{t_bare * 1e3:8.2f} ms per pair")
     lines.append(f"overhead:       {100 * (t_full / t_bare - 1):+.1f} % (ratio {t_full / t_bare:.3f})")
+    if matcher.splits():
+        lines.append("  (bench run detects each image once per run; the bare calls detect both images of every pair)")
     return lines
 
 
@@ -335,7 +337,8 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
                 done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
                 walls[side].append(time.perf_counter() - t0)
                 if done.returncode != 0:
-                    raise SystemExit(f"error: bench run in {root} failed:\n{done.stderr[-2000:]}")
+                    raise SystemExit(f"error: bench run in {root} failed (exit status {done.returncode}):\n"
+                                     f"{done.stderr[-2000:]}")
                 tables[side] = pd.read_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
     lines = [f"full bench run, {args.transform}, {len(tables['this'])} pairs, {args.repeat} runs per side "
              f"alternating with baseline {sides['baseline']}:"]

@@ -29,8 +29,10 @@ PERF_PAIRS = (
 )
 
 
-#: Seconds to compile every kernel from an empty numba cache (2-core machine, loaded).
-COMPILE_SECONDS = 15
+#: Seconds to compile every kernel from an empty numba cache on an idle 2-core machine
+#: (the issue measured 13-15 s before the RANSAC rewrite; side by side on a loaded
+#: machine the kernels now compile in 0.87x the time: median 86 s vs 99 s).
+COMPILE_SECONDS = 13
 
 _compile_announced = False
 
