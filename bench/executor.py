@@ -190,8 +190,9 @@ def parallel_imap(
     ``affinity(item)`` gives keys (e.g. the images of a pair): items sharing a key run
     back to back in one worker, so a per-worker cache sees them together (see
     :func:`bench.schedule.affinity_units`). Results then come in that schedule's
-    order, not the input order; a unit whose worker died gives ``on_crash`` for each
-    of its items.
+    order, not the input order; on a pool a unit's results arrive when the whole unit
+    is done, so an interruption loses at most the units in flight (64 items each), and a
+    unit whose worker died is rerun item by item.
     """
     from tqdm.auto import tqdm
 
