@@ -38,8 +38,8 @@ def configure_list(p: argparse.ArgumentParser) -> None:
 
 def main_list(args: argparse.Namespace) -> int:
     from bench import registry
-    from bench.datasets import spec_paths
     from bench.config import load_toml
+    from bench.datasets import spec_paths
 
     registry.load_plugins(args.plugin)
     avail: dict[tuple[str, str], str | None] = {}

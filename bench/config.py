@@ -8,9 +8,10 @@ import hashlib
 import json
 import math
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 # The one place TOML is imported: tomllib from Python 3.11, the tomli backport on 3.10.
 if sys.version_info >= (3, 11):
@@ -47,9 +48,7 @@ class Range:
             return False
         if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
             return False
-        if self.high is not None and (value > self.high or (self.high_open and value == self.high)):
-            return False
-        return True
+        return not (self.high is not None and (value > self.high or self.high_open and value == self.high))
 
 
 def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner: str,

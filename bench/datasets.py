@@ -12,6 +12,7 @@ import importlib
 import itertools
 import os
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -229,7 +230,7 @@ class Dataset:
             return "train-" + split[5:]
         return "train" if "train" in names and split not in ("train", self.ALL_SPLIT) else None
 
-    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+    def pairs(self, split: str = "test", condition_pairs: Any = None, query_offset: int | None = None) -> list[Pair]:
         """The evaluation pairs of ``split``: the public way to list a dataset's pairs.
 
         Args:
@@ -240,7 +241,7 @@ class Dataset:
         """
         raise NotImplementedError(f"dataset kind {self.kind!r} does not list pairs")
 
-    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs=None) -> list[Pair]:
+    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs: Any = None) -> list[Pair]:
         """Pairs a learned transform trains on; the pairs of ``split`` unless the kind
         pairs frames more densely for training (routes: every map frame within a window)."""
         return self.pairs(split, condition_pairs)
@@ -302,7 +303,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def apply_overrides(spec: dict, overrides: dict[str, Any], cls: type, path: Path) -> dict:
+def apply_overrides(spec: dict, overrides: dict[str, Any], cls: type[Dataset], path: Path) -> dict:
     """``spec`` with overrides applied (``{"routes": [...], "protocol.max_distance_m": 10}``).
     A dotted key sets a field of a table; a single value given for a field that holds a
     list (in the spec or the kind's defaults) becomes a one-element list."""
@@ -352,12 +353,17 @@ def load_dataset(name_or_path: str | os.PathLike, data_root: str | os.PathLike |
         dataset: Dataset = cls(spec, path, data_root=data_root, resize=resize)
         return dataset
     parsed = parse_overrides(list(overrides)) if isinstance(overrides, (list, tuple)) else dict(overrides)
-    ds = cls(apply_overrides(spec, parsed, cls, path), path, data_root=data_root, resize=resize)
+    ds: Dataset = cls(apply_overrides(spec, parsed, cls, path), path, data_root=data_root, resize=resize)
     ds.overrides = parsed
     return ds
 
 
 # --------------------------------------------------------------------------- routes
+
+
+def _xyz(row: np.ndarray) -> tuple[float, float, float]:
+    """A position row as the ``(x, y, z)`` tuple a :class:`Pair` holds."""
+    return float(row[0]), float(row[1]), float(row[2])
 
 
 def read_poses(path: Path, fmt: str) -> np.ndarray:
@@ -486,7 +492,7 @@ class RoutesDataset(Dataset):
                 )
         return [tuple(p) for p in pairs]
 
-    def checked_condition_pairs(self, condition_pairs=None) -> list[tuple[str, str]]:
+    def checked_condition_pairs(self, condition_pairs: Any = None) -> list[tuple[str, str]]:
         """``condition_pairs`` (default: the protocol's), each condition checked against the spec."""
         if condition_pairs is None:
             return self.condition_pairs()
@@ -500,7 +506,7 @@ class RoutesDataset(Dataset):
             out.append((mc, qc))
         return out
 
-    def iter_traversals(self, split: str, condition_pairs: list[tuple[str, str]]):
+    def iter_traversals(self, split: str, condition_pairs: list[tuple[str, str]]) -> Iterator[tuple]:
         """Yield ``(route, map condition, query condition, map_xyz, query_xyz)`` of ``split``."""
         routes = self.routes(split)
         self.ensure_metadata(routes, sorted({c for cp in condition_pairs for c in cp}))
@@ -567,9 +573,9 @@ class RoutesDataset(Dataset):
         if with_ground_truth:
             trace.update(self.pair_ground_truth(route, mc, qc, q, m))
         return Pair(pair_id, route, f"{mc}-{qc}", str(image1), str(image2), q, m,
-                    tuple(float(x) for x in query_xyz[q]), map_condition=mc, query_condition=qc, trace=trace)
+                    _xyz(query_xyz[q]), map_condition=mc, query_condition=qc, trace=trace)
 
-    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+    def pairs(self, split: str = "test", condition_pairs: Any = None, query_offset: int | None = None) -> list[Pair]:
         """Test pairs of ``split``: per route and ``(map, query)`` condition pair, the query
         frames with the map frame the protocol assigns (frame index minus ``query_offset``,
         or nearest position). See :meth:`Dataset.pairs`."""
@@ -585,7 +591,7 @@ class RoutesDataset(Dataset):
                 out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}", route, mc, qc, q, m, query_xyz))
         return out
 
-    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs=None) -> list[Pair]:
+    def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs: Any = None) -> list[Pair]:
         """Every query frame of ``split`` with each map frame within ``+/- window`` frames
         (default ``protocol.train_window``), as the paper's ``max_interval`` does for VKITTI,
         so a proxy learns viewpoint change as well as appearance change.
@@ -705,7 +711,7 @@ class PairsDataset(Dataset):
         rules[self.ALL_SPLIT] = "every pair"
         return rules
 
-    def pairs(self, split: str = "test", condition_pairs=None, query_offset: int | None = None) -> list[Pair]:
+    def pairs(self, split: str = "test", condition_pairs: Any = None, query_offset: int | None = None) -> list[Pair]:
         """Pairs of ``split`` (see :meth:`Dataset.pairs`); ``condition_pairs`` keeps the pairs
         whose ``conditions`` label is ``"map-query"`` of one of them."""
         self.check_split(split)

@@ -185,7 +185,7 @@ def evaluate_pair_or_error(pair: Pair) -> dict:
     ``traceback``, matcher, transform) so that one bad pair does not stop the run."""
     try:
         return evaluate_pair(pair)
-    except Exception as exc:  # any plugin bug or bad file: record it, go on
+    except Exception as exc:  # noqa: BLE001 - any plugin bug or bad file: record it, go on
         return error_record(pair, *_STATE.get("names", ("?", "?")), f"{type(exc).__name__}: {exc}",
                             traceback.format_exc())
 
@@ -372,7 +372,7 @@ def estimate_worker_memory(ds: Dataset, pairs: list[Pair], matcher: str, transfo
             try:
                 with Image.open(path) as im:
                     w, h = im.size  # reads the header only
-            except Exception:  # unreadable here: the pair's own evaluation reports it
+            except Exception:  # noqa: BLE001, S112 - unreadable here: the pair's own evaluation reports it
                 continue
             th, tw = ds.resize.target(h, w)
             native, used = max(native, w * h), max(used, th * tw)

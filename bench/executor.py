@@ -31,11 +31,12 @@ import signal
 import sys
 import threading
 from collections import deque
+from collections.abc import Callable, Hashable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from functools import partial
-from typing import Any, Callable, Hashable, Iterable, Iterator, Protocol, Sequence
+from typing import Any, Protocol
 
 from bench.config import ConfigError
 
@@ -133,7 +134,7 @@ def init_worker_process(initializer: Callable | None, initargs: tuple, parent: i
     if initializer is not None:
         try:
             initializer(*initargs)
-        except BaseException:
+        except BaseException:  # noqa: BLE001 - whatever the initializer raised: report it, exit
             import traceback
 
             traceback.print_exc()

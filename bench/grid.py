@@ -205,10 +205,10 @@ def load_spec(path: str | Path | None = None, overrides: dict | None = None) -> 
 def _run_kwargs(spec: GridSpec, cell: Cell) -> dict:
     from bench.images import ResizePolicy
 
-    return dict(split=spec.split, query_offset=spec.query_offset, matcher_conf=cell.matcher.conf_dict,
-                transform_conf=cell.transform.conf_dict, weights=cell.transform.weights, seed=cell.seed,
-                data_root=spec.data_root, resize=ResizePolicy.parse(spec.resize, spec.height, where="grid resize/height"),
-                plugins=tuple(spec.plugins), limit=spec.limit, no_train=spec.no_train)
+    return {"split": spec.split, "query_offset": spec.query_offset, "matcher_conf": cell.matcher.conf_dict,
+                "transform_conf": cell.transform.conf_dict, "weights": cell.transform.weights, "seed": cell.seed,
+                "data_root": spec.data_root, "resize": ResizePolicy.parse(spec.resize, spec.height, where="grid resize/height"),
+                "plugins": tuple(spec.plugins), "limit": spec.limit, "no_train": spec.no_train}
 
 
 def _needs_training(cell: Cell) -> bool:
@@ -377,8 +377,8 @@ def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAU
 
 def write_report(folder: Path, cells: pd.DataFrame) -> None:
     """``report.md`` and ``report.tex`` of a grid folder from its ``cells.csv`` rows."""
-    md = [f"# Grid {folder.name}\n", f"{len(cells)} cells; run folders and timings in `cells.csv`, "
-          "figures in `figures/`.\n"]
+    md = [f"# Grid {folder.name}\n", (f"{len(cells)} cells; run folders and timings in `cells.csv`, "
+          "figures in `figures/`.\n")]
     tex = [f"% bench grid {folder.name}: {len(cells)} cells"]
     # One section per dataset and front end: a row compares transforms for one front end.
     for (dataset, matcher), sub in cells.groupby(["dataset", "matcher"], sort=False):

@@ -29,7 +29,7 @@ class ResizePolicy:
     width_multiple: int = 1
 
     @classmethod
-    def parse(cls, resize: str | None = None, height: int | None = None, width_multiple: int = 1, where: str = "resize") -> "ResizePolicy":
+    def parse(cls, resize: str | None = None, height: int | None = None, width_multiple: int = 1, where: str = "resize") -> ResizePolicy:
         if resize is not None and height is not None:
             raise ConfigError(f"{where}: give either resize = 'HxW' or height = H, not both")
         size = None
@@ -53,7 +53,7 @@ class ResizePolicy:
         if self.size is not None:
             return self.size
         if self.height is not None:
-            new_w = max(1, int(round(w * self.height / h)))
+            new_w = max(1, round(w * self.height / h))
             new_w = max(self.width_multiple, new_w - new_w % self.width_multiple)
             return (self.height, new_w)
         return (h, w)

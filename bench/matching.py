@@ -49,7 +49,7 @@ class MatchResult:
 
     @property
     def num_matches(self) -> int:
-        return int(len(self.matches))
+        return len(self.matches)
 
     @property
     def num_inliers(self) -> int:
@@ -61,7 +61,7 @@ class MatchResult:
         return self.keypoints1[m[:, 0]], self.keypoints2[m[:, 1]]
 
     @classmethod
-    def empty(cls, reason: str | None = None) -> "MatchResult":
+    def empty(cls, reason: str | None = None) -> MatchResult:
         info = {"warning": reason} if reason else {}
         z2 = np.zeros((0, 2), np.float32)
         return cls(z2, z2.copy(), np.zeros((0, 2), np.int64), np.zeros(0, bool), None, info)
@@ -70,7 +70,7 @@ class MatchResult:
     def from_point_matches(
         cls, pts1: np.ndarray, pts2: np.ndarray, inlier_mask: np.ndarray, model: np.ndarray | None = None,
         **info: Any,
-    ) -> "MatchResult":
+    ) -> MatchResult:
         """Build from already-paired points ``(M, 2)``: match i pairs row i with row i."""
         pts1 = np.asarray(pts1, np.float32).reshape(-1, 2)
         pts2 = np.asarray(pts2, np.float32).reshape(-1, 2)
@@ -123,7 +123,7 @@ class Matcher:
         """True when the plugin has the per-image step (``_extract`` and ``_match_features``)."""
         return cls._extract is not Matcher._extract and cls._match_features is not Matcher._match_features
 
-    def match(self, img1: np.ndarray, img2: np.ndarray, cache: "FeatureCache | None" = None) -> MatchResult:
+    def match(self, img1: np.ndarray, img2: np.ndarray, cache: FeatureCache | None = None) -> MatchResult:
         """Match two gray images ``(H, W)`` uint8 of the same size.
 
         With a ``cache`` (of this matcher) and a plugin that :meth:`splits`, each image's

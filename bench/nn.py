@@ -20,7 +20,6 @@ from torch import nn
 from torch.nn import functional as F
 
 
-
 def conv_block(
     in_channels: int,
     out_channels: int,
@@ -229,15 +228,15 @@ def make_encoder(conf: dict[str, Any], out_channels: int = 3) -> ContextEncoder:
 
 
 __all__ = [
-    "conv_block",
+    "ENCODER_CONF",
+    "ContextEncoder",
+    "PixelMLP",
     "ResidualBlock",
     "SiameseNet",
-    "PixelMLP",
+    "conv_block",
+    "l1_normalize",
+    "make_encoder",
+    "num_parameters",
     "siamese_output_size",
     "to_signed",
-    "num_parameters",
-    "l1_normalize",
-    "ENCODER_CONF",
-    "make_encoder",
-    "ContextEncoder",
 ]

@@ -106,7 +106,7 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     if hasattr(cls, "perf_suite"):
         lines += _suite_lines(name, cls, args)
     dataset = args.dataset or _default_dataset()
-    config, ds, pairs, job = resolve(name, args.transform, dataset)
+    _config, ds, pairs, _job = resolve(name, args.transform, dataset)
     pairs = pairs[: args.pairs]
     ds.prepare(pairs)
     matcher = bench.matcher(name)
@@ -155,14 +155,15 @@ def _suite_lines(name: str, cls, args: argparse.Namespace) -> list[str]:
                          f"median of {repeat}")
             lines.append(f"  first-call compile/load of the baseline: {base.warmup_s:.2f} s")
             for i, (label, a, b) in enumerate(suite):
-                t_new, t_base, same = _alternate(lambda: m.match(a, b), lambda: base.match(i), repeat, args.warmups)
+                t_new, t_base, same = _alternate(lambda a=a, b=b: m.match(a, b), lambda i=i: base.match(i), repeat,
+                                                 args.warmups)
                 lines.append(f"{label}: {t_new * 1e3:.1f} ms per pair vs baseline {t_base * 1e3:.1f} ms, "
                              f"ratio {t_new / t_base:.2f} ({same})")
                 lines += _stage_lines(m, a, b)
     else:
         for label, a, b in suite:
             m.match(a, b)
-            t = _median_time(lambda: m.match(a, b), repeat)
+            t = _median_time(lambda a=a, b=b: m.match(a, b), repeat)
             lines.append(f"{label}: median {t * 1e3:.1f} ms per pair")
             lines += _stage_lines(m, a, b)
     reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
@@ -259,7 +260,7 @@ class BaselineMatcher:
         self.name = name
         self.suite = [(a, b) for _, a, b in suite]
 
-    def __enter__(self) -> "BaselineMatcher":
+    def __enter__(self) -> BaselineMatcher:  # noqa: PYI034 (typing.Self needs Python 3.11)
         import os
         import pickle
         import subprocess
@@ -292,7 +293,7 @@ class BaselineMatcher:
         import subprocess
 
         commit = subprocess.run(["git", "-C", str(self.root), "rev-parse", "--short", "HEAD"],
-                                capture_output=True, text=True).stdout.strip()
+                                capture_output=True, text=True, check=False).stdout.strip()
         return f"baseline {self.root} (commit {commit or 'unknown'})"
 
     def __exit__(self, *exc) -> None:
@@ -327,14 +328,14 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
                        "--out", str(out), "--quiet"] + (["--dataset", args.dataset] if args.dataset else [])
                 env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
                 t0 = time.perf_counter()
-                done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
+                done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
                 walls[side].append(time.perf_counter() - t0)
                 if done.returncode != 0:
                     raise SystemExit(f"error: bench run in {root} failed (exit status {done.returncode}):\n"
                                      f"{done.stderr[-2000:]}")
                 tables[side] = pd.read_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
-    lines = [f"full bench run, {args.transform}, {len(tables['this'])} pairs, {args.repeat} runs per side "
-             f"alternating with baseline {sides['baseline']}:"]
+    lines = [(f"full bench run, {args.transform}, {len(tables['this'])} pairs, {args.repeat} runs per side "
+             f"alternating with baseline {sides['baseline']}:")]
     for side, wall in walls.items():
         t = tables[side]
         per_pair = t["extractions"].mean() if "extractions" in t else 2.0

@@ -20,9 +20,9 @@ import argparse
 import shutil
 import sys
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -123,8 +123,9 @@ def _plt():
 
 
 def _save(fig, out: Path, stem: str) -> list[Path]:
-    from bench.store import atomic_write
     import io
+
+    from bench.store import atomic_write
 
     paths = []
     for ext, dpi in (("png", 200), ("pdf", None)):
@@ -309,7 +310,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
             wanted = _sample_pairs(group, n_pairs)
             pairs = {p.pair_id: p for p in test_pairs(ds, cfg.get("split", "test"))}
             chosen = [pairs[w] for w in wanted if w in pairs]
-        except Exception as exc:  # the data may not be on this machine: the other figures still come
+        except Exception as exc:  # noqa: BLE001 - the data may not be on this machine: the other figures still come
             print(f"[plot] outputs-{dataset}: skipped, cannot load the dataset's images ({exc})", file=sys.stderr)
             continue
         if not chosen:

@@ -23,8 +23,9 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 #: Items per batch are chosen so each actor gets about this many batches of a call
 #: (keeps every actor busy to the end) but never fewer items than ``min_batch``.
@@ -145,7 +146,7 @@ class RayExecutor:
         self._ray = None
         self._started_here = False
 
-    def __enter__(self) -> "RayExecutor":
+    def __enter__(self) -> RayExecutor:  # noqa: PYI034 (typing.Self needs Python 3.11)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -250,8 +251,8 @@ def compare_executors(matcher: str = "orb", transform: str = "gray", dataset: st
     n = len(tables["local"])
     same = tables["local"].equals(tables["ray"])
     med = {k: statistics.median(v) for k, v in times.items()}
-    lines = [f"== executors: {matcher} x {transform} on {dataset}, {n} pairs, {workers} workers/CPUs, "
-             f"median of {repeat} alternating runs (each a fresh run folder)",
+    lines = [(f"== executors: {matcher} x {transform} on {dataset}, {n} pairs, {workers} workers/CPUs, "
+             f"median of {repeat} alternating runs (each a fresh run folder)"),
              f"local Ray instance start: {ray_start:.1f} s (once per session; a cluster is already up)"]
     for k in ("local", "ray"):
         lines.append(f"{k:6s}: {n / med[k]:7.1f} pairs/s  ({med[k]:.2f} s; runs: " + ", ".join(f"{t:.2f}" for t in times[k]) + ")")

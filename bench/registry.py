@@ -21,10 +21,11 @@ import fnmatch
 import importlib
 import importlib.util
 import sys
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
 KINDS = ("matcher", "transform", "dataset")
 _GROUPS = {kind: f"bench.{kind}s" for kind in KINDS}
@@ -54,9 +55,11 @@ class _Entry:
     def load(self) -> Any:
         if self.obj is None:
             if self.error is None:
+                if self.loader is None:  # a decorator entry always has its obj
+                    raise RuntimeError(f"{self.kind} {self.name!r}: registered without a class or a loader")
                 try:
                     self.obj = self.loader()
-                except Exception as exc:  # keep it, so `bench list` can say why
+                except Exception as exc:  # noqa: BLE001 - keep it, so `bench list` can say why
                     self.error = exc
             if self.error is not None:
                 raise PluginLoadError(f"{self.kind} {self.name!r} ({self.source}) cannot be loaded: "

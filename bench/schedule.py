@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict, deque
-from typing import Any, Callable, Hashable, Iterable, Sequence
+from collections.abc import Callable, Hashable, Iterable, Sequence
+from typing import Any
 
 
 def affinity_units(items: Sequence[Any], keys: Callable[[Any], Iterable[Hashable]], workers: int,

@@ -170,8 +170,8 @@ def pair_stretch(
     both = torch.cat([y1.flatten(1), y2.flatten(1)], dim=1)
     n = both.shape[1]
     # kthvalue, not quantile: quantile refuses inputs above 16M elements (large images).
-    lo = both.kthvalue(max(1, min(n, int(round(low * (n - 1))) + 1)), dim=1).values.view(-1, 1, 1, 1)
-    hi = both.kthvalue(max(1, min(n, int(round(high * (n - 1))) + 1)), dim=1).values.view(-1, 1, 1, 1)
+    lo = both.kthvalue(max(1, min(n, round(low * (n - 1)) + 1)), dim=1).values.view(-1, 1, 1, 1)
+    hi = both.kthvalue(max(1, min(n, round(high * (n - 1)) + 1)), dim=1).values.view(-1, 1, 1, 1)
     scale = (hi - lo).clamp_min(eps)
     return torch.clamp((y1 - lo) / scale, 0.0, 1.0), torch.clamp((y2 - lo) / scale, 0.0, 1.0)
 

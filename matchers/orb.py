@@ -2,8 +2,8 @@
 
 import cv2
 
-from bench.registry import register
 from bench.config import Range
+from bench.registry import register
 from matchers._opencv import VERIFY_CONF, VERIFY_RANGES, OpenCVMatcher
 
 

@@ -6,8 +6,8 @@ matcher reports itself unavailable with the reason and the fix.
 
 import cv2
 
-from bench.registry import register
 from bench.config import Range
+from bench.registry import register
 from matchers._opencv import VERIFY_CONF, VERIFY_RANGES, OpenCVMatcher
 
 NONFREE_HELP = (

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.headroom import weight_grid  # noqa: F401  (re-exported: the one grid, shared with bench headroom)
+from bench.headroom import weight_grid
 
 GRAY_WEIGHTS = np.array([0.299, 0.587, 0.114])
 
@@ -62,7 +62,7 @@ class Inliers:
         p1 = np.float32([k1[m.queryIdx].pt for m in good])
         p2 = np.float32([k2[m.trainIdx].pt for m in good])
         cv2.setRNGSeed(0)
-        F, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, self.ransac_px, 0.999)
+        _F, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, self.ransac_px, 0.999)
         return 0 if mask is None else int(mask.sum())
 
 

@@ -173,7 +173,7 @@ CLICKS = [(5, 7, 3), (30, 80, -6), (61, 22, 9), (90, 55, -2), (118, 12, 5), (14,
 
 def corrs(map_point) -> str:
     """``corrs.txt`` text: each click ``(x1, y1, d)`` mapped to image 2 by ``map_point``."""
-    return "".join("%.6f %.6f %.6f %.6f\n" % (x, y, *map_point(x, y, d)) for x, y, d in CLICKS)
+    return "".join("{:.6f} {:.6f} {:.6f} {:.6f}\n".format(x, y, *map_point(x, y, d)) for x, y, d in CLICKS)
 
 
 def write_wxbs(root: Path) -> None:
@@ -357,7 +357,7 @@ def test_hpatches_shipped_sample_cli_and_ground_truth_metrics(tmp_path):
     # The documented command, through the CLI, on the shipped sequences.
     cmd = [sys.executable, "-m", "bench", "run", "--matcher", "orb", "--transform", "gray",
            "--dataset", str(HPATCHES), "--data-root", str(SAMPLE), "--workers", "1", "--out", str(tmp_path / "cli")]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     (run_dir,) = (tmp_path / "cli").iterdir()
     assert run_dir.name.startswith("hpatches-orb-gray-")
@@ -397,7 +397,7 @@ class TestStaticCamera:
     def spec(self, tmp_path, **fields):
         text = (SPEC_DIR / "static-camera-example.toml").read_text()
         for key, value in fields.items():
-            text = re.sub(rf"^{key} = .*$", f"{key} = {value}", text, flags=re.M)
+            text = re.sub(rf"^{key} = .*$", f"{key} = {value}", text, flags=re.MULTILINE)
         p = tmp_path / "s.toml"
         p.write_text(text)
         return p
@@ -415,7 +415,7 @@ class TestStaticCamera:
 
     def test_reference_by_name_index_and_step(self, tmp_path):
         self.write(tmp_path / "data", cams=(("cam1", 6),))
-        ids = lambda **kw: [p.pair_id for p in load_dataset(self.spec(tmp_path, **kw), tmp_path / "data").pairs()]  # noqa: E731
+        ids = lambda **kw: [p.pair_id for p in load_dataset(self.spec(tmp_path, **kw), tmp_path / "data").pairs()]
         assert ids(reference='"0002.jpg"') == ["cam1/0000", "cam1/0001", "cam1/0003", "cam1/0004", "cam1/0005"]
         assert ids(reference="5", frame_step="2") == ["cam1/0000", "cam1/0002", "cam1/0004"]
         with pytest.raises(ConfigError, match=r"cam1/0009\.jpg: image file not found; expected the reference frame"):

@@ -162,7 +162,7 @@ def test_run_results_equal_without_cache(tmp_path):
                                              'condition_pairs = [["day", "day"], ["day", "dusk"], ["day", "dawn"]]'))
     plugin = tmp_path / "orb_whole.py"
     plugin.write_text(textwrap.dedent(ORB_WHOLE))
-    kw = dict(progress=False, verbose=False, plugins=(str(plugin),))
+    kw = {"progress": False, "verbose": False, "plugins": (str(plugin),)}
     cached = bench.run("orb", "gray", str(spec), workers=2, out=tmp_path / "a", **kw).set_index("pair_id")
     whole = bench.run("orb-whole", "gray", str(spec), workers=1, out=tmp_path / "b", **kw).set_index("pair_id")
     cols = ["inliers", "matches", "keypoints1", "keypoints2"]

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from bench.config import ConfigError, dump_toml  # noqa: E402
-from bench.images import ImageError  # noqa: E402
+from bench.config import ConfigError, dump_toml
+from bench.images import ImageError
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 OWN_ERRORS = (ConfigError, ImageError)
@@ -28,7 +28,7 @@ values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=
                                                        st.dictionaries(text, inner, max_size=4)),
                       max_leaves=12)
 names = st.lists(st.sampled_from(["a", "b", "day", "night", "r0", ""]), max_size=3)
-maybe = lambda strategy: st.one_of(strategy, strategy, strategy, values)  # noqa: E731  mostly plausible, sometimes anything
+maybe = lambda strategy: st.one_of(strategy, strategy, strategy, values)
 images = st.fixed_dictionaries({}, optional={"resize": maybe(st.sampled_from(["8x8", "0x4", "x", "4x4x4"])),
                                              "height": maybe(st.integers(-2, 64)), "width_multiple": values})
 common = {"root": maybe(st.sampled_from([".", "nowhere", "${NO_SUCH_VAR}", "${HOME:-.}", ""])), "images": maybe(images),
@@ -83,7 +83,7 @@ def _load_and_list(path: Path) -> None:
 def test_structured_specs_load_or_fail_cleanly(spec):
     try:
         text = dump_toml(spec)
-    except Exception:  # not representable as TOML: nothing to test
+    except Exception:  # noqa: BLE001 - not representable as TOML: nothing to test
         return
     _load_and_list(_write(text.encode(), "spec.toml"))
 

@@ -1,16 +1,14 @@
 """``bench grid``: experiment files and flags, training first, reuse, resume, report folder."""
 
-import json
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 
 from bench.cli import main
 from bench.config import ConfigError
-from bench.grid import GridSpec, grid_tables, load_spec, run_grid
+from bench.grid import grid_tables, load_spec, run_grid
 from tests.test_run import write_routes
 
 ROOT = Path(__file__).resolve().parents[1]

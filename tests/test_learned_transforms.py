@@ -1,11 +1,10 @@
-import numpy as np
 import pytest
 import torch
 
 import bench
+from bench.learn.proxy import MatcherProxy
 from bench.nn import l1_normalize
 from bench.transform_base import noise_floor_log, pair_rescale, pair_stretch, rescale_pair
-from bench.learn.proxy import MatcherProxy
 from transforms.mlp import MLP, MLPE
 from transforms.sumlog_e import SumLogE
 from transforms.sumlog_learned import SumLog
@@ -59,7 +58,7 @@ class TestLearnedTransforms:
 
     def test_other_input_size(self, cls, conf):
         t = cls(**conf).eval()
-        a, b = t(*_rgb(2, 40, 56))
+        a, _b = t(*_rgb(2, 40, 56))
         assert a.shape == (2, 1, 40, 56)
 
     def test_rejects_gray(self, cls, conf):
@@ -131,7 +130,7 @@ class TestSumLog:
         t = SumLog(init_weights=[0.3, 0.4, 0.3], log_floor="clamp", rescale=rescale).double()
         rgb1, rgb2 = (x.double().clamp(0.05, 1) for x in _rgb(1, 4, 5))
         rgb1.requires_grad_(True)
-        f = lambda x: t(x, rgb2)[0]  # noqa: E731
+        f = lambda x: t(x, rgb2)[0]
         assert torch.autograd.gradcheck(f, (rgb1,), eps=1e-6, atol=1e-4)
 
 

@@ -81,8 +81,8 @@ def test_ground_truth_files_read_as_the_adapters_validate_them(tmp_path):
 
     rows = [(10 + 9 * i, 10 + 7 * ((3 * i) % 10), 10 + 9 * i + (i % 3), 10 + 7 * ((3 * i) % 10)) for i in range(10)]
     plain, fancy = tmp_path / "plain.txt", tmp_path / "fancy.txt"
-    plain.write_text("".join("%d %d %d %d\n" % r for r in rows))
-    fancy.write_text("# x1 y1 x2 y2\n" + "".join("%d, %d,%d , %d\n\n" % r for r in rows))
+    plain.write_text("".join("{} {} {} {}\n".format(*r) for r in rows))
+    fancy.write_text("# x1 y1 x2 y2\n" + "".join("{}, {},{} , {}\n\n".format(*r) for r in rows))
     # rectified: rows are epipolar lines; the second inlier is 4 px off its row
     pts1, pts2 = np.array([[10.0, 10.0], [30.0, 30.0]]), np.array([[12.0, 10.0], [40.0, 34.0]])
     size = (100, 100)
@@ -151,7 +151,7 @@ class TestEpipolarGroundTruth:
 
         x1, x2, K, R, t = self.scene()
         clicks = tmp_path / "corrs.txt"
-        clicks.write_text("".join("%.4f %.4f %.4f %.4f\n" % (*a, *b) for a, b in zip(x1[:12], x2[:12])))
+        clicks.write_text("".join("{:.4f} {:.4f} {:.4f} {:.4f}\n".format(*a, *b) for a, b in zip(x1[:12], x2[:12])))
         # 20 correct inliers elsewhere, 5 wrong ones: image-2 point moved 8 px across its
         # true epipolar line (F from the known K, R, t).
         tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
@@ -177,7 +177,7 @@ class TestEpipolarGroundTruth:
 
         x1, x2, *_ = self.scene(seed=1)
         clicks = tmp_path / "corrs.txt"
-        clicks.write_text("".join("%.4f %.4f %.4f %.4f\n" % (*a, *b) for a, b in zip(x1[:10], x2[:10])))
+        clicks.write_text("".join("{:.4f} {:.4f} {:.4f} {:.4f}\n".format(*a, *b) for a, b in zip(x1[:10], x2[:10])))
         native, used1, used2 = (240, 320), (120, 160), (180, 200)  # each image its own scale
         s1 = np.array([160 / 320, 120 / 240])
         s2 = np.array([200 / 320, 180 / 240])

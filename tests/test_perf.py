@@ -7,7 +7,6 @@ import argparse
 import cv2
 import numpy as np
 import pytest
-
 from conftest import ROOT, textured_rgb
 
 
@@ -34,8 +33,8 @@ class TestBaseline:
         assert t_new > 0 and t_base > 0 and same.startswith("same counts")
 
     def test_count_difference_is_reported(self):
-        from bench.perf import _alternate
         from bench.matching import MatchResult
+        from bench.perf import _alternate
 
         res = MatchResult.from_point_matches(np.zeros((3, 2)), np.zeros((3, 2)), [True, True, False])
         _, _, same = _alternate(lambda: res, lambda: (0.001, 1, 3), 2, 0)

@@ -1,11 +1,9 @@
 import math
 
-import numpy as np
-import pytest
 import torch
 
-from bench.nn import ResidualBlock, SiameseNet, conv_block, siamese_output_size
 from bench.learn.proxy import MatcherProxy, triplet_batch
+from bench.nn import ResidualBlock, SiameseNet, conv_block, siamese_output_size
 
 torch.set_num_threads(1)
 

@@ -10,13 +10,13 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-import bench  # noqa: E402
-from bench import registry  # noqa: E402
-from bench.cli import main  # noqa: E402
-from bench.executor import LocalExecutor, active, make_executor, use  # noqa: E402
-from bench.ray_executor import RayExecutor  # noqa: E402
-from bench.store import SUMMARY_FILES  # noqa: E402
-from tests.test_run import PLUGIN, write_routes  # noqa: E402
+import bench
+from bench import registry
+from bench.cli import main
+from bench.executor import LocalExecutor, active, make_executor, use
+from bench.ray_executor import RayExecutor
+from bench.store import SUMMARY_FILES
+from tests.test_run import PLUGIN, write_routes
 
 
 @pytest.fixture(scope="module")

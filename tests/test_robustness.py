@@ -4,7 +4,6 @@ boundary, dead workers, run identity of plugin code, the run folder's lock and t
 
 import json
 import os
-import textwrap
 from pathlib import Path
 
 import cv2
@@ -249,8 +248,10 @@ class TestChanceLevel:
         assert "night,a-b,8 (0),10 (0)" in tables(self.runs(), "csv")  # no marks in CSV cells
 
     def test_cli_option(self, tmp_path, capsys):
-        from bench.report import configure_parser, main as table_main
         import argparse
+
+        from bench.report import configure_parser
+        from bench.report import main as table_main
 
         p = argparse.ArgumentParser()
         configure_parser(p)
@@ -313,7 +314,7 @@ def test_broken_entry_point_is_one_line(tmp_path, capsys, monkeypatch):
 def test_cli_shows_real_import_errors(monkeypatch, tmp_path):
     import sys
 
-    import bench.cli as cli
+    from bench import cli
 
     # A missing optional third-party package: that subcommand says so, the others work.
     (tmp_path / "needs_extra.py").write_text("import some_optional_extra_pkg\n")
@@ -348,11 +349,11 @@ class TestWorkers:
         assert ex.plan_workers(1000, 5000) == (16, ["--workers 1000 is more than the 16 cores here; using 16"])
         gib = 2**30
         n, notes = ex.plan_workers(4, 10, 3 * gib, available=8 * gib, advice="Use --resize.")
-        assert n == 2 and notes == ["memory: about 3.0 GiB per worker, 8.0 GiB available; using 2 worker(s) "
-                                    "instead of 4. Use --resize."]
+        assert n == 2 and notes == [("memory: about 3.0 GiB per worker, 8.0 GiB available; using 2 worker(s) "
+                                    "instead of 4. Use --resize.")]
         n, notes = ex.plan_workers(1, 10, 30 * gib, available=8 * gib, advice="Use --resize.")
-        assert n == 1 and notes == ["memory: about 30.0 GiB per worker, 8.0 GiB available; even one worker may "
-                                    "not fit. Use --resize."]
+        assert n == 1 and notes == [("memory: about 30.0 GiB per worker, 8.0 GiB available; even one worker may "
+                                    "not fit. Use --resize.")]
 
     def test_estimate_grows_with_the_images_and_the_front_end(self, tmp_path):
         from bench.datasets import load_dataset
@@ -374,7 +375,7 @@ class TestWorkers:
         import bench.executor as ex
         from bench.evaluate import WORKER_BASE_BYTES
 
-        plugin, spec = faulty
+        _plugin, spec = faulty
         monkeypatch.setattr(ex, "available_memory", lambda: int(1.5 * WORKER_BASE_BYTES / 0.9))
         monkeypatch.setattr(ex, "default_workers", lambda: 4)
         df = bench.run("orb", "gray", str(spec), workers=2, out=tmp_path / "o", progress=False, verbose=True)
@@ -440,7 +441,7 @@ def test_sigterm_stops_like_ctrl_c(monkeypatch, capsys):
     import signal
     import time
 
-    import bench.cli as cli
+    from bench import cli
 
     def handler(args):
         os.kill(os.getpid(), signal.SIGTERM)
@@ -457,7 +458,7 @@ def test_sigterm_stops_like_ctrl_c(monkeypatch, capsys):
 class TestRunFolder:
     def test_torn_last_record_is_repaired_before_appending(self, faulty, tmp_path, capsys):
         plugin, spec = faulty
-        kw = dict(matcher_conf={"fault": "raise", "marker": "/nonexistent"})
+        kw = {'matcher_conf': {"fault": "raise", "marker": "/nonexistent"}}
         df = _run(plugin, spec, tmp_path / "o", **kw)
         records = Path(df.attrs["run_dir"]) / "pairs.jsonl"
         lines = records.read_text().splitlines(True)
@@ -481,14 +482,13 @@ class TestRunFolder:
         from bench.store import RunStore
 
         plugin, spec = faulty
-        kw = dict(matcher_conf={"fault": "raise", "marker": "/nonexistent"})
+        kw = {'matcher_conf': {"fault": "raise", "marker": "/nonexistent"}}
         df = _run(plugin, spec, tmp_path / "o", **kw)
         run_dir = Path(df.attrs["run_dir"])
         store = RunStore(run_dir.parent, run_dir.name, {}, "")
-        with store.lock():
-            with pytest.raises(ConfigError, match="another run of this config is writing here \\(pid "):
-                with RunStore(run_dir.parent, run_dir.name, {}, "").lock(wait=False):
-                    pass
+        with store.lock(), pytest.raises(ConfigError, match="another run of this config is writing here \\(pid "), \
+                RunStore(run_dir.parent, run_dir.name, {}, "").lock(wait=False):
+            pass
         held = threading.Event()
 
         def hold():

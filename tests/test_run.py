@@ -278,7 +278,7 @@ def test_readme_plugin_example_runs(tmp_path):
     import re
 
     readme = Path(__file__).resolve().parents[1] / "README.md"
-    code = re.search(r"```python\n(# my_kaze.py\n.*?)```", readme.read_text(), re.S).group(1)
+    code = re.search(r"```python\n(# my_kaze.py\n.*?)```", readme.read_text(), re.DOTALL).group(1)
     assert len(code.strip().splitlines()) <= 25
     plugin = tmp_path / "my_kaze.py"
     plugin.write_text(code)
@@ -300,7 +300,7 @@ def test_changed_ground_truth_gets_a_new_run(tmp_path):
 
     shipped = Path(__file__).resolve().parents[1] / "datasets_spec"
     src = (shipped / "hpatches-pairs.toml").read_text()
-    src = re.sub(r'^root = .*$', f'root = "{(shipped / "data" / "hpatches").as_posix()}"', src, count=1, flags=re.M)
+    src = re.sub(r'^root = .*$', f'root = "{(shipped / "data" / "hpatches").as_posix()}"', src, count=1, flags=re.MULTILINE)
     spec = tmp_path / "pairs.toml"
 
     def run_id(text):

@@ -71,7 +71,7 @@ class TestPairsSplits:
     def test_split_per_pair_and_per_sequence(self, tmp_path):
         ds = load_dataset(write_pairs_spec(tmp_path, PAIRS, "[splits]\ntrain = ['b']"))
         assert ds.split_names() == ["test", "train", "val", "all"]
-        ids = lambda split: [p.pair_id for p in ds.pairs(split)]  # noqa: E731
+        ids = lambda split: [p.pair_id for p in ds.pairs(split)]
         # a: nothing assigns it -> test only; b: listed under [splits] train; c: per pair.
         assert ids("test") == ["a/a1-a2", "c/c3-c4"]
         assert ids("train") == ["b/b1-b2", "c/c1-c2"]

@@ -10,9 +10,9 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from tests import _realism as realism  # noqa: E402
-from bench.synth import ensure, render, spectra  # noqa: E402
-from bench.synth.generate import _Route, resolve_params  # noqa: E402
+from bench.synth import ensure, render, spectra
+from bench.synth.generate import _Route, resolve_params
+from tests import _realism as realism
 
 CONDS = ["clone", "morning", "sunset", "overcast", "night"]
 
@@ -119,7 +119,7 @@ def test_depth_and_poses_agree(tiny):
     def patch_err(du, dv):
         errs = []
         for a, b, c, d in zip(u, v, u1 + du, v1 + dv):
-            c, d = int(round(c)), int(round(d))
+            c, d = round(c), round(d)
             if r <= c < 640 - r and r <= d < 192 - r and r <= a < 640 - r and r <= b < 192 - r:
                 errs.append(np.abs(g0[b - r:b + r + 1, a - r:a + r + 1] - g1[d - r:d + r + 1, c - r:c + r + 1]).mean())
         return np.median(errs)
@@ -280,10 +280,10 @@ def test_cli_renders_and_resumes(tmp_path):
     out = tmp_path / "cli"
     cmd = [sys.executable, "-m", "bench", "data", "synth", "--preset", "tiny", "--routes", "1", "--frames", "2",
            "--conditions", "clone", "night", "--out", str(out)]
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
     assert first.returncode == 0, first.stderr
     pngs = sorted(p.relative_to(out).as_posix() for p in out.rglob("rgb/*.png"))
     assert pngs == [f"route0/{c}/rgb/{k:06d}.png" for c in ("clone", "night") for k in (0, 1)]
     assert (out / "route0" / "poses.txt").read_text().count("\n") == 2
-    second = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
     assert second.returncode == 0 and "rendering" not in second.stderr

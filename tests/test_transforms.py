@@ -5,7 +5,14 @@ from PIL import Image
 
 import bench
 from bench.transform_base import (
-    from_uint8_rgb, noise_floor_log, noise_sigma, pair_rescale, pair_stretch, rescale_pair, safe_log, to_uint8,
+    from_uint8_rgb,
+    noise_floor_log,
+    noise_sigma,
+    pair_rescale,
+    pair_stretch,
+    rescale_pair,
+    safe_log,
+    to_uint8,
 )
 from transforms.sumlog import sumlog_response, theory_weights
 
@@ -85,7 +92,7 @@ class TestPairStretch:
     def test_known_answer(self):
         # 201 values 0..200: the 0.5 % / 99.5 % order statistics are 1 and 199.
         y = torch.arange(201.0).view(1, 1, 1, 201)
-        o1, o2 = pair_stretch(y, y.clone())
+        o1, _o2 = pair_stretch(y, y.clone())
         np.testing.assert_allclose(o1.flatten().numpy(), np.clip((np.arange(201.0) - 1) / 198, 0, 1), atol=1e-6)
 
     def test_gray_stays_nearly_gray(self):

@@ -15,6 +15,7 @@ import pytest
 from bench.config import ConfigError
 from bench.matching import InputError
 
+
 @pytest.fixture(scope="module")
 def ref() -> Path:
     from matchers.viso2 import reference_dir
@@ -144,18 +145,18 @@ def test_stage_functions_from_dump_inputs(ref):
 
     for path in _dumps(ref):
         d = np.load(path)
-        img1, img2 = _pair_images(ref, path.stem)
+        img1, _img2 = _pair_images(ref, path.stem)
         h, w = img1.shape
         feats = {(n, k): (d[f"{n}_{k}_pos"].astype(np.int32), d[f"{n}_{k}_desc"])
                  for n in ("prev", "cur") for k in ("sparse", "dense")}
-        m = lambda key: d[key].astype(np.int32)  # noqa: E731
+        m = lambda key, d=d: d[key].astype(np.int32)
         np.testing.assert_array_equal(match_pass(feats["prev", "sparse"], feats["cur", "sparse"], w, h, 50, 100),
                                       m("matches_stage0"), err_msg=path.stem)
         prior, _ = search_prior(m("matches_stage1"), w, h, 50, 100)
         np.testing.assert_array_equal(prior, m("prior_ranges"), err_msg=path.stem)
         np.testing.assert_array_equal(match_pass(feats["prev", "dense"], feats["cur", "dense"], w, h, 50, 100,
                                                  m("prior_ranges")), m("matches_stage2"), err_msg=path.stem)
-        sob = lambda n: (d[f"{n}_du_full"], d[f"{n}_dv_full"])  # noqa: E731
+        sob = lambda n, d=d: (d[f"{n}_du_full"], d[f"{n}_dv_full"])
         refined, _ = refine_integer(m("matches_stage2"), sob("prev"), sob("cur"))
         np.testing.assert_array_equal(refined, m("matches_stage3"), err_msg=path.stem)
         np.testing.assert_array_equal(remove_outliers(m("matches_stage0")), m("matches_stage1"), err_msg=path.stem)
@@ -181,7 +182,7 @@ def test_delaunay_general_position_equals_qhull():
 
     rng = np.random.default_rng(1)
     pts = np.unique(rng.integers(0, 100000, (400, 2)), axis=0)
-    canon = lambda t: sorted(map(tuple, np.sort(t, axis=1).tolist()))  # noqa: E731
+    canon = lambda t: sorted(map(tuple, np.sort(t, axis=1).tolist()))
     assert canon(triangulate(pts)) == canon(Delaunay(pts.astype(float)).simplices)
     assert len(triangulate(np.array([[0, 0], [2, 2], [4, 4], [6, 6]]))) == 0  # collinear
 
@@ -270,8 +271,15 @@ class TestRansacHypotheses:
         """On the dump pairs and both RNGs: each of the 400 hypotheses has LAPACK's inlier count,
         F agrees to 1e-9 where the 8x9 system is well conditioned, and the mask is the one of
         the first maximum of the full counts (the early exit changes nothing)."""
-        from matchers.viso2.ransac import (design_matrices, fundamental_from_samples, fundamental_matrices,
-                                           normalize, pool_positions, pool_to_indices, ransac_inliers)
+        from matchers.viso2.ransac import (
+            design_matrices,
+            fundamental_from_samples,
+            fundamental_matrices,
+            normalize,
+            pool_positions,
+            pool_to_indices,
+            ransac_inliers,
+        )
 
         checked = well_conditioned = 0
         for path in _dumps(ref):
@@ -311,7 +319,7 @@ class TestRansacHypotheses:
         mask, f = ransac_inliers(pts, moved, 400, 1e-5)
         assert np.linalg.matrix_rank(f, tol=1e-9 * np.abs(f).max()) == 2
         assert mask[40:].mean() > 0.5 and mask[:40].mean() < 0.2
-        h = lambda p: np.c_[p, np.ones(len(p))]  # noqa: E731
+        h = lambda p: np.c_[p, np.ones(len(p))]
         residual = np.abs(np.einsum("ij,jk,ik->i", h(moved[mask]), f, h(pts[mask])))
         assert residual.max() < 1e-3 * np.abs(f).max() * 600
 

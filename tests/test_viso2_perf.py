@@ -31,14 +31,14 @@ def test_standalone_perf_script(capsys):
 
 
 def test_compile_announced_once_and_only_when_not_cached(monkeypatch, capsys):
-    import matchers.viso2 as viso2
+    from matchers import viso2
     from matchers.viso2 import pipeline
 
     viso2.Viso2.warmup()
     assert pipeline.kernels_cached() in (True, None)  # just compiled or loaded: in the cache
     for cached, says in ((True, False), (None, False), (False, True)):
         monkeypatch.setattr(viso2, "_compile_announced", False)
-        monkeypatch.setattr(pipeline, "kernels_cached", lambda: cached)
+        monkeypatch.setattr(pipeline, "kernels_cached", lambda cached=cached: cached)
         viso2.Viso2.warmup()
         viso2.Viso2.warmup()
         err = capsys.readouterr().err

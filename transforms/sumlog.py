@@ -14,7 +14,13 @@ import torch
 
 from bench.registry import register
 from bench.transform_base import (
-    DEFAULT_RESCALE, Transform, check_rgb_batch, noise_floor_log, rescale_pair, safe_log, srgb_to_linear,
+    DEFAULT_RESCALE,
+    Transform,
+    check_rgb_batch,
+    noise_floor_log,
+    rescale_pair,
+    safe_log,
+    srgb_to_linear,
 )
 
 

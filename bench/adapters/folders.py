@@ -95,7 +95,7 @@ class FolderRoutes(AdapterRoutes):
 
         try:
             df = pd.read_csv(path, skipinitialspace=True)
-        except Exception as exc:  # pandas raises several types for a damaged CSV
+        except (ValueError, OSError) as exc:  # pandas' parser errors are ValueErrors
             raise ConfigError(f"{path}: cannot read as CSV ({exc}); expected a header row, then one row per frame") from None
         cols = {str(c).strip().lower(): c for c in df.columns}
         return df, cols

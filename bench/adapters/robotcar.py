@@ -38,7 +38,7 @@ def read_ins(path: Path) -> tuple[np.ndarray, np.ndarray]:
     require_file(path, "the traversal's INS log (columns timestamp, northing, easting, down)")
     try:
         df = pd.read_csv(path)
-    except Exception as exc:  # pandas raises several types for a damaged CSV
+    except (ValueError, OSError) as exc:  # pandas' parser errors are ValueErrors
         raise ConfigError(f"{path}: cannot read as CSV ({exc})") from None
     need = ["timestamp", "northing", "easting", "down"]
     missing = [c for c in need if c not in df.columns]

@@ -23,5 +23,14 @@ from bench.learn.config import PRESETS, TrainConfig
 from bench.learn.find import expected_checkpoint, find_or_train
 from bench.learn.trainer import train
 
-__all__ = ["PRESETS", "TrainConfig", "train", "find_or_train", "expected_checkpoint", "checkpoint_meta",
-           "load_trained_transform", "load_proxy", "save_checkpoint"]
+__all__ = [
+           "PRESETS",
+           "TrainConfig",
+           "checkpoint_meta",
+           "expected_checkpoint",
+           "find_or_train",
+           "load_proxy",
+           "load_trained_transform",
+           "save_checkpoint",
+           "train",
+]

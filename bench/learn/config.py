@@ -71,7 +71,7 @@ class TrainConfig:
     objective: str = "proxy"
     surrogate_conf: dict[str, Any] = field(default_factory=dict)
 
-    def resolved(self) -> "TrainConfig":
+    def resolved(self) -> TrainConfig:
         """A copy with every ``None`` schedule field filled from the preset."""
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)}")

@@ -31,7 +31,7 @@ def fidelity_stats(pred: np.ndarray, actual: np.ndarray) -> dict[str, float]:
 
     pred = np.asarray(pred, float).ravel()
     actual = np.asarray(actual, float).ravel()
-    out = {"n": int(len(pred)), "rmse": float(np.sqrt(np.mean((pred - actual) ** 2))) if len(pred) else math.nan}
+    out = {"n": len(pred), "rmse": float(np.sqrt(np.mean((pred - actual) ** 2))) if len(pred) else math.nan}
     if len(pred) >= 3 and np.std(pred) > 0 and np.std(actual) > 0:
         out["pearson_r"] = float(stats.pearsonr(pred, actual)[0])
         out["spearman_rho"] = float(stats.spearmanr(pred, actual)[0])

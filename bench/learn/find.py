@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from bench.config import ConfigError
 from bench.learn.checkpoint import checkpoint_transform, load_checkpoint

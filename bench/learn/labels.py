@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -162,7 +163,7 @@ class LabelComputer:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
-    def __enter__(self) -> "LabelComputer":
+    def __enter__(self) -> LabelComputer:  # noqa: PYI034 (typing.Self needs Python 3.11)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -187,7 +188,7 @@ class LabelComputer:
             if remaining[0] == 0 and not out.done():
                 try:
                     out.set_result(np.array([c for p in parts for c in p.result()], np.int64))
-                except BaseException as exc:  # a worker failed: surface it to the caller
+                except BaseException as exc:  # noqa: BLE001 - a worker failed: surface it to the caller
                     out.set_exception(exc)
 
         if not parts:

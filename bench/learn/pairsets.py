@@ -11,8 +11,9 @@ an image, by path or by file content, with the pairs it will be evaluated on.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -88,7 +89,7 @@ class PairSet:
 
         a = np.stack([self.rgb[i][0] for i in idx])
         b = np.stack([self.rgb[i][1] for i in idx])
-        to = lambda x: torch.from_numpy(x).to(device).permute(0, 3, 1, 2).float().div_(255.0)  # noqa: E731
+        to = lambda x: torch.from_numpy(x).to(device).permute(0, 3, 1, 2).float().div_(255.0)
         return to(a), to(b)
 
     def gray_batch(self, idx: Sequence[int], device) -> tuple[Any, Any]:

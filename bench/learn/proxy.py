@@ -59,7 +59,7 @@ class MatcherProxy(nn.Module):
         return {"image_size": list(self.image_size), "count_scale": float(self.count_scale), **self.conf}
 
     @classmethod
-    def from_config(cls, cfg: dict[str, Any]) -> "MatcherProxy":
+    def from_config(cls, cfg: dict[str, Any]) -> MatcherProxy:
         cfg = dict(cfg)
         return cls(tuple(cfg.pop("image_size")), cfg.pop("count_scale"), **cfg)
 

@@ -22,14 +22,25 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.learn.checkpoint import (
-    PROXY_FORMAT, load_checkpoint, load_proxy, load_trained_transform, save_checkpoint, torch_save_atomic,
+    PROXY_FORMAT,
+    load_checkpoint,
+    load_proxy,
+    load_trained_transform,
+    save_checkpoint,
+    torch_save_atomic,
 )
 from bench.learn.config import TrainConfig
 from bench.learn.fidelity import describe, fidelity_stats, save_fidelity, triplet_kinds
 from bench.learn.labels import Labeller
 from bench.learn.pairsets import PairSet, load_pairsets
 from bench.learn.paths import (
-    dataset_id, learned_transform_class, model_dir, proxy_dir, proxy_schedule, resolve_matcher_conf, transform_dir,
+    dataset_id,
+    learned_transform_class,
+    model_dir,
+    proxy_dir,
+    proxy_schedule,
+    resolve_matcher_conf,
+    transform_dir,
 )
 from bench.store import atomic_write
 

@@ -13,7 +13,6 @@ Every file is written to a temporary name and renamed, so an interrupted run res
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -217,10 +216,10 @@ def ensure(root, routes, conditions, frames=None, preset: str = "default", **ove
         return
     n_img = sum(len(j[3]) for j in jobs)
     est = len(jobs) * EST_GEOMETRY_S * params["height"] * params["width"] / (192 * 640) + n_img * EST_SHADE_S
-    print(f"synth: rendering {n_img} images ({len(jobs)} viewpoints, {len(set(j[0] for j in jobs))} route(s), "
+    print(f"synth: rendering {n_img} images ({len(jobs)} viewpoints, {len({j[0] for j in jobs})} route(s), "
           f"{params['height']}x{params['width']}) into {root}; estimated {est:.0f} s on one core", file=sys.stderr)
-    from tqdm import tqdm
     import cv2
+    from tqdm import tqdm
 
     t0 = time.time()
     for r, trav, f, missing in tqdm(jobs, desc="synth", unit="view", file=sys.stderr, dynamic_ncols=True):
@@ -229,11 +228,13 @@ def ensure(root, routes, conditions, frames=None, preset: str = "default", **ove
         geo = render.geometry(ro.world, ro.cam, T, ro.rays)
         depth_mm = np.where(geo.depth > 0, np.clip(np.round(geo.depth * 1000.0), 1, 65535), 0).astype(np.uint16)
         ok, dpng = cv2.imencode(".png", depth_mm, [cv2.IMWRITE_PNG_COMPRESSION, 6])
+        if not ok:
+            raise RuntimeError(f"synth: OpenCV could not encode the depth PNG of {r} frame {f}")
         for c in missing:
             rng = np.random.default_rng(np.random.SeedSequence(
                 [int(params["seed"]), ro.ridx, zlib.crc32(c.encode()), f]))
             img = render.shade(geo, ro.world, table[c], camera, rng)
-            ok, png = cv2.imencode(".png", img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 6])
+            _ok, png = cv2.imencode(".png", img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 6])
             atomic_write(root / r / c / "depth" / f"{f:06d}.png", dpng.tobytes())
             atomic_write(root / r / c / "rgb" / f"{f:06d}.png", png.tobytes())
     print(f"synth: done in {time.time() - t0:.1f} s", file=sys.stderr)

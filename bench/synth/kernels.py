@@ -176,8 +176,7 @@ def _hit(k, ptype, geo, ox, oy, oz, dx, dy, dz):
                 tn = t1
                 ax = a
                 sg = -1.0 if d > 0 else 1.0
-            if t2 < tf:
-                tf = t2
+            tf = min(tf, t2)
         if tn > tf or tf < 1e-6 or tn < 1e-6:
             return BIG, 0.0, 0.0, 0.0, 0.0, 0.0, -1, BIG
         hx = lx + tn * ldx + g[3]
@@ -629,7 +628,7 @@ def shadow_rays(points, normals, valid, sun, ptype, geo, cls, gorig, gcs, gny, g
         ox = points[p, 0] + normals[p, 0] * 0.01
         oy = points[p, 1] + normals[p, 1] * 0.01
         oz = points[p, 2] + normals[p, 2] * 0.01
-        tr, k, a, b, c, d, e, f = _trace(ox, oy, oz, sun[0], sun[1], sun[2], tfar, ptype, geo, cls, gorig, gcs,
+        tr, _k, _a, _b, _c, _d, _e, _f = _trace(ox, oy, oz, sun[0], sun[1], sun[2], tfar, ptype, geo, cls, gorig, gcs,
                                          gny, gnx, gstart, gitems, zmax, True)
         vis[p] = tr
     return vis

@@ -44,7 +44,7 @@ def perf_report() -> str:
         from threadpoolctl import threadpool_limits  # type: ignore
 
         ctx = threadpool_limits(1)
-    except Exception:  # pragma: no cover - optional
+    except ImportError:  # pragma: no cover - optional
         import contextlib
 
         ctx = contextlib.nullcontext()

@@ -11,7 +11,6 @@ noise in electrons, gain, sRGB encoding, 8-bit quantisation).
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,7 +48,7 @@ class Camera:
     cy: float
 
     @classmethod
-    def for_size(cls, height: int, width: int) -> "Camera":
+    def for_size(cls, height: int, width: int) -> Camera:
         # KITTI's 1242-wide images have fx ~ 725 px; keep that field of view.
         f = width * 725.0 / 1242.0
         return cls(width, height, f, f, width / 2.0, height / 2.0)

@@ -131,7 +131,7 @@ def build_world(seed: int, length: float) -> World:
     lamps = []
     for side_i, side in enumerate((-1.0, 1.0)):
         walk_out = zones[4] if side < 0 else zones[6]
-        verge_out = zones[3] if side < 0 else zones[5]
+        zones[3] if side < 0 else zones[5]
         s = rng.uniform(0.0, 6.0)
         while s < length - 4:
             r = rng.uniform()

@@ -149,7 +149,7 @@ class Viso2(Matcher):
         if ref is not None:
             from PIL import Image
 
-            load = lambda p: np.asarray(Image.open(ref / p).convert("L"), np.uint8)  # noqa: E731
+            load = lambda p: np.asarray(Image.open(ref / p).convert("L"), np.uint8)
             pairs = [(label, load(a), load(b)) for label, a, b in PERF_PAIRS if (ref / a).exists() and (ref / b).exists()]
             if pairs:
                 return pairs

@@ -86,17 +86,12 @@ def _match_pass(ppos, pdesc, cpos, cdesc, width, height, binsize, radius, prior,
             dumin, dumax, dvmin, dvmax = -radius, radius, -radius, radius
         p = _best(cdesc[c], cls, ppos, pdesc, pstarts, porder, bu, bv, binsize,
                   uc + dumin, uc + dumax, vc + dvmin, vc + dvmax)
-        if p < 0:
-            # "No candidate" is index 0 in the reference. The backward search then
-            # uses feature 0's own class and returns 0 if it finds nothing either,
-            # so cur feature 0 can be matched to prev feature 0 that way.
-            p = 0
+        p = max(p, 0)
         up = ppos[p, 0]
         vp = ppos[p, 1]
         c2 = _best(pdesc[p], ppos[p, 2], cpos, cdesc, cstarts, corder, bu, bv, binsize,
                    up - dumax, up - dumin, vp - dvmax, vp - dvmin)
-        if c2 < 0:
-            c2 = 0
+        c2 = max(c2, 0)
         if c2 != c or occupied[vc, uc]:
             continue
         occupied[vc, uc] = True

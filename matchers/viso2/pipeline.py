@@ -140,7 +140,7 @@ class PipelineResult:
 def _feature_counts(prefix: str, feats: ImageFeatures) -> dict[str, int]:
     out = {}
     for kind, (pos, _) in (("sparse", feats.sparse), ("dense", feats.dense)):
-        out[f"{prefix}_{kind}_total"] = int(len(pos))
+        out[f"{prefix}_{kind}_total"] = len(pos)
         hist = np.bincount(pos[:, 2], minlength=4) if len(pos) else np.zeros(4, int)
         for name, n in zip(CLASS_NAMES, hist):
             out[f"{prefix}_{kind}_{name}"] = int(n)
