@@ -1,11 +1,8 @@
 """The learned-transform protocol end to end: checkpoints are authoritative, training
 never sees an evaluation image, and a run says what trained its transform."""
 
-import textwrap
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 import torch
 
@@ -18,42 +15,13 @@ from bench.learn import pairsets as PS
 from bench.learn import trainer as TR
 from bench.report import load_run
 from tests import _learned_fixtures  # noqa: F401  (registers test-orb-tiny)
+from tests import test_run as run_fixtures
 from tests._learned_fixtures import rgb_pairs
-from tests.conftest import textured_rgb
-
-FRAMES = 5
 
 
 def write_routes(root: Path, same_content: bool = False, splits=("r0", "r1")) -> Path:
-    """Two routes x two conditions; each route its own texture unless ``same_content``."""
-    for ri, route in enumerate(("r0", "r1")):
-        big = textured_rgb(64, 96 + 4 * FRAMES, seed=3 if same_content else 3 + ri)
-        for ci, cond in enumerate(("day", "dusk")):
-            d = root / route / cond
-            d.mkdir(parents=True)
-            for k in range(FRAMES):
-                crop = big[:, 4 * k: 4 * k + 96].astype(np.float32) * (1.0 - 0.3 * ci)
-                cv2.imwrite(str(d / f"{k:03d}.png"), cv2.cvtColor(crop.astype(np.uint8), cv2.COLOR_RGB2BGR))
-        np.savetxt(root / route / "xyz.txt", np.c_[np.arange(FRAMES) * 2.0, np.zeros(FRAMES), np.zeros(FRAMES)])
-    spec = root / "two.toml"
-    spec.write_text(textwrap.dedent(f"""
-        name = "two"
-        kind = "routes"
-        root = "."
-        routes = ["r0", "r1"]
-        conditions = ["day", "dusk"]
-        [layout]
-        image = "{{route}}/{{condition}}/{{frame:03d}}.png"
-        poses = "{{route}}/xyz.txt"
-        poses_format = "xyz"
-        [splits]
-        train = ["{splits[0]}"]
-        test = ["{splits[1]}"]
-        [protocol]
-        condition_pairs = [["day", "day"], ["day", "dusk"]]
-        train_window = 2
-    """).replace("'", '"'))
-    return spec
+    """Two routes x (day, dusk), 5 frames; each route its own texture unless ``same_content``."""
+    return run_fixtures.write_routes(root, frames=5, same_content=same_content, splits=splits, train_window=2)
 
 
 @pytest.fixture
@@ -152,7 +120,7 @@ def test_headline_path_trains_then_finds(tmp_path, tiny_preset):
     df = bench.run("test-orb-tiny", "sumlog", str(spec), **kw)
     label, config, _ = load_run(df.attrs["run_dir"])
     w = config["transform"]["weights"]
-    assert w["trained_for"] == "test-orb-tiny" and w["trained_on"] == "two" and label == "sumlog"
+    assert w["trained_for"] == "test-orb-tiny" and w["trained_on"] == "tiny" and label == "sumlog"
     assert Path(w["path"]).name == "best.pt" and Path(w["path"]).is_file()
     again = bench.run("test-orb-tiny", "sumlog", str(spec), no_train=True, **kw)
     assert again.attrs["run_dir"] == df.attrs["run_dir"]

@@ -19,11 +19,14 @@ from tests.conftest import textured_rgb
 FRAMES = 6
 
 
-def write_routes(root: Path, conditions=("day", "dusk"), frames=FRAMES) -> Path:
-    """A tiny routes dataset: one big texture, each frame a crop 4 px further along x."""
+def write_routes(root: Path, conditions=("day", "dusk"), frames=FRAMES, same_content: bool = False,
+                 splits=("r0", "r1"), train_window: int = 3) -> Path:
+    """A tiny routes dataset: per route one big texture (the same for both routes with
+    ``same_content``), each frame a crop 4 px further along x; ``splits``: the routes
+    of train and test."""
     for ri, route in enumerate(("r0", "r1")):
         # Each route its own scene: a copy of the training route would be refused as a test route.
-        big = textured_rgb(96, 128 + 4 * frames, seed=3 + ri)
+        big = textured_rgb(96, 128 + 4 * frames, seed=3 if same_content else 3 + ri)
         for ci, cond in enumerate(conditions):
             d = root / route / cond
             d.mkdir(parents=True)
@@ -44,11 +47,12 @@ def write_routes(root: Path, conditions=("day", "dusk"), frames=FRAMES) -> Path:
         poses = "{{route}}/xyz.txt"
         poses_format = "xyz"
         [splits]
-        train = ["r0"]
-        test = ["r1"]
+        train = ["{splits[0]}"]
+        test = ["{splits[1]}"]
         [protocol]
         condition_pairs = [["day", "day"], ["day", "dusk"]]
         query_offset = 1
+        train_window = {train_window}
     """).replace("'", '"'))
     return spec
 
