@@ -153,9 +153,15 @@ def _crash_message(exitcodes: list[int | None]) -> str:
             "or a crash in native code")
 
 
-def _stop(pool: ProcessPoolExecutor) -> list[int | None]:
-    """Shut ``pool`` down without waiting for running items; exit codes of its processes."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
+def _stop(pool: ProcessPoolExecutor, seen: dict | None = None) -> list[int | None]:
+    """Shut ``pool`` down without waiting for running items; exit codes of its processes.
+
+    ``seen``: the pool's processes as recorded while it ran (pid -> process): a broken
+    pool may already have dropped the dead one from its own table, and its exit code
+    (the signal that killed it) is what the crash report names.
+    """
+    procs = {**(seen or {}), **(getattr(pool, "_processes", None) or {})}.values()
+    procs = list(procs)
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         if p.is_alive():
@@ -271,6 +277,7 @@ def _pool_imap(fn, items, workers, initializer, initargs, ordered, on_crash) -> 
         pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker_process,
                                    initargs=(initializer, initargs, os.getpid()))
         inflight: dict[Any, int] = {}
+        seen: dict[int, Any] = {}  # this pool's worker processes by pid
         broken = False
         try:
             while (todo or suspects or inflight) and not broken:
@@ -278,6 +285,7 @@ def _pool_imap(fn, items, workers, initializer, initargs, ordered, on_crash) -> 
                 while len(inflight) < (1 if alone else 2 * workers) and (suspects if alone else todo):
                     idx = suspects.popleft() if alone else todo.popleft()
                     inflight[pool.submit(fn, items[idx])] = idx
+                    seen.update(getattr(pool, "_processes", None) or {})
                 done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     if isinstance(fut.exception(), BrokenProcessPool):
@@ -288,7 +296,7 @@ def _pool_imap(fn, items, workers, initializer, initargs, ordered, on_crash) -> 
         except BaseException:
             _stop(pool)
             raise
-        codes = _stop(pool)
+        codes = _stop(pool, seen)
         if not broken:
             continue
         # Items that finished before the pool broke keep their results.
