@@ -98,4 +98,4 @@ def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict | N
     cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=dict(matcher_conf or {}),
                       transform_conf=dict(transform_conf or {}), dataset=str(train_ds.spec_path), preset=preset,
                       seed=seed, device=device, train_split=train_split, test_split=test_split)
-    return train(cfg, dataset=train_ds, eval_pairs=eval_pairs, log=log)
+    return train(cfg, dataset=train_ds, log=log)  # eval_pairs were checked above, found or not
