@@ -244,7 +244,8 @@ def resolve(
         meta = checkpoint_meta(weights)
         weights_id = {"path": str(weights), "sha1": checkpoint_digest(weights),
                       "trained_for": meta.get("matcher"), "trained_on": (meta.get("dataset") or {}).get("name"),
-                      "preset": meta.get("preset"), "epoch": meta.get("epoch")}
+                      "preset": meta.get("preset"), "epoch": meta.get("epoch"),
+                      "objective": meta.get("objective") or (meta.get("config") or {}).get("objective", "proxy")}
     config = {
         "dataset": ds.describe(), "split": split,
         "protocol": {"condition_pairs": sorted({p.conditions for p in pairs}), "query_offset": query_offset,

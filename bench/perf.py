@@ -40,7 +40,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", action="append", default=[], help="matcher to time (repeatable)")
     p.add_argument("--transform", default="gray")
     p.add_argument("--dataset", default=None, help="default: synth when it renders here, else robotcar-pairs")
-    p.add_argument("--pairs", type=int, default=20, help="number of pairs to time")
+    p.add_argument("--pairs", type=int, default=None,
+                   help="number of pairs to time (default 20; --training: 32 training pairs)")
     p.add_argument("--repeat", type=int, default=3, help="timing repeats (median taken)")
     p.add_argument("--synth", action="store_true", help="time the synthetic renderer")
     p.add_argument("--baseline", default=None, metavar="DIR",
@@ -50,6 +51,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                    help="with --baseline: time whole bench run invocations of the test split, both checkouts in turn")
     p.add_argument("--executors", action="store_true", help="pairs/s: local pool vs Ray (needs matchbench[ray])")
     p.add_argument("--workers", type=int, default=None, help="--executors: processes / Ray CPUs (default: all cores)")
+    from bench.perf_train import configure_parser as training_options
+
+    training_options(p)
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -107,7 +111,7 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
         lines += _suite_lines(name, cls, args)
     dataset = args.dataset or _default_dataset()
     _config, ds, pairs, _job = resolve(name, args.transform, dataset)
-    pairs = pairs[: args.pairs]
+    pairs = pairs[: args.pairs or 20]
     ds.prepare(pairs)
     matcher = bench.matcher(name)
     if hasattr(matcher, "bare_match") and args.transform == "gray":
@@ -375,8 +379,13 @@ def _run_quiet(matcher: str, transform: str, ds, out: str, limit: int) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.training:
+        from bench.perf_train import training_lines
+
+        print("\n".join(training_lines(args)))
+        return 0
     if not args.matcher and not args.synth and not args.executors:
-        print("error: give --matcher NAME (repeatable), --synth and/or --executors", file=sys.stderr)
+        print("error: give --matcher NAME (repeatable), --synth, --executors and/or --training", file=sys.stderr)
         return 2
     if args.full_run and not args.baseline:
         print("error: --full-run compares against a checkout: give --baseline DIR", file=sys.stderr)

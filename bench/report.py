@@ -40,13 +40,16 @@ def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
 
 def run_label(config: dict) -> str:
     """The transform's name, and what trained it where that is not the obvious:
-    ``name@matcher`` when its weights were trained for another front end than the one
-    this run evaluates, ``name@matcher/dataset`` when trained on another dataset than
-    the one evaluated (a transfer result, not the usual one)."""
+    ``name[direct]`` when it was trained through the front end's surrogate rather than
+    the paper's proxy, ``name@matcher`` when its weights were trained for another front
+    end than the one this run evaluates, ``name@matcher/dataset`` when trained on another
+    dataset than the one evaluated (a transfer result, not the usual one)."""
     name = config["transform"]["name"]
     weights = config["transform"].get("weights")
     if not isinstance(weights, dict):  # TOML stores None as ""
         return name
+    if weights.get("objective") not in (None, "", "proxy"):
+        name += f"[{weights['objective']}]"
     trained_for, trained_on = weights.get("trained_for"), weights.get("trained_on")
     other_data = bool(trained_on) and trained_on != config.get("dataset", {}).get("name")
     if trained_for and (other_data or trained_for != config["matcher"]["name"]):

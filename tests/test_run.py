@@ -328,3 +328,8 @@ def test_labels_say_which_matcher_trained_a_transform():
     assert run_label(own) == "mlp-e" and run_label(transfer) == "mlp-e@viso2" and run_label(fixed) == "gray"
     assert _labels([own, transfer]) == ["mlp-e", "mlp-e@viso2"]
     assert _labels([transfer, fixed]) == ["orb/mlp-e@viso2", "sift/gray"]
+    direct = {"matcher": {"name": "sift"},
+              "transform": {"name": "sumlog-e", "weights": {"trained_for": "kornia-sift", "objective": "direct"}}}
+    proxy = {"matcher": {"name": "kornia-sift"},
+             "transform": {"name": "sumlog-e", "weights": {"trained_for": "kornia-sift", "objective": "proxy"}}}
+    assert run_label(direct) == "sumlog-e[direct]@kornia-sift" and run_label(proxy) == "sumlog-e"

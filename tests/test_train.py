@@ -16,7 +16,7 @@ from bench.learn import pairsets as PS
 from bench.learn import paths as P
 from bench.learn import trainer as TR
 from bench.learn.proxy import MatcherProxy
-from tests._learned_fixtures import H, W, rgb_pairs
+from tests._learned_fixtures import H, W, rgb_pairs, scene
 
 torch.set_num_threads(1)
 SMALL_ENC = {"image_size": [24, 32], "encoder_init_channels": 4, "encoder_max_channels": 16}
@@ -67,6 +67,32 @@ class TestLabelCache:
     def test_empty(self, cache):
         c = labels_mod.LabelComputer("test-orb-tiny", {}, 0, workers=0)
         assert c.count([]).shape == (0,)
+        assert c.submit_triplets([]).result().shape == (0, 3)
+
+    @pytest.mark.parametrize("name", ["orb", "viso2"])
+    def test_triplets_detect_each_image_once_with_the_same_counts(self, name):
+        import bench
+
+        g = []
+        for i in range(3):
+            s = (scene(i, 128, 200) * 255).astype(np.uint8)[..., 1]
+            g.append((np.ascontiguousarray(s[:, :192]), (s[:, 6:198] * 0.6).astype(np.uint8)))
+        m = bench.matcher(name)
+        expected = [[m.match(x, y).num_inliers for x, y in ((a, a), (a, b), (b, b))] for a, b in g]
+        assert any(r[0] > r[1] for r in expected)  # self pairs beat cross pairs: the order matters
+        calls = []
+        real = m._extract
+        m._extract = lambda img: calls.append(1) or real(img)
+        assert labels_mod.count_triplets(m, g) == [tuple(r) for r in expected]
+        assert len(calls) == 2 * len(g)
+
+    def test_triplets_on_the_pool_equal_in_process(self, cache):
+        g = PS.PairSet(rgb_pairs(3)).gray
+        with labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=2) as pool:
+            par = pool.submit_triplets(g).result()
+        loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0)
+        np.testing.assert_array_equal(par, loc.submit_triplets(g).result())
+        np.testing.assert_array_equal(par[:, 1], loc.count(g))
 
 
 class TestFidelity:

@@ -10,10 +10,11 @@ written to a temporary name and renamed, so concurrent runs and interrupted runs
 never leave a half-written label.
 
 Labels of a transform's outputs change every step and are not cached; they are
-computed on the same worker pool, asynchronously (:meth:`LabelComputer.submit`),
+computed on the same worker pool, asynchronously (:meth:`LabelComputer.submit_triplets`),
 so the training loop can run the next network step meanwhile. :class:`Labeller`
 is what the trainer uses: the paper's three labels per pair, (I1, I1), (I1, I2),
-(I2, I2).
+(I2, I2), counted in one worker from one detection per image
+(:func:`count_triplets`) where the front end has the per-image step.
 """
 
 from __future__ import annotations
@@ -103,6 +104,27 @@ def _count_chunk(pairs: Sequence[GrayPair]) -> list[int]:
     return [int(_WORKER_MATCHER.match(a, b).num_inliers) for a, b in pairs]
 
 
+def count_triplets(matcher, pairs: Sequence[GrayPair]) -> list[tuple[int, int, int]]:
+    """Counts of (I1, I1), (I1, I2), (I2, I2) for each pair, each image detected once.
+
+    A matcher with the per-image step (:meth:`~bench.matching.Matcher.splits`) extracts
+    I1 and I2 once and matches the three pairs from those features: two detections per
+    triplet instead of six, with the same counts (``match`` is ``_match_features`` of two
+    ``_extract`` results by contract). Others match the three pairs whole.
+    """
+    from bench.matching import FeatureCache
+
+    out = []
+    for a, b in pairs:
+        cache = FeatureCache(matcher, size=2)
+        out.append(tuple(int(matcher.match(x, y, cache=cache).num_inliers) for x, y in ((a, a), (a, b), (b, b))))
+    return out
+
+
+def _count_triplet_chunk(pairs: Sequence[GrayPair]) -> list[tuple[int, int, int]]:
+    return count_triplets(_WORKER_MATCHER, pairs)
+
+
 class _DoneFuture(Future):
     def __init__(self, value):
         super().__init__()
@@ -177,9 +199,32 @@ class LabelComputer:
         self.computed += len(pairs)
         if self._pool is None:
             return _DoneFuture(np.array([self._local.match(a, b).num_inliers for a, b in pairs], np.int64))
-        n = max(1, self.workers)
-        size = max(1, -(-len(pairs) // n))
-        parts = [self._pool.submit(_count_chunk, pairs[i : i + size]) for i in range(0, len(pairs), size)]
+        return self._gather([self._pool.submit(_count_chunk, part) for part in self._parts(pairs)],
+                            lambda counts: np.array(counts, np.int64))
+
+    def count(self, pairs: Sequence[GrayPair]) -> np.ndarray:
+        """Counts for ``pairs`` now, uncached: ``(N,)`` int64."""
+        return self.submit(pairs).result()
+
+    def submit_triplets(self, pairs: Sequence[GrayPair]) -> Future:
+        """Start counting the triplets of ``pairs`` (:func:`count_triplets`, uncached);
+        the future's result is ``(N, 3)`` int64. A pair's three matches run in one
+        worker, so its two images are sent and detected once."""
+        self._ensure()
+        pairs = list(pairs)
+        self.computed += 3 * len(pairs)
+        if self._pool is None:
+            return _DoneFuture(np.array(count_triplets(self._local, pairs), np.int64).reshape(-1, 3))
+        return self._gather([self._pool.submit(_count_triplet_chunk, part) for part in self._parts(pairs)],
+                            lambda rows: np.array(rows, np.int64).reshape(-1, 3))
+
+    def _parts(self, items: list) -> list[list]:
+        """``items`` in one contiguous chunk per worker."""
+        size = max(1, -(-len(items) // max(1, self.workers)))
+        return [items[i : i + size] for i in range(0, len(items), size)]
+
+    def _gather(self, parts: list[Future], build) -> Future:
+        """One future of ``build(concatenated part results)``, failing when a part fails."""
         out: Future = Future()
         remaining = [len(parts)]
 
@@ -187,38 +232,33 @@ class LabelComputer:
             remaining[0] -= 1
             if remaining[0] == 0 and not out.done():
                 try:
-                    out.set_result(np.array([c for p in parts for c in p.result()], np.int64))
+                    out.set_result(build([c for p in parts for c in p.result()]))
                 except BaseException as exc:  # noqa: BLE001 - a worker failed: surface it to the caller
                     out.set_exception(exc)
 
         if not parts:
-            out.set_result(np.zeros(0, np.int64))
+            out.set_result(build([]))
         for p in parts:
             p.add_done_callback(done)
         return out
 
-    def count(self, pairs: Sequence[GrayPair]) -> np.ndarray:
-        """Counts for ``pairs`` now, uncached: ``(N,)`` int64."""
-        return self.submit(pairs).result()
-
-    def count_cached(self, pairs: Sequence[GrayPair], progress: str | None = None) -> np.ndarray:
-        """Counts for ``pairs`` through the on-disk cache; only misses are computed.
-
-        ``progress``: a tqdm description, or None for silence.
-        """
+    def count_triplets_cached(self, pairs: Sequence[GrayPair], progress: str | None = None) -> np.ndarray:
+        """``(N, 3)`` triplet counts of ``pairs`` through the on-disk cache (one entry per
+        ordered image pair, as :meth:`count_cached` stores them); a pair with any of its
+        three missing is counted whole."""
         if self.cache is None:
-            return self.count(pairs)
+            return self.submit_triplets(pairs).result()
         digests = [(image_digest(a), image_digest(b)) for a, b in pairs]
-        out = np.full(len(pairs), -1, np.int64)
+        keys = [((d1, d1), (d1, d2), (d2, d2)) for d1, d2 in digests]
+        out = np.full((len(pairs), 3), -1, np.int64)
         todo: list[int] = []
-        for i, (d1, d2) in enumerate(digests):
-            v = self.cache.get(d1, d2)
-            if v is None:
+        for i, ks in enumerate(keys):
+            got = [self.cache.get(*k) for k in ks]
+            if any(v is None for v in got):
                 todo.append(i)
             else:
-                out[i] = v
-        # Chunks bound memory and let a progress bar move; each is saved as it lands.
-        chunk = max(16, 8 * max(1, self.workers))
+                out[i] = got
+        chunk = max(8, 4 * max(1, self.workers))
         bar = None
         if progress and todo:
             from tqdm.auto import tqdm
@@ -226,10 +266,11 @@ class LabelComputer:
             bar = tqdm(total=len(todo), desc=progress, unit="pair", leave=False)
         for s in range(0, len(todo), chunk):
             idx = todo[s : s + chunk]
-            counts = self.count([pairs[i] for i in idx])
+            counts = self.submit_triplets([pairs[i] for i in idx]).result()
             for i, c in zip(idx, counts):
                 out[i] = c
-                self.cache.put(*digests[i], int(c))
+                for k, v in zip(keys[i], c):
+                    self.cache.put(*k, int(v))
             if bar is not None:
                 bar.update(len(idx))
         if bar is not None:
@@ -252,30 +293,10 @@ class Labeller:
 
     def triplets_cached(self, ps, desc: str | None) -> np.ndarray:
         """``(N, 3)`` counts of (I1, I1), (I1, I2), (I2, I2) on the Gray pairs of ``ps``."""
-        g = ps.gray
-        return _by_triplet(self.computer.count_cached(_triplet_pairs(g), progress=desc), len(g))
+        return self.computer.count_triplets_cached(ps.gray, progress=desc)
 
     def submit_outputs(self, out1, out2):
         """Start labelling transform outputs ``(B, 1, H, W)``; result ``(B, 3)`` counts."""
         from bench.transform_base import to_uint8
 
-        pairs = list(zip(to_uint8(out1), to_uint8(out2)))
-        return _Reshape(self.computer.submit(_triplet_pairs(pairs)), len(pairs))
-
-
-def _triplet_pairs(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(I1, I1) for every pair, then (I1, I2), then (I2, I2): the paper's three labels."""
-    return [(a, a) for a, _ in pairs] + list(pairs) + [(b, b) for _, b in pairs]
-
-
-def _by_triplet(counts: np.ndarray, n: int) -> np.ndarray:
-    """Counts of :func:`_triplet_pairs` as ``(n, 3)``."""
-    return np.stack([counts[:n], counts[n : 2 * n], counts[2 * n :]], axis=1)
-
-
-class _Reshape:
-    def __init__(self, fut, n):
-        self.fut, self.n = fut, n
-
-    def result(self) -> np.ndarray:
-        return _by_triplet(self.fut.result(), self.n)
+        return self.computer.submit_triplets(list(zip(to_uint8(out1), to_uint8(out2))))
