@@ -134,8 +134,13 @@ class SiameseNet(nn.Module):
         self.project = nn.Conv2d(ch, out_channels, self.final_kernel, bias=True)
 
     def forward(self, x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
-        f = torch.cat([self.features(x1), self.features(x2)], dim=1)
-        f = self.head(f)
+        return self.compare(self.features(x1), self.features(x2))
+
+    def compare(self, f1: torch.Tensor, f2: torch.Tensor) -> torch.Tensor:
+        """The part after the shared branch: ``self.features`` maps of two images
+        ``(B, C, h, w)`` x 2 -> ``(B, out_channels)``. With :meth:`forward` split this
+        way, a caller comparing one image with several others runs its branch once."""
+        f = self.head(torch.cat([f1, f2], dim=1))
         if tuple(f.shape[-2:]) != self.final_kernel:
             f = F.adaptive_avg_pool2d(f, self.final_kernel)
         return self.project(f).flatten(1)

@@ -121,13 +121,15 @@ with tempfile.TemporaryDirectory() as tmp:
         transform = tr._make_transform()
         t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
         p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
-        out_labels = {}
+        import inspect
+        # older checkouts take triplet_batch as the proxy step's last argument
+        extra = (triplet_batch,) if "triplet_batch" in inspect.signature(tr._proxy_step).parameters else ()
 
         def net2(idx):
             rgb1, rgb2 = ps.rgb_batch(idx, tr.device)
             _, o1, o2 = T.transform_step(transform, proxy, t_opt, rgb1, rgb2)
             fut = _DoneFuture(labt[torch.as_tensor(idx)].numpy())  # labels known: network alone
-            tr._proxy_step(proxy, p_opt, labt, idx, o1, o2, fut, triplet_batch)
+            tr._proxy_step(proxy, p_opt, labt, idx, o1, o2, fut, *extra)
 
         res["net2"] = timed(net2, job["rounds"])
 
@@ -139,10 +141,10 @@ with tempfile.TemporaryDirectory() as tmp:
                 _, o1, o2 = T.transform_step(transform, proxy, t_opt, rgb1, rgb2)
                 fut = tr.labeller.submit_outputs(o1, o2)
                 if pending is not None:
-                    tr._proxy_step(proxy, p_opt, labt, *pending, triplet_batch)
+                    tr._proxy_step(proxy, p_opt, labt, *pending, *extra)
                 pending = (idx, o1, o2, fut)
                 n += len(idx)
-            tr._proxy_step(proxy, p_opt, labt, *pending, triplet_batch)
+            tr._proxy_step(proxy, p_opt, labt, *pending, *extra)
             return n
 
         epoch()

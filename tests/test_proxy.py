@@ -85,6 +85,29 @@ class TestMatcherProxy:
         assert a[:4].sum() == 0 and a[4:].mean() == 1
         assert b[:2].sum() == 0 and b[2:].mean() == 1
 
+    def test_triplets_equal_the_three_pairs_in_eval_mode(self):
+        torch.manual_seed(0)
+        p = MatcherProxy((24, 40), count_scale=30.0, init_channels=4, max_channels=8)
+        g1, g2 = torch.rand(3, 1, 48, 80), torch.rand(3, 1, 48, 80)  # resized to 24x40 inside
+        p.train()
+        for _ in range(3):  # move the BatchNorm running statistics off their start
+            p.triplets(g1, g2)
+        p.eval()
+        got = p.triplets(g1, g2)
+        assert got.shape == (3, 3)
+        want = torch.stack([p(g1, g1), p(g1, g2), p(g2, g2)], 1)
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-4)
+        counts = torch.tensor([[30.0, 10.0, 28.0], [25.0, 5.0, 20.0], [40.0, 0.0, 35.0]])
+        w = torch.tensor([1.0, 1, 1, 3, 3, 3, 1, 1, 1])
+        a, b, y = triplet_batch(g1, g2, counts[:, 0], counts[:, 1], counts[:, 2])
+        torch.testing.assert_close(p.triplet_loss(g1, g2, counts, w), p.loss(a, b, y, w), rtol=1e-5, atol=1e-6)
+
+    def test_triplet_loss_trains_every_parameter(self):
+        p = MatcherProxy((16, 16), count_scale=20.0, init_channels=4, max_channels=8).train()
+        g1, g2 = torch.rand(2, 1, 16, 16), torch.rand(2, 1, 16, 16)
+        p.triplet_loss(g1, g2, torch.tensor([[20.0, 3.0, 18.0], [15.0, 1.0, 22.0]])).backward()
+        assert all(q.grad is not None and q.grad.abs().sum() > 0 for q in p.parameters())
+
     def test_fits_labels(self):
         # The proxy can fit a simple count function of its inputs (sanity of the training signal).
         torch.manual_seed(0)

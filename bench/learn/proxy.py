@@ -70,13 +70,47 @@ class MatcherProxy(nn.Module):
         preset may run the proxy below the matcher's resolution to save compute; the
         counts it learns are still those of the matcher at full resolution).
         """
-        if tuple(gray1.shape[-2:]) != self.image_size:
-            gray1 = F.interpolate(gray1, size=self.image_size, mode="area")
-            gray2 = F.interpolate(gray2, size=self.image_size, mode="area")
-        return F.softplus(self.net(to_signed(gray1), to_signed(gray2))[:, 0])
+        return F.softplus(self.net(to_signed(self._fit(gray1)), to_signed(self._fit(gray2)))[:, 0])
+
+    def _fit(self, gray: torch.Tensor) -> torch.Tensor:
+        if tuple(gray.shape[-2:]) != self.image_size:
+            return F.interpolate(gray, size=self.image_size, mode="area")
+        return gray
 
     def forward(self, gray1: torch.Tensor, gray2: torch.Tensor) -> torch.Tensor:
         return self.forward_scaled(gray1, gray2) * self.count_scale
+
+    def triplets_scaled(self, gray1: torch.Tensor, gray2: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward_scaled` of the :func:`triplet_batch` pairs (I1, I1), (I1, I2),
+        (I2, I2), each image's feature branch computed once: ``(B, 1, H, W)`` x 2 ->
+        ``(3B,)`` in :func:`triplet_batch`'s order.
+
+        The shared branch is most of the network's cost (it runs at the highest
+        resolution), so this is about half the work of running the ``3B`` pairs. In
+        train mode the branch's BatchNorm statistics are those of the ``2B`` distinct
+        images in one batch (running the pairs whole takes them over the duplicated
+        left and right images separately); in eval mode the two are the same function.
+        """
+        n = gray1.shape[0]
+        f = self.net.features(to_signed(self._fit(torch.cat([gray1, gray2]))))
+        f1, f2 = f[:n], f[n:]
+        return F.softplus(self.net.compare(torch.cat([f1, f1, f2]), torch.cat([f1, f2, f2]))[:, 0])
+
+    def triplets(self, gray1: torch.Tensor, gray2: torch.Tensor) -> torch.Tensor:
+        """Predicted counts of (I1, I1), (I1, I2), (I2, I2): ``(B, 1, H, W)`` x 2 -> ``(B, 3)``."""
+        return self.triplets_scaled(gray1, gray2).reshape(3, -1).T * self.count_scale
+
+    def triplet_loss(self, gray1: torch.Tensor, gray2: torch.Tensor, counts: torch.Tensor,
+                     weights: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`loss` of the :func:`triplet_batch` pairs, via :meth:`triplets_scaled`.
+
+        Args:
+            gray1, gray2: ``(B, 1, H, W)``.
+            counts: ``(B, 3)`` real counts of (I1, I1), (I1, I2), (I2, I2).
+            weights: ``(3B,)`` in :func:`triplet_batch`'s order (:func:`triplet_weights`).
+        """
+        target = counts.to(gray1.dtype).T.reshape(-1) / self.count_scale
+        return _weighted_mse(self.triplets_scaled(gray1, gray2), target, weights)
 
     def loss(self, gray1: torch.Tensor, gray2: torch.Tensor, counts: torch.Tensor,
              weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -89,11 +123,15 @@ class MatcherProxy(nn.Module):
                 :func:`triplet_weights`; normalised to mean 1 so the step size keeps.
         """
         target = counts.to(gray1.dtype) / self.count_scale
-        err = (self.forward_scaled(gray1, gray2) - target) ** 2
-        if weights is None:
-            return err.mean()
-        w = weights.to(err.dtype)
-        return (w * err).sum() / w.sum().clamp_min(1e-12)
+        return _weighted_mse(self.forward_scaled(gray1, gray2), target, weights)
+
+
+def _weighted_mse(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+    err = (pred - target) ** 2
+    if weights is None:
+        return err.mean()
+    w = weights.to(err.dtype)
+    return (w * err).sum() / w.sum().clamp_min(1e-12)
 
 
 def triplet_batch(

@@ -76,7 +76,7 @@ def _predict_triplets(proxy, g1, g2) -> np.ndarray:
     import torch
 
     with torch.no_grad():
-        return torch.stack([proxy(g1, g1), proxy(g1, g2), proxy(g2, g2)], dim=1).cpu().numpy()
+        return proxy.triplets(g1, g2).cpu().numpy()
 
 
 def transform_step(transform, proxy, opt, rgb1, rgb2):
@@ -129,7 +129,7 @@ class Trainer:
         import torch
         from tqdm.auto import tqdm
 
-        from bench.learn.proxy import MatcherProxy, triplet_batch
+        from bench.learn.proxy import MatcherProxy
 
         cfg = self.cfg
         pdir = proxy_dir(cfg, self.folder.parent)
@@ -168,14 +168,7 @@ class Trainer:
             bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng), desc=f"proxy epoch {epoch + 1}/{cfg.proxy_epochs}", leave=False)
             losses = []
             for idx in bar:
-                g1, g2 = self.train_set.gray_batch(idx, self.device)
-                c = lab[torch.as_tensor(idx, device=self.device)]
-                x1, x2, y = triplet_batch(g1, g2, c[:, 0], c[:, 1], c[:, 2])
-                loss = proxy.loss(x1, x2, y, self._weights(idx))
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                losses.append(float(loss.detach()) * float(proxy.count_scale) ** 2)
+                losses.append(self._pretrain_step(proxy, opt, lab, idx))
                 bar.set_postfix(rmse=f"{math.sqrt(np.mean(losses[-20:])):.1f}")
             val = self._proxy_val(proxy, self.val_set, self.val_labels, gray=True)
             self.log(f"stage 1 epoch {epoch + 1}: train RMSE {math.sqrt(np.mean(losses)):.1f}, val RMSE {val['rmse']:.1f}, val r {val['pearson_r']:.3f}")
@@ -193,13 +186,26 @@ class Trainer:
                             "schedule": proxy_schedule(cfg)}, pfile)
         return proxy
 
-    def _weights(self, idx):
-        """Proxy loss weights of the triplets of training pairs ``idx``."""
+    def _pretrain_step(self, proxy, opt, lab, idx) -> float:
+        """One stage-1 update (Eq. 3) on the Gray triplets of training pairs ``idx``;
+        ``lab``: ``(N, 3)`` labels of the training set. Returns the loss in counts^2."""
+        import torch
+
+        g1, g2 = self.train_set.gray_batch(idx, self.device)
+        loss = proxy.triplet_loss(g1, g2, lab[torch.as_tensor(idx, device=self.device)], self._weights(idx))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        return float(loss.detach()) * float(proxy.count_scale) ** 2
+
+    def _weights(self, idx, copies: int = 1):
+        """Proxy loss weights of the triplets of training pairs ``idx`` (``copies`` times
+        over, for :meth:`~bench.learn.proxy.MatcherProxy.triplet_loss` of stacked batches)."""
         import torch
 
         from bench.learn.proxy import triplet_weights
 
-        cross = torch.as_tensor(self.train_set.cross[np.asarray(idx)], device=self.device)
+        cross = torch.as_tensor(np.tile(self.train_set.cross[np.asarray(idx)], copies), device=self.device)
         return triplet_weights(cross, self.cfg.cross_weight)
 
     def _proxy_val(self, proxy, ps: PairSet, labels: np.ndarray, gray: bool) -> dict:
@@ -254,8 +260,6 @@ class Trainer:
         import torch
         from tqdm.auto import tqdm
 
-        from bench.learn.proxy import triplet_batch
-
         cfg = self.cfg
         folder = self.folder
         latest, best_path = folder / "latest.pt", folder / "best.pt"
@@ -300,11 +304,11 @@ class Trainer:
                 # The real labels of this step's outputs are counted by the worker pool
                 # while the next transform step runs; the proxy update lags one step.
                 if pending is not None:
-                    plosses.append(self._proxy_step(proxy, p_opt, lab, *pending, triplet_batch))
+                    plosses.append(self._proxy_step(proxy, p_opt, lab, *pending))
                 pending = (idx, o1, o2, fut)
                 bar.set_postfix(pred=f"{np.mean(gains[-10:]):.0f}")
             if pending is not None:
-                plosses.append(self._proxy_step(proxy, p_opt, lab, *pending, triplet_batch))
+                plosses.append(self._proxy_step(proxy, p_opt, lab, *pending))
             val = self._transform_val(transform, proxy)
             row = {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
                    "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
@@ -355,18 +359,17 @@ class Trainer:
             opt.load_state_dict(st[key])
         return st
 
-    def _proxy_step(self, proxy, p_opt, lab, idx, o1, o2, fut, triplet_batch) -> float:
-        """One proxy update on Gray pairs plus the transform's outputs, real labels."""
+    def _proxy_step(self, proxy, p_opt, lab, idx, o1, o2, fut) -> float:
+        """One proxy update on the triplets of Gray pairs ``idx`` and of the transform's
+        outputs ``o1``, ``o2`` (their real labels: ``fut``), in one batch."""
         import torch
 
         c_out = torch.from_numpy(fut.result()).float().to(self.device)
         g1, g2 = self.train_set.gray_batch(idx, self.device)
         c_gray = lab[torch.as_tensor(idx, device=self.device)]
-        a1, a2, ya = triplet_batch(g1, g2, c_gray[:, 0], c_gray[:, 1], c_gray[:, 2])
-        b1, b2, yb = triplet_batch(o1, o2, c_out[:, 0], c_out[:, 1], c_out[:, 2])
         proxy.train()
-        w = self._weights(idx)
-        loss = proxy.loss(torch.cat([a1, b1]), torch.cat([a2, b2]), torch.cat([ya, yb]), torch.cat([w, w]))
+        loss = proxy.triplet_loss(torch.cat([g1, o1]), torch.cat([g2, o2]), torch.cat([c_gray, c_out]),
+                                  self._weights(idx, copies=2))
         p_opt.zero_grad()
         loss.backward()
         p_opt.step()
