@@ -28,7 +28,6 @@ import pickle
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -211,8 +210,8 @@ def training_lines(args: argparse.Namespace) -> list[str]:
     """The report of ``bench perf --training`` for each ``--matcher`` and ``--preset``."""
     from bench.datasets import load_dataset
     from bench.executor import default_workers
-    from bench.learn.pairsets import load_pairsets
     from bench.learn.config import TrainConfig
+    from bench.learn.pairsets import load_pairsets
 
     here = Path(__file__).resolve().parents[1]
     sides: dict[str, Path] = {"this": here}

@@ -3,9 +3,49 @@ import math
 import torch
 
 from bench.learn.proxy import MatcherProxy, triplet_batch
-from bench.nn import ResidualBlock, SiameseNet, conv_block, siamese_output_size
+from bench.nn import PixelMLP, ResidualBlock, SiameseNet, conv_block, siamese_output_size
 
 torch.set_num_threads(1)
+
+
+class TestPixelMLP:
+    """The blocked matrix-product forward pass is the 1x1-convolution stack it stores."""
+
+    def _reference(self, m, x, ctx=None):
+        if ctx is not None:
+            x = torch.cat([x, ctx.view(*ctx.shape, 1, 1).expand(-1, -1, *x.shape[-2:])], 1)
+        return m.net(x)
+
+    def test_equals_the_convolutions_across_blocks(self):
+        torch.manual_seed(0)
+        m = PixelMLP(6, 1, 8, 3)
+        for a in (mm for mm in m.modules() if isinstance(mm, torch.nn.PReLU)):
+            a.weight.data.fill_(0.1)  # negative inputs must take the slope, not be dropped
+        m.block = 7  # blocks that straddle rows and leave a remainder
+        x, ctx = torch.rand(3, 3, 5, 6) * 2 - 1, torch.randn(3, 3)
+        got = m(x, ctx)
+        assert got.shape == (3, 1, 5, 6) and got.is_contiguous()
+        torch.testing.assert_close(got, self._reference(m, x, ctx), rtol=1e-5, atol=1e-6)
+        plain = PixelMLP(3, 2, 4, 2)
+        torch.testing.assert_close(plain(x), self._reference(plain, x), rtol=1e-5, atol=1e-6)
+
+    def test_gradcheck_through_input_context_and_weights(self):
+        torch.manual_seed(0)
+        m = PixelMLP(4, 1, 3, 2).double()
+        m.block = 5
+        x = torch.rand(2, 2, 3, 4, dtype=torch.float64, requires_grad=True)
+        ctx = torch.randn(2, 2, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(lambda a, c: m(a, c), (x, ctx))
+        m(x, ctx).sum().backward()
+        assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in m.parameters())
+
+    def test_empty_and_wrong_channels(self):
+        m = PixelMLP(6, 1, 4, 2)
+        assert m(torch.rand(0, 3, 4, 4), torch.rand(0, 3)).shape == (0, 1, 4, 4)
+        import pytest
+
+        with pytest.raises(ValueError, match="3 image channels \\+ 0 context values, expected 6"):
+            m(torch.rand(1, 3, 4, 4))
 
 
 class TestSiameseNet:

@@ -65,10 +65,7 @@ class MLP(LearnedTransform):
         return float(loss.detach())
 
     def _pixels(self, rgb: torch.Tensor, ctx: torch.Tensor | None) -> torch.Tensor:
-        x = to_signed(rgb)
-        if ctx is not None:
-            x = torch.cat([x, ctx.view(-1, ctx.shape[1], 1, 1).expand(-1, -1, *x.shape[-2:])], dim=1)
-        return self.mlp(x)
+        return self.mlp(to_signed(rgb), ctx)
 
     def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         check_rgb_batch(rgb1, self.name)
