@@ -195,6 +195,19 @@ class TestDirectTraining:
         assert train(self._cfg(tmp_path), dataset=ds, log=logs.append) == path
         assert any("already trained" in m for m in logs)
 
+    def test_surrogate_grid_scores_the_validation_pairs(self, tmp_path):
+        from bench.learn.direct import tune_surrogate
+
+        ds = bench.dataset("synth-tiny", resize="48x160")
+        rows = tune_surrogate(self._cfg(tmp_path), [{"temperature": 0.01}, {"temperature": 1.0}], dataset=ds,
+                              log=lambda m: None)
+        assert [r["options"] for r in rows] == [{"temperature": 0.01}, {"temperature": 1.0}]
+        sharp, flat = (r["fidelity"] for r in rows)
+        assert sharp["n"] == flat["n"] == 6  # 2 validation pairs x 3
+        assert sharp["mean_actual"] == flat["mean_actual"] > 0  # real counts computed once
+        # a near-uniform dual softmax spreads each match over every candidate: far lower counts
+        assert flat["mean_pred"] < 0.5 * sharp["mean_pred"]
+
     def test_non_differentiable_front_end_refused(self, tmp_path):
         from bench.config import ConfigError
         from bench.learn.trainer import train

@@ -35,6 +35,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
                              "smooth inlier surrogate against ground-truth geometry (kornia-*)")
     parser.add_argument("--surrogate-opt", action="append", default=[], metavar="KEY=VALUE",
                         help="option of the direct surrogate (temperature, score_half, sigma_px)")
+    parser.add_argument("--surrogate-grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                        help="with --objective direct: print the surrogate's fidelity on the training split's "
+                             "validation pairs (Gray) for each value, and exit without training")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=0, help="label worker processes (0 = one per CPU, -1 = in process)")
@@ -57,6 +60,8 @@ def main(args: argparse.Namespace) -> int:
         out=args.out, resume=not args.no_resume, objective=args.objective,
         surrogate_conf=_surrogate_conf(args.surrogate_opt),
     )
+    if args.surrogate_grid:
+        return _tune(cfg, args.surrogate_grid)
     path = train(cfg)
     meta = checkpoint_meta(path)
     fid = meta.get("fidelity", {})
@@ -77,3 +82,34 @@ def _surrogate_conf(options: list[str]) -> dict:
     given = parse_options(options, "--surrogate-opt")
     merged = merge_conf(SURROGATE_CONF, given, "--surrogate-opt")  # refuses unknown keys, coerces types
     return {k: merged[k] for k in given}
+
+
+def _tune(cfg: TrainConfig, specs: list[str]) -> int:
+    """``--surrogate-grid``: fidelity per surrogate option value, best by cross-condition r."""
+    import itertools
+    import math
+
+    from bench.config import ConfigError
+    from bench.learn.direct import tune_surrogate
+
+    if cfg.objective != "direct":
+        raise ConfigError("--surrogate-grid tunes the direct objective's surrogate: add --objective direct")
+    axes = {}
+    for spec in specs:
+        key, _, values = spec.partition("=")
+        if not values:
+            raise ConfigError(f"--surrogate-grid {spec!r}: expected KEY=V1,V2,... (e.g. temperature=0.005,0.01,0.02)")
+        merged = [_surrogate_conf([f"{key}={v}"]) for v in values.split(",")]
+        axes[key] = [m[key] for m in merged]
+    grid = [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())]
+    rows = tune_surrogate(cfg, grid)
+    print(f"surrogate fidelity on the validation pairs of {cfg.dataset} (Gray triplets), {cfg.matcher}:")
+    for row in rows:
+        print(f"  {row['options']}: {describe(row['fidelity'])}")
+    cross = lambda r: r["fidelity"]["by_kind"].get("cross-condition", {}).get("pearson_r", math.nan)
+    ranked = [r for r in rows if not math.isnan(cross(r))]
+    if ranked:
+        best = max(ranked, key=cross)
+        opts = " ".join(f"--surrogate-opt {k}={v}" for k, v in best["options"].items())
+        print(f"best cross-condition r {cross(best):.3f}: train with {opts}")
+    return 0

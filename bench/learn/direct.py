@@ -319,6 +319,36 @@ class DirectTrainer(Trainer):
         self.log(f"surrogate fidelity ({title}, {len(ps)} pairs): {describe(stats)} -> {self.folder / (stem + '.png')}")
         return stats
 
+    def surrogate_grid(self, grid: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """Surrogate fidelity on the *validation* pairs' Gray triplets for each surrogate
+        conf in ``grid`` (over this run's ``surrogate_conf``); features and real counts
+        are computed once. Tuning here never looks at the held-out (test) pairs."""
+        from bench.learn.fidelity import fidelity_report, triplet_kinds
+
+        ps, geo = self.val_set, self.geo["val"]
+        feats, real = [], []
+        for idx in self._chunks(len(ps)):
+            f1, f2 = self._features(*self._outputs(None, ps, idx))
+            same = [Geometry.identity()] * len(idx)
+            feats.append((f1, f2, same, geo[idx]))
+            real.append(np.stack([[self.front_end.verify(a, b).num_inliers for a, b in zip(x, y)]
+                                  for x, y in ((f1, f1), (f1, f2), (f2, f2))], 1))
+        actual = np.concatenate(real).astype(float)
+        kinds = triplet_kinds(ps.cross)
+        rows = []
+        for options in grid:
+            conf = {**self.cfg.surrogate_conf, **options}
+            pred = []
+            for f1, f2, same, g in feats:
+                import torch
+
+                with torch.no_grad():
+                    cols = [feature_soft_counts(a, b, gs, conf).cpu().numpy()
+                            for a, b, gs in ((f1, f1, same), (f1, f2, g), (f2, f2, same))]
+                pred.append(np.stack(cols, 1))
+            rows.append({"options": options, "fidelity": fidelity_report(np.concatenate(pred), actual, kinds)})
+        return rows
+
     # -- the training loop -----------------------------------------------------------------
 
     def run(self) -> Path:
@@ -390,6 +420,23 @@ class DirectTrainer(Trainer):
         obj["state"]["finished"] = True
         torch_save_atomic(obj, latest)
         return best_path
+
+
+def tune_surrogate(cfg, grid: list[dict[str, Any]], dataset=None, log=print) -> list[dict[str, Any]]:
+    """:meth:`DirectTrainer.surrogate_grid` for ``cfg`` (its dataset's validation pairs);
+    ``bench train --objective direct --surrogate-grid KEY=V1,V2,...``."""
+    from bench.learn.pairsets import load_pairsets
+    from bench.learn.paths import resolve_matcher_conf
+
+    cfg = cfg.resolved()
+    cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
+    require_differentiable(cfg.matcher)
+    ds, tr, va, he = load_pairsets(cfg, dataset)
+    trainer = DirectTrainer(cfg, ds, tr, va, he, {"name": ds.name, "id": "tuning"}, Path("."), log)
+    try:
+        return trainer.surrogate_grid(grid)
+    finally:
+        trainer.close()
 
 
 def train_direct(cfg, ds, train, val, heldout, dataset_info: dict, folder: Path, log=print) -> Path:
