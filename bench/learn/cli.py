@@ -30,6 +30,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--cross-weight", type=float, default=None,
                         help="weight of cross-condition pairs in the proxy loss (preset default)")
     parser.add_argument("--max-pairs", type=int, default=None, help="subsample training pairs (0 = all)")
+    parser.add_argument("--max-val-pairs", type=int, default=None,
+                        help="subsample the validation pairs the best epoch is chosen on (0 = all)")
+    parser.add_argument("--max-fidelity-pairs", type=int, default=None,
+                        help="subsample the held-out pairs fidelity is reported on (0 = all)")
     parser.add_argument("--objective", choices=OBJECTIVES, default="proxy",
                         help="proxy: the paper's (any front end); direct: through a differentiable front end's "
                              "smooth inlier surrogate against ground-truth geometry (kornia-*)")
@@ -56,6 +60,7 @@ def main(args: argparse.Namespace) -> int:
         dataset=args.dataset, data_root=args.data_root, preset=args.preset, seed=args.seed, device=args.device,
         workers=args.workers, epochs=args.epochs, proxy_epochs=args.proxy_epochs, batch_size=args.batch_size,
         lr=lr, proxy_lr=args.proxy_lr if args.proxy_lr is not None else lr, max_train_pairs=args.max_pairs,
+        max_val_pairs=args.max_val_pairs, max_fidelity_pairs=args.max_fidelity_pairs,
         cross_weight=args.cross_weight,
         out=args.out, resume=not args.no_resume, objective=args.objective,
         surrogate_conf=_surrogate_conf(args.surrogate_opt),
