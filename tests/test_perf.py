@@ -58,3 +58,31 @@ def test_reference_times_are_not_ratios(monkeypatch):
     text = "\n".join(lines)
     assert "measured elsewhere, not comparable" in text and "ratio" not in text
     assert "256x192 rot3: median" in text and "stages:" in text
+
+
+class TestTrainingEstimate:
+    """``bench perf --training``: the whole-training estimate from measured rates."""
+
+    def test_known_answer(self):
+        from bench.learn.config import PRESETS
+        from bench.perf_train import estimate_seconds
+
+        fig = {"labels": 10.0, "labels_outputs": 5.0, "net1": 20.0, "net2": 2.0, "step2": 1.0}
+        sizes = {"train": 100, "val": 10, "held": 20}
+        est = estimate_seconds(fig, sizes, "quick")
+        p = PRESETS["quick"]  # 6 proxy epochs, 3 transform epochs
+        assert est["stage1"] == pytest.approx(110 / 10 + p["proxy_epochs"] * 100 / 20)  # 11 + 30
+        assert est["stage2"] == pytest.approx(p["epochs"] * (100 / 1 + 10 / 5) + 10 / 5 + 2 * 20 / 5)  # 306 + 2 + 8
+        assert est["total"] == pytest.approx(est["stage1"] + est["stage2"])
+        slower = estimate_seconds({**fig, "step2": 0.5}, sizes, "quick")
+        assert slower["stage2"] - est["stage2"] == pytest.approx(p["epochs"] * 100)
+
+    def test_split_sizes_follow_the_preset_caps(self):
+        import bench
+        from bench.perf_train import split_sizes
+
+        ds = bench.dataset("synth-tiny")
+        full = split_sizes(ds, "paper")
+        quick = split_sizes(ds, "quick")
+        assert quick["train"] == min(full["train"], 192) and quick["val"] == min(full["val"], 32)
+        assert full["train"] > 0 and full["held"] == len(ds.pairs("test"))
