@@ -155,9 +155,9 @@ class PixelMLP(nn.Module):
 
     The parameters are 1x1 ``Conv2d`` and ``PReLU`` modules (checkpoints hold them), but
     the forward pass is matrix products over pixel blocks of :attr:`block` pixels in
-    channels-last order: each block's activations stay in cache, which on a CPU makes the
-    forward pass 8x and forward plus backward 4.5x faster than the 1x1 convolutions on
-    whole ``(B, 16, H, W)`` maps (measured: 16 images of 192x640, 2 cores), with the same
+    channels-last order: each block's activations stay in cache, where the 1x1
+    convolutions on whole ``(B, 16, H, W)`` maps are memory-bound on a CPU (the MLP-E
+    training step's speed-up is in the README's *Training throughput*); the same
     function to float rounding. A context vector enters as a per-image bias of the first
     layer, ``W_x x + (W_c c + b)``, instead of being broadcast to every pixel first.
     """

@@ -31,13 +31,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-#: What the probe reports, in the order printed, with the unit of each.
+#: What the probe reports (pairs/s), in the order printed. The stage-2 label figure goes
+#: through the trainer's path for outputs (float batches -> uint8 -> pool) on Gray batches.
 FIGURES = (
-    ("labels", "labels, Gray triplets (stage 1)", "pairs/s"),
-    ("labels_outputs", "labels, transform outputs (stage 2)", "pairs/s"),
-    ("net1", "stage-1 proxy step", "pairs/s"),
-    ("net2", "stage-2 transform + proxy step", "pairs/s"),
-    ("step2", "stage-2 step as trained (labels overlapped)", "pairs/s"),
+    ("labels", "labels, Gray triplets (stage 1)"),
+    ("labels_outputs", "labels, stage-2 path (float batches)"),
+    ("net1", "stage-1 proxy step"),
+    ("net2", "stage-2 transform + proxy step"),
+    ("step2", "stage-2 step as trained (labels overlapped)"),
 )
 
 # Runs inside the checkout under test (its root first on sys.path) and prints one JSON
@@ -243,10 +244,10 @@ def training_lines(args: argparse.Namespace) -> list[str]:
                          f"{len(tr)} training pairs of {ds.name} ({tr.image_size[1]}x{tr.image_size[0]}), "
                          f"{workers} label workers + {workers} torch threads, median of {args.repeat} rounds"
                          + (f" alternating with baseline {sides['baseline']}" if args.baseline else ""))
-            med = {side: {k: statistics.median(run[k] for run in rs) for k, _, _ in FIGURES} for side, rs in runs.items()}
+            med = {side: {k: statistics.median(run[k] for run in rs) for k, _ in FIGURES} for side, rs in runs.items()}
             head = f"  {'':46s}{'this':>10s}" + (f"{'baseline':>10s}{'ratio':>8s}" if args.baseline else "")
             lines.append(head + "   (pairs/s; ratio = speed-up this/baseline)")
-            for key, label, _unit in FIGURES:
+            for key, label in FIGURES:
                 row = f"  {label:46s}{med['this'][key]:10.2f}"
                 if args.baseline:
                     row += f"{med['baseline'][key]:10.2f}{med['this'][key] / med['baseline'][key]:8.2f}x"

@@ -323,6 +323,8 @@ class DirectTrainer(Trainer):
         """Surrogate fidelity on the *validation* pairs' Gray triplets for each surrogate
         conf in ``grid`` (over this run's ``surrogate_conf``); features and real counts
         are computed once. Tuning here never looks at the held-out (test) pairs."""
+        import torch
+
         from bench.learn.fidelity import fidelity_report, triplet_kinds
 
         ps, geo = self.val_set, self.geo["val"]
@@ -340,8 +342,6 @@ class DirectTrainer(Trainer):
             conf = {**self.cfg.surrogate_conf, **options}
             pred = []
             for f1, f2, same, g in feats:
-                import torch
-
                 with torch.no_grad():
                     cols = [feature_soft_counts(a, b, gs, conf).cpu().numpy()
                             for a, b, gs in ((f1, f1, same), (f1, f2, g), (f2, f2, same))]

@@ -244,8 +244,8 @@ class LabelComputer:
 
     def count_triplets_cached(self, pairs: Sequence[GrayPair], progress: str | None = None) -> np.ndarray:
         """``(N, 3)`` triplet counts of ``pairs`` through the on-disk cache (one entry per
-        ordered image pair, as :meth:`count_cached` stores them); a pair with any of its
-        three missing is counted whole."""
+        ordered image pair); a pair with any of its three missing is counted whole, in
+        chunks that bound memory and are saved as they land."""
         if self.cache is None:
             return self.submit_triplets(pairs).result()
         digests = [(image_digest(a), image_digest(b)) for a, b in pairs]
