@@ -8,6 +8,7 @@ registered as further kinds in the ``bench.datasets`` entry-point group.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import itertools
 import os
@@ -154,6 +155,9 @@ class Pair:
     query_condition: str = ""
     trace: dict = field(default_factory=dict, compare=False, hash=False)
 
+
+GEOMETRY_NOTE = ("verified inliers (Sampson distance to the true fundamental matrix) and relative pose errors, "
+                 "from the camera poses and intrinsics")
 
 # Columns of pairs.csv that are text even when they look like numbers ("0001", "000123").
 PAIR_TEXT_COLUMNS = ("pair_id", "sequence", "conditions", "image1", "image2", "map_frame", "query_frame")
@@ -459,6 +463,56 @@ class RoutesDataset(Dataset):
         """``(N, 3)`` camera centres in metres."""
         return self.poses(route, condition)[:, :3, 3]
 
+    # -- ground-truth geometry ----------------------------------------------------------
+    def camera_poses(self, route: str, condition: str) -> np.ndarray | None:
+        """``(N, 4, 4)`` camera-to-world poses in OpenCV camera axes (x right, y down, z
+        forward), or None when the dataset's poses are not the camera's (positions only,
+        a vehicle frame). The spec's ``kitti`` poses are taken as ``T_world_camera``."""
+        return self.poses(route, condition) if self.poses_format == "kitti" else None
+
+    def intrinsics(self, route: str, condition: str) -> tuple[np.ndarray, tuple[int, int]] | None:
+        """``(K (3, 3), (height, width) it is given for)`` of the camera of a traversal, or
+        None when the dataset has none (spec ``layout.intrinsics``, a file
+        ``fx fy cx cy width height`` per route; ``{route}`` and ``{condition}`` expand)."""
+        if not self.intrinsics_pattern:
+            return None
+        from bench.geometry import read_intrinsics
+
+        return read_intrinsics(self.root / self.intrinsics_pattern.format(route=route, condition=condition))
+
+    def ground_truth_note(self) -> str:
+        """Which ground-truth metrics this dataset's pairs get, and why not where they cannot."""
+        if self.poses_format != "kitti":
+            return ("inlier counts and dead reckoning only: the poses are positions (poses_format = 'xyz'), "
+                    "with no camera orientation to derive the true geometry from")
+        if not self.intrinsics_pattern:
+            return ("inlier counts and dead reckoning only: the spec gives no camera intrinsics (layout.intrinsics) "
+                    "to derive the true geometry from")
+        return GEOMETRY_NOTE
+
+    def traversal_geometry(self, route: str, map_condition: str, query_condition: str):
+        """``(map poses, map K, query poses, query K)`` of a traversal pair, or None when the
+        dataset lacks camera poses or intrinsics for it."""
+        cams = [self.camera_poses(route, c) for c in (map_condition, query_condition)]
+        if cams[0] is None or cams[1] is None:
+            return None
+        ks = [self.intrinsics(route, c) for c in (map_condition, query_condition)]
+        if ks[0] is None or ks[1] is None:
+            return None
+        return cams[0], ks[0], cams[1], ks[1]
+
+    def pose_ground_truth(self, pair: Pair, geometry=None) -> dict | None:
+        """The ``gt`` of a pair of this dataset (:func:`bench.geometry.pose_ground_truth`), or
+        None without camera poses and intrinsics. ``geometry``: the traversal's
+        :meth:`traversal_geometry`, when the caller has it already."""
+        from bench.geometry import pose_ground_truth
+
+        geo = geometry or self.traversal_geometry(pair.sequence, pair.map_condition, pair.query_condition)
+        if geo is None:
+            return None
+        map_poses, (K1, hw1), query_poses, (K2, hw2) = geo
+        return pose_ground_truth(map_poses[pair.map_index], query_poses[pair.query_index], K1, hw1, K2, hw2)
+
     def num_frames(self, route: str, condition: str) -> int:
         if self.frames is not None:
             return self.frames
@@ -587,8 +641,12 @@ class RoutesDataset(Dataset):
                 q_idx, m_idx = (np.asarray(a, int) for a in self.correspondences(route, mc, qc, offset, step))
             except ConfigError as exc:
                 raise self.with_hint(exc, route) from None
+            geometry = self.traversal_geometry(route, mc, qc)
             for q, m in zip(q_idx.tolist(), m_idx.tolist()):
-                out.append(self.make_pair(f"{route}/{mc}-{qc}/{q:06d}", route, mc, qc, q, m, query_xyz))
+                pair = self.make_pair(f"{route}/{mc}-{qc}/{q:06d}", route, mc, qc, q, m, query_xyz)
+                if geometry is not None:
+                    pair = dataclasses.replace(pair, gt=self.pose_ground_truth(pair, geometry))
+                out.append(pair)
         return out
 
     def training_pairs(self, split: str = "train", window: int | None = None, condition_pairs: Any = None) -> list[Pair]:

@@ -8,7 +8,9 @@ finished runs and pairs, and writes one report folder ``<out>/grid-<hash>/``:
 * ``grid.toml``: the experiment, resolved (rerun it with ``bench grid --config``);
 * ``cells.csv``: one row per cell: run folder, checkpoint, pairs, timings;
 * ``report.md`` and ``report.tex``: Table I (inlier mean and sample std, pairs per row)
-  and Table II (maximum distance on dead reckoning) across all cells, per dataset;
+  and Table II (maximum distance on dead reckoning) across all cells, per dataset, and
+  where the dataset has camera poses and intrinsics the verified-inlier Tables I/II and
+  the relative pose table (``bench table --metrics verified,pose``);
 * ``figures/``: box plots, inliers along the route, transform outputs and proxy
   scatters as PNG and PDF (see :mod:`bench.plot`).
 
@@ -346,7 +348,7 @@ def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAU
     No value is bold in a row with nothing to compare (one value, or all equal), and
     none in a Table I row where every mean is below :data:`CHANCE_INLIERS`.
     """
-    from bench.report import KEYS, _best, _best_per_threshold, render, table_two
+    from bench.report import KEYS, _best, _best_per_threshold, available_metrics, render, table_two, tables
 
     means, stds, counts = {}, {}, {}
     for label, pairs in runs:
@@ -372,6 +374,11 @@ def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAU
             for c in dr[t].columns:
                 dbold.loc[quiet, (t, c)] = False
         out.append(render(dcells, dbold, fmt, "Table II: maximum distance on dead reckoning (m) at >= N inliers"))
+    # Verified inliers and pose errors where the dataset has true geometry: the same
+    # tables as `bench table --metrics verified,pose`.
+    extra = tuple(m for m in ("verified", "pose") if any(m in available_metrics(p) for _, p in runs))
+    if extra:
+        out.append(tables(runs, fmt, thresholds, metrics=extra))
     return "\n".join(out)
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from bench.config import ConfigError
+from bench.geometry import GT_THRESHOLD_PX, LOCALISED_DEG, POSE_AUC_THRESHOLDS, pose_auc, pose_metrics, transfer_errors
 
 DEFAULT_THRESHOLDS = (10, 20, 30)
 
@@ -51,14 +52,17 @@ def failed_mask(pairs: pd.DataFrame) -> pd.Series:
     return pairs["error"].fillna("").astype(str).str.len() > 0
 
 
-def summarize(pairs: pd.DataFrame) -> pd.DataFrame:
-    """Inlier statistics per (sequence, conditions): mean, std, median, quartiles, n.
+def summarize(pairs: pd.DataFrame, count: str = "inliers") -> pd.DataFrame:
+    """Statistics of ``count`` per (sequence, conditions): mean, std, median, quartiles, n.
 
-    Failed pairs (rows with an ``error``) are left out of the statistics and counted in
-    the column ``failed`` (present when any pair failed); ``n`` counts evaluated pairs.
+    ``count``: ``inliers`` (Table I) or ``verified_inliers`` (the inliers consistent with
+    the true geometry, where the dataset has it). Failed pairs (rows with an ``error``)
+    are left out of the statistics and counted in the column ``failed`` (present when
+    any pair failed); ``n`` counts evaluated pairs. Ground-truth and pose columns are
+    added where the pairs have them (see :func:`pose_summary`).
     """
     failed = failed_mask(pairs)
-    out = _summarize_ok(pairs[~failed])
+    out = _summarize_ok(pairs[~failed], count)
     if failed.any():
         counts = pairs[failed].groupby(["sequence", "conditions"], sort=False).size().rename("failed").reset_index()
         out = out.merge(counts, on=["sequence", "conditions"], how="outer", sort=False)
@@ -67,21 +71,49 @@ def summarize(pairs: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def _summarize_ok(pairs: pd.DataFrame) -> pd.DataFrame:
+def _summarize_ok(pairs: pd.DataFrame, count: str = "inliers") -> pd.DataFrame:
     groups = pairs.groupby(["sequence", "conditions"], sort=False)
-    out = groups["inliers"].agg(
+    out = groups[count].agg(
         n="count", mean="mean", std=lambda x: float(np.std(x, ddof=0)), median="median",
         q25=lambda x: float(np.percentile(x, 25)), q75=lambda x: float(np.percentile(x, 75)),
         min="min", max="max",
     ).reset_index()
     out["mean_matches"] = groups["matches"].mean().values
+    if "verified_inliers" in pairs and count != "verified_inliers":
+        out["mean_verified"] = groups["verified_inliers"].mean().values
     if "gt_consistent" in pairs:
         # Pooled over the group's inliers (a pair with 0 inliers has no fraction):
         # the share of all inliers that agree with the ground truth.
         out["gt_consistent"] = groups.apply(lambda g: _pooled(g, "gt_consistent"), include_groups=False).values
         if "gt_error_px" in pairs:
             out["gt_error_px"] = groups.apply(lambda g: _pooled(g, "gt_error_px"), include_groups=False).values
+    if "pose_error_deg" in pairs:
+        out = out.merge(pose_summary(pairs), on=["sequence", "conditions"], how="left", sort=False)
     return out
+
+
+def pose_summary(pairs: pd.DataFrame, thresholds=POSE_AUC_THRESHOLDS) -> pd.DataFrame:
+    """Relative-pose figures per (sequence, conditions) from the per-pair ``pose_error_deg``
+    and ``pose_failed`` columns: ``pose_auc_<t>`` (:func:`bench.geometry.pose_auc`, a failed
+    pose counting as an infinite error), ``localised`` (share of pairs whose pose error is
+    within :data:`bench.geometry.LOCALISED_DEG`), the median rotation and translation-
+    direction errors of the poses found, and ``pose_failures``."""
+    rows = []
+    # A pair with no pose_failed entry had no pose to score (no baseline), so is left out.
+    scored = pairs[~failed_mask(pairs) & pairs["pose_failed"].notna()]
+    for (seq, cond), g in scored.groupby(["sequence", "conditions"], sort=False):
+        err = g["pose_error_deg"].to_numpy(float)
+        failed = g["pose_failed"].astype(str).str.lower().isin(["true", "1"]).to_numpy() | np.isnan(err)
+        err = np.where(failed, np.inf, err)
+        row = {"sequence": seq, "conditions": cond}
+        row.update({f"pose_auc_{t:g}": a for t, a in zip(thresholds, pose_auc(err, thresholds))})
+        row["localised"] = float(np.mean(err <= LOCALISED_DEG)) if len(err) else float("nan")
+        row["median_rot_error_deg"] = float(g["rot_error_deg"][~failed].median()) if (~failed).any() else float("nan")
+        row["median_trans_error_deg"] = float(g["trans_error_deg"][~failed].median()) if (~failed).any() else float("nan")
+        row["pose_failures"] = int(failed.sum())
+        rows.append(row)
+    return pd.DataFrame(rows, columns=["sequence", "conditions", *(f"pose_auc_{t:g}" for t in thresholds), "localised",
+                                       "median_rot_error_deg", "median_trans_error_deg", "pose_failures"])
 
 
 def _pooled(group: pd.DataFrame, column: str) -> float:
@@ -91,21 +123,23 @@ def _pooled(group: pd.DataFrame, column: str) -> float:
     return float(np.dot(group.loc[ok, column].to_numpy(float), w) / w.sum()) if w.sum() > 0 else float("nan")
 
 
-def dead_reckoning_table(pairs: pd.DataFrame, thresholds=DEFAULT_THRESHOLDS) -> pd.DataFrame:
+def dead_reckoning_table(pairs: pd.DataFrame, thresholds=DEFAULT_THRESHOLDS, count: str = "inliers") -> pd.DataFrame:
     """Maximum distance on dead reckoning per (sequence, conditions) and threshold.
 
-    Needs the columns ``query_index`` and ``qx, qy, qz`` (query positions, metres);
-    groups without positions are left out.
+    A frame localizes when its ``count`` (``inliers``, or ``verified_inliers``: only the
+    inliers consistent with the true geometry) reaches the threshold. Needs the columns
+    ``query_index`` and ``qx, qy, qz`` (query positions, metres); groups without
+    positions are left out.
     """
     rows = []
     pairs = pairs[~failed_mask(pairs)]  # a failed pair has no count: not a frame that failed to localize
-    have = pairs.dropna(subset=["qx"]) if "qx" in pairs else pairs.iloc[0:0]
+    have = pairs.dropna(subset=["qx"]) if "qx" in pairs and count in pairs else pairs.iloc[0:0]
     for (seq, cond), grp in have.groupby(["sequence", "conditions"], sort=False):
         grp = grp.sort_values("query_index")
         pos = grp[["qx", "qy", "qz"]].to_numpy(float)
         row = {"sequence": seq, "conditions": cond, "length_m": max_dead_reckoning(np.zeros(len(grp)), pos, 1)}
         for t in thresholds:
-            row[f"max_dr_{t}"] = max_dead_reckoning(grp["inliers"].to_numpy(), pos, t)
+            row[f"max_dr_{t}"] = max_dead_reckoning(grp[count].to_numpy(), pos, t)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -119,14 +153,6 @@ def scaled_homography(H: np.ndarray, native1: tuple[int, int], used1: tuple[int,
     s1 = np.diag([used1[1] / native1[1], used1[0] / native1[0], 1.0])
     s2 = np.diag([used2[1] / native2[1], used2[0] / native2[0], 1.0])
     return s2 @ H @ np.linalg.inv(s1)
-
-
-def homography_errors(H: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.ndarray:
-    """``(K,)`` pixel distance between ``H pts1`` and ``pts2``."""
-    if len(pts1) == 0:
-        return np.zeros(0)
-    p = np.c_[pts1, np.ones(len(pts1))] @ H.T
-    return np.linalg.norm(p[:, :2] / p[:, 2:3] - pts2, axis=1)
 
 
 def _require_file(path: Path, expected: str) -> None:
@@ -251,9 +277,11 @@ def epipolar_errors(F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.nda
 
 
 def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, native1, used1, native2, used2,
-                         threshold_px: float = 3.0) -> dict:
-    """Fraction of inliers within ``threshold_px`` of the ground truth, and the mean and
-    median ground-truth error of all inliers (pixels of the images as matched).
+                         threshold_px: float = GT_THRESHOLD_PX, seed: int = 0) -> dict:
+    """Ground-truth columns of one pair from its inliers ``pts1``, ``pts2`` ``(K, 2)`` (pixels
+    of the images as matched; sizes ``(H, W)``): the fraction of inliers within
+    ``threshold_px`` of the ground truth (``gt_consistent``), their count
+    (``verified_inliers``), and the mean and median error of all inliers.
 
     ``gt["type"]``: ``identity`` or ``homography`` (``gt["file"]`` a 3x3 text matrix): the
     error is the distance between ``H x1`` and ``x2``. ``correspondences`` (lines
@@ -262,14 +290,18 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
     inlier to its epipolar lines, so a correct match anywhere in the image counts, not
     only one next to a clicked point. An epipolar check cannot see an error along the
     line: the fraction is an upper bound on correct matches, a point-wise check would be
-    a (much lower) lower bound.
+    a (much lower) lower bound. ``pose`` (route pairs with camera poses and intrinsics):
+    the Sampson distance to the true fundamental matrix, and the relative pose recovered
+    from the inliers (:func:`bench.geometry.pose_metrics`; ``seed`` seeds its RANSAC).
     """
     if not gt:
         return {}
     kind = gt["type"]
+    if kind == "pose":
+        return pose_metrics(gt, pts1, pts2, used1, used2, seed, threshold_px)
     if kind in ("identity", "homography"):
         H = np.eye(3) if kind == "identity" else read_homography(Path(gt["file"]))
-        err = homography_errors(scaled_homography(H, native1, used1, native2, used2), pts1, pts2)
+        err = transfer_errors(scaled_homography(H, native1, used1, native2, used2), pts1, pts2)
     elif kind == "correspondences":
         F = correspondence_fundamental(Path(gt["file"]))
         err = epipolar_errors(scaled_fundamental(F, native1, used1, native2, used2), pts1, pts2)
@@ -278,6 +310,7 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
     ok = err <= threshold_px
     nan = float("nan")
     return {
+        "verified_inliers": int(ok.sum()),
         "gt_consistent": float(ok.mean()) if len(err) else nan,
         "gt_error_px": float(err.mean()) if len(err) else nan,
         "gt_median_error_px": float(np.median(err)) if len(err) else nan,

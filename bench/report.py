@@ -19,7 +19,8 @@ from pathlib import Path
 import pandas as pd
 
 from bench.config import ConfigError, load_toml
-from bench.metrics import DEFAULT_THRESHOLDS, dead_reckoning_table, summarize
+from bench.geometry import GT_THRESHOLD_PX, LOCALISED_DEG, POSE_AUC_THRESHOLDS
+from bench.metrics import DEFAULT_THRESHOLDS, dead_reckoning_table, pose_summary, summarize
 
 KEYS = ["sequence", "conditions"]
 CHANCE_INLIERS = 15  # mean inliers below this are what F-RANSAC finds on unrelated images
@@ -71,20 +72,23 @@ def _labels(configs: list[dict]) -> list[str]:
     return out
 
 
-def table_one(runs: list[tuple[str, pd.DataFrame]]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """``(means, stds)`` indexed by (sequence, conditions), one column per run label."""
+def table_one(runs: list[tuple[str, pd.DataFrame]], count: str = "inliers") -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(means, stds)`` of ``count`` indexed by (sequence, conditions), one column per run
+    label (runs without the ``count`` column are left out)."""
     means, stds = {}, {}
     for label, pairs in runs:
-        s = summarize(pairs).set_index(KEYS)
+        if count not in pairs:
+            continue
+        s = summarize(pairs, count).set_index(KEYS)
         means[label], stds[label] = s["mean"], s["std"]
     return pd.DataFrame(means), pd.DataFrame(stds)
 
 
-def table_two(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOLDS) -> pd.DataFrame:
-    """Columns ``(threshold, label)`` of maximum dead-reckoning distance (m)."""
+def table_two(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOLDS, count: str = "inliers") -> pd.DataFrame:
+    """Columns ``(threshold, label)`` of maximum dead-reckoning distance (m) at ``count``."""
     cols = {}
     for label, pairs in runs:
-        dr = dead_reckoning_table(pairs, thresholds)
+        dr = dead_reckoning_table(pairs, thresholds, count)
         if dr.empty:
             continue
         dr = dr.set_index(KEYS)
@@ -134,34 +138,94 @@ def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str) -> s
     raise ValueError(f"unknown table format {fmt!r}; use md, csv or tex")
 
 
+#: What ``bench table --metrics`` can show: ``inliers`` (Tables I and II as in the paper, and
+#: the ground-truth-consistent fraction where pairs have ground truth), ``verified`` (Tables I
+#: and II on the inliers consistent with the true geometry), ``pose`` (relative pose AUC and
+#: the share of pairs localised).
+METRICS = ("inliers", "verified", "pose")
+
+
 def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEFAULT_THRESHOLDS,
-           inlier_floor: float = CHANCE_INLIERS) -> str:
-    """Table I and (when positions exist) Table II for ``runs`` as one text.
+           inlier_floor: float = CHANCE_INLIERS, metrics=("inliers",)) -> str:
+    """The tables of ``metrics`` (see :data:`METRICS`) for ``runs`` as one text.
 
     Table I cells whose mean is below ``inlier_floor`` are marked and not bolded (0: off).
+    A metric no run has (no ground-truth geometry in its dataset) is said in one line
+    instead of an empty table.
     """
-    means, stds = table_one(runs)
+    unknown = [m for m in metrics if m not in METRICS]
+    if unknown:
+        raise ConfigError(f"--metrics {','.join(unknown)}: unknown; choose from {', '.join(METRICS)}")
+    out = []
+    if "inliers" in metrics:
+        out += _count_tables(runs, fmt, thresholds, inlier_floor, "inliers")
+        note = _failed_note(runs)
+        if note and fmt != "csv":
+            out.insert(1, note if fmt != "tex" else "% " + note.replace("\n", "\n% ") + "\n")
+        gt = pd.DataFrame({label: summarize(pairs).set_index(KEYS)["gt_consistent"]
+                           for label, pairs in runs if "gt_consistent" in pairs})
+        if not gt.empty and gt.notna().any().any():
+            cells = gt.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}")
+            out.append(render(cells, _best(gt.round(2), True), fmt,
+                              "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"))
+    if "verified" in metrics:
+        out += _count_tables(runs, fmt, thresholds, inlier_floor, "verified_inliers") or [_absent("verified inliers", fmt)]
+    if "pose" in metrics:
+        pose = pose_table(runs)
+        if pose.empty:
+            out.append(_absent("relative pose errors", fmt))
+        else:
+            cells = pose.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}")
+            out.append(render(cells, _best_per_threshold(pose, decimals=2, larger_is_better=True), fmt, POSE_CAPTION))
+    return "\n".join(out)
+
+
+VERIFIED_CAPTION = (f"inliers consistent with the true geometry (Sampson distance at most {GT_THRESHOLD_PX:g} px), "
+                    "mean (std)")
+POSE_CAPTION = (f"Relative pose from the inliers: AUC of the pose error (max of rotation and translation-direction "
+                f"error) up to {', '.join(f'{t:g}' for t in POSE_AUC_THRESHOLDS)} degrees, and the share of pairs "
+                f"localised (pose error at most {LOCALISED_DEG:g} degrees; a failed pose counts as not localised)")
+
+
+def _count_tables(runs, fmt: str, thresholds, inlier_floor: float, count: str) -> list[str]:
+    """Table I and (when positions exist) Table II of ``count``; empty when no run has it."""
+    means, stds = table_one(runs, count)
+    if means.empty:
+        return []
+    verified = count == "verified_inliers"
     mark = "\\dag" if fmt == "tex" else "†"
-    caption = "Table I: inlier feature matches, mean (std)"
+    caption = f"Table I{' (verified)' if verified else ''}: " + (VERIFIED_CAPTION if verified else
+                                                                  "inlier feature matches, mean (std)")
     if inlier_floor > 0 and fmt != "csv":
         caption += f"; {'$' + mark + '$' if fmt == 'tex' else mark} below {inlier_floor:g} inliers, chance level (not localised)"
     best = _best(means.where(means >= inlier_floor), True)
     out = [render(_cells_one(means, stds, inlier_floor if fmt != "csv" else 0, f"${mark}$" if fmt == "tex" else mark),
                   best, fmt, caption)]
-    note = _failed_note(runs)
-    if note and fmt != "csv":
-        out.append(note if fmt != "tex" else "% " + note.replace("\n", "\n% ") + "\n")
-    dr = table_two(runs, thresholds)
+    dr = table_two(runs, thresholds, count)
     if not dr.empty:
         cells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
-        out.append(render(cells, _best_per_threshold(dr), fmt, "Table II: maximum distance on dead reckoning (m) at >= N inliers"))
-    gt = pd.DataFrame({label: summarize(pairs).set_index(KEYS)["gt_consistent"]
-                       for label, pairs in runs if "gt_consistent" in pairs})
-    if not gt.empty and gt.notna().any().any():
-        cells = gt.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}")
-        out.append(render(cells, _best(gt.round(2), True), fmt,
-                          "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"))
-    return "\n".join(out)
+        caption = ("Table II (verified): maximum distance on dead reckoning (m) at N or more verified inliers"
+                   if verified else "Table II: maximum distance on dead reckoning (m) at >= N inliers")
+        out.append(render(cells, _best_per_threshold(dr), fmt, caption))
+    return out
+
+
+def pose_table(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
+    """Columns ``(figure, label)``: ``AUC@5``, ``AUC@10``, ``AUC@20`` and ``localised`` per
+    (sequence, conditions); runs without pose errors are left out."""
+    summaries = {label: pose_summary(pairs).set_index(KEYS) for label, pairs in runs if "pose_error_deg" in pairs}
+    if not summaries:
+        return pd.DataFrame()
+    figures = {**{f"AUC@{t:g}": f"pose_auc_{t:g}" for t in POSE_AUC_THRESHOLDS}, "localised": "localised"}
+    df = pd.DataFrame({(fig, label): ps[col] for fig, col in figures.items() for label, ps in summaries.items()})
+    df.columns = pd.MultiIndex.from_tuples(df.columns, names=["figure", "transform"])
+    return df
+
+
+def _absent(what: str, fmt: str) -> str:
+    text = (f"No {what} in these runs: their datasets give no ground-truth geometry (camera poses and intrinsics; "
+            "docs/datasets.md says which do).\n")
+    return "% " + text if fmt == "tex" else text
 
 
 def _failed_note(runs: list[tuple[str, pd.DataFrame]]) -> str:
@@ -176,14 +240,20 @@ def _failed_note(runs: list[tuple[str, pd.DataFrame]]) -> str:
     return ("Failed pairs. " + "\n".join(lines) + "\n") if lines else ""
 
 
-def _best_per_threshold(dr: pd.DataFrame) -> pd.DataFrame:
+def _best_per_threshold(dr: pd.DataFrame, decimals: int = 1, larger_is_better: bool = False) -> pd.DataFrame:
     mask = pd.DataFrame(False, index=dr.index, columns=dr.columns)
     for t in dr.columns.get_level_values(0).unique():
         sub = dr[t]
-        best = _best(sub.round(1), larger_is_better=False)
+        best = _best(sub.round(decimals), larger_is_better=larger_is_better)
         for c in sub.columns:
             mask[(t, c)] = best[c].values
     return mask
+
+
+def available_metrics(pairs: pd.DataFrame) -> tuple[str, ...]:
+    """The :data:`METRICS` a run's pairs have columns for."""
+    return ("inliers", *(["verified"] if "verified_inliers" in pairs else []),
+            *(["pose"] if "pose_error_deg" in pairs else []))
 
 
 def write_run_summaries(store, pairs: pd.DataFrame, config: dict) -> None:
@@ -197,9 +267,10 @@ def write_run_summaries(store, pairs: pd.DataFrame, config: dict) -> None:
     label = run_label(config)
     runs = [(label, pairs)]
     head = f"Run {store.run_id}: matcher {config['matcher']['name']}, transform {label}, dataset {config['dataset']['name']}\n\n"
-    md = tables(runs, "md")
+    metrics = available_metrics(pairs)
+    md = tables(runs, "md", metrics=metrics)
     store.write("summary.md", head + md)
-    store.write("summary.tex", tables(runs, "tex"))
+    store.write("summary.tex", tables(runs, "tex", metrics=metrics))
     print(head + md)
 
 
@@ -213,6 +284,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output", help="write to this file instead of stdout")
     p.add_argument("--inlier-floor", type=float, default=CHANCE_INLIERS,
                    help=f"Table I: mark means below this as chance level, never bold (default {CHANCE_INLIERS}; 0: off)")
+    p.add_argument("--metrics", default="inliers", metavar="M[,M...]",
+                   help="tables to print, comma-separated: inliers (Tables I and II, default), verified (Tables I and "
+                        "II on the inliers consistent with the true geometry), pose (relative pose AUC at 5/10/20 "
+                        "degrees and pairs localised); verified and pose need a dataset with camera poses and "
+                        "intrinsics; 'all' for every one")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -220,8 +296,9 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--inlier-floor {args.inlier_floor:g}: expected 0 (off) or a positive inlier count")
     loaded = [load_run(r) for r in args.runs]
     labels = _labels([cfg for _, cfg, _ in loaded])
+    metrics = METRICS if args.metrics.strip() == "all" else tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds),
-                  args.inlier_floor)
+                  args.inlier_floor, metrics)
     if args.output:
         from bench.store import atomic_write
 

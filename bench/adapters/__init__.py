@@ -147,6 +147,14 @@ class AdapterRoutes(RoutesDataset):
     def num_frames(self, route: str, condition: str) -> int:
         return len(self.positions(route, condition))
 
+    def camera_poses(self, route: str, condition: str) -> np.ndarray | None:
+        """None: positions are not camera poses (see :meth:`poses`)."""
+        return None
+
+    def ground_truth_note(self) -> str:
+        return ("inlier counts and dead reckoning only: the dataset gives positions (GPS, INS, chained vehicle "
+                "frames), not calibrated camera poses, so the true geometry of a pair is not known")
+
     def describe(self) -> dict:
         out = super().describe()
         # The pairing rules are part of a run's identity: two protocols can use the same

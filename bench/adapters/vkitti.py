@@ -30,6 +30,14 @@ import numpy as np
 
 from bench.adapters import AdapterRoutes, camera_centres, require_dir, require_file, require_image
 from bench.config import ConfigError
+from bench.datasets import GEOMETRY_NOTE
+from bench.geometry import intrinsics_matrix
+
+#: VKITTI 1.3.1's camera (fx fy cx cy width height), the same for every world and condition
+#: (the dataset's documentation); images are 1242x375.
+VKITTI1_INTRINSICS = (725.0, 725.0, 620.5, 187.0, 1242, 375)
+#: VKITTI 2 images are 1242x375 (its intrinsic.txt gives the matrix, not the size).
+VKITTI2_IMAGE_HW = (375, 1242)
 
 CONDITIONS = ["clone", "morning", "sunset", "overcast", "fog", "rain",
               "15-deg-left", "15-deg-right", "30-deg-left", "30-deg-right"]
@@ -150,6 +158,21 @@ class VKITTI(AdapterRoutes):
         c = camera_centres(self._traversal(route, condition)[1])
         return c[: self.frames] if self.frames is not None else c
 
+    def camera_poses(self, route: str, condition: str) -> np.ndarray | None:
+        """The poses are the camera's (:meth:`poses`, camera-to-world)."""
+        return self.poses(route, condition)
+
+    def intrinsics(self, route: str, condition: str) -> tuple[np.ndarray, tuple[int, int]] | None:
+        """VKITTI 1.3.1 has one fixed camera for every world (:data:`VKITTI1_INTRINSICS`); a spec's
+        ``layout.intrinsics`` replaces it."""
+        if self.intrinsics_pattern:
+            return super().intrinsics(route, condition)
+        fx, fy, cx, cy, w, h = VKITTI1_INTRINSICS
+        return intrinsics_matrix(fx, fy, cx, cy), (h, w)
+
+    def ground_truth_note(self) -> str:
+        return GEOMETRY_NOTE
+
     def frame_id(self, route: str, condition: str, frame: int) -> str:
         """The frame number in the file names (``rgb_00042.jpg`` -> ``"42"``)."""
         return str(int(self.frame_ids(route, condition)[frame]))
@@ -163,6 +186,25 @@ class VKITTI(AdapterRoutes):
         ids = self.frame_ids(route, condition)
         path = self.image_path_unchecked(route, condition, int(ids[frame]))
         return require_image(path, f"frame {int(ids[frame])} of {route}/{condition} (a row of {self.pose_path(route, condition)})")
+
+
+def read_vkitti2_intrinsics(path: Path, camera: int) -> np.ndarray:
+    """``K`` of ``camera`` from a VKITTI 2 ``intrinsic.txt`` (header row, then
+    ``frame cameraID fx fy cx cy`` per frame and camera; the first row of the camera)."""
+    require_file(path, "a VKITTI 2 intrinsic.txt (header row, then 'frame cameraID fx fy cx cy' rows)")
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        tokens = line.split()
+        if not tokens or (lineno == 1 and not re.fullmatch(r"[-+0-9.eE]+", tokens[0])):
+            continue
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            raise ConfigError(f"{path}:{lineno}: expected numbers 'frame cameraID fx fy cx cy', got {line.strip()!r}") from None
+        if len(values) != 6:
+            raise ConfigError(f"{path}:{lineno}: expected 6 numbers 'frame cameraID fx fy cx cy', got {len(values)}")
+        if int(values[1]) == camera:
+            return intrinsics_matrix(*values[2:6])
+    raise ConfigError(f"{path}: no row for camera {camera}; expected 'frame cameraID fx fy cx cy' rows")
 
 
 class VKITTI2(VKITTI):
@@ -179,3 +221,16 @@ class VKITTI2(VKITTI):
                              "vkitti_2.0.3_rgb/{route}/{condition}/frames/rgb/Camera_{camera}/rgb_{frame:05d}.jpg"],
                    "poses": ["{route}/{condition}/extrinsic.txt", "vkitti_2.0.3_textgt/{route}/{condition}/extrinsic.txt"]},
     }
+
+    def intrinsics(self, route: str, condition: str) -> tuple[np.ndarray, tuple[int, int]] | None:
+        """From ``intrinsic.txt`` beside the traversal's ``extrinsic.txt`` (the textgt archive),
+        or None when it is not there (those pairs get no ground-truth geometry)."""
+        if self.intrinsics_pattern:
+            return super().intrinsics(route, condition)
+        path = self.pose_path(route, condition).parent / "intrinsic.txt"
+        if not path.is_file():
+            return None
+        return read_vkitti2_intrinsics(path, self.camera), VKITTI2_IMAGE_HW
+
+    def ground_truth_note(self) -> str:
+        return GEOMETRY_NOTE + " (intrinsic.txt beside each extrinsic.txt; a traversal without one gets none)"

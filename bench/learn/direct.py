@@ -25,13 +25,13 @@ routes) or homographies give the geometry; others cannot be trained this way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bench.config import ConfigError
+from bench.geometry import Geometry, geometry_from_poses
 from bench.learn.trainer import Trainer, _batches
 
 #: Options of the surrogate (``bench train --objective direct``), with defaults.
@@ -40,44 +40,6 @@ SURROGATE_CONF: dict[str, Any] = {
     "score_half": 0.005,  # detection response at which a keypoint counts half
     "sigma_px": 1.0,  # width of the geometric kernel, pixels (the RANSAC threshold's scale)
 }
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """Ground-truth two-view geometry of a pair, in the pixels of the images used.
-
-    ``kind`` ``"fundamental"`` (``x2^T F x1 = 0``) or ``"homography"`` (``x2 ~ H x1``);
-    ``matrix`` ``(3, 3)``.
-    """
-
-    kind: str
-    matrix: np.ndarray
-
-    @classmethod
-    def identity(cls) -> Geometry:
-        return cls("homography", np.eye(3))
-
-    def swapped(self) -> Geometry:
-        """The geometry of the pair in the other order (image 2 first)."""
-        m = self.matrix.T if self.kind == "fundamental" else np.linalg.inv(self.matrix)
-        return Geometry(self.kind, m)
-
-
-def geometry_from_poses(T_wc1: np.ndarray, T_wc2: np.ndarray, K: np.ndarray, min_baseline: float = 1e-3) -> Geometry:
-    """Geometry of two views of one pinhole camera ``K`` ``(3, 3)`` at camera-to-world poses
-    ``T_wc1``, ``T_wc2`` ``(4, 4)`` (OpenCV axes: x right, y down, z forward).
-
-    ``F = K^-T [t]_x R K^-1`` with ``X2 = R X1 + t``; below ``min_baseline`` metres the
-    epipolar geometry degenerates and the rotation homography ``K R K^-1`` is returned.
-    """
-    T21 = np.linalg.inv(T_wc2) @ T_wc1
-    R, t = T21[:3, :3], T21[:3, 3]
-    Kinv = np.linalg.inv(K)
-    if np.linalg.norm(t) < min_baseline:
-        return Geometry("homography", K @ R @ Kinv)
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    F = Kinv.T @ tx @ R @ Kinv
-    return Geometry("fundamental", F / np.linalg.norm(F))
 
 
 def pairwise_errors(xy1, xy2, geometry: Geometry):
@@ -168,36 +130,24 @@ def feature_soft_counts(feats1, feats2, geometries: list[Geometry], conf: dict[s
 # ----------------------------------------------------------------------------- ground truth of pairs
 
 
-def read_intrinsics(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
-    """``(K (3, 3), (height, width))`` from ``fx fy cx cy width height`` (the routes layout)."""
-    try:
-        v = np.array(Path(path).read_text().split(), float)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: intrinsics file not found; expected 'fx fy cx cy width height'") from None
-    except ValueError:
-        raise ConfigError(f"{path}: cannot parse; expected 6 numbers 'fx fy cx cy width height'") from None
-    if v.size != 6:
-        raise ConfigError(f"{path}: {v.size} numbers; expected 6 'fx fy cx cy width height'")
-    return np.array([[v[0], 0, v[2]], [0, v[1], v[3]], [0, 0, 1.0]]), (int(v[5]), int(v[4]))
-
-
 def pair_geometry(ds, pair, used_hw: tuple[int, int]) -> Geometry:
     """Ground truth of a :class:`~bench.datasets.Pair` in the pixels of images resized to ``used_hw``.
 
-    Routes datasets: from the two frames' poses and the route's intrinsics. Pairs
-    datasets: an ``identity`` or ``homography`` ground truth. Anything else is refused,
-    naming what the dataset lacks.
+    Routes datasets: from the two frames' camera poses and intrinsics
+    (:meth:`~bench.datasets.RoutesDataset.pose_ground_truth`). Pairs datasets: an
+    ``identity`` or ``homography`` ground truth. Anything else is refused, naming what the
+    dataset lacks.
     """
+    from bench.geometry import scaled_intrinsics
     from bench.metrics import read_homography, scaled_homography
 
-    if getattr(pair, "map_condition", "") and getattr(ds, "intrinsics_pattern", None):
-        route = pair.sequence
-        K, native = read_intrinsics(ds.root / ds.intrinsics_pattern.format(route=route))
-        S = np.diag([used_hw[1] / native[1], used_hw[0] / native[0], 1.0])
-        T1 = ds.poses(route, pair.map_condition)[pair.map_index]
-        T2 = ds.poses(route, pair.query_condition)[pair.query_index]
-        return geometry_from_poses(T1, T2, S @ K)
     gt = pair.gt or {}
+    if pair.map_condition and gt.get("type") != "pose":
+        gt = ds.pose_ground_truth(pair) or {}
+    if gt.get("type") == "pose":
+        K1 = scaled_intrinsics(np.array(gt["K1"]), tuple(gt["size1"]), used_hw)
+        K2 = scaled_intrinsics(np.array(gt["K2"]), tuple(gt["size2"]), used_hw)
+        return geometry_from_poses(np.array(gt["T_wc1"]), np.array(gt["T_wc2"]), K1, K2)
     if gt.get("type") == "identity":
         return Geometry.identity()
     if gt.get("type") == "homography":
@@ -208,7 +158,7 @@ def pair_geometry(ds, pair, used_hw: tuple[int, int]) -> Geometry:
         return Geometry("homography", scaled_homography(read_homography(Path(gt["file"])), n1, used_hw, n2, used_hw))
     raise ConfigError(
         f"dataset {getattr(ds, 'name', '?')!r}, pair {pair.pair_id}: no ground-truth geometry for the direct objective "
-        "(needs poses and [layout] intrinsics of a routes dataset, or an identity/homography gt); "
+        "(needs camera poses and intrinsics of a routes dataset, or an identity/homography gt); "
         "train with --objective proxy instead")
 
 

@@ -1,0 +1,284 @@
+"""Two-view geometry from ground-truth camera poses: the true epipolar geometry of a pair,
+the error of each match against it, and the relative pose a front end's inliers imply.
+
+Conventions, used everywhere in the project:
+
+* A camera pose ``T_wc`` ``(4, 4)`` is **camera-to-world**: ``X_world = T_wc @ X_camera``,
+  camera axes as in OpenCV (x right, y down, z forward). Every routes dataset hands its
+  poses over in this form (:meth:`bench.datasets.RoutesDataset.camera_poses`), whatever its
+  files store.
+* The relative pose of a pair maps image-1 camera coordinates into image-2's:
+  ``X2 = R X1 + t``, ``T21 = inv(T_wc2) @ T_wc1`` (what ``cv2.recoverPose`` returns).
+* Intrinsics ``K`` ``(3, 3)`` are in the pixels of an image of a stated size; pixel
+  ``(0, 0)`` is the centre of the top-left pixel.
+
+The errors of a pose estimate follow the LightGlue / glue-factory relative-pose
+evaluations, so figures can be set beside theirs: the rotation error is the angle of
+``R_est^T R_true``; the translation error is the angle between the two translation
+directions, folded to ``min(e, 180 - e)``; a pair's pose error is the larger of the two,
+and the AUC of the cumulative pose-error curve is reported at 5, 10 and 20 degrees.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.config import ConfigError
+
+#: A match is consistent with the ground truth when its error is at most this (pixels): the Sampson
+#: distance to a true fundamental matrix, or the transfer distance under a true homography.
+GT_THRESHOLD_PX = 3.0
+#: Pose AUC thresholds (degrees), as in the LightGlue and glue-factory evaluations.
+POSE_AUC_THRESHOLDS = (5, 10, 20)
+#: A pair is localised when its pose error (max of rotation and translation-direction error) is within this.
+LOCALISED_DEG = 10.0
+#: Fewest inliers a relative pose is estimated from (the five-point solver's minimum).
+MIN_POSE_INLIERS = 5
+#: Below this baseline (metres) the translation direction is undefined and only rotation is scored.
+MIN_BASELINE_M = 1e-3
+#: RANSAC threshold of the essential-matrix fit on the front end's inliers (pixels).
+POSE_RANSAC_PX = 1.0
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Ground-truth two-view geometry of a pair, in the pixels of the images used.
+
+    ``kind`` ``"fundamental"`` (``x2^T F x1 = 0``) or ``"homography"`` (``x2 ~ H x1``);
+    ``matrix`` ``(3, 3)``.
+    """
+
+    kind: str
+    matrix: np.ndarray
+
+    @classmethod
+    def identity(cls) -> Geometry:
+        return cls("homography", np.eye(3))
+
+    def swapped(self) -> Geometry:
+        """The geometry of the pair in the other order (image 2 first)."""
+        m = self.matrix.T if self.kind == "fundamental" else np.linalg.inv(self.matrix)
+        return Geometry(self.kind, m)
+
+
+def relative_pose(T_wc1: np.ndarray, T_wc2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R (3, 3), t (3,))`` with ``X2 = R X1 + t`` for camera-to-world poses ``(4, 4)``."""
+    T21 = np.linalg.inv(np.asarray(T_wc2, float)) @ np.asarray(T_wc1, float)
+    return T21[:3, :3], T21[:3, 3]
+
+
+def skew(t: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` cross-product matrix ``[t]_x``."""
+    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]], float)
+
+
+def geometry_from_poses(T_wc1: np.ndarray, T_wc2: np.ndarray, K1: np.ndarray, K2: np.ndarray | None = None,
+                        min_baseline: float = MIN_BASELINE_M) -> Geometry:
+    """Geometry of two pinhole views at camera-to-world poses ``T_wc1``, ``T_wc2`` ``(4, 4)``
+    with intrinsics ``K1`` and ``K2`` ``(3, 3)`` (``K2`` defaults to ``K1``).
+
+    ``F = K2^-T [t]_x R K1^-1`` with ``X2 = R X1 + t``, scaled to unit norm; below
+    ``min_baseline`` metres the epipolar geometry degenerates and the rotation homography
+    ``K2 R K1^-1`` is returned.
+    """
+    K2 = K1 if K2 is None else K2
+    R, t = relative_pose(T_wc1, T_wc2)
+    if np.linalg.norm(t) < min_baseline:
+        return Geometry("homography", K2 @ R @ np.linalg.inv(K1))
+    F = np.linalg.inv(K2).T @ skew(t) @ R @ np.linalg.inv(K1)
+    return Geometry("fundamental", F / np.linalg.norm(F))
+
+
+def read_intrinsics(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
+    """``(K (3, 3), (height, width))`` from ``fx fy cx cy width height`` (the routes layout)."""
+    try:
+        v = np.array(Path(path).read_text().split(), float)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: intrinsics file not found; expected 'fx fy cx cy width height'") from None
+    except (ValueError, UnicodeDecodeError):
+        raise ConfigError(f"{path}: cannot parse; expected 6 numbers 'fx fy cx cy width height'") from None
+    if v.size != 6:
+        raise ConfigError(f"{path}: {v.size} numbers; expected 6 'fx fy cx cy width height'")
+    if not np.isfinite(v).all() or v[0] <= 0 or v[1] <= 0 or v[4] < 1 or v[5] < 1:
+        raise ConfigError(f"{path}: {' '.join(f'{x:g}' for x in v)}: expected positive focal lengths and image size "
+                          "('fx fy cx cy width height', pixels)")
+    return intrinsics_matrix(v[0], v[1], v[2], v[3]), (int(v[5]), int(v[4]))
+
+
+def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def scaled_intrinsics(K: np.ndarray, from_hw: tuple[int, int], to_hw: tuple[int, int]) -> np.ndarray:
+    """``K`` of an image of size ``from_hw`` for the same image resized to ``to_hw`` (``(H, W)``).
+
+    Pixel centres are kept (``x' = (x + 0.5) s - 0.5``, as OpenCV's and Pillow's resizers
+    sample), so a principal point stays on the same scene ray after a resize.
+    """
+    sx, sy = to_hw[1] / from_hw[1], to_hw[0] / from_hw[0]
+    S = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
+    return S @ np.asarray(K, float)
+
+
+def sampson_errors(F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.ndarray:
+    """``(K,)`` Sampson distance (pixels) of each match ``(pts1_k, pts2_k)`` to ``F``.
+
+    The first-order geometric error ``|x2^T F x1| / sqrt((F x1)_1^2 + (F x1)_2^2 +
+    (F^T x2)_1^2 + (F^T x2)_2^2)``: about the distance the two points must move together
+    to satisfy the epipolar constraint. It cannot see an error along the epipolar line.
+    """
+    if len(pts1) == 0:
+        return np.zeros(0)
+    x1 = np.c_[np.asarray(pts1, float), np.ones(len(pts1))]
+    x2 = np.c_[np.asarray(pts2, float), np.ones(len(pts2))]
+    Fx1 = x1 @ F.T
+    Ftx2 = x2 @ F
+    algebraic = np.abs(np.sum(x2 * Fx1, axis=1))
+    denom = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+    return algebraic / np.sqrt(np.maximum(denom, 1e-24))
+
+
+def transfer_errors(H: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.ndarray:
+    """``(K,)`` pixel distance between ``H pts1`` and ``pts2``."""
+    if len(pts1) == 0:
+        return np.zeros(0)
+    p = np.c_[np.asarray(pts1, float), np.ones(len(pts1))] @ np.asarray(H, float).T
+    return np.linalg.norm(p[:, :2] / p[:, 2:3] - pts2, axis=1)
+
+
+def geometry_errors(geometry: Geometry, pts1: np.ndarray, pts2: np.ndarray) -> np.ndarray:
+    """``(K,)`` pixel error of each match: Sampson for a fundamental matrix, transfer for a homography."""
+    if geometry.kind == "fundamental":
+        return sampson_errors(geometry.matrix, pts1, pts2)
+    return transfer_errors(geometry.matrix, pts1, pts2)
+
+
+def angle_deg(R: np.ndarray) -> float:
+    """Rotation angle of ``R`` ``(3, 3)`` in degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def pose_errors(R_est: np.ndarray, t_est: np.ndarray, R_true: np.ndarray, t_true: np.ndarray,
+                min_baseline: float = MIN_BASELINE_M) -> tuple[float, float]:
+    """``(rotation error, translation-direction error)`` in degrees (see the module docstring).
+
+    The translation error is NaN when the true baseline is below ``min_baseline`` (a
+    direction of nothing), and folded to ``min(e, 180 - e)`` as the LightGlue evaluation does.
+    """
+    r_err = angle_deg(np.asarray(R_est).T @ np.asarray(R_true))
+    n_true, n_est = np.linalg.norm(t_true), np.linalg.norm(t_est)
+    if n_true < min_baseline or n_est == 0:
+        return r_err, float("nan")
+    # atan2 of |cross| and dot keeps small angles exact, where arccos loses them to rounding
+    t_err = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(t_est, t_true)), np.dot(t_est, t_true))))
+    return r_err, min(t_err, 180.0 - t_err)
+
+
+def estimate_relative_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, seed: int = 0,
+                           ransac_px: float = POSE_RANSAC_PX) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(R, t)`` (``X2 = R X1 + t``, ``|t| = 1``) from matches ``(K, 2)`` in pixels, or None
+    when fewer than :data:`MIN_POSE_INLIERS` or the fit fails.
+
+    The points are normalised by each image's intrinsics, an essential matrix is fitted by
+    five-point RANSAC (threshold ``ransac_px`` over the mean focal length, OpenCV's RNG
+    seeded with ``seed`` so a pair gives the same pose every run) and the cheirality check
+    (``cv2.recoverPose``) picks among its decompositions; when RANSAC returns several
+    candidate matrices, the one with the most points in front of both cameras wins.
+    """
+    import cv2
+
+    if len(pts1) < MIN_POSE_INLIERS:
+        return None
+    n1 = cv2.undistortPoints(np.asarray(pts1, np.float64).reshape(-1, 1, 2), np.asarray(K1, float), None).reshape(-1, 2)
+    n2 = cv2.undistortPoints(np.asarray(pts2, np.float64).reshape(-1, 1, 2), np.asarray(K2, float), None).reshape(-1, 2)
+    focal = np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]])
+    cv2.setRNGSeed(int(seed) % 2**31)
+    E, mask = cv2.findEssentialMat(n1, n2, np.eye(3), method=cv2.RANSAC, prob=0.99999, threshold=ransac_px / focal)
+    if E is None or mask is None or E.shape[1] != 3 or not np.isfinite(E).all():
+        return None
+    best, best_good = None, -1
+    for k in range(E.shape[0] // 3):
+        good, R, t, _ = cv2.recoverPose(E[3 * k:3 * k + 3], n1, n2, np.eye(3), mask=mask.copy())
+        if good > best_good:
+            best, best_good = (R, t.ravel()), good
+    return best
+
+
+def pose_seed(run_seed: int, pair_id: str) -> int:
+    """The RANSAC seed of one pair: the run's seed mixed with a stable hash of the pair id,
+    so a pair's pose does not depend on which worker ran it or in what order."""
+    return (int(run_seed) * 1_000_003 + zlib.crc32(pair_id.encode())) % 2**31
+
+
+def pose_auc(errors: np.ndarray, thresholds=POSE_AUC_THRESHOLDS) -> list[float]:
+    """Area under the cumulative error curve up to each threshold, over the threshold.
+
+    ``errors`` ``(N,)`` degrees per pair, ``inf`` (or NaN) for a pair whose pose failed.
+    The curve runs through ``(0, 0)`` and ``(e_i, i / N)`` for the sorted errors, linear
+    between them, and stays at its last value up to the threshold (the LightGlue and
+    glue-factory definition): every error 0 gives 1, every failure 0. Empty input: NaN.
+    """
+    e = np.asarray(errors, float)
+    if e.size == 0:
+        return [float("nan")] * len(thresholds)
+    e = np.sort(np.where(np.isfinite(e), e, np.inf))
+    recall = np.r_[0.0, np.arange(1, len(e) + 1) / len(e)]
+    e = np.r_[0.0, e]
+    out = []
+    for t in thresholds:
+        k = int(np.searchsorted(e, t))
+        x = np.r_[e[:k], t]
+        y = np.r_[recall[:k], recall[k - 1]]
+        out.append(float(np.sum((x[1:] - x[:-1]) * (y[1:] + y[:-1]) / 2) / t))
+    return out
+
+
+# ----------------------------------------------------------------------------- per-pair metrics
+
+
+def pose_ground_truth(T_wc1: np.ndarray, T_wc2: np.ndarray, K1: np.ndarray, hw1: tuple[int, int],
+                      K2: np.ndarray, hw2: tuple[int, int]) -> dict:
+    """A pair's ``gt`` entry (:class:`bench.datasets.Pair`) for views with known poses and
+    intrinsics: plain lists, so it hashes into the run identity and pickles to workers."""
+    return {"type": "pose", "T_wc1": np.asarray(T_wc1, float).tolist(), "T_wc2": np.asarray(T_wc2, float).tolist(),
+            "K1": np.asarray(K1, float).tolist(), "size1": [int(hw1[0]), int(hw1[1])],
+            "K2": np.asarray(K2, float).tolist(), "size2": [int(hw2[0]), int(hw2[1])]}
+
+
+def pose_metrics(gt: dict, pts1: np.ndarray, pts2: np.ndarray, used1: tuple[int, int], used2: tuple[int, int],
+                 seed: int = 0, threshold_px: float = GT_THRESHOLD_PX) -> dict:
+    """The ground-truth columns of one route pair (``gt["type"] == "pose"``) from its inliers
+    ``pts1``, ``pts2`` ``(K, 2)`` in the pixels of the images as matched (sizes ``used``):
+
+    ``gt_consistent`` (fraction of inliers within ``threshold_px`` Sampson distance of the
+    true fundamental matrix, or transfer distance of the rotation homography for a pair
+    without baseline), ``gt_error_px`` and ``gt_median_error_px`` (mean and median),
+    ``verified_inliers`` (the count within the threshold); the relative pose recovered from
+    the inliers: ``rot_error_deg``, ``trans_error_deg``, ``pose_error_deg`` and
+    ``pose_failed`` (too few inliers, or no essential matrix: the errors are NaN and the
+    pair counts as a failure in the AUC). A pair without baseline (the same camera
+    centre: VKITTI's identical-index pairs) has no essential matrix and gets no pose
+    columns.
+    """
+    K1 = scaled_intrinsics(np.array(gt["K1"]), tuple(gt["size1"]), used1)
+    K2 = scaled_intrinsics(np.array(gt["K2"]), tuple(gt["size2"]), used2)
+    T1, T2 = np.array(gt["T_wc1"]), np.array(gt["T_wc2"])
+    err = geometry_errors(geometry_from_poses(T1, T2, K1, K2), pts1, pts2)
+    nan = float("nan")
+    out = {"verified_inliers": int(np.sum(err <= threshold_px)),
+           "gt_consistent": float(np.mean(err <= threshold_px)) if len(err) else nan,
+           "gt_error_px": float(err.mean()) if len(err) else nan,
+           "gt_median_error_px": float(np.median(err)) if len(err) else nan}
+    R_true, t_true = relative_pose(T1, T2)
+    if np.linalg.norm(t_true) < MIN_BASELINE_M:
+        return out  # no baseline: an essential matrix is undefined, so no pose is scored
+    estimate = estimate_relative_pose(pts1, pts2, K1, K2, seed)
+    if estimate is None:
+        return {**out, "rot_error_deg": nan, "trans_error_deg": nan, "pose_error_deg": nan, "pose_failed": True}
+    r_err, t_err = pose_errors(*estimate, R_true, t_true)
+    return {**out, "rot_error_deg": r_err, "trans_error_deg": t_err,
+            "pose_error_deg": r_err if np.isnan(t_err) else max(r_err, t_err), "pose_failed": False}
