@@ -29,9 +29,13 @@ import numpy as np
 
 from bench.config import ConfigError
 
-#: A match is consistent with the ground truth when its error is at most this (pixels): the Sampson
-#: distance to a true fundamental matrix, or the transfer distance under a true homography.
-GT_THRESHOLD_PX = 3.0
+#: A route pair's inlier is verified when its Sampson distance to the true fundamental matrix is at
+#: most this (pixels of the images as matched). Tighter than the 3 px transfer threshold of the
+#: homography pairs (``bench.metrics.GT_THRESHOLD_PX``): a match on a distant point moves only
+#: a few pixels between consecutive route frames, so a 3 px band would pass almost any match near
+#: its true position, wrong ones included; true matches on the synthetic routes have a median of
+#: about 0.2 px.
+SAMPSON_THRESHOLD_PX = 1.0
 #: Pose AUC thresholds (degrees), as in the LightGlue and glue-factory evaluations.
 POSE_AUC_THRESHOLDS = (5, 10, 20)
 #: A pair is localised when its pose error (max of rotation and translation-direction error) is within this.
@@ -250,7 +254,7 @@ def pose_ground_truth(T_wc1: np.ndarray, T_wc2: np.ndarray, K1: np.ndarray, hw1:
 
 
 def pose_metrics(gt: dict, pts1: np.ndarray, pts2: np.ndarray, used1: tuple[int, int], used2: tuple[int, int],
-                 seed: int = 0, threshold_px: float = GT_THRESHOLD_PX) -> dict:
+                 seed: int = 0, threshold_px: float = SAMPSON_THRESHOLD_PX) -> dict:
     """The ground-truth columns of one route pair (``gt["type"] == "pose"``) from its inliers
     ``pts1``, ``pts2`` ``(K, 2)`` in the pixels of the images as matched (sizes ``used``):
 

@@ -9,9 +9,21 @@ import numpy as np
 import pandas as pd
 
 from bench.config import ConfigError
-from bench.geometry import GT_THRESHOLD_PX, LOCALISED_DEG, POSE_AUC_THRESHOLDS, pose_auc, pose_metrics, transfer_errors
+from bench.geometry import (
+    LOCALISED_DEG,
+    POSE_AUC_THRESHOLDS,
+    SAMPSON_THRESHOLD_PX,
+    pose_auc,
+    pose_metrics,
+    transfer_errors,
+)
 
 DEFAULT_THRESHOLDS = (10, 20, 30)
+#: An inlier of a pairs dataset agrees with its ground truth when its error (transfer distance
+#: under the homography, or distance to the epipolar lines of the clicked correspondences) is
+#: at most this many pixels, as in the HPatches evaluations. Route pairs use the Sampson
+#: threshold of :data:`bench.geometry.SAMPSON_THRESHOLD_PX`.
+GT_THRESHOLD_PX = 3.0
 
 
 def max_dead_reckoning(inliers: np.ndarray, positions: np.ndarray, threshold: int) -> float:
@@ -277,10 +289,11 @@ def epipolar_errors(F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.nda
 
 
 def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, native1, used1, native2, used2,
-                         threshold_px: float = GT_THRESHOLD_PX, seed: int = 0) -> dict:
+                         threshold_px: float | None = None, seed: int = 0) -> dict:
     """Ground-truth columns of one pair from its inliers ``pts1``, ``pts2`` ``(K, 2)`` (pixels
     of the images as matched; sizes ``(H, W)``): the fraction of inliers within
-    ``threshold_px`` of the ground truth (``gt_consistent``), their count
+    ``threshold_px`` of the ground truth (default :data:`GT_THRESHOLD_PX`; route pairs
+    :data:`bench.geometry.SAMPSON_THRESHOLD_PX`) (``gt_consistent``), their count
     (``verified_inliers``), and the mean and median error of all inliers.
 
     ``gt["type"]``: ``identity`` or ``homography`` (``gt["file"]`` a 3x3 text matrix): the
@@ -298,7 +311,8 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
         return {}
     kind = gt["type"]
     if kind == "pose":
-        return pose_metrics(gt, pts1, pts2, used1, used2, seed, threshold_px)
+        return pose_metrics(gt, pts1, pts2, used1, used2, seed, threshold_px or SAMPSON_THRESHOLD_PX)
+    threshold_px = threshold_px or GT_THRESHOLD_PX
     if kind in ("identity", "homography"):
         H = np.eye(3) if kind == "identity" else read_homography(Path(gt["file"]))
         err = transfer_errors(scaled_homography(H, native1, used1, native2, used2), pts1, pts2)

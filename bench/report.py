@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from bench.config import ConfigError, load_toml
-from bench.geometry import GT_THRESHOLD_PX, LOCALISED_DEG, POSE_AUC_THRESHOLDS
+from bench.geometry import LOCALISED_DEG, POSE_AUC_THRESHOLDS, SAMPSON_THRESHOLD_PX
 from bench.metrics import DEFAULT_THRESHOLDS, dead_reckoning_table, pose_summary, summarize
 
 KEYS = ["sequence", "conditions"]
@@ -180,7 +180,7 @@ def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEF
     return "\n".join(out)
 
 
-VERIFIED_CAPTION = (f"inliers consistent with the true geometry (Sampson distance at most {GT_THRESHOLD_PX:g} px), "
+VERIFIED_CAPTION = (f"inliers consistent with the true geometry (Sampson distance at most {SAMPSON_THRESHOLD_PX:g} px), "
                     "mean (std)")
 POSE_CAPTION = (f"Relative pose from the inliers: AUC of the pose error (max of rotation and translation-direction "
                 f"error) up to {', '.join(f'{t:g}' for t in POSE_AUC_THRESHOLDS)} degrees, and the share of pairs "

@@ -1,6 +1,8 @@
 """Ground-truth geometry of route pairs: verified inliers, relative pose errors, pose AUC,
 and the pose convention each routes dataset hands over (camera-to-world)."""
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -171,3 +173,127 @@ class TestSummaries:
         assert s["pose_auc_5"] == pytest.approx(pose_auc([1.0, 30.0, 2.0, np.inf])[0])
         assert s["median_rot_error_deg"] == 2.0
 
+
+
+# ----------------------------------------------------------------------------- datasets
+
+
+class TestRouteDatasets:
+    """Each routes dataset hands over camera-to-world poses; a run on one with poses and
+    intrinsics records verified inliers and pose errors per pair."""
+
+    def test_synth_pairs_carry_pose_ground_truth(self):
+        import bench
+
+        ds = bench.dataset("synth-tiny")
+        pairs = ds.pairs("test")
+        assert pairs and all(p.gt and p.gt["type"] == "pose" for p in pairs)
+        K_file, hw = ds.intrinsics("route1", "clone")
+        assert hw == (192, 640) and np.allclose(pairs[0].gt["K1"], K_file)
+        p = pairs[0]
+        np.testing.assert_allclose(p.gt["T_wc2"], ds.poses(p.sequence, p.query_condition)[p.query_index])
+        assert "verified inliers" in ds.ground_truth_note()
+
+    def test_rendered_synth_frames_agree_with_their_poses(self, tmp_path, monkeypatch):
+        """ORB on rendered clone-clone frames: the matches lie on the epipolar lines of the
+        poses as read (camera-to-world), and not on those of displaced poses."""
+        import bench
+        from bench.datasets import RoutesDataset
+
+        kw = {"workers": 0, "progress": False, "verbose": False, "map_condition": "clone", "query_condition": "clone"}
+        df = bench.run("orb", "gray", "synth-tiny", out=tmp_path / "right", **kw)
+        assert (df["gt_consistent"] > 0.9).all() and (df["gt_median_error_px"] < 1.0).all()
+        assert (df["verified_inliers"] >= 0.9 * df["inliers"]).all()
+        assert (df["rot_error_deg"] < 1.0).all() and not df["pose_failed"].any()
+
+        # Along a straight drive the epipolar lines radiate from the point ahead, so the wrong
+        # poses roll every other camera 5 degrees about its optical axis: every point of a
+        # pair moves across its line. An inverted pose would go unseen here (it keeps the epipole ahead);
+        # TestWrongAnswersAreCaught catches that on a turning camera.
+        truth = RoutesDataset.camera_poses
+        a = np.radians(5.0)
+        roll = np.array([[np.cos(a), -np.sin(a), 0, 0], [np.sin(a), np.cos(a), 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+        def rolled(self, route, condition):
+            T = truth(self, route, condition).copy()
+            T[1::2] = T[1::2] @ roll
+            return T
+
+        monkeypatch.setattr(RoutesDataset, "camera_poses", rolled)
+        wrong = bench.run("orb", "gray", "synth-tiny", out=tmp_path / "wrong", **kw)
+        assert (wrong["gt_consistent"] < 0.5).all() and (wrong["rot_error_deg"] > 4).all()
+
+    def test_a_spec_without_intrinsics_gets_counts_only(self, tmp_path):
+        import bench
+        from tests.test_run import write_routes
+
+        ds = bench.dataset(str(write_routes(tmp_path)))
+        assert all(p.gt is None for p in ds.pairs("test"))
+        assert "positions" in ds.ground_truth_note()
+        df = bench.run("orb", "gray", ds, workers=0, out=tmp_path / "res", progress=False, verbose=False)
+        assert "verified_inliers" not in df and "pose_error_deg" not in df
+
+    def test_vkitti_poses_are_camera_to_world_with_the_documented_camera(self, tmp_path):
+        from bench.adapters.vkitti import VKITTI1_INTRINSICS
+        from bench.datasets import load_dataset
+        from tests.test_adapters_common import SPEC_DIR
+        from tests.test_adapters_vkitti import world_to_camera, write_vkitti1
+
+        write_vkitti1(tmp_path / "data")
+        ds = load_dataset(SPEC_DIR / "vkitti.toml", data_root=tmp_path / "data")
+        T = ds.camera_poses("0001", "clone")
+        for k in range(len(T)):
+            np.testing.assert_allclose(T[k] @ world_to_camera(k), np.eye(4), atol=1e-9)
+        K_, hw = ds.intrinsics("0001", "clone")
+        assert hw == (375, 1242) and (K_[0, 0], K_[1, 1], K_[0, 2], K_[1, 2]) == VKITTI1_INTRINSICS[:4]
+        (p, *_) = ds.pairs("test-0001")
+        assert p.gt["type"] == "pose" and np.allclose(p.gt["T_wc1"], T[p.map_index])
+
+    def test_vkitti2_reads_intrinsic_txt_of_its_camera(self, tmp_path):
+        from bench.datasets import load_dataset
+        from tests.test_adapters_common import SPEC_DIR
+        from tests.test_adapters_vkitti import write_vkitti2
+
+        write_vkitti2(tmp_path / "data")
+        ds = load_dataset(SPEC_DIR / "vkitti2.toml", data_root=tmp_path / "data")
+        assert ds.intrinsics("Scene01", "clone") is None  # no intrinsic.txt: no ground-truth geometry
+        assert ds.pairs("test-Scene01")[0].gt is None
+        (tmp_path / "data" / "Scene01" / "clone" / "intrinsic.txt").write_text(
+            "frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]\n0 0 725.0087 725.0087 620.5 187\n0 1 700 700 600 180\n")
+        K_, hw = ds.intrinsics("Scene01", "clone")
+        assert hw == (375, 1242) and K_[0, 0] == pytest.approx(725.0087) and K_[1, 2] == 187
+
+    def test_position_only_adapters_have_no_ground_truth_geometry(self, tmp_path):
+        from bench.datasets import load_dataset
+        from tests.test_adapters_folders import FOLDERS
+        from tests.test_adapters_folders import write_routes as write_folders
+
+        write_folders(tmp_path / "data")
+        ds = load_dataset(FOLDERS, data_root=tmp_path / "data")
+        route, cond = ds.route_names[0], ds.condition_names[0]
+        assert ds.camera_poses(route, cond) is None
+        assert all(p.gt is None for p in ds.pairs("test"))
+        assert "positions" in ds.ground_truth_note()
+
+
+class TestTables:
+    def test_table_metrics_on_a_route_run_and_a_pairs_run(self, tmp_path, capsys):
+        import bench
+        from bench.cli import main
+
+        kw = {"workers": 0, "progress": False, "verbose": False, "limit": 4}
+        route = bench.run("orb", "gray", "synth-tiny", out=tmp_path, **kw).attrs["run_dir"]
+        pairs = bench.run("orb", "gray", "hpatches-pairs", out=tmp_path, **kw).attrs["run_dir"]
+        capsys.readouterr()  # the runs' own summaries
+        assert main(["table", route, "--metrics", "verified,pose"]) == 0
+        out = capsys.readouterr().out
+        assert "Table I (verified)" in out and "AUC@5" in out and "localised" in out
+        assert "Table I: inlier" not in out  # only what was asked for
+        assert main(["table", pairs, "--metrics", "pose"]) == 0
+        assert "No relative pose errors in these runs" in capsys.readouterr().out
+        assert main(["table", route, "--metrics", "inliers,posee"]) == 2
+        assert "posee" in capsys.readouterr().err
+        summary = (Path(route) / "summary.md").read_text()
+        assert "Table I (verified)" in summary and "AUC@10" in summary
+        csv = pd.read_csv(Path(route) / "summary.csv")
+        assert {"mean_verified", "pose_auc_5", "pose_auc_10", "pose_auc_20", "localised"} <= set(csv.columns)
