@@ -20,7 +20,7 @@ import pandas as pd
 
 from bench import registry
 from bench.config import ConfigError, stable_hash
-from bench.datasets import Dataset, Pair, load_dataset
+from bench.datasets import Dataset, Pair, RoutesDataset, load_dataset
 from bench.executor import parallel_imap
 from bench.geometry import pose_seed
 from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
@@ -308,6 +308,8 @@ def run(
         if verbose:
             print(f"[bench] {store.run_id}: {len(pairs)} pairs ({len(pairs) - len(todo)} reused), "
                   f"{ds.name} split {kwargs.get('split', 'test')}, resize {ds.resize.describe()}", file=sys.stderr)
+            if isinstance(ds, RoutesDataset):
+                print(f"[bench] ground truth: {ds.ground_truth_note()}", file=sys.stderr)
         for note in notes:
             print(f"[bench] warning: {note}", file=sys.stderr)
         t0 = time.perf_counter()
