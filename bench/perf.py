@@ -345,7 +345,8 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
         per_pair = t["extractions"].mean() if "extractions" in t else 2.0
         note = "" if "extractions" in t else " (no per-image step: both images of every pair)"
         lines.append(f"  {side:8s} median wall {statistics.median(wall):7.1f} s "
-                     f"({len(t) / statistics.median(wall):6.1f} pairs/s), detections per pair {per_pair:.2f}{note}")
+                     f"({len(t) / statistics.median(wall):6.1f} pairs/s), detections per pair {per_pair:.2f}{note}, "
+                     f"median {t['seconds'].median() * 1e3:.1f} ms per pair in its worker (the records' seconds)")
     ratio = statistics.median(walls["this"]) / statistics.median(walls["baseline"])
     cols = ["inliers", "matches"]
     same = tables["this"].index.equals(tables["baseline"].index) and tables["this"][cols].equals(tables["baseline"][cols])

@@ -213,3 +213,17 @@ class TestRunGrid:
                    "--out", str(tmp_path / "r")])
         assert rc == 2 and "orb" in capsys.readouterr().err
         assert not (tmp_path / "r").exists()
+
+
+def test_grid_report_shows_verified_and_pose_tables_where_the_dataset_has_geometry(tmp_path, routes_spec, capsys):
+    out = tmp_path / "r"
+    assert main(["grid", "--matcher", "orb", "--transform", "gray", "--transform", "clahe", "--dataset", "synth-tiny",
+                 "--dataset", str(routes_spec), "--limit", "3", "--workers", "0", "--out", str(out), "--quiet",
+                 "--no-figures"]) == 0
+    (folder,) = out.glob("grid-*")
+    report = (folder / "report.md").read_text()
+    synth, tiny = report.split("## tiny, orb")
+    assert "Table I (verified)" in synth and "AUC@5" in synth
+    assert "| Test sequence | AUC@5 gray | AUC@5 clahe |" in synth  # one column per cell, figure by figure
+    assert "verified" not in tiny and "AUC" not in tiny  # positions only: counts alone
+    assert "Relative pose" in (folder / "report.tex").read_text()
