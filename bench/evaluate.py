@@ -22,7 +22,6 @@ from bench import registry
 from bench.config import ConfigError, stable_hash
 from bench.datasets import Dataset, Pair, RoutesDataset, load_dataset
 from bench.executor import parallel_imap
-from bench.geometry import pose_seed
 from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
 from bench.matching import FeatureCache, MatchResult
 from bench.metrics import ground_truth_metrics
@@ -68,7 +67,6 @@ def init_worker(job: dict) -> None:
     _STATE["transform"] = make_transform(job["transform"], job["transform_conf"], job["weights"]).eval()
     _STATE["matcher"] = make_matcher(job["matcher"], job["seed"], job["matcher_conf"])
     _STATE["names"] = (job["matcher"], job["transform"])
-    _STATE["seed"] = job["seed"]
     # Per-run, per-worker caches (pairs sharing an image are scheduled to one worker):
     # decoded images by path, and the matcher's per-image features by image bytes.
     _STATE["features"] = FeatureCache(_STATE["matcher"])
@@ -127,8 +125,7 @@ def evaluate_pair(pair: Pair) -> dict:
     }
     if pair.gt:
         p1, p2 = result.inlier_points()
-        record.update(ground_truth_metrics(pair.gt, p1, p2, native1, img1.shape[:2], native2, img2.shape[:2],
-                                           seed=pose_seed(_STATE.get("seed", 0), pair.pair_id)))
+        record.update(ground_truth_metrics(pair.gt, p1, p2, native1, img1.shape[:2], native2, img2.shape[:2]))
     record["seconds"] = time.perf_counter() - t0  # the ground-truth checks included
     return record
 

@@ -289,7 +289,7 @@ def epipolar_errors(F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.nda
 
 
 def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, native1, used1, native2, used2,
-                         threshold_px: float | None = None, seed: int = 0) -> dict:
+                         threshold_px: float | None = None) -> dict:
     """Ground-truth columns of one pair from its inliers ``pts1``, ``pts2`` ``(K, 2)`` (pixels
     of the images as matched; sizes ``(H, W)``): the fraction of inliers within
     ``threshold_px`` of the ground truth (default :data:`GT_THRESHOLD_PX`; route pairs
@@ -305,13 +305,13 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
     line: the fraction is an upper bound on correct matches, a point-wise check would be
     a (much lower) lower bound. ``pose`` (route pairs with camera poses and intrinsics):
     the Sampson distance to the true fundamental matrix, and the relative pose recovered
-    from the inliers (:func:`bench.geometry.pose_metrics`; ``seed`` seeds its RANSAC).
+    from the inliers (:func:`bench.geometry.pose_metrics`).
     """
     if not gt:
         return {}
     kind = gt["type"]
     if kind == "pose":
-        return pose_metrics(gt, pts1, pts2, used1, used2, seed, threshold_px or SAMPSON_THRESHOLD_PX)
+        return pose_metrics(gt, pts1, pts2, used1, used2, threshold_px or SAMPSON_THRESHOLD_PX)
     threshold_px = threshold_px or GT_THRESHOLD_PX
     if kind in ("identity", "homography"):
         H = np.eye(3) if kind == "identity" else read_homography(Path(gt["file"]))

@@ -60,7 +60,7 @@ class TestKnownAnswer:
     def test_exact_correspondences_have_zero_error_and_full_auc(self):
         p1, p2 = matches()
         gt = pose_ground_truth(T1, T2, K, HW, K, HW)
-        m = pose_metrics(gt, p1, p2, HW, HW, seed=0)
+        m = pose_metrics(gt, p1, p2, HW, HW)
         assert m["verified_inliers"] == 200 and m["gt_consistent"] == 1.0
         assert m["gt_median_error_px"] < 1e-6
         assert m["rot_error_deg"] < 0.05 and m["trans_error_deg"] < 0.05 and not m["pose_failed"]
@@ -131,6 +131,13 @@ class TestWrongAnswersAreCaught:
         assert m["pose_failed"] and np.isnan(m["pose_error_deg"]) and m["verified_inliers"] == 4
         assert estimate_relative_pose(p1, p2, K, K) is None
 
+    def test_degenerate_matches_fail_the_pose_not_the_pair(self):
+        # Zero flow (each point matched to itself) makes OpenCV's five-point solver raise;
+        # on night pairs with a handful of inliers that ended a pair with an error.
+        pts = np.random.default_rng(0).uniform([0, 0], [640, 192], (10, 2))
+        m = pose_metrics(pose_ground_truth(T1, T2, K, HW, K, HW), pts, pts.copy(), HW, HW)
+        assert m["pose_failed"] and np.isnan(m["rot_error_deg"])
+
     def test_no_baseline_scores_the_rotation_homography_and_no_pose(self):
         T_b = pose(2.0, [0, 0, 0])
         p1, p2 = matches(T1, T_b)
@@ -138,11 +145,11 @@ class TestWrongAnswersAreCaught:
         assert m["verified_inliers"] == 200 and m["gt_median_error_px"] < 1e-6
         assert "pose_failed" not in m
 
-    def test_the_same_seed_gives_the_same_pose(self):
+    def test_a_pair_gives_the_same_pose_every_time(self):
         p1, p2 = matches(n=60)
         noisy = p2 + np.random.default_rng(2).normal(0, 0.7, p2.shape)
         gt = pose_ground_truth(T1, T2, K, HW, K, HW)
-        a, b = pose_metrics(gt, p1, noisy, HW, HW, seed=3), pose_metrics(gt, p1, noisy, HW, HW, seed=3)
+        a, b = pose_metrics(gt, p1, noisy, HW, HW), pose_metrics(gt, p1, noisy, HW, HW)
         assert a == b
 
 
