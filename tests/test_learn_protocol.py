@@ -125,3 +125,116 @@ def test_headline_path_trains_then_finds(tmp_path, tiny_preset):
     again = bench.run("test-orb-tiny", "sumlog", str(spec), no_train=True, **kw)
     assert again.attrs["run_dir"] == df.attrs["run_dir"]
     assert again["inliers"].tolist() == df["inliers"].tolist()
+
+
+PAYLOAD_RUN = "the checkpoint's pickle ran code"
+
+
+class _RunsShellCommand:
+    """Pickles to ``os.system(command)``: what a booby-trapped checkpoint holds."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+
+    def __reduce__(self):
+        import os
+
+        return os.system, (self.command,)
+
+
+def _cli_run_weights(tmp_path, weights, capsys) -> tuple[int, str]:
+    from bench.cli import main
+    from tests.test_robustness import write_pairs
+
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    code = main(["run", "--transform", "sumlog", "--weights", str(weights), "--dataset", str(spec), "--workers", "0",
+                 "--out", str(tmp_path / "out"), "--quiet"])
+    return code, capsys.readouterr().err
+
+
+class TestCheckpointsRunNoCode:
+    def test_malicious_pickle_is_refused_without_running(self, tmp_path, capsys):
+        marker = tmp_path / "pwned"
+        evil = tmp_path / "evil.pt"
+        torch.save({"format": C.CHECKPOINT_FORMAT, "transform": "sumlog", "transform_conf": {},
+                    "transform_state": {}, "meta": {"x": _RunsShellCommand(f"touch '{marker}'")}}, evil)
+        with pytest.raises(ConfigError, match=r"evil\.pt: refused without running it: the file holds Python objects "
+                                              r"\(posix\.system\)"):
+            C.load_checkpoint(evil)
+        assert not marker.exists(), PAYLOAD_RUN
+        with pytest.raises(ConfigError, match="refused without running it"):
+            C.load_proxy(evil)
+        assert not marker.exists(), PAYLOAD_RUN
+        code, err = _cli_run_weights(tmp_path, evil, capsys)
+        assert code == 2 and err.startswith(f"error: {evil}: refused without running it") and "Traceback" not in err
+        assert not marker.exists(), PAYLOAD_RUN
+
+    def test_old_checkpoints_with_numpy_metrics_still_load(self, tmp_path):
+        import numpy as np
+
+        path = _sumlog_checkpoint(tmp_path / "s.pt")
+        obj = C.load_checkpoint(path)
+        obj["meta"]["metrics"] = {"val": np.float64(12.5), "n": np.int64(3)}
+        torch.save(obj, path)  # as 0.2.0 wrote them: numpy scalars pickled as such
+        assert C.load_checkpoint(path)["meta"]["metrics"] == {"val": 12.5, "n": 3}
+
+    def test_new_checkpoints_hold_plain_data_only(self, tmp_path):
+        import numpy as np
+
+        t = bench.transform("sumlog", init_weights=[0.3, 0.6, 0.1])
+        path = C.save_checkpoint(tmp_path / "s.pt", t, {"metrics": {"val": np.float64(1.5)}, "folder": tmp_path})
+        assert torch.serialization.get_unsafe_globals_in_checkpoint(path) == []
+        meta = C.load_checkpoint(path)["meta"]
+        assert type(meta["metrics"]["val"]) is float and meta["folder"] == str(tmp_path)
+
+    @pytest.mark.parametrize("content, message", [
+        (b"", "empty file (0 bytes); expected a checkpoint written by `python -m bench train`"),
+        (b"these are not weights\n", "not a readable torch file (neither a torch archive nor a pickle)"),
+        (b"PK\x03\x04 truncated zip", "not a readable torch file (a damaged torch archive: PytorchStreamReader failed"),
+    ])
+    def test_unreadable_file_is_one_line_exit_2(self, tmp_path, capsys, content, message):
+        bad = tmp_path / "w.pt"
+        bad.write_bytes(content)
+        code, err = _cli_run_weights(tmp_path, bad, capsys)
+        assert code == 2 and err.startswith(f"error: {bad}: {message}"), err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+    @pytest.mark.parametrize("field, value, message", [
+        ("transform_conf", [1, 2], "checkpoint field 'transform_conf' is a list; expected a table of options"),
+        ("transform", 7, "checkpoint field 'transform' is a int; expected a transform name"),
+        ("meta", "x", "checkpoint field 'meta' is a str; expected a table of metadata"),
+        ("transform_state", {"raw": [1.0]}, "checkpoint field 'transform_state' entry 'raw' is a list; expected a tensor"),
+    ])
+    def test_metadata_of_the_wrong_type_is_one_line_exit_2(self, tmp_path, capsys, field, value, message):
+        path = _sumlog_checkpoint(tmp_path / "s.pt")
+        obj = C.load_checkpoint(path)
+        obj[field] = value
+        torch.save(obj, path)
+        code, err = _cli_run_weights(tmp_path, path, capsys)
+        assert code == 2 and err.startswith(f"error: {path}: {message}"), err
+
+    def test_weights_of_the_wrong_shape_is_one_line_exit_2(self, tmp_path, capsys):
+        path = _sumlog_checkpoint(tmp_path / "s.pt")
+        obj = C.load_checkpoint(path)
+        key = next(iter(obj["transform_state"]))
+        obj["transform_state"][key] = torch.ones(17)
+        torch.save(obj, path)
+        code, err = _cli_run_weights(tmp_path, path, capsys)
+        assert code == 2 and err.startswith(f"error: {path}: its weights do not fit a 'sumlog'"), err
+
+    @pytest.mark.parametrize("value, message", [
+        (float("nan"), "has 1 non-finite value(s) (NaN or inf)"),
+        (float("inf"), "has 1 non-finite value(s) (NaN or inf)"),
+        (0.0, "every weight is zero"),
+    ])
+    def test_degenerate_weights_are_refused(self, tmp_path, value, message):
+        path = _sumlog_checkpoint(tmp_path / "s.pt")
+        obj = C.load_checkpoint(path)
+        state = obj["transform_state"]
+        for key, tensor in state.items():
+            if tensor.is_floating_point():
+                state[key] = torch.zeros_like(tensor) if value == 0.0 else tensor.clone().flatten().index_fill(
+                    0, torch.tensor([0]), value).view_as(tensor)
+        torch.save(obj, path)
+        with pytest.raises(ConfigError, match=__import__("re").escape(message)):
+            C.load_trained_transform(path)

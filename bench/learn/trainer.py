@@ -27,6 +27,7 @@ from bench.learn.checkpoint import (
     load_proxy,
     load_trained_transform,
     save_checkpoint,
+    torch_load_safely,
     torch_save_atomic,
 )
 from bench.learn.config import TrainConfig
@@ -139,7 +140,7 @@ class Trainer:
         self.proxy_dir = pdir
         start_epoch, state = 0, None
         if pfile.is_file():
-            state = torch.load(pfile, map_location="cpu", weights_only=False)
+            state = torch_load_safely(pfile, "proxy file")
             if state.get("finished") and cfg.resume:
                 proxy = MatcherProxy.from_config(state["proxy_config"]).to(self.device)
                 proxy.load_state_dict(state["proxy_state"])
