@@ -21,7 +21,7 @@ import pandas as pd
 from bench import registry
 from bench.config import ConfigError, stable_hash
 from bench.datasets import Dataset, Pair, load_dataset
-from bench.executor import parallel_imap
+from bench.executor import interrupted_by_user, parallel_imap
 from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
 from bench.matching import FeatureCache, MatchResult
 from bench.metrics import ground_truth_metrics
@@ -30,6 +30,10 @@ from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
 
 class MatchResultError(ValueError):
     """A matcher returned something the harness cannot count (checked at the boundary)."""
+
+
+class TransformOutputError(ValueError):
+    """A transform returned grays the harness cannot use (checked at the boundary)."""
 
 DEFAULT_DATASET = "synth"
 IMAGE_CACHE_SIZE = 32  # decoded images kept per worker (an image's pairs run back to back)
@@ -103,11 +107,11 @@ def evaluate_pair(pair: Pair) -> dict:
             f"{pair.image2}: {img2.shape[1]}x{img2.shape[0]}); set a resize policy (spec [images] resize = 'HxW' "
             "or --resize HxW)"
         )
-    gray1, gray2 = _STATE["transform"].apply_uint8(img1, img2)
     cache = _STATE.get("features")
     before = cache.extractions if cache is not None else 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        gray1, gray2 = apply_transform(_STATE["transform"], img1, img2, _STATE["names"][1])
         result = _STATE["matcher"].match(gray1, gray2, cache=cache)
     check_match_result(result, gray1.shape, gray2.shape, _STATE["names"][0])
     extractions = cache.extractions - before if cache is not None and _STATE["matcher"].splits() else 2
@@ -127,6 +131,69 @@ def evaluate_pair(pair: Pair) -> dict:
         p1, p2 = result.inlier_points()
         record.update(ground_truth_metrics(pair.gt, p1, p2, native1, img1.shape[:2], native2, img2.shape[:2]))
     return record
+
+
+#: How far a float output may stray outside [0, 1]: float rounding (a luma whose
+#: weights sum to 1 in float32), well below half a gray level, so clipping it moves no byte.
+OUTPUT_RANGE_SLACK = 1e-4
+
+
+def apply_transform(transform, img1: np.ndarray, img2: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The two ``(H, W)`` uint8 grays of ``transform`` on a pair, checked where they
+    enter the harness (:func:`check_transform_output`). A transform on the default
+    path is checked on its float output, before :func:`~bench.transform_base.to_uint8`
+    would clip NaN and out-of-range values into plausible bytes."""
+    from bench.transform_base import Transform, to_uint8
+
+    if type(transform).apply_uint8 is Transform.apply_uint8:
+        out = check_transform_output(transform.apply_float(img1, img2), img1, img2, name)
+        gray1, gray2 = to_uint8(out[0])[0], to_uint8(out[1])[0]
+    else:
+        gray1, gray2 = check_transform_output(transform.apply_uint8(img1, img2), img1, img2, name)
+    for which, gray, rgb in ((1, gray1, img1), (2, gray2, img2)):
+        if gray.size and gray.min() == gray.max() and rgb.min() != rgb.max():
+            warnings.warn(f"transform {name!r} turned image {which} into a constant gray {int(gray.flat[0])}: no "
+                          "feature can be found in it (a degenerate transform or checkpoint?)", stacklevel=2)
+    return gray1, gray2
+
+
+def check_transform_output(out: Any, img1: np.ndarray, img2: np.ndarray, transform: str) -> tuple:
+    """``out`` if it is a pair of grays the harness can use, else :class:`TransformOutputError`.
+
+    ``(gray1, gray2)``, each either float ``(1, 1, H, W)`` (what ``forward`` returns for
+    one pair), finite and in ``[0, 1]``, or ``(H, W)`` uint8 (what ``apply_uint8``
+    returns), ``H, W`` those of the input images. Without this a NaN output became 0
+    inliers, an out-of-range one was clipped, and a ``(1, 3, H, W)`` one was reduced to
+    its first (red) channel, all silently.
+    """
+    import torch
+
+    where = f"transform {transform!r} returned"
+    if not isinstance(out, (tuple, list)) or len(out) != 2:
+        raise TransformOutputError(f"{where} {type(out).__name__}; a transform returns a pair (gray1, gray2)")
+    for which, gray, rgb in ((1, out[0], img1), (2, out[1], img2)):
+        h, w = rgb.shape[:2]
+        if torch.is_tensor(gray) and gray.is_floating_point():
+            if tuple(gray.shape) != (1, 1, h, w):
+                raise TransformOutputError(f"{where} gray{which} of shape {tuple(gray.shape)} for a {w}x{h} image; "
+                                           f"expected (1, 1, {h}, {w}): one gray channel per image (B, 1, H, W)")
+            bad = int((~torch.isfinite(gray)).sum())
+            if bad:
+                raise TransformOutputError(f"{where} {bad} non-finite value(s) (NaN or inf) of {gray.numel()} in "
+                                           f"gray{which}; its output must be finite, in [0, 1]")
+            lo, hi = float(gray.min()), float(gray.max())
+            if lo < -OUTPUT_RANGE_SLACK or hi > 1 + OUTPUT_RANGE_SLACK:
+                raise TransformOutputError(f"{where} gray{which} with values in [{lo:.4g}, {hi:.4g}]; expected [0, 1] "
+                                           "(rescale it, e.g. with bench.transform_base.rescale_pair)")
+        elif isinstance(gray, np.ndarray):
+            if gray.dtype != np.uint8 or gray.shape != (h, w):
+                raise TransformOutputError(f"{where} gray{which} of shape {gray.shape} dtype {gray.dtype} from "
+                                           f"apply_uint8 for a {w}x{h} image; expected ({h}, {w}) uint8")
+        else:
+            kind = f"{type(gray).__name__} {getattr(gray, 'dtype', '')}".strip()
+            raise TransformOutputError(f"{where} gray{which} as {kind}; expected a float tensor (B, 1, H, W) in "
+                                       "[0, 1] from forward, or an (H, W) uint8 array from apply_uint8")
+    return tuple(out)
 
 
 def check_match_result(result: Any, shape1: tuple[int, int], shape2: tuple[int, int], matcher: str) -> MatchResult:
@@ -185,7 +252,11 @@ def evaluate_pair_or_error(pair: Pair) -> dict:
     ``traceback``, matcher, transform) so that one bad pair does not stop the run."""
     try:
         return evaluate_pair(pair)
-    except Exception as exc:  # noqa: BLE001 - any plugin bug or bad file: record it, go on
+    except BaseException as exc:  # any plugin bug or bad file: record it, go on
+        # A plugin calling sys.exit() or raising KeyboardInterrupt fails its pair; only a
+        # Ctrl-C (or SIGTERM) this process received stops the run.
+        if isinstance(exc, KeyboardInterrupt) and interrupted_by_user():
+            raise
         return error_record(pair, *_STATE.get("names", ("?", "?")), f"{type(exc).__name__}: {exc}",
                             traceback.format_exc())
 

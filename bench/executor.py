@@ -34,7 +34,7 @@ from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from functools import partial
 from typing import Any, Protocol
 
@@ -112,6 +112,45 @@ def single_thread() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
+
+
+_USER_INTERRUPTS = 0  # SIGINT / SIGTERM received by this process while items ran in it
+
+
+def interrupted_by_user() -> bool:
+    """Whether this process received SIGINT or SIGTERM while :func:`parallel_imap` ran
+    items in it: a :class:`KeyboardInterrupt` is then the user's Ctrl-C (or a ``kill``),
+    which stops the run; otherwise a plugin raised it, and only its item fails. In a
+    pool worker it is always a plugin's (workers ignore SIGINT)."""
+    return _USER_INTERRUPTS > 0
+
+
+@contextmanager
+def _noting_user_interrupts():
+    """Count SIGINT and SIGTERM for :func:`interrupted_by_user`, then let the handler
+    that was there act (Python's raises KeyboardInterrupt, as ``bench.cli``'s does for SIGTERM)."""
+    global _USER_INTERRUPTS
+    previous: dict[int, Any] = {}
+
+    def note(signum, frame):
+        global _USER_INTERRUPTS
+        _USER_INTERRUPTS += 1
+        handler = previous.get(signum)
+        if callable(handler):
+            handler(signum, frame)
+        raise KeyboardInterrupt
+
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, note)
+    except ValueError:  # not the main thread: signals are not ours to handle
+        pass
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        _USER_INTERRUPTS = 0
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -233,12 +272,15 @@ def parallel_imap(
             # comes, so an interruption loses nothing finished.
             results: Iterator[Any] = ((fn(item) for item in task) if affinity is not None else run(task)
                                       for task in tasks)
+            noting = _noting_user_interrupts()
         else:
             results = _pool_imap(run, tasks, min(workers, len(tasks)), initializer, initargs, ordered, crash)
-        for result in results:
-            for one in (result if affinity is not None else (result,)):
-                yield one
-                bar.update()
+            noting = nullcontext()
+        with noting:
+            for result in results:
+                for one in (result if affinity is not None else (result,)):
+                    yield one
+                    bar.update()
     finally:
         bar.close()
 

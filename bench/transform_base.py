@@ -63,10 +63,17 @@ class Transform(nn.Module):
         and :func:`to_uint8`. A transform may override it with an exact integer path
         (Gray does) when that gives the same bytes faster.
         """
+        g1, g2 = self.apply_float(img1, img2)
+        return to_uint8(g1)[0], to_uint8(g2)[0]
+
+    def apply_float(self, img1: np.ndarray, img2: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`forward` without gradients on two ``(H, W, 3)`` uint8 RGB images: its
+        ``(1, 1, H, W)`` outputs before :func:`to_uint8`, which the harness checks
+        (``bench.evaluate.check_transform_output``) since the conversion would clip a NaN
+        or an out-of-range value away silently."""
         device = next(self.parameters(), torch.empty(0)).device
         with torch.no_grad():
-            g1, g2 = self(from_uint8_rgb(img1).to(device), from_uint8_rgb(img2).to(device))
-        return to_uint8(g1)[0], to_uint8(g2)[0]
+            return self(from_uint8_rgb(img1).to(device), from_uint8_rgb(img2).to(device))
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v!r}" for k, v in self.conf.items())

@@ -58,7 +58,61 @@ class Faulty(Matcher):
             good.keypoints2[0] = (500.0, 10.0)
         if fault == "badindex":
             good.matches[0, 1] = len(good.keypoints2)
+        if fault == "exit":
+            raise SystemExit(3)
+        if fault == "interrupt":
+            raise KeyboardInterrupt("plugin's own")
+        if fault == "sigint":  # a real Ctrl-C reaching the process that runs the pair
+            import signal, time
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
         return good
+
+
+import torch
+from bench.transform_base import Transform
+
+
+@register("transform", "faulty-t")
+class FaultyTransform(Transform):
+    """Luma; on a marked pair (second image white at (0, 0)) the output ``fault`` names."""
+    description = "test transform that misbehaves on purpose"
+    default_conf = {"fault": "nan"}
+
+    def forward(self, rgb1, rgb2):
+        g1, g2 = (x.mean(dim=1, keepdim=True) for x in (rgb1, rgb2))
+        if not bool((rgb2[0, :, 0, 0] == 1).all()):
+            return g1, g2
+        fault = self.conf["fault"]
+        if fault == "nan":
+            g2 = g2.clone()
+            g2[..., 5, 5] = float("nan")
+        if fault == "range":
+            g2 = g2 * 300  # forgot to rescale: would be clipped to mostly white
+        if fault == "rgb":
+            g2 = rgb2  # three channels: the red one would be used
+        if fault == "constant":
+            g2 = torch.full_like(g2, 0.5)
+        if fault == "single":
+            return g2
+        return g1, g2
+
+
+@register("transform", "faulty-u8")
+class FaultyUint8(Transform):
+    """An apply_uint8 override that returns the wrong dtype or size on a marked pair."""
+    description = "test transform, integer path"
+    default_conf = {"fault": "int64"}
+
+    def apply_uint8(self, img1, img2):
+        g1, g2 = img1.mean(axis=2).astype(np.uint8), img2.mean(axis=2).astype(np.uint8)
+        if img2[0, 0, 0] != 255:
+            return g1, g2
+        if self.conf["fault"] == "int64":
+            return g1, g2.astype(np.int64)
+        if self.conf["fault"] == "small":
+            return g1, g2[:-1]
+        return g1, g2
 '''
 
 PAIRS = 4
@@ -172,6 +226,76 @@ class TestOneBadPair:
         df = err.value.table.set_index("pair_id")
         assert df["error"].notna().tolist() == [False, False, True, False]
         assert (df.drop(index="p2")["inliers"] == 32).all()
+
+
+class TestPluginExitsAndInterrupts:
+    """A plugin's sys.exit() or KeyboardInterrupt fails its pair; a real Ctrl-C stops the run."""
+
+    @pytest.mark.parametrize("workers", [0, 2])
+    @pytest.mark.parametrize("fault, message", [("exit", "SystemExit: 3"),
+                                                ("interrupt", "KeyboardInterrupt: plugin's own")])
+    def test_recorded_as_a_failed_pair(self, faulty, tmp_path, fault, message, workers):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="1 of 4 pairs failed") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": fault}, workers=workers)
+        (rec,) = err.value.failed
+        assert rec["pair_id"] == "p2" and rec["error"] == message
+        df = err.value.table.set_index("pair_id")
+        assert (df.drop(index="p2")["inliers"] == 32).all()
+
+    def test_a_real_ctrl_c_still_stops_the_run(self, faulty, tmp_path):
+        plugin, spec = faulty
+        with pytest.raises(KeyboardInterrupt):
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "sigint"}, workers=0)
+        (run_dir,) = (tmp_path / "out").iterdir()
+        kept = [json.loads(line)["pair_id"] for line in (run_dir / "pairs.jsonl").read_text().splitlines()]
+        assert kept == ["p0", "p1"]  # the pairs before the interrupted one, and no error record for it
+
+
+class TestTransformOutput:
+    """Transform output is checked where it enters the harness, as a MatchResult is."""
+
+    @pytest.mark.parametrize("transform, fault, message", [
+        ("faulty-t", "nan", r"transform 'faulty-t' returned 1 non-finite value\(s\) \(NaN or inf\) of 2304 in gray2"),
+        ("faulty-t", "range", r"returned gray2 with values in \[\d.*\]; expected \[0, 1\]"),
+        ("faulty-t", "rgb", r"returned gray2 of shape \(1, 3, 48, 48\) for a 48x48 image; expected \(1, 1, 48, 48\)"),
+        ("faulty-t", "single", "returned Tensor; a transform returns a pair \\(gray1, gray2\\)"),
+        ("faulty-u8", "int64", r"gray2 of shape \(48, 48\) dtype int64 from apply_uint8 .* expected \(48, 48\) uint8"),
+        ("faulty-u8", "small", r"gray2 of shape \(47, 48\) dtype uint8 from apply_uint8 for a 48x48 image"),
+    ])
+    def test_bad_output_fails_its_pair_with_the_reason(self, faulty, tmp_path, transform, fault, message):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="1 of 4 pairs failed") as err:
+            bench.run("faulty", transform, str(spec), workers=0, out=tmp_path / "out", progress=False, verbose=False,
+                      plugins=(str(plugin),), transform_conf={"fault": fault}, matcher_conf={"fault": "none"})
+        (rec,) = err.value.failed
+        assert rec["pair_id"] == "p2" and rec["error"].startswith("TransformOutputError: ")
+        assert __import__("re").search(message, rec["error"]), rec["error"]
+
+    def test_constant_output_of_a_textured_image_is_a_warning(self, faulty, tmp_path):
+        plugin, spec = faulty
+        df = bench.run("faulty", "faulty-t", str(spec), workers=0, out=tmp_path / "out", progress=False,
+                       verbose=False, plugins=(str(plugin),), transform_conf={"fault": "constant"},
+                       matcher_conf={"fault": "none"} | {"marker": str(tmp_path / "absent")})
+        warn = df.set_index("pair_id")["warning"].fillna("")
+        assert warn["p2"] == ("transform 'faulty-t' turned image 2 into a constant gray 128: no feature can be found "
+                              "in it (a degenerate transform or checkpoint?)")
+        assert (warn.drop(index="p2") == "").all()
+
+    def test_valid_outputs_pass_unchanged(self):
+        import torch
+
+        from bench.evaluate import TransformOutputError, check_transform_output
+
+        rgb = np.zeros((4, 5, 3), np.uint8)
+        pair = (torch.rand(1, 1, 4, 5), torch.ones(1, 1, 4, 5) + 5e-5)  # float32 rounding above 1 is tolerated
+        assert check_transform_output(pair, rgb, rgb, "t") == pair
+        with pytest.raises(TransformOutputError, match=r"gray2 with values in \[1\.001, 1\.001\]; expected \[0, 1\]"):
+            check_transform_output((pair[0], torch.ones(1, 1, 4, 5) + 1e-3), rgb, rgb, "t")
+        grays = (np.zeros((4, 5), np.uint8), np.zeros((4, 5), np.uint8))
+        assert check_transform_output(grays, rgb, rgb, "t") == grays
+        with pytest.raises(TransformOutputError, match="gray1 as list; expected a float tensor"):
+            check_transform_output(([0], grays[1]), rgb, rgb, "t")
 
 
 class TestCheckMatchResult:
