@@ -43,6 +43,9 @@ class PluginLoadError(RuntimeError):
     missing dependency); the message names the plugin, where it is declared and why."""
 
 
+_LOADING: set[tuple[str, str]] = set()  # entry points whose module is being imported now
+
+
 @dataclass
 class _Entry:
     name: str
@@ -51,16 +54,20 @@ class _Entry:
     loader: Callable[[], Any] | None = None
     obj: Any = None
     error: BaseException | None = None
+    entry_point: str | None = None  # "module:Class" of an entry point (a built-in or an installed package)
 
     def load(self) -> Any:
         if self.obj is None:
             if self.error is None:
                 if self.loader is None:  # a decorator entry always has its obj
                     raise RuntimeError(f"{self.kind} {self.name!r}: registered without a class or a loader")
+                _LOADING.add((self.kind, self.name))
                 try:
                     self.obj = self.loader()
                 except Exception as exc:  # noqa: BLE001 - keep it, so `bench list` can say why
                     self.error = exc
+                finally:
+                    _LOADING.discard((self.kind, self.name))
             if self.error is not None:
                 raise PluginLoadError(f"{self.kind} {self.name!r} ({self.source}) cannot be loaded: "
                                       f"{type(self.error).__name__}: {self.error}") from self.error
@@ -83,7 +90,7 @@ class _Registry:
                 # A decorator registration (e.g. from --plugin) wins over a stale
                 # entry point of the same name.
                 self.entries[kind].setdefault(
-                    ep.name, _Entry(ep.name, kind, f"entry point {ep.value}", loader=ep.load)
+                    ep.name, _Entry(ep.name, kind, f"entry point {ep.value}", loader=ep.load, entry_point=ep.value)
                 )
 
 
@@ -100,7 +107,10 @@ def register(kind: str, name: str | None = None) -> Callable[[type], type]:
 
     The class's ``name`` attribute is used when ``name`` is not given. Registering
     the same name twice replaces the earlier class (the last import wins), which is
-    what a user expects when reloading a plugin file.
+    what a user expects when reloading a plugin file. A name declared by an entry point
+    (the built-ins, an installed package) belongs to that class: another class
+    registering it is a :class:`PluginLoadError`, since it would replace ``orb`` in
+    every run silently.
     """
     _check_kind(kind)
 
@@ -108,11 +118,27 @@ def register(kind: str, name: str | None = None) -> Callable[[type], type]:
         key = name or getattr(cls, "name", None)
         if not key:
             raise ValueError(f"{cls.__qualname__} has no 'name'; pass one to register()")
+        _REGISTRY.scan_entry_points()
+        taken = _REGISTRY.entries[kind].get(key)
+        if taken is not None and taken.entry_point and not _same_class(taken, cls) and (kind, key) not in _LOADING:
+            raise PluginLoadError(
+                f"{cls.__module__}.{cls.__qualname__} registers {kind} {key!r}, a name already taken by "
+                f"{taken.source}; give the plugin another name (e.g. {key + '-mine'!r})")
         cls.name = key  # type: ignore[attr-defined]  # every plugin base class declares `name`
-        _REGISTRY.entries[kind][key] = _Entry(key, kind, "decorator", obj=cls)
+        # The entry point's own class keeps the name's owner, so a later impostor is refused.
+        owner = taken.entry_point if taken is not None else None
+        _REGISTRY.entries[kind][key] = _Entry(key, kind, taken.source if owner else "decorator", obj=cls,
+                                              entry_point=owner)
         return cls
 
     return decorate
+
+
+def _same_class(entry: _Entry, cls: type) -> bool:
+    """``cls`` is the class ``entry`` holds or declares (a module imported again)."""
+    where = f"{cls.__module__}:{cls.__qualname__}"
+    held = entry.obj
+    return entry.entry_point == where or (held is not None and f"{held.__module__}:{held.__qualname__}" == where)
 
 
 def names(kind: str, pattern: str = "*") -> list[str]:
@@ -166,7 +192,9 @@ def alias_plugin_file(original: str, local_copy: str) -> None:
 def load_plugin(spec: str) -> None:
     """Import a plugin given as a module path (``my_pkg.matcher``) or a ``.py`` file.
 
-    The module registers its classes with :func:`register` when imported.
+    The module registers its classes with :func:`register` when imported. A plugin that
+    cannot be imported (a syntax error, a failing import, any exception at import) is a
+    :class:`PluginLoadError` naming the plugin, the line and the cause.
     """
     spec = _FILE_ALIASES.get(str(spec), str(spec))
     path = Path(spec)
@@ -178,18 +206,39 @@ def load_plugin(spec: str) -> None:
         module_name = f"bench_plugin_{path.stem}"
         mod_spec = importlib.util.spec_from_file_location(module_name, path.resolve())
         if mod_spec is None or mod_spec.loader is None:
-            raise ImportError(f"plugin file {spec!r} cannot be loaded as a Python module")
+            raise PluginLoadError(f"plugin file {spec!r} cannot be loaded as a Python module")
         module = importlib.util.module_from_spec(mod_spec)
         sys.modules[module_name] = module
-        mod_spec.loader.exec_module(module)
+        try:
+            mod_spec.loader.exec_module(module)
+        except Exception as exc:
+            sys.modules.pop(module_name, None)  # half-imported: a retry must not find it
+            raise PluginLoadError(f"plugin file {spec!r} cannot be loaded: {_import_failure(exc, path)}") from exc
     else:
         try:
             importlib.import_module(spec)
         except ModuleNotFoundError as exc:
-            raise ModuleNotFoundError(
-                f"plugin module {spec!r} cannot be imported ({exc}); is it on PYTHONPATH "
-                f"or installed? A file path must end in .py"
-            ) from exc
+            if exc.name and spec.startswith(exc.name):  # the module itself, or a package above it
+                raise PluginLoadError(
+                    f"plugin module {spec!r} cannot be imported ({exc}); is it on PYTHONPATH "
+                    f"or installed? A file path must end in .py"
+                ) from exc
+            raise PluginLoadError(f"plugin module {spec!r} cannot be loaded: {_import_failure(exc)}") from exc
+        except Exception as exc:
+            raise PluginLoadError(f"plugin module {spec!r} cannot be loaded: {_import_failure(exc)}") from exc
+
+
+def _import_failure(exc: BaseException, path: Path | None = None) -> str:
+    """One line on why a plugin failed to import: the exception and where it was raised
+    in the plugin's own code (a syntax error's file and line)."""
+    import traceback
+
+    if isinstance(exc, SyntaxError):
+        return f"SyntaxError: {exc.msg} ({exc.filename}, line {exc.lineno})"
+    frames = traceback.extract_tb(exc.__traceback__)
+    own = [f for f in frames if path is None or Path(f.filename) == path.resolve()] or frames
+    where = f" ({own[-1].filename}, line {own[-1].lineno})" if own else ""
+    return f"{type(exc).__name__}: {exc}{where}"
 
 
 def load_plugins(specs: Iterable[str]) -> None:

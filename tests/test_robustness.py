@@ -435,6 +435,54 @@ def test_broken_entry_point_is_one_line(tmp_path, capsys, monkeypatch):
     assert "unavailable: ModuleNotFoundError: No module named 'no_such_pkg'" in capsys.readouterr().out
 
 
+class TestBrokenPlugins:
+    """A --plugin that cannot be imported is one `error:` line naming it, where and why (exit 2)."""
+
+    @pytest.mark.parametrize("source, message", [
+        ("def broken(:\n", r"SyntaxError: .* \(.*bad\.py, line 1\)"),
+        ("import no_such_dependency_xyz\n", r"ModuleNotFoundError: No module named 'no_such_dependency_xyz' "
+                                             r"\(.*bad\.py, line 1\)"),
+        ("import os\nos.no_such_function()\n", r"AttributeError: .*no_such_function.* \(.*bad\.py, line 2\)"),
+        ("from bench.registry import register\nfrom bench.matching import Matcher\n"
+         "@register('matcher', 'orb')\nclass Mine(Matcher):\n    description = 'x'\n",
+         r"registers matcher 'orb', a name already taken by entry point matchers\.orb:ORB; give the plugin another "
+         r"name \(e\.g\. 'orb-mine'\)"),
+    ])
+    def test_plugin_file(self, tmp_path, capsys, source, message):
+        plugin = tmp_path / "bad.py"
+        plugin.write_text(source)
+        for args in (["list", "--plugin", str(plugin)],
+                     ["run", "--plugin", str(plugin), "--dataset", str(write_pairs(tmp_path / "d", 1, -1)),
+                      "--out", str(tmp_path / "o"), "--quiet"]):
+            assert main(args) == 2
+            err = capsys.readouterr().err
+            assert err.startswith(f"error: plugin file {str(plugin)!r} cannot be loaded: "), err
+            assert __import__("re").search(message, err) and len(err.strip().splitlines()) == 1, err
+        from bench import registry
+
+        assert registry.get("matcher", "orb").__module__ == "matchers.orb"  # the built-in was not replaced
+
+    def test_unimportable_module_path(self, capsys):
+        assert main(["list", "--plugin", "no_such_pkg_xyz.matchers"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: plugin module 'no_such_pkg_xyz.matchers' cannot be imported (No module named "
+                              "'no_such_pkg_xyz'); is it on PYTHONPATH or installed?"), err
+
+    def test_module_with_a_failing_import(self, tmp_path, capsys, monkeypatch):
+        (tmp_path / "half_plugin.py").write_text("import no_such_dependency_xyz\n")
+        monkeypatch.syspath_prepend(str(tmp_path))
+        assert main(["list", "--plugin", "half_plugin"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: plugin module 'half_plugin' cannot be loaded: ModuleNotFoundError: No module "
+                              "named 'no_such_dependency_xyz'"), err
+
+    def test_builtin_module_imported_directly_keeps_its_name(self):
+        from bench import registry
+        from matchers.orb import ORB
+
+        assert registry.get("matcher", "orb") is ORB
+
+
 def test_cli_shows_real_import_errors(monkeypatch, tmp_path):
     import sys
 
