@@ -35,7 +35,60 @@ def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
     from bench.datasets import PAIR_TEXT_COLUMNS
 
     text = {c: str for c in PAIR_TEXT_COLUMNS}
-    return run_label(config), config, pd.read_csv(pairs_csv, keep_default_na=False, na_values=[""], dtype=text)
+    pairs = pd.read_csv(pairs_csv, keep_default_na=False, na_values=[""], dtype=text)
+    return run_label(config), config, check_pairs_table(pairs_csv, pairs, config)
+
+
+#: Columns of pairs.csv every table is computed from, with what they hold.
+REQUIRED_COLUMNS = {"pair_id": "the pair's id", "sequence": "its Table I row", "conditions": "its condition pair",
+                    "inliers": "its inlier count"}
+NUMERIC_COLUMNS = ("inliers", "matches", "qx", "qy", "qz", "gt_consistent", "gt_error_px")
+
+
+def check_pairs_table(pairs_csv: Path, pairs: pd.DataFrame, config: dict) -> pd.DataFrame:
+    """``pairs`` with its numeric columns as numbers, if it is the whole table of its run;
+    else a :class:`ConfigError` naming the file, the row and the column. A file cut short
+    (a full disk, a copy interrupted) or edited by hand would otherwise give a garbage
+    row, or a traceback from inside pandas."""
+    redo = "rerun the same `python -m bench run` command to rewrite it"
+    for column, what in REQUIRED_COLUMNS.items():
+        if column not in pairs:
+            raise ConfigError(f"{pairs_csv}: no column {column!r} ({what}); {redo}")
+    expected = (config.get("protocol") or {}).get("num_pairs")
+    if isinstance(expected, int) and len(pairs) != expected:
+        raise ConfigError(f"{pairs_csv}: {len(pairs)} row(s), but the run evaluated {expected} pairs (config.toml): "
+                          f"the file is incomplete; {redo}")
+    ok = pairs["error"].isna() if "error" in pairs else pd.Series(True, index=pairs.index)
+    for column in (c for c in NUMERIC_COLUMNS if c in pairs):
+        values = pd.to_numeric(pairs[column], errors="coerce")
+        bad = values.isna() & pairs[column].notna() | (column == "inliers") & values.isna() & ok
+        if bad.any():
+            i = int(bad.to_numpy().nonzero()[0][0])
+            raise ConfigError(f"{pairs_csv}: row {i + 2} (pair {pairs['pair_id'].iloc[i]}), column {column!r}: "
+                              f"{pairs[column].iloc[i]!r} is not a number; {redo}")
+        pairs[column] = values
+    return pairs
+
+
+def different_pairs_warnings(loaded: list[tuple[str, dict, pd.DataFrame]], dirs: list[str]) -> list[str]:
+    """A line for each dataset whose runs evaluated different pairs (a ``--limit``, a
+    spec edited between runs): their cells side by side average different pairs."""
+    by_dataset: dict[str, list[int]] = {}
+    for i, (_, config, _) in enumerate(loaded):
+        by_dataset.setdefault(str(config.get("dataset", {}).get("name")), []).append(i)
+    lines = []
+    for name, idx in by_dataset.items():
+        digests = {i: (loaded[i][1].get("protocol") or {}).get("pairs_digest") for i in idx}
+        if len(set(digests.values())) > 1:
+            runs = ", ".join(_pairs_note(dirs[i], loaded[i][1], loaded[i][2]) for i in idx)
+            lines.append(f"runs on dataset {name!r} evaluated different pairs: {runs}; their cells average different "
+                         "pairs, so they are not comparable")
+    return lines
+
+
+def _pairs_note(run_dir: str, config: dict, pairs: pd.DataFrame) -> str:
+    limit = (config.get("protocol") or {}).get("limit")  # TOML has no None: "none" when not limited
+    return f"{run_dir} ({len(pairs)} pairs" + (f", --limit {limit}" if isinstance(limit, int) else "") + ")"
 
 
 def run_label(config: dict) -> str:
@@ -219,6 +272,8 @@ def main(args: argparse.Namespace) -> int:
     if args.inlier_floor < 0:
         raise ConfigError(f"--inlier-floor {args.inlier_floor:g}: expected 0 (off) or a positive inlier count")
     loaded = [load_run(r) for r in args.runs]
+    for line in different_pairs_warnings(loaded, args.runs):
+        print(f"warning: {line}", file=sys.stderr)
     labels = _labels([cfg for _, cfg, _ in loaded])
     text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds),
                   args.inlier_floor)

@@ -298,6 +298,51 @@ class TestTransformOutput:
             check_transform_output(([0], grays[1]), rgb, rgb, "t")
 
 
+class TestTableInput:
+    """`bench table` reads only whole, numeric pairs tables, and says when runs differ in their pairs."""
+
+    @pytest.fixture
+    def run_dir(self, faulty, tmp_path):
+        plugin, spec = faulty
+        return Path(_run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "absent"},
+                         workers=0).attrs["run_dir"])
+
+    def test_a_whole_run_gives_a_table(self, run_dir, capsys):
+        assert main(["table", str(run_dir)]) == 0
+        assert "| s0 / - | **32 (0)** |" in capsys.readouterr().out
+
+    def test_pairs_csv_cut_in_half_is_refused(self, run_dir, capsys):
+        csv = run_dir / "pairs.csv"
+        data = csv.read_bytes()
+        csv.write_bytes(data[: len(data) // 2])
+        assert main(["table", str(run_dir)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {csv}: ") and "but the run evaluated 4 pairs (config.toml): the file is " \
+            "incomplete; rerun the same `python -m bench run` command to rewrite it" in err, err
+
+    def test_a_non_numeric_cell_names_row_and_column(self, run_dir, capsys):
+        csv = run_dir / "pairs.csv"
+        df = pd.read_csv(csv, dtype=str, keep_default_na=False)
+        df.loc[2, "inliers"] = "32x"
+        df.to_csv(csv, index=False)
+        assert main(["table", str(run_dir)]) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == (f"error: {csv}: row 4 (pair p2), column 'inliers': '32x' is not a number; rerun the "
+                               "same `python -m bench run` command to rewrite it")
+
+    def test_runs_of_different_pairs_are_named(self, faulty, run_dir, tmp_path, capsys):
+        plugin, spec = faulty
+        short = Path(_run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "absent"},
+                          workers=0, limit=3).attrs["run_dir"])
+        capsys.readouterr()
+        assert main(["table", str(run_dir), str(short)]) == 0
+        err = capsys.readouterr().err
+        assert err.strip() == (f"warning: runs on dataset 'fx' evaluated different pairs: {run_dir} (4 pairs), {short} "
+                               "(3 pairs, --limit 3); their cells average different pairs, so they are not comparable")
+        assert main(["table", str(run_dir), str(run_dir)]) == 0
+        assert capsys.readouterr().err == ""
+
+
 class TestCheckMatchResult:
     def test_a_valid_result_passes(self):
         r = MatchResult.from_point_matches(np.array([[0.0, 0.0], [31.5, 15.0]]), np.array([[1.0, 1.0], [2.0, 2.0]]),
