@@ -192,10 +192,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    # Known arguments first: an unavailable subcommand has none, and its reason is the
+    # error to show, not "unrecognized arguments".
+    args, unknown = parser.parse_known_args(argv)
     if getattr(args, "_unavailable", None):
         print(f"error: {args._unavailable}", file=sys.stderr)
         return 2
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     handler = LOCAL[args.command][1] if args.command in LOCAL else importlib.import_module(SUBCOMMANDS[args.command][0]).main
     previous = _terminate_like_interrupt()
     try:

@@ -8,7 +8,7 @@ import hashlib
 import json
 import math
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,14 +52,16 @@ class Range:
 
 
 def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner: str,
-               ranges: Mapping[str, Range] | None = None) -> dict:
+               ranges: Mapping[str, Range] | None = None, choices: Mapping[str, Sequence[Any]] | None = None) -> dict:
     """``default`` updated with ``user``; an unknown key is an error listing the valid keys.
 
     Values are coerced to the type of the default when that is unambiguous
     (``"500"`` -> 500 for an int default), so CLI strings and TOML values behave alike.
     A key with a :class:`Range` in ``ranges`` must fall inside it (a plugin's
     ``conf_ranges``), so ``max_features=-10`` is an error naming the option and its range
-    rather than a traceback from inside OpenCV.
+    rather than a traceback from inside OpenCV. A key with a list in ``choices`` (a
+    plugin's ``conf_choices``) must be one of them, so ``ransac_method=FOO`` fails once,
+    here, instead of in every pair.
     """
     conf = dict(default)
     for key, value in (user or {}).items():
@@ -75,7 +77,22 @@ def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner
         value = conf.get(key)
         if isinstance(value, (int, float)) and not isinstance(value, bool) and not allowed.contains(value):
             raise ConfigError(f"{owner} option {key!r}: {value!r} is out of range; expected {allowed.describe()}")
+    for key, valid in (choices or {}).items():
+        if key in conf and conf[key] not in valid:
+            raise ConfigError(f"{owner} option {key!r}: {conf[key]!r} is not one of {', '.join(map(str, valid))}")
     return conf
+
+
+#: Seeds reach OpenCV's RNG (a 32-bit int), numpy and torch: one range fits them all.
+MAX_SEED = 2**31 - 1
+
+
+def check_seed(seed: Any, where: str = "--seed") -> int:
+    """``seed`` as an int if every library seeded from it accepts it, else a
+    :class:`ConfigError` before any pair runs (a seed out of range would fail every pair)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"{where} {seed!r}: expected an integer from 0 to {MAX_SEED} (2**31 - 1)")
+    return seed
 
 
 def _coerce(value: Any, default: Any, where: str) -> Any:

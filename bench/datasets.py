@@ -663,6 +663,10 @@ class PairsDataset(Dataset):
             self.reader.check_known(self.pair_fields, e, f"pairs[{i}].")
             for f in ("image1", "image2"):
                 self.reader.get(f, str, table=e) if f in e else self._missing(i, f)
+            for f in ("sequence", "conditions", "id"):  # labels of table rows and of resumed records
+                if f in e and (isinstance(e[f], bool) or not isinstance(e[f], (str, int))):
+                    raise ConfigError(f"{self.spec_path}: pairs[{i}].{f} must be a string, got "
+                                      f"{type(e[f]).__name__} {e[f]!r}")
             gt = e.get("gt", "none")
             if gt not in self.gt_types:
                 raise ConfigError(f"{self.spec_path}: pairs[{i}].gt must be one of {self.gt_types}, got {gt!r}")

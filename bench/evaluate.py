@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from bench import registry
-from bench.config import ConfigError, stable_hash
+from bench.config import ConfigError, check_seed, stable_hash
 from bench.datasets import Dataset, Pair, load_dataset
 from bench.executor import interrupted_by_user, parallel_imap
 from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
@@ -286,6 +286,7 @@ def resolve(
 
     if limit is not None and (isinstance(limit, bool) or int(limit) < 1):
         raise ConfigError(f"--limit {limit}: expected a positive number of pairs (leave it out to evaluate all)")
+    check_seed(seed)
     registry.load_plugins(plugins)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset or DEFAULT_DATASET, data_root, resize)
     tcls = registry.get("transform", transform)

@@ -95,6 +95,8 @@ class Matcher:
         differentiable, needs_gpu: flags for ``bench list``.
         conf_ranges: allowed range of numeric options (:class:`bench.config.Range`),
             checked when the matcher is built.
+        conf_choices: allowed values of options that name a method (``ransac_method``),
+            checked when the matcher is built.
         memory_per_pixel: peak bytes per pixel of one image while matching a pair,
             for the harness's memory estimate per worker (measured for built-ins).
     """
@@ -107,10 +109,11 @@ class Matcher:
     needs_gpu: ClassVar[bool] = False
     min_size: ClassVar[tuple[int, int]] = (16, 16)
     conf_ranges: ClassVar[dict[str, Range]] = {}
+    conf_choices: ClassVar[dict[str, tuple]] = {}
     memory_per_pixel: ClassVar[float] = 100.0
 
     def __init__(self, seed: int = 0, **conf: Any) -> None:
-        self.conf = merge_conf(self.default_conf, conf, f"matcher {self.name!r}", self.conf_ranges)
+        self.conf = merge_conf(self.default_conf, conf, f"matcher {self.name!r}", self.conf_ranges, self.conf_choices)
         self.seed = int(seed)
 
     @classmethod

@@ -43,11 +43,13 @@ class Transform(nn.Module):
     differentiable: ClassVar[bool] = True
     input_kind: ClassVar[str] = "rgb float (B, 3, H, W) in [0, 1]"
     conf_ranges: ClassVar[dict[str, Range]] = {}  # allowed range of numeric options
+    conf_choices: ClassVar[dict[str, tuple]] = {}  # allowed values of options that name a method
     memory_per_pixel: ClassVar[float] = 32.0  # peak bytes per pixel of one image (memory estimate)
 
     def __init__(self, **conf: Any) -> None:
         super().__init__()
-        self.conf = merge_conf(self.default_conf, conf, f"transform {self.name!r}", self.conf_ranges)
+        self.conf = merge_conf(self.default_conf, conf, f"transform {self.name!r}", self.conf_ranges,
+                               self.conf_choices)
 
     @classmethod
     def availability(cls) -> str | None:

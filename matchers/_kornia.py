@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from bench.matching import Matcher, MatchResult
-from matchers._opencv import VERIFY_CONF, fundamental_inliers
+from matchers._opencv import VERIFY_CHOICES, VERIFY_CONF, fundamental_inliers
 
 KORNIA_CONF: dict[str, Any] = {
     "device": "auto",  # "auto" (CUDA when present, else CPU), "cpu", "cuda", "cuda:1", ...
@@ -89,6 +89,7 @@ class KorniaMatcher(Matcher):
     input_kind = "gray uint8 (H, W); gray float (B, 1, H, W) in [0, 1] through features()"
     min_size = (32, 32)
     memory_per_pixel = 350.0  # peak of a pair at 192x640 on the CPU, both kornia front ends
+    conf_choices = VERIFY_CHOICES
     batched_extract: ClassVar[bool] = True
 
     @classmethod

@@ -30,6 +30,8 @@ VERIFY_CONF: dict[str, Any] = {
     "confidence": 0.999,
     "max_iters": 2000,
 }
+#: Checked when a matcher is built: an unknown method would otherwise fail every pair.
+VERIFY_CHOICES: dict[str, tuple] = {"ransac_method": tuple(sorted(FM_METHODS))}
 VERIFY_RANGES: dict[str, Range] = {
     "ratio": Range(0, 1, high_open=True, note="0 disables the ratio test"),
     "ransac_threshold": Range(0, low_open=True),
@@ -84,6 +86,7 @@ class OpenCVMatcher(Matcher):
 
     norm: int = cv2.NORM_L2
     min_size = (32, 32)
+    conf_choices = VERIFY_CHOICES
 
     def __init__(self, seed: int = 0, **conf: Any) -> None:
         super().__init__(seed=seed, **conf)

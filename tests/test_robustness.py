@@ -444,6 +444,11 @@ class TestChanceLevel:
     (["--split", "foo"], "no split 'foo'; its splits are test, all"),
     (["--query-offset", "5"], "lists explicit pairs: a query offset applies to routes datasets only"),
     (["--map-condition", "a", "--query-condition", "b"], "no pair has conditions a-b; its pairs' conditions are"),
+    (["--seed", str(2**70)], r"--seed 1180591620717411303424: expected an integer from 0 to 2147483647"),
+    (["--seed", "-1"], r"--seed -1: expected an integer from 0 to 2147483647"),
+    (["--matcher-opt", "ransac_method=FOO"], "matcher 'orb' option 'ransac_method': 'FOO' is not one of LMEDS, RANSAC, "),
+    (["--transform", "sumlog-fixed", "--transform-opt", "rescale=eq7"],
+     "transform 'sumlog-fixed' option 'rescale': 'eq7' is not one of stretch, eq6"),
 ])
 def test_bad_arguments_get_one_clear_line(tmp_path, capsys, args, message):
     spec = write_pairs(tmp_path / "data", n=1, bad=-1)
@@ -452,6 +457,29 @@ def test_bad_arguments_get_one_clear_line(tmp_path, capsys, args, message):
     assert __import__("re").search(message, err), err
     assert err.startswith("error: ") and "Traceback" not in err
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+@pytest.mark.parametrize("value", ["[1]", "{a = 1}", "1.5", "true"])
+def test_a_pair_label_must_be_a_string(tmp_path, capsys, value):
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    spec.write_text(spec.read_text().replace('sequence = "s0"', f"sequence = {value}"))
+    assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {spec}: pairs[0].sequence must be a string, got "), err
+
+
+def test_unavailable_subcommand_with_arguments_says_why(monkeypatch, tmp_path, capsys):
+    from bench import cli
+
+    (tmp_path / "needs_extra.py").write_text("import some_optional_extra_pkg\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("needs_extra", "x"))
+    assert cli.main(["perf", "--matcher", "orb", "extra"]) == 2
+    assert capsys.readouterr().err == ("error: 'perf' is not available in this build: it needs the package "
+                                       "'some_optional_extra_pkg' (pip install some_optional_extra_pkg)\n")
+    with pytest.raises(SystemExit) as exit_:  # an available one still refuses what it does not know
+        cli.main(["list", "--no-such-flag"])
+    assert exit_.value.code == 2 and "unrecognized arguments: --no-such-flag" in capsys.readouterr().err
 
 
 def test_bad_out_folder_is_one_line(tmp_path, capsys):
@@ -485,13 +513,13 @@ class TestBrokenPlugins:
 
     @pytest.mark.parametrize("source, message", [
         ("def broken(:\n", r"SyntaxError: .* \(.*bad\.py, line 1\)"),
-        ("import no_such_dependency_xyz\n", r"ModuleNotFoundError: No module named 'no_such_dependency_xyz' "
-                                             r"\(.*bad\.py, line 1\)"),
+        ("import no_such_dependency_xyz\n", (r"ModuleNotFoundError: No module named 'no_such_dependency_xyz' "
+                                             r"\(.*bad\.py, line 1\)")),
         ("import os\nos.no_such_function()\n", r"AttributeError: .*no_such_function.* \(.*bad\.py, line 2\)"),
-        ("from bench.registry import register\nfrom bench.matching import Matcher\n"
-         "@register('matcher', 'orb')\nclass Mine(Matcher):\n    description = 'x'\n",
-         r"registers matcher 'orb', a name already taken by entry point matchers\.orb:ORB; give the plugin another "
-         r"name \(e\.g\. 'orb-mine'\)"),
+        (("from bench.registry import register\nfrom bench.matching import Matcher\n"
+         "@register('matcher', 'orb')\nclass Mine(Matcher):\n    description = 'x'\n"),
+         (r"registers matcher 'orb', a name already taken by entry point matchers\.orb:ORB; give the plugin another "
+         r"name \(e\.g\. 'orb-mine'\)")),
     ])
     def test_plugin_file(self, tmp_path, capsys, source, message):
         plugin = tmp_path / "bad.py"

@@ -13,7 +13,7 @@ import torch
 
 from bench.nn import ENCODER_CONF, PixelMLP, l1_normalize, make_encoder, to_signed
 from bench.registry import register
-from bench.transform_base import DEFAULT_RESCALE, LearnedTransform, check_rgb_batch, rescale_pair
+from bench.transform_base import DEFAULT_RESCALE, RESCALE_MODES, LearnedTransform, check_rgb_batch, rescale_pair
 
 MLP_CONF = {"channels": 16, "layers": 5, "image_size": [192, 640], "rescale": DEFAULT_RESCALE}
 
@@ -27,6 +27,7 @@ class MLP(LearnedTransform):
 
     description = "per-pixel MLP (1x1 convs + PReLU, 5x16) from RGB to gray, pair-rescaled"
     pairwise = False
+    conf_choices = {"rescale": RESCALE_MODES}
     default_conf = dict(MLP_CONF)
     memory_per_pixel = 260.0  # hidden activations of every pixel (measured, float32)
     context_channels = 0

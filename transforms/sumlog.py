@@ -15,6 +15,7 @@ import torch
 from bench.registry import register
 from bench.transform_base import (
     DEFAULT_RESCALE,
+    RESCALE_MODES,
     Transform,
     check_rgb_batch,
     noise_floor_log,
@@ -79,6 +80,7 @@ def theory_weights(peak_wavelengths_nm: tuple[float, float, float]) -> tuple[flo
 #: Options every log-RGB transform has: how dark pixels are floored before the log,
 #: and how the pair's responses are mapped to [0, 1] (``"eq6"``: the paper's Eq. 6).
 LOG_CONF = {"log_floor": "noise", "noise_sigmas": 2.0, "rescale": DEFAULT_RESCALE}
+LOG_CHOICES = {"log_floor": ("noise", "clamp"), "rescale": RESCALE_MODES}
 
 
 def log_options(conf: dict) -> dict:
@@ -88,6 +90,7 @@ def log_options(conf: dict) -> dict:
 
 class _SumLogBase(Transform):
     default_conf = {"linearize_srgb": False, **LOG_CONF}
+    conf_choices = LOG_CHOICES
 
     def weight_vector(self) -> torch.Tensor:
         raise NotImplementedError

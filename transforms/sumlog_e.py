@@ -12,7 +12,7 @@ import torch
 from bench.nn import ENCODER_CONF, l1_normalize, make_encoder, to_signed
 from bench.registry import register
 from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
-from transforms.sumlog import LOG_CONF, log_options, sumlog_response
+from transforms.sumlog import LOG_CHOICES, LOG_CONF, log_options, sumlog_response
 
 
 @register("transform", "sumlog-e")
@@ -25,6 +25,7 @@ class SumLogE(LearnedTransform):
 
     description = "log-RGB weights predicted per pair by a siamese encoder (Eq. 5-6), pair-rescaled"
     pairwise = True
+    conf_choices = LOG_CHOICES
     default_conf = {**ENCODER_CONF, **LOG_CONF}
 
     def __init__(self, **conf):

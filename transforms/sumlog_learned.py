@@ -14,7 +14,7 @@ from torch import nn
 from bench.nn import l1_normalize
 from bench.registry import register
 from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
-from transforms.sumlog import LOG_CONF, log_options, sumlog_response
+from transforms.sumlog import LOG_CHOICES, LOG_CONF, log_options, sumlog_response
 
 
 @register("transform", "sumlog")
@@ -30,6 +30,7 @@ class SumLog(LearnedTransform):
     # (1e-3) the quick preset's ~70 steps move the weights by < 0.07, and the first
     # quick run ended where it started (measured: luma weights -> [0.296, 0.576, 0.128]).
     lr_scale = 20.0
+    conf_choices = LOG_CHOICES
     # Starting from the luma weights begins training at "log of Gray", a sensible
     # image, instead of a random (possibly near-constant) mixture.
     default_conf = {"init_weights": [0.299, 0.587, 0.114], "image_size": [192, 640], **LOG_CONF}
