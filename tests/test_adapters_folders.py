@@ -427,3 +427,24 @@ class TestStaticCamera:
         self.write(tmp_path / "data", cams=(("cam1", 3), ("empty", 1)))
         with pytest.raises(ConfigError, match=r"empty: 1 images matching '\*'; expected a reference frame and at least one other"):
             load_dataset(self.spec(tmp_path), tmp_path / "data").pairs()
+
+
+class TestDanglingSymlinkFrames:
+    """A frame that is a link to a missing file is named, not left out (which would shift the pairing)."""
+
+    def test_static_camera_frame(self, tmp_path):
+        TestStaticCamera.write(tmp_path / "data", cams=(("cam1", 4),))
+        link = tmp_path / "data" / "cam1" / "0002b.jpg"
+        link.symlink_to(tmp_path / "gone" / "0002b.jpg")
+        spec = TestStaticCamera().spec(tmp_path)
+        with pytest.raises(ConfigError, match=rf"^{re.escape(str(link))}: a symbolic link to .*gone/0002b\.jpg, which "
+                                              r"does not exist; fix the link or remove it$"):
+            load_dataset(spec, tmp_path / "data").pairs()
+
+    def test_folder_pairs_image(self, tmp_path):
+        write_wxbs(tmp_path / "data")
+        link = tmp_path / "data" / "WGABS" / "kremlin" / "03.png"
+        link.symlink_to(tmp_path / "elsewhere.png")
+        with pytest.raises(ConfigError, match=r"kremlin/03\.png: a symbolic link to .*elsewhere\.png, which does not "
+                                              "exist"):
+            run(load_dataset(WXBS, data_root=tmp_path / "data"), tmp_path)

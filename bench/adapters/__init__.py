@@ -12,7 +12,9 @@ frames that have no correspondence (counted and reported, never dropped silently
 
 from __future__ import annotations
 
+import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -42,9 +44,30 @@ def require_file(path: Path, expected: str) -> Path:
 
 def require_image(path: Path, what: str) -> Path:
     """An image a pose or link row refers to must exist: a missing one is named, with the row it belongs to."""
+    _refuse_dangling_link(path)
     if not path.is_file():
         raise ConfigError(f"{path}: image file not found; expected the image of {what}")
     return path
+
+
+def image_files(candidates: Iterable[Path], extensions: Iterable[str]) -> list[Path]:
+    """The image files among ``candidates`` (by extension), sorted by name. A symbolic
+    link whose target is missing is an error naming both, not a frame left out silently
+    (which would shift every later frame's pairing)."""
+    exts = {e.lower() for e in extensions}
+    found = []
+    for path in candidates:
+        if path.suffix.lower() in exts:
+            _refuse_dangling_link(path)
+            if path.is_file():
+                found.append(path)
+    return sorted(found)
+
+
+def _refuse_dangling_link(path: Path) -> None:
+    if path.is_symlink() and not path.exists():
+        raise ConfigError(f"{path}: a symbolic link to {os.readlink(path)}, which does not exist; fix the link or "
+                          "remove it")
 
 
 def camera_centres(T_cam_world: np.ndarray) -> np.ndarray:

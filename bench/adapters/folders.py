@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.adapters import AdapterRoutes, geodetic_to_enu, require_dir, require_file, require_image
+from bench.adapters import AdapterRoutes, geodetic_to_enu, image_files, require_dir, require_file, require_image
 from bench.config import ConfigError
 from bench.datasets import Dataset, Pair, PairsDataset
 from bench.metrics import correspondence_fundamental, read_homography
@@ -154,7 +154,7 @@ class FolderRoutes(AdapterRoutes):
             for i, f in enumerate(files):
                 require_image(f, f"row {i + 2} of {path} (column {name_col!r})")
         else:
-            files = sorted(p for p in folder.glob(Path(pattern).name) if p.suffix.lower() in IMAGE_EXTS)
+            files = image_files(folder.glob(Path(pattern).name), IMAGE_EXTS)
             if len(files) > len(xyz):
                 raise ConfigError(f"{path}: {len(xyz)} position rows but {folder} has {len(files)} images matching "
                                   f"{Path(pattern).name}; expected one row per image (is the CSV cut short?)")
@@ -235,7 +235,7 @@ class FolderPairs(PairsDataset):
         if self.image1 and self.image2:
             return (require_image(folder / self.image1, f"pair {folder.name} (layout.image1)"),
                     require_image(folder / self.image2, f"pair {folder.name} (layout.image2)"))
-        found = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS)
+        found = image_files(folder.iterdir(), IMAGE_EXTS)
         if len(found) != 2:
             raise ConfigError(f"{folder}: {len(found)} images ({', '.join(p.name for p in found) or 'none'}); expected "
                               "exactly 2, the pair in name order (or set layout.image1 and layout.image2)")
@@ -395,7 +395,7 @@ class StaticCamera(FolderPairs):
                               "folder of frames per fixed camera")
         entries = []
         for folder in folders:
-            frames = sorted(p for p in folder.glob(self.frames_glob) if p.is_file() and p.suffix.lower() in IMAGE_EXTS)
+            frames = image_files(folder.glob(self.frames_glob), IMAGE_EXTS)
             if len(frames) < 2:
                 raise ConfigError(f"{folder}: {len(frames)} images matching {self.frames_glob!r}; expected a reference "
                                   "frame and at least one other")
