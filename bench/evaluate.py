@@ -7,6 +7,7 @@ match) on a process pool, store per-pair records as they finish, then summarise.
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import time
 import traceback
@@ -490,13 +491,14 @@ def plugin_provenance(matcher: str, transform: str) -> dict:
 
 
 def code_identity(kind: str, name: str) -> dict:
-    """What identifies a plugin's code: its module, and the SHA-1 of the file that defines
-    it, or for a class from an installed third-party package that package's name and
-    version. Part of the run identity, so that editing a ``--plugin`` file gives a new
-    run instead of reusing records computed by the old code."""
-    import hashlib
-    import inspect
+    """What identifies a plugin's code: its module, and the SHA-1 of the code it runs
+    (:func:`plugin_code_files`), or for a class from an installed third-party package
+    that package's name and version. Part of the run identity, so that editing a
+    ``--plugin`` file or a helper it uses (``matchers/_opencv.py``, the viso2 kernels)
+    gives a new run instead of reusing records computed by the old code."""
     from importlib.metadata import version
+
+    from bench.datasets import file_digests
 
     cls = registry.get(kind, name)
     module = cls.__module__
@@ -504,11 +506,33 @@ def code_identity(kind: str, name: str) -> dict:
     dists = [d for d in _distributions().get(top, []) if d != "matchbench"]
     if dists:
         return {"module": module, "package": dists[0], "version": version(dists[0])}
-    try:
-        path = Path(inspect.getfile(cls))
-        return {"module": module, "file_sha1": hashlib.sha1(path.read_bytes()).hexdigest()[:12]}
-    except (TypeError, OSError):
+    files = plugin_code_files(cls)
+    if not files:
         return {"module": module}
+    base = files[0].parent if len(files) == 1 else Path(os.path.commonpath(files))
+    digests = file_digests(files)
+    return {"module": module, "code_sha1": stable_hash(sorted((f.relative_to(base).as_posix(), digests[str(f)])
+                                                               for f in files), 12), "code_files": len(files)}
+
+
+def plugin_code_files(cls: type) -> list[Path]:
+    """The source files behind a plugin class: every ``.py`` file of the package it
+    belongs to (``matchers/`` for ``orb``: its own file, the OpenCV glue, the viso2
+    kernels), or for a module outside any package (a ``--plugin`` file) that file and
+    the modules it imported from its own folder."""
+    import inspect
+
+    try:
+        own = Path(inspect.getfile(cls)).resolve()
+    except (TypeError, OSError):
+        return []
+    package = sys.modules.get(cls.__module__.split(".")[0])
+    folders = [Path(p).resolve() for p in getattr(package, "__path__", [])]
+    if folders:
+        return sorted({f.resolve() for d in folders for f in d.rglob("*.py")} | {own})
+    near = {Path(m.__file__).resolve() for m in list(sys.modules.values())
+            if isinstance(getattr(m, "__file__", None), str) and Path(m.__file__).resolve().parent == own.parent}
+    return sorted({f for f in near if f.suffix == ".py" and f.is_file()} | {own})
 
 
 def _warm_up_once(matcher: str, workers: int | None, todo: int) -> None:
@@ -522,16 +546,16 @@ def _warm_up_once(matcher: str, workers: int | None, todo: int) -> None:
 
 
 def _fingerprint(ds: Dataset, pairs: list[Pair]) -> str:
-    """Sizes and mtimes of the images used: regenerated data gives a new run id."""
+    """The content of the images used (:func:`bench.datasets.file_digests`): regenerated
+    or edited data gives a new run id, whatever its size and modification time."""
+    from bench.datasets import file_digests
+
     files = ds.fingerprint_files(pairs)
-    stats = []
-    for f in files:
-        try:
-            st = f.stat()
-        except FileNotFoundError:
-            raise ImageError(f"{f}: image file not found (dataset {ds.name!r}, spec {ds.spec_path})") from None
-        stats.append((str(f), st.st_size, st.st_mtime_ns))
-    return stable_hash(stats, 12)
+    try:
+        digests = file_digests(files)
+    except FileNotFoundError as exc:
+        raise ImageError(f"{exc.filename}: image file not found (dataset {ds.name!r}, spec {ds.spec_path})") from None
+    return stable_hash([(str(f), digests[str(f)]) for f in files], 12)
 
 
 def _plain(obj):

@@ -373,8 +373,81 @@ class TestRunIdentity:
         assert (first["inliers"] == 32).all() and (second["inliers"] == 16).all()  # not the stale records
         prov = json.loads((Path(second.attrs["run_dir"]) / "provenance.json").read_text())
         assert prov["plugins"]["matcher"]["module"] == "bench_plugin_faulty"
-        assert len(prov["plugins"]["matcher"]["file_sha1"]) == 12
+        assert len(prov["plugins"]["matcher"]["code_sha1"]) == 12
         assert "third_party_packages" in prov["plugins"]
+
+    def test_editing_a_helper_of_a_plugin_file_gives_a_new_run(self, tmp_path, monkeypatch):
+        folder = tmp_path / "plugins"
+        folder.mkdir()
+        (folder / "grid_helper.py").write_text("STEP = 4\n")
+        (folder / "helped.py").write_text(FAULTY.replace('"faulty"', '"helped"').replace(
+            "import os\n", "import os\nimport grid_helper\n", 1))
+        monkeypatch.syspath_prepend(str(folder))
+        spec = write_pairs(tmp_path / "data")
+        run = lambda: bench.run("helped", "gray", str(spec), workers=0, out=tmp_path / "out", progress=False,
+                                verbose=False, plugins=(str(folder / "helped.py"),),
+                                matcher_conf={"fault": "none", "marker": "/nonexistent"}).attrs["run_id"]
+        first = run()
+        (folder / "grid_helper.py").write_text("STEP = 8\n")
+        assert run() != first
+
+    def test_editing_a_module_of_a_plugin_package_gives_a_new_run(self, tmp_path, monkeypatch):
+        from bench.evaluate import code_identity
+
+        pkg = tmp_path / "pkgroot" / "mymatchers"
+        pkg.mkdir(parents=True)
+        (pkg / "__init__.py").write_text("")
+        (pkg / "_glue.py").write_text("RATIO = 0.8\n")
+        (pkg / "m.py").write_text(FAULTY.replace('"faulty"', '"pkg-faulty"'))
+        monkeypatch.syspath_prepend(str(tmp_path / "pkgroot"))
+        bench.registry.load_plugin("mymatchers.m")
+        before = code_identity("matcher", "pkg-faulty")
+        (pkg / "_glue.py").write_text("RATIO = 0.7\n")  # not even imported by m.py: the package's code changed
+        after = code_identity("matcher", "pkg-faulty")
+        assert before["module"] == "mymatchers.m" and before["code_files"] == 3
+        assert before["code_sha1"] != after["code_sha1"]
+
+    def test_built_in_identity_covers_the_shared_glue(self):
+        from bench.evaluate import plugin_code_files
+        from bench.registry import get
+
+        names = {f.relative_to(Path(__file__).resolve().parents[1]).as_posix() for f in plugin_code_files(get("matcher", "orb"))}
+        assert {"matchers/orb.py", "matchers/_opencv.py", "matchers/viso2/flow.py"} <= names
+
+
+class TestDataIdentity:
+    """Images are identified by content; digests are cached by path, size, mtime, inode and ctime."""
+
+    def test_same_size_same_mtime_new_content_gives_a_new_run(self, faulty, tmp_path):
+        plugin, spec = faulty
+        kw = {"matcher_conf": {"fault": "none", "marker": "/nonexistent"}}
+        image = spec.parent / "a1.png"
+        uncompressed = [cv2.IMWRITE_PNG_COMPRESSION, 0]  # a PNG's size then depends on its shape only
+        cv2.imwrite(str(image), cv2.imread(str(image)), uncompressed)
+        first = _run(plugin, spec, tmp_path / "out", **kw)
+        st = image.stat()
+        cv2.imwrite(str(image), 255 - cv2.imread(str(image)), uncompressed)
+        os.utime(image, ns=(st.st_atime_ns, st.st_mtime_ns))  # and the old modification time
+        assert (image.stat().st_size, image.stat().st_mtime_ns) == (st.st_size, st.st_mtime_ns)
+        second = _run(plugin, spec, tmp_path / "out", **kw)
+        assert second.attrs["run_id"] != first.attrs["run_id"]
+
+    def test_digest_cache_is_used_until_the_file_changes(self, tmp_path):
+        import hashlib
+
+        from bench import datasets
+
+        f = tmp_path / "img.bin"
+        f.write_bytes(b"abc")
+        assert datasets.file_digests([f]) == {str(f): hashlib.sha1(b"abc").hexdigest()}
+        cache = json.loads((datasets.cache_dir() / datasets.DIGEST_CACHE).read_text())
+        assert cache[str(f.resolve())][:2] == [3, f.stat().st_mtime_ns]
+        datasets._digests[str(f.resolve())][4] = "cached"  # unchanged file: the cache answers
+        assert datasets.file_digests([f]) == {str(f): "cached"}
+        st = f.stat()
+        f.write_bytes(b"xyz")
+        os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))  # same size and mtime; ctime moved
+        assert datasets.file_digests([f]) == {str(f): hashlib.sha1(b"xyz").hexdigest()}
 
     def test_installed_package_is_identified_by_name_and_version(self, monkeypatch):
         import bench.evaluate as ev

@@ -10,7 +10,6 @@ an image, by path or by file content, with the pairs it will be evaluated on.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -115,11 +114,11 @@ def _images(pairs: Iterable) -> set[str]:
     return {str(Path(x).resolve()) for p in pairs for x in (p.image1, p.image2)}
 
 
-def _file_digest(path: str) -> str | None:
-    try:
-        return hashlib.sha1(Path(path).read_bytes()).hexdigest()
-    except FileNotFoundError:
-        return None
+def _digests(paths: Iterable[str]) -> dict[str, str]:
+    """Content digests of the files among ``paths`` that exist (not rendered yet: left out)."""
+    from bench.datasets import file_digests
+
+    return file_digests(p for p in paths if Path(p).is_file())
 
 
 def assert_disjoint(train_pairs: Sequence, eval_pairs: Sequence, where: str) -> None:
@@ -133,13 +132,10 @@ def assert_disjoint(train_pairs: Sequence, eval_pairs: Sequence, where: str) -> 
     shared = sorted(train_imgs & eval_imgs)
     if not shared:
         by_digest: dict[str, str] = {}
-        for path in sorted(eval_imgs):
-            d = _file_digest(path)
-            if d is not None:
-                by_digest.setdefault(d, path)
-        for path in sorted(train_imgs):
-            d = _file_digest(path)
-            if d is not None and d in by_digest:
+        for path, d in sorted(_digests(eval_imgs).items()):
+            by_digest.setdefault(d, path)
+        for path, d in sorted(_digests(train_imgs).items()):
+            if d in by_digest:
                 shared.append(f"{path} (same content as {by_digest[d]})")
     if shared:
         more = f" and {len(shared) - 3} more" if len(shared) > 3 else ""
