@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from bench.registry import register
 from matchers._kornia import KORNIA_CONF, KorniaMatcher
-from matchers._opencv import VERIFY_CHOICES
 
 RESPONSES = ("hessian", "gftt", "harris")
 
@@ -19,7 +18,6 @@ RESPONSES = ("hessian", "gftt", "harris")
 @register("matcher", "kornia-hessian")
 class KorniaHessian(KorniaMatcher):
     description = "kornia Hessian scale-space blobs + SIFT descriptor (no weights), ratio matching, F-RANSAC; CUDA when present"
-    conf_choices = {**VERIFY_CHOICES, "response": RESPONSES}
     default_conf = {"max_features": 2000, "response": "hessian", "mr_size": 6.0, "rootsift": True,
                     "upright": False, **KORNIA_CONF}
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from bench.registry import register
 from matchers._kornia import KORNIA_CONF, KorniaMatcher
-from matchers._opencv import VERIFY_CHOICES
 
 DETECTORS = ("multi-resolution", "scale-space")
 
@@ -20,7 +19,6 @@ DETECTORS = ("multi-resolution", "scale-space")
 @register("matcher", "kornia-sift")
 class KorniaSIFT(KorniaMatcher):
     description = "kornia SIFTFeature (DoG, orientation, RootSIFT), kornia ratio matching, F-RANSAC; CUDA when present"
-    conf_choices = {**VERIFY_CHOICES, "detector": DETECTORS}
     default_conf = {
         "max_features": 2000, "detector": "multi-resolution", "rootsift": True, "upright": False,
         "descriptor_backend": "patch", "score_threshold": 0.0, **KORNIA_CONF,

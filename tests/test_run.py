@@ -1,7 +1,10 @@
 """End to end: specs -> pairs -> run -> run store -> tables, plugins, resume, bad input."""
 
 import json
+import os
+import signal
 import textwrap
+import time
 from pathlib import Path
 
 import cv2
@@ -113,8 +116,9 @@ def test_interrupted_run_resumes_and_leaves_no_summary(routes_spec, tmp_path, mo
 
     def flaky(pair):
         calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt
+        if calls["n"] == 4:  # a real Ctrl-C (a plugin's own KeyboardInterrupt only fails its pair)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
         return real(pair)
 
     monkeypatch.setattr(ev, "evaluate_pair", flaky)
