@@ -121,6 +121,9 @@ def configure_run(p: argparse.ArgumentParser) -> None:
                    help="processes (default: one per core, capped by a memory estimate; 0: in this process)")
     p.add_argument("--fail-fast", action="store_true",
                    help="stop at the first pair that fails (default: record it, evaluate the others, exit 1)")
+    p.add_argument("--pair-timeout", type=float, default=None, metavar="SECONDS",
+                   help="fail a pair still running in a worker after this long and replace its worker "
+                        "(default 600; 0: no limit; --workers 0 runs without one)")
     p.add_argument("--device", help="torch device of a matcher with a 'device' option (kornia-*): auto, cpu, cuda")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results", help="results folder (default: results/)")
@@ -137,7 +140,7 @@ def configure_run(p: argparse.ArgumentParser) -> None:
 
 def main_run(args: argparse.Namespace) -> int:
     from bench.config import parse_options
-    from bench.evaluate import run
+    from bench.evaluate import DEFAULT_PAIR_TIMEOUT, run
     from bench.executor import executor_from_args
     from bench.images import ResizePolicy
 
@@ -161,6 +164,7 @@ def main_run(args: argparse.Namespace) -> int:
             resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
             plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
             fail_fast=args.fail_fast,
+            pair_timeout=DEFAULT_PAIR_TIMEOUT if args.pair_timeout is None else args.pair_timeout,
         )
     return 0
 

@@ -37,6 +37,10 @@ class TransformOutputError(ValueError):
     """A transform returned grays the harness cannot use (checked at the boundary)."""
 
 DEFAULT_DATASET = "synth"
+#: Seconds one pair may take in a worker before it is failed and its worker replaced
+#: (``--pair-timeout``): far above any built-in front end at the sizes a run uses (a
+#: SIFT pair at 8000x8000 takes about a minute), short enough that a hung plugin costs minutes.
+DEFAULT_PAIR_TIMEOUT = 600.0
 IMAGE_CACHE_SIZE = 32  # decoded images kept per worker (an image's pairs run back to back)
 
 
@@ -337,7 +341,7 @@ def resolve(
 def run(
     matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None, *, workers: int | None = None,
     out: str | Path = "results", progress: bool = True, verbose: bool = True, fail_fast: bool = False,
-    **kwargs: Any,
+    pair_timeout: float | None = DEFAULT_PAIR_TIMEOUT, **kwargs: Any,
 ) -> pd.DataFrame:
     """Evaluate ``transform`` x ``matcher`` on a dataset's test split.
 
@@ -352,12 +356,16 @@ def run(
     with its error, the other pairs are evaluated and summarised, and at the end
     :class:`PairFailures` is raised (``errors.txt`` in the run folder lists every
     failure with its traceback; a rerun retries only the failed pairs). With
-    ``fail_fast`` the run stops at the first failure instead.
+    ``fail_fast`` the run stops at the first failure instead. A pair still running in a
+    worker after ``pair_timeout`` seconds (None or 0: no limit) fails as ``PairTimeout``
+    and its worker is replaced; pairs run in this process (``workers=0``) have no limit.
     """
     from bench import report
     from bench.executor import plan_workers
 
     plan_workers(workers, 1)  # a bad count fails before any work
+    if pair_timeout is not None and (isinstance(pair_timeout, bool) or not pair_timeout >= 0):
+        raise ConfigError(f"--pair-timeout {pair_timeout}: expected seconds > 0, or 0 for no limit")
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
     config["dataset"]["fingerprint"] = _fingerprint(ds, pairs)
@@ -383,11 +391,12 @@ def run(
         _warm_up_once(matcher, n_workers, len(todo))
         failed: list[dict] = []
 
-        def crashed(pair: Pair, message: str) -> dict:
-            return error_record(pair, matcher, transform, f"WorkerDied: {message}")
+        def crashed(pair: Pair, message: str) -> dict:  # message: "WorkerDied: ..." or "PairTimeout: ..."
+            return error_record(pair, matcher, transform, message)
 
         for rec in parallel_imap(evaluate_pair_or_error, todo, n_workers, init_worker, (job,), desc=store.run_id,
-                                 progress=progress, ordered=False, on_crash=crashed, affinity=pair_images):
+                                 progress=progress, ordered=False, on_crash=crashed, affinity=pair_images,
+                                 timeout=pair_timeout or None):
             store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
             if rec.get("error"):
                 failed.append(rec)

@@ -11,10 +11,15 @@ their heavy state (matcher, transform, dataset) instead of receiving it per item
 
 Robustness of the local pool:
 
+* every result is sent back as its item finishes (a pipe from the workers), so an
+  interruption loses only the items being computed, whatever the affinity units;
 * a worker process that dies (killed for memory, a crash in native code) is
-  replaced: the pool is restarted, the items that were in flight are retried one at
-  a time to find the one that killed it, and that item gets ``on_crash(item,
-  message)`` (or :class:`WorkerDied` is raised) while every other item is computed;
+  replaced: the pool is restarted, the units that were in flight keep what they
+  delivered, and those whose running item may have killed it are rerun alone, so the
+  item that killed it gets ``on_crash(item, message)`` (or :class:`WorkerDied` is
+  raised) while every other item is computed;
+* an item running longer than ``timeout`` has its worker killed and replaced, and gets
+  ``on_crash(item, "PairTimeout: ...")``;
 * workers exit by themselves when the parent process dies (SIGKILL included), so
   no orphan keeps its memory; they ignore SIGINT, which the parent handles by
   terminating them;
@@ -25,17 +30,19 @@ Robustness of the local pool:
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
+import queue
 import signal
 import sys
 import threading
+import time
 from collections import deque
-from collections.abc import Callable, Hashable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Generator, Hashable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager, nullcontext
-from functools import partial
+from contextlib import contextmanager
 from typing import Any, Protocol
 
 from bench.config import ConfigError
@@ -164,9 +171,15 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def init_worker_process(initializer: Callable | None, initargs: tuple, parent: int | None = None) -> None:
+_RESULTS: tuple[Any, Any] | None = None  # (pipe end, lock) of a pool worker: each result goes back on it
+
+
+def init_worker_process(initializer: Callable | None, initargs: tuple, parent: int | None = None,
+                        results: tuple[Any, Any] | None = None) -> None:
     # The parent turns Ctrl-C / SIGTERM into an orderly shutdown and terminates us.
+    global _RESULTS
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _RESULTS = results
     if parent is not None:
         _exit_with_parent(parent)
     single_thread()
@@ -222,6 +235,7 @@ def parallel_imap(
     ordered: bool = True,
     on_crash: Callable[[Any, str], Any] | None = None,
     affinity: Callable[[Any], Iterable[Hashable]] | None = None,
+    timeout: float | None = None,
 ) -> Iterator[Any]:
     """Yield ``fn(item)`` for each item, computed by ``workers`` processes.
 
@@ -230,15 +244,19 @@ def parallel_imap(
     is what tests and debuggers want. ``fn`` and ``initializer`` must be importable
     module-level functions. An exception raised by ``fn`` propagates; a worker that
     dies is replaced, and the item that killed it yields ``on_crash(item, message)``
-    (without ``on_crash``: :class:`WorkerDied`). ``chunksize`` is accepted for
+    (without ``on_crash``: :class:`WorkerDied`); ``message`` starts with the kind of
+    failure (``WorkerDied:``, ``PairTimeout:``). ``chunksize`` is accepted for
     compatibility; items are submitted one by one.
 
     ``affinity(item)`` gives keys (e.g. the images of a pair): items sharing a key run
     back to back in one worker, so a per-worker cache sees them together (see
-    :func:`bench.schedule.affinity_units`). Results then come in that schedule's
-    order, not the input order; on a pool a unit's results arrive when the whole unit
-    is done, so an interruption loses at most the units in flight (64 items each), and a
-    unit whose worker died is rerun item by item.
+    :func:`bench.schedule.affinity_units`). Every result is sent back as soon as its
+    item is done, whatever unit it belongs to, so an interruption (SIGINT, SIGTERM,
+    even SIGKILL of this process) loses only the items being computed.
+
+    ``timeout``: seconds one item may take in a worker (None: no limit); an item still
+    running after it has its worker killed and replaced, and yields
+    ``on_crash(item, "PairTimeout: ...")``. Items run in this process have no limit.
     """
     from tqdm.auto import tqdm
 
@@ -256,108 +274,194 @@ def parallel_imap(
     if affinity is not None:
         from bench.schedule import affinity_units
 
-        # Each unit is one task; its results come back as a list.
-        tasks: list = [[items[i] for i in unit] for unit in affinity_units(items, affinity, max(1, workers))]
-        run: Callable[[Any], Any] = partial(_run_unit, fn)
-        crash = None if on_crash is None else partial(_crash_unit, fn, initializer, initargs, on_crash)
+        units = affinity_units(items, affinity, max(1, workers))
     else:
-        tasks, run, crash = items, fn, on_crash
+        units = [[i] for i in range(len(items))]
     try:
         # In process only for one item or one worker: several items, even in one affinity
         # unit, go to a worker so that a crash in native code cannot take this process down.
         if workers <= 1 or len(items) <= 1:
             if initializer is not None:
                 initializer(*initargs)
-            # In process, unit by unit but one item at a time: each result is stored as it
-            # comes, so an interruption loses nothing finished.
-            results: Iterator[Any] = ((fn(item) for item in task) if affinity is not None else run(task)
-                                      for task in tasks)
-            noting = _noting_user_interrupts()
-        else:
-            results = _pool_imap(run, tasks, min(workers, len(tasks)), initializer, initargs, ordered, crash)
-            noting = nullcontext()
-        with noting:
-            for result in results:
-                for one in (result if affinity is not None else (result,)):
-                    yield one
-                    bar.update()
+            # One item at a time: each result is stored as it comes, so an interruption
+            # loses nothing finished.
+            with _noting_user_interrupts():
+                for unit in units:
+                    for i in unit:
+                        yield fn(items[i])
+                        bar.update()
+            return
+        stream = _pool_stream(fn, items, units, min(workers, len(units)), initializer, initargs, on_crash, timeout)
+        ready: dict[int, Any] = {}
+        next_out = 0
+        for idx, result in stream:
+            bar.update()
+            if not ordered:
+                yield result
+                continue
+            ready[idx] = result
+            while next_out in ready:
+                yield ready.pop(next_out)
+                next_out += 1
     finally:
         bar.close()
 
 
-def _run_unit(fn: Callable[[Any], Any], unit: list) -> list:
-    return [fn(item) for item in unit]
+def _run_unit(fn: Callable[[Any], Any], unit: list[tuple[int, Any]]) -> int:
+    """In a pool worker: ``fn`` on each ``(index, item)`` of a unit in turn, announcing
+    each start (with this process's id, for the timeout) and sending each result back
+    as soon as it exists."""
+    for idx, item in unit:
+        _send(("start", idx, os.getpid()))
+        _send(("done", idx, fn(item)))
+    return len(unit)
 
 
-def _crash_unit(fn: Callable[[Any], Any], initializer: Callable | None, initargs: tuple,
-                on_crash: Callable[[Any, str], Any], unit: list, message: str) -> list:
-    """A unit whose worker died: its items again, one by one in a fresh worker, so that
-    only the item that kills it gets ``on_crash`` and the others their results."""
-    if len(unit) == 1:
-        return [on_crash(unit[0], message)]
-    return list(_pool_imap(fn, unit, 1, initializer, initargs, True, on_crash))
+def _send(message: tuple) -> None:
+    import pickle
+
+    conn, lock = _RESULTS  # type: ignore[misc]  # set by init_worker_process in every pool worker
+    data = pickle.dumps(message)  # outside the lock: only the write is serialised
+    with lock:
+        conn.send_bytes(data)
 
 
-def _pool_imap(fn, items, workers, initializer, initargs, ordered, on_crash) -> Iterator[Any]:
-    ctx = mp.get_context("spawn")
-    todo = deque(range(len(items)))
-    suspects: deque[int] = deque()  # in flight when a worker died: retried one at a time
-    ready: dict[int, Any] = {}
-    next_out = 0
+def _receive(conn, inbox: queue.Queue) -> None:
+    """Reader thread: messages from the workers into ``inbox`` until every writer is
+    closed. A message cut short by a worker killed mid-write ends with EOF, not a hang."""
+    import pickle
 
-    def flush() -> Iterator[Any]:
-        nonlocal next_out
-        if ordered:
-            while next_out in ready:
-                yield ready.pop(next_out)
-                next_out += 1
-        else:
-            for idx in sorted(ready):
-                yield ready.pop(idx)
-
-    while todo or suspects:
-        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker_process,
-                                   initargs=(initializer, initargs, os.getpid()))
-        inflight: dict[Any, int] = {}
-        seen: dict[int, Any] = {}  # this pool's worker processes by pid
-        broken = False
+    while True:
         try:
-            while (todo or suspects or inflight) and not broken:
-                alone = bool(suspects)
-                while len(inflight) < (1 if alone else 2 * workers) and (suspects if alone else todo):
-                    idx = suspects.popleft() if alone else todo.popleft()
-                    inflight[pool.submit(fn, items[idx])] = idx
-                    seen.update(getattr(pool, "_processes", None) or {})
-                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    if isinstance(fut.exception(), BrokenProcessPool):
-                        broken = True
-                        continue
-                    ready[inflight.pop(fut)] = fut.result()  # fn's own exception propagates
-                yield from flush()
+            data = conn.recv_bytes()
+        except (EOFError, OSError):
+            break
+        inbox.put(pickle.loads(data))
+    inbox.put(None)
+
+
+def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, timeout) -> Iterator[tuple[int, Any]]:
+    """``(index, result)`` of every item as it finishes, units run on a process pool.
+
+    A worker that dies breaks the pool; it is replaced with a fresh one. What each unit
+    had delivered is kept; of the rest, an item that timed out gets ``on_crash``, and
+    units whose running item may have killed the worker are rerun alone, so that the
+    culprit (the item running when a lone worker dies) gets ``on_crash`` and every
+    other item its result.
+    """
+    ctx = mp.get_context("spawn")
+    todo: deque[list[int]] = deque(list(u) for u in units)
+    suspects: deque[list[int]] = deque()  # may hold the item that killed a worker: run alone
+    while todo or suspects:
+        alone = bool(suspects)
+        pool = _Pool(ctx, 1 if alone else workers, initializer, initargs)
+        queue_ = suspects if alone else todo
+        try:
+            while (pool.inflight or queue_) and not pool.broken:
+                while len(pool.inflight) < (1 if alone else 2 * workers) and queue_:
+                    pool.submit(fn, queue_.popleft(), items)
+                yield from pool.poll(timeout)
         except BaseException:
-            _stop(pool)
+            yield from pool.close()  # what arrived before the interruption is handed over
             raise
-        codes = _stop(pool, seen)
-        if not broken:
+        codes = yield from pool.close()
+        if not pool.broken:
             continue
-        # Items that finished before the pool broke keep their results.
-        for fut, idx in list(inflight.items()):
-            if fut.done() and not fut.cancelled() and fut.exception() is None:
-                ready[inflight.pop(fut)] = fut.result()
-        lost = sorted(inflight.values())
         if INIT_FAILED_EXIT in codes:
             raise WorkerDied("the worker processes could not start: their initializer failed (traceback above)")
-        if alone and len(lost) == 1:
-            message = _crash_message(codes)
-            if on_crash is None:
-                raise WorkerDied(f"{items[lost[0]]!r}: {message}")
-            ready[lost[0]] = on_crash(items[lost[0]], message)
-        else:
-            suspects.extend(lost)
-        print(f"[bench] a worker process died; replacing it ({len(todo) + len(suspects)} items left)", file=sys.stderr)
-        yield from flush()
-    yield from flush()
+        for rest in (r for r in pool.inflight.values() if r):
+            culprit = next((i for i in rest if i in pool.timed_out), None)
+            if culprit is None and alone:
+                culprit = rest[0]  # a lone worker died while computing it (units run in order)
+            if culprit is not None:
+                message = (f"PairTimeout: still running after {timeout:g} s; its worker process was stopped and "
+                           "replaced" if culprit in pool.timed_out else f"WorkerDied: {_crash_message(codes)}")
+                if on_crash is None:
+                    raise WorkerDied(f"{items[culprit]!r}: {message}")
+                yield culprit, on_crash(items[culprit], message)
+                rest = [i for i in rest if i != culprit]
+                if rest:
+                    todo.appendleft(rest)
+            elif pool.timed_out or not any(i in pool.running for i in rest):
+                todo.appendleft(rest)  # not what stopped the pool: run as usual
+            else:
+                suspects.append(rest)
+        if not pool.timed_out:
+            print(f"[bench] a worker process died; replacing it ({sum(map(len, todo)) + sum(map(len, suspects))} "
+                  "items left)", file=sys.stderr)
+
+
+class _Pool:
+    """One process pool of :func:`_pool_stream` and the pipe its workers send results on."""
+
+    def __init__(self, ctx, workers: int, initializer, initargs) -> None:
+        reader, self.writer = ctx.Pipe(duplex=False)
+        self.executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker_process,
+                                            initargs=(initializer, initargs, os.getpid(), (self.writer, ctx.Lock())))
+        self.inbox: queue.Queue = queue.Queue()
+        self.receiver = threading.Thread(target=_receive, args=(reader, self.inbox), name="pool-results", daemon=True)
+        self.receiver.start()
+        self.inflight: dict[Any, list[int]] = {}  # future -> its unit's items not delivered yet
+        self.running: dict[int, tuple[int, float]] = {}  # item -> (worker pid, start time)
+        self.timed_out: set[int] = set()
+        self.seen: dict[int, Any] = {}  # the worker processes by pid
+        self.broken = False
+
+    def submit(self, fn, unit: list[int], items) -> None:
+        self.inflight[self.executor.submit(_run_unit, fn, [(i, items[i]) for i in unit])] = list(unit)
+        self.seen.update(getattr(self.executor, "_processes", None) or {})
+
+    def poll(self, timeout: float | None) -> Iterator[tuple[int, Any]]:
+        """Results that arrived; finished units are checked (their exception raised)."""
+        done, _ = wait(self.inflight, timeout=0.1, return_when=FIRST_COMPLETED)
+        yield from self._drain()
+        for fut in done:
+            if isinstance(fut.exception(), BrokenProcessPool):
+                self.broken = True
+                continue
+            fut.result()  # fn's own exception propagates
+            while self.inflight[fut]:  # its last results may still be on their way
+                message = self.inbox.get(timeout=60)
+                if message is None:
+                    break
+                if (out := self._deliver(message)) is not None:
+                    yield out
+            del self.inflight[fut]
+        if timeout:
+            now = time.monotonic()
+            for idx, (pid, t0) in list(self.running.items()):
+                if now - t0 > timeout and idx not in self.timed_out:
+                    self.timed_out.add(idx)
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGKILL)  # breaks the pool; _pool_stream replaces it
+
+    def close(self) -> Generator[tuple[int, Any], None, list[int | None]]:
+        """Stop the workers, then hand over every whole message they sent; their exit codes."""
+        codes = _stop(self.executor, self.seen)
+        self.writer.close()  # with every worker gone, the reader sees EOF after the last whole message
+        self.receiver.join(30)
+        yield from self._drain()
+        return codes
+
+    def _drain(self) -> Iterator[tuple[int, Any]]:
+        while True:
+            try:
+                message = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if message is not None and (out := self._deliver(message)) is not None:
+                yield out
+
+    def _deliver(self, message: tuple) -> tuple[int, Any] | None:
+        kind, idx, value = message
+        if kind == "start":
+            self.running[idx] = (value, time.monotonic())
+            return None
+        self.running.pop(idx, None)
+        for rest in self.inflight.values():
+            if idx in rest:
+                rest.remove(idx)
+        return idx, value
 
 
 def parallel_map(fn, items, workers=None, initializer=None, initargs=(), desc=None, progress=True, chunksize=1) -> list:

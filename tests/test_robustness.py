@@ -62,6 +62,9 @@ class Faulty(Matcher):
             raise SystemExit(3)
         if fault == "interrupt":
             raise KeyboardInterrupt("plugin's own")
+        if fault == "hang":  # a plugin that never returns
+            import time
+            time.sleep(1000)
         if fault == "sigint":  # a real Ctrl-C reaching the process that runs the pair
             import signal, time
             os.kill(os.getpid(), signal.SIGINT)
@@ -218,6 +221,36 @@ class TestOneBadPair:
         assert rec["pair_id"] == "p2"
         assert __import__("re").search(message, rec["error"]), rec["error"]
         assert (err.value.table["error"].notna()).sum() == 1
+
+    def test_a_pair_that_never_returns_times_out(self, faulty, tmp_path):
+        import time
+
+        plugin, spec = faulty
+        t0 = time.monotonic()
+        with pytest.raises(PairFailures, match="1 of 4 pairs failed") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "hang"}, workers=2, pair_timeout=2)
+        assert time.monotonic() - t0 < 120
+        (rec,) = err.value.failed
+        assert rec["pair_id"] == "p2" and rec["error"] == ("PairTimeout: still running after 2 s; its worker process "
+                                                           "was stopped and replaced")
+        df = err.value.table.set_index("pair_id")
+        assert (df.drop(index="p2")["inliers"] == 32).all()  # p3, after it in the same unit, too
+
+    def test_dead_worker_among_several_units_blames_only_its_pair(self, tmp_path):
+        plugin = tmp_path / "faulty.py"
+        plugin.write_text(FAULTY)
+        spec = write_pairs(tmp_path / "data", n=20, bad=10)  # units of 8 on 2 workers: two in flight at once
+        with pytest.raises(PairFailures, match="1 of 20 pairs failed") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "kill"}, workers=2)
+        df = err.value.table.set_index("pair_id")
+        assert df["error"].notna().sum() == 1 and df.loc["p10", "error"].startswith("WorkerDied: the worker process "
+                                                                                     "died (signal SIGKILL)")
+        assert (df.drop(index="p10")["inliers"] == 32).all()
+
+    def test_bad_pair_timeout_is_an_argument_error(self, faulty, tmp_path, capsys):
+        _, spec = faulty
+        assert main(["run", "--dataset", str(spec), "--pair-timeout", "-1", "--out", str(tmp_path / "o")]) == 2
+        assert capsys.readouterr().err == "error: --pair-timeout -1.0: expected seconds > 0, or 0 for no limit\n"
 
     def test_dead_worker_is_replaced(self, faulty, tmp_path):
         plugin, spec = faulty

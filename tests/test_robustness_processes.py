@@ -28,7 +28,7 @@ from bench.registry import register
 class Sleepy(Matcher):
     """Sleeps per pair and leaves its pid in pid_dir; with fail_in_workers it cannot start in a worker."""
     description = "test plugin"
-    default_conf = {"seconds": 0.5, "pid_dir": "", "fail_in_workers": False}
+    default_conf = {"seconds": 0.5, "pid_dir": "", "fail_in_workers": False, "done_dir": ""}
 
     def __init__(self, seed=0, **conf):
         super().__init__(seed, **conf)
@@ -39,6 +39,8 @@ class Sleepy(Matcher):
         if self.conf["pid_dir"]:
             open(os.path.join(self.conf["pid_dir"], str(os.getpid())), "w").close()
         time.sleep(self.conf["seconds"])
+        if self.conf["done_dir"]:  # one file per finished pair
+            open(os.path.join(self.conf["done_dir"], f"{os.getpid()}-{time.monotonic_ns()}"), "w").close()
         pts = np.zeros((3, 2), np.float32)
         return MatchResult.from_point_matches(pts, pts, np.ones(3, bool))
 '''
@@ -103,3 +105,32 @@ def test_plugin_that_cannot_start_in_workers_fails_once(tmp_path):
     assert time.perf_counter() - t0 < 120
     (run_dir,) = (tmp_path / "out").iterdir()
     assert not (run_dir / "pairs.jsonl").exists() or not (run_dir / "pairs.jsonl").read_text()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=["TERM", "INT", "KILL"])
+def test_finished_pairs_of_units_in_flight_are_kept(tmp_path, sig):
+    """24 pairs in affinity units of 8 on 2 workers, 1 s each: no unit is finished when the
+    run is stopped, yet every pair finished by then is in pairs.jsonl."""
+    plugin = tmp_path / "sleepy.py"
+    plugin.write_text(SLOW)
+    spec = write_pairs(tmp_path / "data", n=24, bad=-1)
+    done = tmp_path / "done"
+    done.mkdir()
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "bench", "run", "--plugin", str(plugin), "--matcher", "sleepy", "--matcher-opt",
+           f"done_dir={str(done)!r}", "--matcher-opt", "seconds=1.0", "--dataset", str(spec), "--workers", "2",
+           "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 180
+    while time.time() < deadline and len(list(done.iterdir())) < 4:
+        time.sleep(0.05)
+    finished = len(list(done.iterdir()))
+    assert finished >= 4, proc.communicate(timeout=30)
+    time.sleep(0.3)  # the last finished pair's record on its way
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == (-9 if sig == signal.SIGKILL else 130), err
+    (records,) = out.glob("*/pairs.jsonl")
+    kept = [json.loads(line)["pair_id"] for line in records.read_text().splitlines()]
+    assert len(set(kept)) == len(kept) and finished <= len(kept) < 16, (finished, kept)
+    # (before: records came back per unit of 8 pairs, so none of these was kept)
