@@ -92,6 +92,28 @@ class _Worker:
         return [fn(item) for item in batch]
 
 
+#: Seconds to wait for a TCP connection to a Ray address before giving up on it.
+CONNECT_TIMEOUT = 5.0
+
+
+def _check_reachable(address: str) -> None:
+    """Fail in seconds when nothing listens at ``HOST:PORT`` (or ``ray://HOST:PORT``):
+    ``ray.init`` itself retries such an address for minutes before it says so."""
+    import socket
+
+    if address == "auto":
+        return
+    hostport = address.removeprefix("ray://")
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--ray-address {address}: expected auto, HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT).close()
+    except OSError as exc:
+        raise RuntimeError(f"--ray-address {address}: nothing answers there ({exc.strerror or exc}); start a cluster "
+                           "with `ray start --head`, or leave --ray-address out for a local instance") from None
+
+
 class RayExecutor:
     """Map over a Ray cluster (or a local Ray instance) with per-actor initialisation.
 
@@ -108,6 +130,8 @@ class RayExecutor:
 
     def __init__(self, address: str | None = None, workers: int | None = None, plugins: Sequence[str] = (),
                  min_batch: int = 4) -> None:
+        if address:
+            _check_reachable(address)  # before any work: ray.init would retry for minutes
         self.address = address
         self.workers = workers
         self.min_batch = max(1, int(min_batch))

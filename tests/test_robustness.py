@@ -588,6 +588,24 @@ def test_unavailable_subcommand_with_arguments_says_why(monkeypatch, tmp_path, c
     assert exit_.value.code == 2 and "unrecognized arguments: --no-such-flag" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("address, message", [
+    ("127.0.0.1:1", "--ray-address 127.0.0.1:1: nothing answers there (Connection refused); start a cluster"),
+    ("ray://127.0.0.1:1", "--ray-address ray://127.0.0.1:1: nothing answers there"),
+    ("nonsense", "--ray-address nonsense: expected auto, HOST:PORT or ray://HOST:PORT"),
+])
+def test_unreachable_ray_address_fails_fast(tmp_path, capsys, address, message):
+    import time
+
+    pytest.importorskip("ray")
+    spec = write_pairs(tmp_path / "data", n=2, bad=-1)
+    t0 = time.monotonic()
+    code = main(["run", "--executor", "ray", "--ray-address", address, "--dataset", str(spec), "--quiet",
+                 "--out", str(tmp_path / "o")])
+    assert code == 2 and time.monotonic() - t0 < 30
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {message}"), err
+
+
 def test_bad_out_folder_is_one_line(tmp_path, capsys):
     spec = write_pairs(tmp_path / "data", n=1, bad=-1)
     (tmp_path / "file").write_text("x")
