@@ -368,6 +368,7 @@ def run(
         raise ConfigError(f"--pair-timeout {pair_timeout}: expected seconds > 0, or 0 for no limit")
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
+    check_ground_truth(pairs)
     config["dataset"]["fingerprint"] = _fingerprint(ds, pairs)
     # Which images pair up and their ground truth are part of a run's identity: a spec
     # edit that re-pairs frames or changes ground truth must not reuse old records.
@@ -423,7 +424,12 @@ def run(
             "plugins": plugin_provenance(matcher, transform),
         })))
         stopped = fail_fast and failed and len(table) < len(pairs)
-        if len(done) and not stopped:
+        if not stopped:
+            # Also when every pair failed: pairs.csv and the summaries then say so, and
+            # `bench table` / `bench plot` can read the run like any other.
+            for column in ("inliers", "matches"):
+                if column not in table:
+                    table[column] = np.nan
             report.write_run_summaries(store, table, config)
         else:
             store.remove(*SUMMARY_FILES)
@@ -438,6 +444,45 @@ def run(
             f"{first['error']}. Every failure with its traceback: {store.dir / 'errors.txt'}; rerun the same command "
             "to retry only the failed pairs", table, failed)
     return table
+
+
+def check_ground_truth(pairs: list[Pair]) -> None:
+    """Read every pair's ground-truth file before any matching, so a missing or
+    malformed one fails the run once, naming it, instead of failing each pair; and check
+    that correspondences lie inside the images they are for (a file written for
+    another scale would otherwise score every inlier as wrong)."""
+    from PIL import Image
+
+    from bench.metrics import correspondence_fundamental, read_correspondences, read_homography
+
+    checked: set[tuple[str, str, str]] = set()
+    for pair in pairs:
+        gt = pair.gt or {}
+        if not gt.get("file") or (gt["file"], pair.image1, pair.image2) in checked:
+            continue
+        checked.add((gt["file"], pair.image1, pair.image2))
+        path = Path(gt["file"])
+        if gt.get("type") == "homography":
+            read_homography(path)
+            continue
+        if gt.get("type") != "correspondences":
+            continue
+        points = read_correspondences(path)
+        for which, image, cols in ((1, pair.image1, slice(0, 2)), (2, pair.image2, slice(2, 4))):
+            try:
+                with Image.open(image) as im:
+                    w, h = im.size  # the header only
+            except Exception:  # noqa: BLE001, S112 - unreadable here: the pair's own evaluation reports it
+                continue
+            xy = points[:, cols]
+            outside = (xy[:, 0] < -1) | (xy[:, 0] > w + 1) | (xy[:, 1] < -1) | (xy[:, 1] > h + 1)
+            if outside.any():
+                i = int(np.flatnonzero(outside)[0])
+                raise ConfigError(
+                    f"{path}: {int(outside.sum())} of {len(points)} points of image {which} lie outside it ({image} "
+                    f"is {w}x{h}; first: row {i + 1}, ({xy[i, 0]:g}, {xy[i, 1]:g})); correspondences are pixels of "
+                    "the images as stored: is the file for another scale?")
+        correspondence_fundamental(path)
 
 
 WORKER_BASE_BYTES = 400 * 2**20  # a worker with torch, OpenCV and the plugins imported (measured ~370 MB)

@@ -83,6 +83,8 @@ class FaultyTransform(Transform):
     default_conf = {"fault": "nan"}
 
     def forward(self, rgb1, rgb2):
+        if self.conf["fault"] == "everywhere":
+            raise RuntimeError("transform bug on every pair")
         g1, g2 = (x.mean(dim=1, keepdim=True) for x in (rgb1, rgb2))
         if not bool((rgb2[0, :, 0, 0] == 1).all()):
             return g1, g2
@@ -374,6 +376,61 @@ class TestTableInput:
                                "(3 pairs, --limit 3); their cells average different pairs, so they are not comparable")
         assert main(["table", str(run_dir), str(run_dir)]) == 0
         assert capsys.readouterr().err == ""
+
+
+def _with_ground_truth(spec: Path, gt: str, text: str, pair: int = 1) -> Path:
+    """The spec with pair ``pair`` given ground truth ``gt`` read from a file holding ``text``."""
+    (spec.parent / "gt.txt").write_text(text)
+    body = spec.read_text().replace(f'id = "p{pair}"', f'id = "p{pair}"\ngt = "{gt}"\ngt_file = "gt.txt"')
+    spec.write_text(body)
+    return spec
+
+
+class TestGroundTruthUpFront:
+    """Ground-truth files are read before any matching, and their points must lie in the images."""
+
+    def test_malformed_file_fails_before_matching(self, faulty, tmp_path, capsys):
+        plugin, spec = faulty
+        _with_ground_truth(spec, "homography", "1 0 0\n0 1 0\n")
+        assert main(["run", "--plugin", str(plugin), "--matcher", "faulty", "--dataset", str(spec), "--quiet",
+                     "--workers", "0", "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert err.strip().endswith("gt.txt: 6 numbers; expected 9 (a 3x3 homography, row-major). Is the file cut "
+                                    "short?") and err.startswith("error: "), err
+        assert not list((tmp_path / "out").glob("*/pairs.jsonl"))  # no pair was evaluated
+
+    def test_points_outside_the_image_are_refused(self, faulty, tmp_path):
+        plugin, spec = faulty
+        # Ten clicks of the 48x48 images written at twice the scale.
+        clicks = [(3, 5, 1), (40, 9, -2), (22, 31, 3), (9, 44, 0), (35, 38, -1), (17, 12, 2), (44, 27, -3),
+                  (28, 20, 1), (6, 25, 4), (38, 3, -2)]  # (x, y, disparity): varied depths determine F
+        text = "".join(f"{2 * x} {2 * y} {2 * x + 2 * d} {2 * y}\n" for x, y, d in clicks)
+        _with_ground_truth(spec, "correspondences", text)
+        with pytest.raises(ConfigError, match=r"gt\.txt: 8 of 10 points of image 1 lie outside it \(.*a1\.png is 48x48; "
+                                              r"first: row 2, \(80, 18\)\); correspondences are pixels of the images "
+                                              r"as stored: is the file for another scale\?"):
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none"})
+        text = "".join(f"{x} {y} {x + d} {y}\n" for x, y, d in clicks)  # the right scale: accepted
+        df = _run(plugin, _with_ground_truth(write_pairs(tmp_path / "data2", bad=-1), "correspondences", text),
+                  tmp_path / "out2")
+        assert df.set_index("pair_id")["gt_consistent"].notna().tolist() == [False, True, False, False]
+
+
+class TestEveryPairFailed:
+    def test_pairs_csv_and_summary_are_written_and_readable(self, faulty, tmp_path, capsys):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="4 of 4 pairs failed"):
+            bench.run("faulty", "faulty-t", str(spec), workers=0, out=tmp_path / "out", progress=False, verbose=False,
+                      plugins=(str(plugin),), transform_conf={"fault": "everywhere"})
+        (run_dir,) = (tmp_path / "out").iterdir()
+        df = pd.read_csv(run_dir / "pairs.csv")
+        assert df["pair_id"].tolist() == ["p0", "p1", "p2", "p3"] and df["error"].notna().all()
+        summary = pd.read_csv(run_dir / "summary.csv").set_index("sequence")
+        assert summary["failed"].to_dict() == {"s0": 2, "s1": 2} and summary["n"].to_dict() == {"s0": 0, "s1": 0}
+        capsys.readouterr()
+        assert main(["table", str(run_dir)]) == 0
+        out = capsys.readouterr().out
+        assert "| s0 / - | - |" in out and "faulty-t: 4 failed pair(s) left out of these numbers" in out
 
 
 class TestCheckMatchResult:
