@@ -23,7 +23,7 @@ from bench import registry
 from bench.config import ConfigError, check_seed, stable_hash
 from bench.datasets import Dataset, Pair, load_dataset
 from bench.executor import interrupted_by_user, parallel_imap
-from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
+from bench.images import ImageError, ResizePolicy, exif_orientation, read_rgb, resize_rgb
 from bench.matching import FeatureCache, MatchResult
 from bench.metrics import ground_truth_metrics
 from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
@@ -474,6 +474,8 @@ def check_ground_truth(pairs: list[Pair]) -> None:
                     w, h = im.size  # the header only
             except Exception:  # noqa: BLE001, S112 - unreadable here: the pair's own evaluation reports it
                 continue
+            if exif_orientation(image) >= 5:  # stored sideways: read_rgb turns it upright
+                w, h = h, w
             xy = points[:, cols]
             outside = (xy[:, 0] < -1) | (xy[:, 0] > w + 1) | (xy[:, 1] < -1) | (xy[:, 1] > h + 1)
             if outside.any():

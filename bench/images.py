@@ -99,9 +99,36 @@ def read_rgb(path: str | Path, bayer: str | None = None) -> np.ndarray:
             f"{path}: single-channel (gray) image; RGB transforms need colour input. "
             "Use a colour image, or set the dataset's bayer pattern if it is a raw mosaic"
         )
-    if img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    rgb = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    return apply_orientation(rgb, exif_orientation(path))
+
+
+#: EXIF orientation -> how to turn the stored pixels into the image a viewer shows
+#: (the same as Pillow's ``ImageOps.exif_transpose``, checked in the tests).
+_ORIENT = {
+    2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+    5: lambda a: a.transpose(1, 0, 2), 6: lambda a: np.rot90(a, -1), 7: lambda a: np.rot90(a, 2).transpose(1, 0, 2),
+    8: lambda a: np.rot90(a, 1),
+}
+
+
+def exif_orientation(path: str | Path) -> int:
+    """The EXIF orientation tag of an image file (1, upright, when it has none): a phone
+    photo is often stored sideways with a tag saying how to turn it. Reads the header only."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            value = im.getexif().get(0x0112, 1)  # Orientation
+    except Exception:  # noqa: BLE001 - no readable EXIF (or a format Pillow lacks): stored upright
+        return 1
+    return int(value) if value in range(1, 9) else 1
+
+
+def apply_orientation(rgb: np.ndarray, orientation: int) -> np.ndarray:
+    """``rgb`` turned as EXIF ``orientation`` (1-8) says, contiguous."""
+    turn = _ORIENT.get(orientation)
+    return rgb if turn is None else np.ascontiguousarray(turn(rgb))
 
 
 def _bayer_code(pattern: str) -> int | None:

@@ -221,6 +221,40 @@ def test_corrupt_16bit_and_gray_images(tmp_path):
     assert not list((tmp_path / "o").glob("*/summary.md"))
 
 
+class TestExifOrientation:
+    """A photo stored sideways with an EXIF orientation tag is read as a viewer shows it."""
+
+    @pytest.mark.parametrize("orientation", range(1, 9))
+    def test_same_pixels_as_pillows_exif_transpose(self, tmp_path, orientation):
+        from PIL import Image, ImageOps
+
+        from bench.images import read_rgb
+
+        stored = textured_rgb(12, 20, seed=orientation)
+        im = Image.fromarray(stored)
+        exif = im.getexif()
+        exif[0x0112] = orientation
+        path = tmp_path / "photo.png"  # lossless, so the reference is byte-exact
+        im.save(path, exif=exif)
+        expected = np.asarray(ImageOps.exif_transpose(Image.open(path)).convert("RGB"))
+        got = read_rgb(path)
+        assert got.shape == ((12, 20, 3) if orientation < 5 else (20, 12, 3))
+        np.testing.assert_array_equal(got, expected)
+        assert orientation == 1 or not np.array_equal(got[: min(got.shape[0], 12), : min(got.shape[1], 12)],
+                                                      stored[: min(got.shape[0], 12), : min(got.shape[1], 12)])
+
+    def test_jpeg_rotated_90(self, tmp_path):
+        from PIL import Image
+
+        from bench.images import read_rgb
+
+        im = Image.fromarray(textured_rgb(16, 24))
+        exif = im.getexif()
+        exif[0x0112] = 6  # rotate 90 degrees clockwise to display
+        im.save(tmp_path / "p.jpg", exif=exif, quality=95)
+        assert read_rgb(tmp_path / "p.jpg").shape == (24, 16, 3)
+
+
 def test_different_sizes_need_a_resize_policy(tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), textured_rgb(64, 64))
     cv2.imwrite(str(tmp_path / "b.png"), textured_rgb(64, 80))
