@@ -218,7 +218,9 @@ def test_corrupt_16bit_and_gray_images(tmp_path):
         with pytest.raises(PairFailures, match=f"ImageError: .*{name}: .*{msg}"):
             bench.run("orb", "gray", str(_pairs_spec(tmp_path, "good.png", name)), workers=1, out=tmp_path / "o",
                       progress=False)
-    assert not list((tmp_path / "o").glob("*/summary.md"))
+    # Every pair failed: the run still writes its tables, which say so (bench table reads them).
+    summaries = list((tmp_path / "o").glob("*/summary.md"))
+    assert len(summaries) == 3 and all("1 failed pair(s) left out" in f.read_text() for f in summaries)
 
 
 class TestExifOrientation:
