@@ -129,3 +129,115 @@ def test_correspondence_reader_and_metric(text, point):
         assert str(path) in str(exc)
         return
     assert 0.0 <= m["gt_consistent"] <= 1.0 and m["gt_error_px"] >= 0
+
+
+# ----------------------------------------------------------------------------- issue 23: checkpoints, outputs, tables
+
+tensors = st.builds(lambda shape, fill: __import__("torch").full(shape, fill),
+                    st.lists(st.integers(0, 3), max_size=2).map(tuple),
+                    st.sampled_from([0.0, 0.5, -1.0, float("nan"), float("inf")]))
+field_values = st.one_of(values, tensors, st.dictionaries(text, st.one_of(tensors, values), max_size=3))
+checkpoints = st.fixed_dictionaries(
+    {"format": st.sampled_from(["matchbench-transform/2", "matchbench-transform/1", "x"])},
+    optional={"transform": st.one_of(st.sampled_from(["sumlog", "gray", "nope"]), values),
+              "transform_conf": st.one_of(st.just({}), field_values), "transform_state": field_values,
+              "meta": st.one_of(st.just({}), field_values), "proxy_config": field_values,
+              "proxy_state": field_values})
+
+
+@FUZZ
+@given(st.one_of(st.binary(max_size=300), st.just(b"PK\x03\x04" + b"\0" * 40)))
+def test_any_bytes_as_a_checkpoint_fail_cleanly(data):
+    from bench.learn.checkpoint import load_checkpoint
+
+    path = _write(data, "w.pt")
+    try:
+        load_checkpoint(path)
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+
+
+@FUZZ
+@given(checkpoints)
+def test_structured_checkpoints_load_or_fail_cleanly(obj):
+    import io
+
+    import torch
+
+    from bench.learn.checkpoint import load_trained_transform
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    path = _write(buf.getvalue(), "c.pt")
+    try:
+        t = load_trained_transform(path)
+    except ConfigError as exc:
+        assert str(path) in str(exc) or "transform" in str(exc), exc
+        return
+    state = t.state_dict()
+    assert all(v.isfinite().all() for v in state.values() if v.is_floating_point())
+
+
+def _output(shape, lo, hi, special):
+    """A float32 array of ``shape`` uniform in [lo, hi], its first value replaced by ``special``."""
+    a = np.random.default_rng(0).uniform(lo, hi, shape).astype(np.float32)
+    if special is not None and a.size:
+        a.flat[0] = special
+    return a
+
+
+def _as_uint8(x):
+    """What an apply_uint8 might return: the bytes of ``x``, one channel of a 4-D one."""
+    g = (np.clip(np.nan_to_num(x), 0, 1) * 255).astype(np.uint8)
+    return g[0, 0] if g.ndim == 4 else g
+
+
+outputs = st.builds(_output,
+                    st.sampled_from([(1, 1, 4, 5), (1, 3, 4, 5), (2, 1, 4, 5), (1, 1, 5, 4), (4, 5), (1, 1, 0, 5)]),
+                    st.sampled_from([0.0, -0.5, 0.2]), st.sampled_from([1.0, 1.00005, 3.0]),
+                    st.sampled_from([None, float("nan"), float("inf"), -1.0]))
+
+
+@FUZZ
+@given(outputs, outputs, st.sampled_from(["tensor", "array", "uint8"]))
+def test_transform_outputs_pass_only_when_usable(a, b, kind):
+    import torch
+
+    from bench.evaluate import TransformOutputError, check_transform_output
+
+    convert = {"tensor": torch.from_numpy, "array": lambda x: x, "uint8": _as_uint8}[kind]
+    rgb = np.zeros((4, 5, 3), np.uint8)
+    try:
+        out = check_transform_output((convert(a), convert(b)), rgb, rgb, "fuzz")
+    except TransformOutputError as exc:
+        assert "transform 'fuzz' returned" in str(exc)
+        return
+    for g in out:
+        if torch.is_tensor(g):
+            assert tuple(g.shape) == (1, 1, 4, 5) and torch.isfinite(g).all() and -1e-4 <= float(g.min())
+            assert float(g.max()) <= 1 + 1e-4
+        else:
+            assert g.dtype == np.uint8 and g.shape == (4, 5)
+
+
+cells = st.one_of(st.integers(-5, 100).map(str), st.sampled_from(["", "nan", "32x", "1e3", " 7", "inf", "-"]), text)
+
+
+@FUZZ
+@given(st.lists(st.tuples(cells, cells), min_size=0, max_size=6), st.integers(0, 6))
+def test_pairs_tables_load_or_fail_cleanly(rows, num_pairs):
+    import pandas as pd
+
+    from bench.report import check_pairs_table
+
+    table = pd.DataFrame({"pair_id": [f"p{i}" for i in range(len(rows))], "sequence": "s", "conditions": "-",
+                          "inliers": [r[0] for r in rows], "matches": [r[1] for r in rows]}, dtype=object)
+    table = table.replace("", np.nan)
+    path = _DIR / "pairs.csv"
+    try:
+        out = check_pairs_table(path, table, {"protocol": {"num_pairs": num_pairs}})
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+        return
+    assert len(out) == num_pairs and pd.api.types.is_numeric_dtype(out["inliers"])
+    assert out["inliers"].notna().all()
