@@ -142,14 +142,15 @@ def _noting_user_interrupts():
     def note(signum, frame):
         global _USER_INTERRUPTS
         _USER_INTERRUPTS += 1
-        handler = previous.get(signum)
-        if callable(handler):
-            handler(signum, frame)
-        raise KeyboardInterrupt
+        previous[signum](signum, frame)
 
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, note)
+            # Only a Python handler (one that raises) is wrapped; an ignored or default
+            # signal keeps doing what it did.
+            if callable(handler := signal.getsignal(sig)):
+                previous[sig] = handler
+                signal.signal(sig, note)
     except ValueError:  # not the main thread: signals are not ours to handle
         pass
     try:
