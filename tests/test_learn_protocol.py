@@ -204,6 +204,9 @@ class TestCheckpointsRunNoCode:
         ("transform", 7, "checkpoint field 'transform' is a int; expected a transform name"),
         ("meta", "x", "checkpoint field 'meta' is a str; expected a table of metadata"),
         ("transform_state", {"raw": [1.0]}, "checkpoint field 'transform_state' entry 'raw' is a list; expected a tensor"),
+        ("meta", {"dataset": "synth"}, "checkpoint field 'meta.dataset' is a str; expected a dict"),
+        ("meta", {"config": [1]}, "checkpoint field 'meta.config' is a list; expected a dict"),
+        ("meta", {"epoch": "3"}, "checkpoint field 'meta.epoch' is a str; expected a int"),
     ])
     def test_metadata_of_the_wrong_type_is_one_line_exit_2(self, tmp_path, capsys, field, value, message):
         path = _sumlog_checkpoint(tmp_path / "s.pt")

@@ -152,6 +152,9 @@ def load_checkpoint(path) -> dict:
 
 
 TRANSFORM_FIELDS = ("transform", "transform_conf", "transform_state", "meta")
+#: Metadata a run reads from a checkpoint (its label, its identity): the type each must have.
+META_FIELDS: dict[str, type] = {"matcher": str, "dataset": dict, "config": dict, "preset": str, "epoch": int,
+                                "objective": str, "fidelity": dict, "fidelity_gray": dict}
 
 
 def _check_fields(path: Path, obj: dict, required: tuple[str, ...]) -> None:
@@ -172,6 +175,12 @@ def _check_fields(path: Path, obj: dict, required: tuple[str, ...]) -> None:
         if not isinstance(obj[field], kind):
             raise ConfigError(f"{path}: checkpoint field {field!r} is a {type(obj[field]).__name__}; expected {what}. "
                               "Retrain with `python -m bench train`")
+    meta = obj.get("meta", {})
+    for field, kind in META_FIELDS.items():
+        value = meta.get(field)
+        if value is not None and (not isinstance(value, kind) or isinstance(value, bool) and kind is int):
+            raise ConfigError(f"{path}: checkpoint field 'meta.{field}' is a {type(value).__name__}; expected a "
+                              f"{kind.__name__}. Retrain with `python -m bench train`")
     for field in ("transform_state", "proxy_state"):
         for key, value in obj.get(field, {}).items():
             if not isinstance(key, str) or not torch.is_tensor(value):
