@@ -7,6 +7,7 @@ match) on a process pool, store per-pair records as they finish, then summarise.
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import time
 import traceback
@@ -19,10 +20,10 @@ import numpy as np
 import pandas as pd
 
 from bench import registry
-from bench.config import ConfigError, stable_hash
+from bench.config import ConfigError, check_seed, stable_hash
 from bench.datasets import Dataset, Pair, RoutesDataset, load_dataset
-from bench.executor import parallel_imap
-from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
+from bench.executor import interrupted_by_user, parallel_imap
+from bench.images import ImageError, ResizePolicy, exif_orientation, read_rgb, resize_rgb
 from bench.matching import FeatureCache, MatchResult
 from bench.metrics import ground_truth_metrics
 from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
@@ -31,7 +32,15 @@ from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
 class MatchResultError(ValueError):
     """A matcher returned something the harness cannot count (checked at the boundary)."""
 
+
+class TransformOutputError(ValueError):
+    """A transform returned grays the harness cannot use (checked at the boundary)."""
+
 DEFAULT_DATASET = "synth"
+#: Seconds one pair may take in a worker before it is failed and its worker replaced
+#: (``--pair-timeout``): far above any built-in front end at the sizes a run uses (a
+#: SIFT pair at 8000x8000 takes about a minute), short enough that a hung plugin costs minutes.
+DEFAULT_PAIR_TIMEOUT = 600.0
 IMAGE_CACHE_SIZE = 32  # decoded images kept per worker (an image's pairs run back to back)
 
 
@@ -103,11 +112,11 @@ def evaluate_pair(pair: Pair) -> dict:
             f"{pair.image2}: {img2.shape[1]}x{img2.shape[0]}); set a resize policy (spec [images] resize = 'HxW' "
             "or --resize HxW)"
         )
-    gray1, gray2 = _STATE["transform"].apply_uint8(img1, img2)
     cache = _STATE.get("features")
     before = cache.extractions if cache is not None else 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        gray1, gray2 = apply_transform(_STATE["transform"], img1, img2, _STATE["names"][1])
         result = _STATE["matcher"].match(gray1, gray2, cache=cache)
     check_match_result(result, gray1.shape, gray2.shape, _STATE["names"][0])
     extractions = cache.extractions - before if cache is not None and _STATE["matcher"].splits() else 2
@@ -128,6 +137,69 @@ def evaluate_pair(pair: Pair) -> dict:
         record.update(ground_truth_metrics(pair.gt, p1, p2, native1, img1.shape[:2], native2, img2.shape[:2]))
     record["seconds"] = time.perf_counter() - t0  # the ground-truth checks included
     return record
+
+
+#: How far a float output may stray outside [0, 1]: float rounding (a luma whose
+#: weights sum to 1 in float32), well below half a gray level, so clipping it moves no byte.
+OUTPUT_RANGE_SLACK = 1e-4
+
+
+def apply_transform(transform, img1: np.ndarray, img2: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The two ``(H, W)`` uint8 grays of ``transform`` on a pair, checked where they
+    enter the harness (:func:`check_transform_output`). A transform on the default
+    path is checked on its float output, before :func:`~bench.transform_base.to_uint8`
+    would clip NaN and out-of-range values into plausible bytes."""
+    from bench.transform_base import Transform, to_uint8
+
+    if type(transform).apply_uint8 is Transform.apply_uint8:
+        out = check_transform_output(transform.apply_float(img1, img2), img1, img2, name)
+        gray1, gray2 = to_uint8(out[0])[0], to_uint8(out[1])[0]
+    else:
+        gray1, gray2 = check_transform_output(transform.apply_uint8(img1, img2), img1, img2, name)
+    for which, gray, rgb in ((1, gray1, img1), (2, gray2, img2)):
+        if gray.size and gray.min() == gray.max() and rgb.min() != rgb.max():
+            warnings.warn(f"transform {name!r} turned image {which} into a constant gray {int(gray.flat[0])}: no "
+                          "feature can be found in it (a degenerate transform or checkpoint?)", stacklevel=2)
+    return gray1, gray2
+
+
+def check_transform_output(out: Any, img1: np.ndarray, img2: np.ndarray, transform: str) -> tuple:
+    """``out`` if it is a pair of grays the harness can use, else :class:`TransformOutputError`.
+
+    ``(gray1, gray2)``, each either float ``(1, 1, H, W)`` (what ``forward`` returns for
+    one pair), finite and in ``[0, 1]``, or ``(H, W)`` uint8 (what ``apply_uint8``
+    returns), ``H, W`` those of the input images. Without this a NaN output became 0
+    inliers, an out-of-range one was clipped, and a ``(1, 3, H, W)`` one was reduced to
+    its first (red) channel, all silently.
+    """
+    import torch
+
+    where = f"transform {transform!r} returned"
+    if not isinstance(out, (tuple, list)) or len(out) != 2:
+        raise TransformOutputError(f"{where} {type(out).__name__}; a transform returns a pair (gray1, gray2)")
+    for which, gray, rgb in ((1, out[0], img1), (2, out[1], img2)):
+        h, w = rgb.shape[:2]
+        if torch.is_tensor(gray) and gray.is_floating_point():
+            if tuple(gray.shape) != (1, 1, h, w):
+                raise TransformOutputError(f"{where} gray{which} of shape {tuple(gray.shape)} for a {w}x{h} image; "
+                                           f"expected (1, 1, {h}, {w}): one gray channel per image (B, 1, H, W)")
+            bad = int((~torch.isfinite(gray)).sum())
+            if bad:
+                raise TransformOutputError(f"{where} {bad} non-finite value(s) (NaN or inf) of {gray.numel()} in "
+                                           f"gray{which}; its output must be finite, in [0, 1]")
+            lo, hi = float(gray.min()), float(gray.max())
+            if lo < -OUTPUT_RANGE_SLACK or hi > 1 + OUTPUT_RANGE_SLACK:
+                raise TransformOutputError(f"{where} gray{which} with values in [{lo:.4g}, {hi:.4g}]; expected [0, 1] "
+                                           "(rescale it, e.g. with bench.transform_base.rescale_pair)")
+        elif isinstance(gray, np.ndarray):
+            if gray.dtype != np.uint8 or gray.shape != (h, w):
+                raise TransformOutputError(f"{where} gray{which} of shape {gray.shape} dtype {gray.dtype} from "
+                                           f"apply_uint8 for a {w}x{h} image; expected ({h}, {w}) uint8")
+        else:
+            kind = f"{type(gray).__name__} {getattr(gray, 'dtype', '')}".strip()
+            raise TransformOutputError(f"{where} gray{which} as {kind}; expected a float tensor (B, 1, H, W) in "
+                                       "[0, 1] from forward, or an (H, W) uint8 array from apply_uint8")
+    return tuple(out)
 
 
 def check_match_result(result: Any, shape1: tuple[int, int], shape2: tuple[int, int], matcher: str) -> MatchResult:
@@ -186,7 +258,11 @@ def evaluate_pair_or_error(pair: Pair) -> dict:
     ``traceback``, matcher, transform) so that one bad pair does not stop the run."""
     try:
         return evaluate_pair(pair)
-    except Exception as exc:  # noqa: BLE001 - any plugin bug or bad file: record it, go on
+    except BaseException as exc:  # any plugin bug or bad file: record it, go on
+        # A plugin calling sys.exit() or raising KeyboardInterrupt fails its pair; only a
+        # Ctrl-C (or SIGTERM) this process received stops the run.
+        if isinstance(exc, KeyboardInterrupt) and interrupted_by_user():
+            raise
         return error_record(pair, *_STATE.get("names", ("?", "?")), f"{type(exc).__name__}: {exc}",
                             traceback.format_exc())
 
@@ -216,6 +292,7 @@ def resolve(
 
     if limit is not None and (isinstance(limit, bool) or int(limit) < 1):
         raise ConfigError(f"--limit {limit}: expected a positive number of pairs (leave it out to evaluate all)")
+    check_seed(seed)
     registry.load_plugins(plugins)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset or DEFAULT_DATASET, data_root, resize)
     tcls = registry.get("transform", transform)
@@ -265,7 +342,7 @@ def resolve(
 def run(
     matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None, *, workers: int | None = None,
     out: str | Path = "results", progress: bool = True, verbose: bool = True, fail_fast: bool = False,
-    **kwargs: Any,
+    pair_timeout: float | None = DEFAULT_PAIR_TIMEOUT, **kwargs: Any,
 ) -> pd.DataFrame:
     """Evaluate ``transform`` x ``matcher`` on a dataset's test split.
 
@@ -280,14 +357,19 @@ def run(
     with its error, the other pairs are evaluated and summarised, and at the end
     :class:`PairFailures` is raised (``errors.txt`` in the run folder lists every
     failure with its traceback; a rerun retries only the failed pairs). With
-    ``fail_fast`` the run stops at the first failure instead.
+    ``fail_fast`` the run stops at the first failure instead. A pair still running in a
+    worker after ``pair_timeout`` seconds (None or 0: no limit) fails as ``PairTimeout``
+    and its worker is replaced; pairs run in this process (``workers=0``) have no limit.
     """
     from bench import report
     from bench.executor import plan_workers
 
     plan_workers(workers, 1)  # a bad count fails before any work
+    if pair_timeout is not None and (isinstance(pair_timeout, bool) or not pair_timeout >= 0):
+        raise ConfigError(f"--pair-timeout {pair_timeout}: expected seconds > 0, or 0 for no limit")
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
+    check_ground_truth(pairs)
     config["dataset"]["fingerprint"] = _fingerprint(ds, pairs)
     # Which images pair up and their ground truth are part of a run's identity: a spec
     # edit that re-pairs frames or changes ground truth must not reuse old records.
@@ -313,11 +395,12 @@ def run(
         _warm_up_once(matcher, n_workers, len(todo))
         failed: list[dict] = []
 
-        def crashed(pair: Pair, message: str) -> dict:
-            return error_record(pair, matcher, transform, f"WorkerDied: {message}")
+        def crashed(pair: Pair, message: str) -> dict:  # message: "WorkerDied: ..." or "PairTimeout: ..."
+            return error_record(pair, matcher, transform, message)
 
         for rec in parallel_imap(evaluate_pair_or_error, todo, n_workers, init_worker, (job,), desc=store.run_id,
-                                 progress=progress, ordered=False, on_crash=crashed, affinity=pair_images):
+                                 progress=progress, ordered=False, on_crash=crashed, affinity=pair_images,
+                                 timeout=pair_timeout or None):
             store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
             if rec.get("error"):
                 failed.append(rec)
@@ -344,7 +427,12 @@ def run(
             "plugins": plugin_provenance(matcher, transform),
         })))
         stopped = fail_fast and failed and len(table) < len(pairs)
-        if len(done) and not stopped:
+        if not stopped:
+            # Also when every pair failed: pairs.csv and the summaries then say so, and
+            # `bench table` / `bench plot` can read the run like any other.
+            for column in ("inliers", "matches"):
+                if column not in table:
+                    table[column] = np.nan
             report.write_run_summaries(store, table, config)
         else:
             store.remove(*SUMMARY_FILES)
@@ -359,6 +447,47 @@ def run(
             f"{first['error']}. Every failure with its traceback: {store.dir / 'errors.txt'}; rerun the same command "
             "to retry only the failed pairs", table, failed)
     return table
+
+
+def check_ground_truth(pairs: list[Pair]) -> None:
+    """Read every pair's ground-truth file before any matching, so a missing or
+    malformed one fails the run once, naming it, instead of failing each pair; and check
+    that correspondences lie inside the images they are for (a file written for
+    another scale would otherwise score every inlier as wrong)."""
+    from PIL import Image
+
+    from bench.metrics import correspondence_fundamental, read_correspondences, read_homography
+
+    checked: set[tuple[str, str, str]] = set()
+    for pair in pairs:
+        gt = pair.gt or {}
+        if not gt.get("file") or (gt["file"], pair.image1, pair.image2) in checked:
+            continue
+        checked.add((gt["file"], pair.image1, pair.image2))
+        path = Path(gt["file"])
+        if gt.get("type") == "homography":
+            read_homography(path)
+            continue
+        if gt.get("type") != "correspondences":
+            continue
+        points = read_correspondences(path)
+        for which, image, cols in ((1, pair.image1, slice(0, 2)), (2, pair.image2, slice(2, 4))):
+            try:
+                with Image.open(image) as im:
+                    w, h = im.size  # the header only
+            except Exception:  # noqa: BLE001, S112 - unreadable here: the pair's own evaluation reports it
+                continue
+            if exif_orientation(image) >= 5:  # stored sideways: read_rgb turns it upright
+                w, h = h, w
+            xy = points[:, cols]
+            outside = (xy[:, 0] < -1) | (xy[:, 0] > w + 1) | (xy[:, 1] < -1) | (xy[:, 1] > h + 1)
+            if outside.any():
+                i = int(np.flatnonzero(outside)[0])
+                raise ConfigError(
+                    f"{path}: {int(outside.sum())} of {len(points)} points of image {which} lie outside it ({image} "
+                    f"is {w}x{h}; first: row {i + 1}, ({xy[i, 0]:g}, {xy[i, 1]:g})); correspondences are pixels of "
+                    "the images as stored: is the file for another scale?")
+        correspondence_fundamental(path)
 
 
 WORKER_BASE_BYTES = 400 * 2**20  # a worker with torch, OpenCV and the plugins imported (measured ~370 MB)
@@ -421,13 +550,14 @@ def plugin_provenance(matcher: str, transform: str) -> dict:
 
 
 def code_identity(kind: str, name: str) -> dict:
-    """What identifies a plugin's code: its module, and the SHA-1 of the file that defines
-    it, or for a class from an installed third-party package that package's name and
-    version. Part of the run identity, so that editing a ``--plugin`` file gives a new
-    run instead of reusing records computed by the old code."""
-    import hashlib
-    import inspect
+    """What identifies a plugin's code: its module, and the SHA-1 of the code it runs
+    (:func:`plugin_code_files`), or for a class from an installed third-party package
+    that package's name and version. Part of the run identity, so that editing a
+    ``--plugin`` file or a helper it uses (``matchers/_opencv.py``, the viso2 kernels)
+    gives a new run instead of reusing records computed by the old code."""
     from importlib.metadata import version
+
+    from bench.datasets import file_digests
 
     cls = registry.get(kind, name)
     module = cls.__module__
@@ -435,11 +565,33 @@ def code_identity(kind: str, name: str) -> dict:
     dists = [d for d in _distributions().get(top, []) if d != "matchbench"]
     if dists:
         return {"module": module, "package": dists[0], "version": version(dists[0])}
-    try:
-        path = Path(inspect.getfile(cls))
-        return {"module": module, "file_sha1": hashlib.sha1(path.read_bytes()).hexdigest()[:12]}
-    except (TypeError, OSError):
+    files = plugin_code_files(cls)
+    if not files:
         return {"module": module}
+    base = files[0].parent if len(files) == 1 else Path(os.path.commonpath(files))
+    digests = file_digests(files)
+    return {"module": module, "code_sha1": stable_hash(sorted((f.relative_to(base).as_posix(), digests[str(f)])
+                                                               for f in files), 12), "code_files": len(files)}
+
+
+def plugin_code_files(cls: type) -> list[Path]:
+    """The source files behind a plugin class: every ``.py`` file of the package it
+    belongs to (``matchers/`` for ``orb``: its own file, the OpenCV glue, the viso2
+    kernels), or for a module outside any package (a ``--plugin`` file) that file and
+    the modules it imported from its own folder."""
+    import inspect
+
+    try:
+        own = Path(inspect.getfile(cls)).resolve()
+    except (TypeError, OSError):
+        return []
+    package = sys.modules.get(cls.__module__.split(".")[0])
+    folders = [Path(p).resolve() for p in getattr(package, "__path__", [])]
+    if folders:
+        return sorted({f.resolve() for d in folders for f in d.rglob("*.py")} | {own})
+    near = {Path(m.__file__).resolve() for m in list(sys.modules.values())
+            if isinstance(getattr(m, "__file__", None), str) and Path(m.__file__).resolve().parent == own.parent}
+    return sorted({f for f in near if f.suffix == ".py" and f.is_file()} | {own})
 
 
 def _warm_up_once(matcher: str, workers: int | None, todo: int) -> None:
@@ -453,16 +605,16 @@ def _warm_up_once(matcher: str, workers: int | None, todo: int) -> None:
 
 
 def _fingerprint(ds: Dataset, pairs: list[Pair]) -> str:
-    """Sizes and mtimes of the images used: regenerated data gives a new run id."""
+    """The content of the images used (:func:`bench.datasets.file_digests`): regenerated
+    or edited data gives a new run id, whatever its size and modification time."""
+    from bench.datasets import file_digests
+
     files = ds.fingerprint_files(pairs)
-    stats = []
-    for f in files:
-        try:
-            st = f.stat()
-        except FileNotFoundError:
-            raise ImageError(f"{f}: image file not found (dataset {ds.name!r}, spec {ds.spec_path})") from None
-        stats.append((str(f), st.st_size, st.st_mtime_ns))
-    return stable_hash(stats, 12)
+    try:
+        digests = file_digests(files)
+    except FileNotFoundError as exc:
+        raise ImageError(f"{exc.filename}: image file not found (dataset {ds.name!r}, spec {ds.spec_path})") from None
+    return stable_hash([(str(f), digests[str(f)]) for f in files], 12)
 
 
 def _plain(obj):

@@ -58,7 +58,66 @@ class Faulty(Matcher):
             good.keypoints2[0] = (500.0, 10.0)
         if fault == "badindex":
             good.matches[0, 1] = len(good.keypoints2)
+        if fault == "exit":
+            raise SystemExit(3)
+        if fault == "interrupt":
+            raise KeyboardInterrupt("plugin's own")
+        if fault == "hang":  # a plugin that never returns
+            import time
+            time.sleep(1000)
+        if fault == "sigint":  # a real Ctrl-C reaching the process that runs the pair
+            import signal, time
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
         return good
+
+
+import torch
+from bench.transform_base import Transform
+
+
+@register("transform", "faulty-t")
+class FaultyTransform(Transform):
+    """Luma; on a marked pair (second image white at (0, 0)) the output ``fault`` names."""
+    description = "test transform that misbehaves on purpose"
+    default_conf = {"fault": "nan"}
+
+    def forward(self, rgb1, rgb2):
+        if self.conf["fault"] == "everywhere":
+            raise RuntimeError("transform bug on every pair")
+        g1, g2 = (x.mean(dim=1, keepdim=True) for x in (rgb1, rgb2))
+        if not bool((rgb2[0, :, 0, 0] == 1).all()):
+            return g1, g2
+        fault = self.conf["fault"]
+        if fault == "nan":
+            g2 = g2.clone()
+            g2[..., 5, 5] = float("nan")
+        if fault == "range":
+            g2 = g2 * 300  # forgot to rescale: would be clipped to mostly white
+        if fault == "rgb":
+            g2 = rgb2  # three channels: the red one would be used
+        if fault == "constant":
+            g2 = torch.full_like(g2, 0.5)
+        if fault == "single":
+            return g2
+        return g1, g2
+
+
+@register("transform", "faulty-u8")
+class FaultyUint8(Transform):
+    """An apply_uint8 override that returns the wrong dtype or size on a marked pair."""
+    description = "test transform, integer path"
+    default_conf = {"fault": "int64"}
+
+    def apply_uint8(self, img1, img2):
+        g1, g2 = img1.mean(axis=2).astype(np.uint8), img2.mean(axis=2).astype(np.uint8)
+        if img2[0, 0, 0] != 255:
+            return g1, g2
+        if self.conf["fault"] == "int64":
+            return g1, g2.astype(np.int64)
+        if self.conf["fault"] == "small":
+            return g1, g2[:-1]
+        return g1, g2
 '''
 
 PAIRS = 4
@@ -165,6 +224,36 @@ class TestOneBadPair:
         assert __import__("re").search(message, rec["error"]), rec["error"]
         assert (err.value.table["error"].notna()).sum() == 1
 
+    def test_a_pair_that_never_returns_times_out(self, faulty, tmp_path):
+        import time
+
+        plugin, spec = faulty
+        t0 = time.monotonic()
+        with pytest.raises(PairFailures, match="1 of 4 pairs failed") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "hang"}, workers=2, pair_timeout=2)
+        assert time.monotonic() - t0 < 120
+        (rec,) = err.value.failed
+        assert rec["pair_id"] == "p2" and rec["error"] == ("PairTimeout: still running after 2 s; its worker process "
+                                                           "was stopped and replaced")
+        df = err.value.table.set_index("pair_id")
+        assert (df.drop(index="p2")["inliers"] == 32).all()  # p3, after it in the same unit, too
+
+    def test_dead_worker_among_several_units_blames_only_its_pair(self, tmp_path):
+        plugin = tmp_path / "faulty.py"
+        plugin.write_text(FAULTY)
+        spec = write_pairs(tmp_path / "data", n=20, bad=10)  # units of 8 on 2 workers: two in flight at once
+        with pytest.raises(PairFailures, match="1 of 20 pairs failed") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "kill"}, workers=2)
+        df = err.value.table.set_index("pair_id")
+        assert df["error"].notna().sum() == 1 and df.loc["p10", "error"].startswith("WorkerDied: the worker process "
+                                                                                     "died (signal SIGKILL)")
+        assert (df.drop(index="p10")["inliers"] == 32).all()
+
+    def test_bad_pair_timeout_is_an_argument_error(self, faulty, tmp_path, capsys):
+        _, spec = faulty
+        assert main(["run", "--dataset", str(spec), "--pair-timeout", "-1", "--out", str(tmp_path / "o")]) == 2
+        assert capsys.readouterr().err == "error: --pair-timeout -1.0: expected seconds > 0, or 0 for no limit\n"
+
     def test_dead_worker_is_replaced(self, faulty, tmp_path):
         plugin, spec = faulty
         with pytest.raises(PairFailures, match="WorkerDied: the worker process died \\(signal SIGKILL\\)") as err:
@@ -172,6 +261,176 @@ class TestOneBadPair:
         df = err.value.table.set_index("pair_id")
         assert df["error"].notna().tolist() == [False, False, True, False]
         assert (df.drop(index="p2")["inliers"] == 32).all()
+
+
+class TestPluginExitsAndInterrupts:
+    """A plugin's sys.exit() or KeyboardInterrupt fails its pair; a real Ctrl-C stops the run."""
+
+    @pytest.mark.parametrize("workers", [0, 2])
+    @pytest.mark.parametrize("fault, message", [("exit", "SystemExit: 3"),
+                                                ("interrupt", "KeyboardInterrupt: plugin's own")])
+    def test_recorded_as_a_failed_pair(self, faulty, tmp_path, fault, message, workers):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="1 of 4 pairs failed") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": fault}, workers=workers)
+        (rec,) = err.value.failed
+        assert rec["pair_id"] == "p2" and rec["error"] == message
+        df = err.value.table.set_index("pair_id")
+        assert (df.drop(index="p2")["inliers"] == 32).all()
+
+    def test_a_real_ctrl_c_still_stops_the_run(self, faulty, tmp_path):
+        plugin, spec = faulty
+        with pytest.raises(KeyboardInterrupt):
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "sigint"}, workers=0)
+        (run_dir,) = (tmp_path / "out").iterdir()
+        kept = [json.loads(line)["pair_id"] for line in (run_dir / "pairs.jsonl").read_text().splitlines()]
+        assert kept == ["p0", "p1"]  # the pairs before the interrupted one, and no error record for it
+
+
+class TestTransformOutput:
+    """Transform output is checked where it enters the harness, as a MatchResult is."""
+
+    @pytest.mark.parametrize("transform, fault, message", [
+        ("faulty-t", "nan", r"transform 'faulty-t' returned 1 non-finite value\(s\) \(NaN or inf\) of 2304 in gray2"),
+        ("faulty-t", "range", r"returned gray2 with values in \[\d.*\]; expected \[0, 1\]"),
+        ("faulty-t", "rgb", r"returned gray2 of shape \(1, 3, 48, 48\) for a 48x48 image; expected \(1, 1, 48, 48\)"),
+        ("faulty-t", "single", "returned Tensor; a transform returns a pair \\(gray1, gray2\\)"),
+        ("faulty-u8", "int64", r"gray2 of shape \(48, 48\) dtype int64 from apply_uint8 .* expected \(48, 48\) uint8"),
+        ("faulty-u8", "small", r"gray2 of shape \(47, 48\) dtype uint8 from apply_uint8 for a 48x48 image"),
+    ])
+    def test_bad_output_fails_its_pair_with_the_reason(self, faulty, tmp_path, transform, fault, message):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="1 of 4 pairs failed") as err:
+            bench.run("faulty", transform, str(spec), workers=0, out=tmp_path / "out", progress=False, verbose=False,
+                      plugins=(str(plugin),), transform_conf={"fault": fault}, matcher_conf={"fault": "none"})
+        (rec,) = err.value.failed
+        assert rec["pair_id"] == "p2" and rec["error"].startswith("TransformOutputError: ")
+        assert __import__("re").search(message, rec["error"]), rec["error"]
+
+    def test_constant_output_of_a_textured_image_is_a_warning(self, faulty, tmp_path):
+        plugin, spec = faulty
+        df = bench.run("faulty", "faulty-t", str(spec), workers=0, out=tmp_path / "out", progress=False,
+                       verbose=False, plugins=(str(plugin),), transform_conf={"fault": "constant"},
+                       matcher_conf={"fault": "none"} | {"marker": str(tmp_path / "absent")})
+        warn = df.set_index("pair_id")["warning"].fillna("")
+        assert warn["p2"] == ("transform 'faulty-t' turned image 2 into a constant gray 128: no feature can be found "
+                              "in it (a degenerate transform or checkpoint?)")
+        assert (warn.drop(index="p2") == "").all()
+
+    def test_valid_outputs_pass_unchanged(self):
+        import torch
+
+        from bench.evaluate import TransformOutputError, check_transform_output
+
+        rgb = np.zeros((4, 5, 3), np.uint8)
+        pair = (torch.rand(1, 1, 4, 5), torch.ones(1, 1, 4, 5) + 5e-5)  # float32 rounding above 1 is tolerated
+        assert check_transform_output(pair, rgb, rgb, "t") == pair
+        with pytest.raises(TransformOutputError, match=r"gray2 with values in \[1\.001, 1\.001\]; expected \[0, 1\]"):
+            check_transform_output((pair[0], torch.ones(1, 1, 4, 5) + 1e-3), rgb, rgb, "t")
+        grays = (np.zeros((4, 5), np.uint8), np.zeros((4, 5), np.uint8))
+        assert check_transform_output(grays, rgb, rgb, "t") == grays
+        with pytest.raises(TransformOutputError, match="gray1 as list; expected a float tensor"):
+            check_transform_output(([0], grays[1]), rgb, rgb, "t")
+
+
+class TestTableInput:
+    """`bench table` reads only whole, numeric pairs tables, and says when runs differ in their pairs."""
+
+    @pytest.fixture
+    def run_dir(self, faulty, tmp_path):
+        plugin, spec = faulty
+        return Path(_run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "absent"},
+                         workers=0).attrs["run_dir"])
+
+    def test_a_whole_run_gives_a_table(self, run_dir, capsys):
+        assert main(["table", str(run_dir)]) == 0
+        assert "| s0 / - | **32 (0)** |" in capsys.readouterr().out
+
+    def test_pairs_csv_cut_in_half_is_refused(self, run_dir, capsys):
+        csv = run_dir / "pairs.csv"
+        data = csv.read_bytes()
+        csv.write_bytes(data[: len(data) // 2])
+        assert main(["table", str(run_dir)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {csv}: ") and "but the run evaluated 4 pairs (config.toml): the file is " \
+            "incomplete; rerun the same `python -m bench run` command to rewrite it" in err, err
+
+    def test_a_non_numeric_cell_names_row_and_column(self, run_dir, capsys):
+        csv = run_dir / "pairs.csv"
+        df = pd.read_csv(csv, dtype=str, keep_default_na=False)
+        df.loc[2, "inliers"] = "32x"
+        df.to_csv(csv, index=False)
+        assert main(["table", str(run_dir)]) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == (f"error: {csv}: row 4 (pair p2), column 'inliers': '32x' is not a number; rerun the "
+                               "same `python -m bench run` command to rewrite it")
+
+    def test_runs_of_different_pairs_are_named(self, faulty, run_dir, tmp_path, capsys):
+        plugin, spec = faulty
+        short = Path(_run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none", "marker": "absent"},
+                          workers=0, limit=3).attrs["run_dir"])
+        capsys.readouterr()
+        assert main(["table", str(run_dir), str(short)]) == 0
+        err = capsys.readouterr().err
+        assert err.strip() == (f"warning: runs on dataset 'fx' evaluated different pairs: {run_dir} (4 pairs), {short} "
+                               "(3 pairs, --limit 3); their cells average different pairs, so they are not comparable")
+        assert main(["table", str(run_dir), str(run_dir)]) == 0
+        assert capsys.readouterr().err == ""
+
+
+def _with_ground_truth(spec: Path, gt: str, text: str, pair: int = 1) -> Path:
+    """The spec with pair ``pair`` given ground truth ``gt`` read from a file holding ``text``."""
+    (spec.parent / "gt.txt").write_text(text)
+    body = spec.read_text().replace(f'id = "p{pair}"', f'id = "p{pair}"\ngt = "{gt}"\ngt_file = "gt.txt"')
+    spec.write_text(body)
+    return spec
+
+
+class TestGroundTruthUpFront:
+    """Ground-truth files are read before any matching, and their points must lie in the images."""
+
+    def test_malformed_file_fails_before_matching(self, faulty, tmp_path, capsys):
+        plugin, spec = faulty
+        _with_ground_truth(spec, "homography", "1 0 0\n0 1 0\n")
+        assert main(["run", "--plugin", str(plugin), "--matcher", "faulty", "--dataset", str(spec), "--quiet",
+                     "--workers", "0", "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert err.strip().endswith("gt.txt: 6 numbers; expected 9 (a 3x3 homography, row-major). Is the file cut "
+                                    "short?") and err.startswith("error: "), err
+        assert not list((tmp_path / "out").glob("*/pairs.jsonl"))  # no pair was evaluated
+
+    def test_points_outside_the_image_are_refused(self, faulty, tmp_path):
+        plugin, spec = faulty
+        # Ten clicks of the 48x48 images written at twice the scale.
+        clicks = [(3, 5, 1), (40, 9, -2), (22, 31, 3), (9, 44, 0), (35, 38, -1), (17, 12, 2), (44, 27, -3),
+                  (28, 20, 1), (6, 25, 4), (38, 3, -2)]  # (x, y, disparity): varied depths determine F
+        text = "".join(f"{2 * x} {2 * y} {2 * x + 2 * d} {2 * y}\n" for x, y, d in clicks)
+        _with_ground_truth(spec, "correspondences", text)
+        with pytest.raises(ConfigError, match=r"gt\.txt: 8 of 10 points of image 1 lie outside it \(.*a1\.png is 48x48; "
+                                              r"first: row 2, \(80, 18\)\); correspondences are pixels of the images "
+                                              r"as stored: is the file for another scale\?"):
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "none"})
+        text = "".join(f"{x} {y} {x + d} {y}\n" for x, y, d in clicks)  # the right scale: accepted
+        df = _run(plugin, _with_ground_truth(write_pairs(tmp_path / "data2", bad=-1), "correspondences", text),
+                  tmp_path / "out2")
+        assert df.set_index("pair_id")["gt_consistent"].notna().tolist() == [False, True, False, False]
+
+
+class TestEveryPairFailed:
+    def test_pairs_csv_and_summary_are_written_and_readable(self, faulty, tmp_path, capsys):
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="4 of 4 pairs failed"):
+            bench.run("faulty", "faulty-t", str(spec), workers=0, out=tmp_path / "out", progress=False, verbose=False,
+                      plugins=(str(plugin),), transform_conf={"fault": "everywhere"})
+        (run_dir,) = (tmp_path / "out").iterdir()
+        df = pd.read_csv(run_dir / "pairs.csv")
+        assert df["pair_id"].tolist() == ["p0", "p1", "p2", "p3"] and df["error"].notna().all()
+        summary = pd.read_csv(run_dir / "summary.csv").set_index("sequence")
+        assert summary["failed"].to_dict() == {"s0": 2, "s1": 2} and summary["n"].to_dict() == {"s0": 0, "s1": 0}
+        capsys.readouterr()
+        assert main(["table", str(run_dir)]) == 0
+        out = capsys.readouterr().out
+        assert "| s0 / - | - |" in out and "faulty-t: 4 failed pair(s) left out of these numbers" in out
 
 
 class TestCheckMatchResult:
@@ -204,8 +463,81 @@ class TestRunIdentity:
         assert (first["inliers"] == 32).all() and (second["inliers"] == 16).all()  # not the stale records
         prov = json.loads((Path(second.attrs["run_dir"]) / "provenance.json").read_text())
         assert prov["plugins"]["matcher"]["module"] == "bench_plugin_faulty"
-        assert len(prov["plugins"]["matcher"]["file_sha1"]) == 12
+        assert len(prov["plugins"]["matcher"]["code_sha1"]) == 12
         assert "third_party_packages" in prov["plugins"]
+
+    def test_editing_a_helper_of_a_plugin_file_gives_a_new_run(self, tmp_path, monkeypatch):
+        folder = tmp_path / "plugins"
+        folder.mkdir()
+        (folder / "grid_helper.py").write_text("STEP = 4\n")
+        (folder / "helped.py").write_text(FAULTY.replace('"faulty"', '"helped"').replace(
+            "import os\n", "import os\nimport grid_helper\n", 1))
+        monkeypatch.syspath_prepend(str(folder))
+        spec = write_pairs(tmp_path / "data")
+        run = lambda: bench.run("helped", "gray", str(spec), workers=0, out=tmp_path / "out", progress=False,
+                                verbose=False, plugins=(str(folder / "helped.py"),),
+                                matcher_conf={"fault": "none", "marker": "/nonexistent"}).attrs["run_id"]
+        first = run()
+        (folder / "grid_helper.py").write_text("STEP = 8\n")
+        assert run() != first
+
+    def test_editing_a_module_of_a_plugin_package_gives_a_new_run(self, tmp_path, monkeypatch):
+        from bench.evaluate import code_identity
+
+        pkg = tmp_path / "pkgroot" / "mymatchers"
+        pkg.mkdir(parents=True)
+        (pkg / "__init__.py").write_text("")
+        (pkg / "_glue.py").write_text("RATIO = 0.8\n")
+        (pkg / "m.py").write_text(FAULTY.replace('"faulty"', '"pkg-faulty"'))
+        monkeypatch.syspath_prepend(str(tmp_path / "pkgroot"))
+        bench.registry.load_plugin("mymatchers.m")
+        before = code_identity("matcher", "pkg-faulty")
+        (pkg / "_glue.py").write_text("RATIO = 0.7\n")  # not even imported by m.py: the package's code changed
+        after = code_identity("matcher", "pkg-faulty")
+        assert before["module"] == "mymatchers.m" and before["code_files"] == 3
+        assert before["code_sha1"] != after["code_sha1"]
+
+    def test_built_in_identity_covers_the_shared_glue(self):
+        from bench.evaluate import plugin_code_files
+        from bench.registry import get
+
+        names = {f.relative_to(Path(__file__).resolve().parents[1]).as_posix() for f in plugin_code_files(get("matcher", "orb"))}
+        assert {"matchers/orb.py", "matchers/_opencv.py", "matchers/viso2/flow.py"} <= names
+
+
+class TestDataIdentity:
+    """Images are identified by content; digests are cached by path, size, mtime, inode and ctime."""
+
+    def test_same_size_same_mtime_new_content_gives_a_new_run(self, faulty, tmp_path):
+        plugin, spec = faulty
+        kw = {"matcher_conf": {"fault": "none", "marker": "/nonexistent"}}
+        image = spec.parent / "a1.png"
+        uncompressed = [cv2.IMWRITE_PNG_COMPRESSION, 0]  # a PNG's size then depends on its shape only
+        cv2.imwrite(str(image), cv2.imread(str(image)), uncompressed)
+        first = _run(plugin, spec, tmp_path / "out", **kw)
+        st = image.stat()
+        cv2.imwrite(str(image), 255 - cv2.imread(str(image)), uncompressed)
+        os.utime(image, ns=(st.st_atime_ns, st.st_mtime_ns))  # and the old modification time
+        assert (image.stat().st_size, image.stat().st_mtime_ns) == (st.st_size, st.st_mtime_ns)
+        second = _run(plugin, spec, tmp_path / "out", **kw)
+        assert second.attrs["run_id"] != first.attrs["run_id"]
+
+    def test_digest_cache_is_used_until_the_file_changes(self, tmp_path):
+        import hashlib
+
+        from bench import datasets
+
+        f = tmp_path / "img.bin"
+        f.write_bytes(b"abc")
+        assert datasets.file_digests([f]) == {str(f): hashlib.sha1(b"abc").hexdigest()}
+        cache = json.loads((datasets.cache_dir() / datasets.DIGEST_CACHE).read_text())
+        assert cache[str(f.resolve())][:2] == [3, f.stat().st_mtime_ns]
+        datasets._digests[str(f.resolve())][4] = "cached"  # unchanged file: the cache answers
+        assert datasets.file_digests([f]) == {str(f): "cached"}
+        st = f.stat()
+        f.write_bytes(b"xyz")
+        os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))  # same size and mtime; ctime moved
+        assert datasets.file_digests([f]) == {str(f): hashlib.sha1(b"xyz").hexdigest()}
 
     def test_installed_package_is_identified_by_name_and_version(self, monkeypatch):
         import bench.evaluate as ev
@@ -275,6 +607,11 @@ class TestChanceLevel:
     (["--split", "foo"], "no split 'foo'; its splits are test, all"),
     (["--query-offset", "5"], "lists explicit pairs: a query offset applies to routes datasets only"),
     (["--map-condition", "a", "--query-condition", "b"], "no pair has conditions a-b; its pairs' conditions are"),
+    (["--seed", str(2**70)], r"--seed 1180591620717411303424: expected an integer from 0 to 2147483647"),
+    (["--seed", "-1"], r"--seed -1: expected an integer from 0 to 2147483647"),
+    (["--matcher-opt", "ransac_method=FOO"], "matcher 'orb' option 'ransac_method': 'FOO' is not one of LMEDS, RANSAC, "),
+    (["--transform", "sumlog-fixed", "--transform-opt", "rescale=eq7"],
+     "transform 'sumlog-fixed' option 'rescale': 'eq7' is not one of stretch, eq6"),
 ])
 def test_bad_arguments_get_one_clear_line(tmp_path, capsys, args, message):
     spec = write_pairs(tmp_path / "data", n=1, bad=-1)
@@ -283,6 +620,47 @@ def test_bad_arguments_get_one_clear_line(tmp_path, capsys, args, message):
     assert __import__("re").search(message, err), err
     assert err.startswith("error: ") and "Traceback" not in err
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+@pytest.mark.parametrize("value", ["[1]", "{a = 1}", "1.5", "true"])
+def test_a_pair_label_must_be_a_string(tmp_path, capsys, value):
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    spec.write_text(spec.read_text().replace('sequence = "s0"', f"sequence = {value}"))
+    assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {spec}: pairs[0].sequence must be a string, got "), err
+
+
+def test_unavailable_subcommand_with_arguments_says_why(monkeypatch, tmp_path, capsys):
+    from bench import cli
+
+    (tmp_path / "needs_extra.py").write_text("import some_optional_extra_pkg\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(cli.SUBCOMMANDS, "perf", ("needs_extra", "x"))
+    assert cli.main(["perf", "--matcher", "orb", "extra"]) == 2
+    assert capsys.readouterr().err == ("error: 'perf' is not available in this build: it needs the package "
+                                       "'some_optional_extra_pkg' (pip install some_optional_extra_pkg)\n")
+    with pytest.raises(SystemExit) as exit_:  # an available one still refuses what it does not know
+        cli.main(["list", "--no-such-flag"])
+    assert exit_.value.code == 2 and "unrecognized arguments: --no-such-flag" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("address, message", [
+    ("127.0.0.1:1", "--ray-address 127.0.0.1:1: nothing answers there (Connection refused); start a cluster"),
+    ("ray://127.0.0.1:1", "--ray-address ray://127.0.0.1:1: nothing answers there"),
+    ("nonsense", "--ray-address nonsense: expected auto, HOST:PORT or ray://HOST:PORT"),
+])
+def test_unreachable_ray_address_fails_fast(tmp_path, capsys, address, message):
+    import time
+
+    pytest.importorskip("ray")
+    spec = write_pairs(tmp_path / "data", n=2, bad=-1)
+    t0 = time.monotonic()
+    code = main(["run", "--executor", "ray", "--ray-address", address, "--dataset", str(spec), "--quiet",
+                 "--out", str(tmp_path / "o")])
+    assert code == 2 and time.monotonic() - t0 < 30
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {message}"), err
 
 
 def test_bad_out_folder_is_one_line(tmp_path, capsys):
@@ -309,6 +687,54 @@ def test_broken_entry_point_is_one_line(tmp_path, capsys, monkeypatch):
                            "ModuleNotFoundError: No module named 'no_such_pkg'")
     assert main(["list", "broken"]) == 0
     assert "unavailable: ModuleNotFoundError: No module named 'no_such_pkg'" in capsys.readouterr().out
+
+
+class TestBrokenPlugins:
+    """A --plugin that cannot be imported is one `error:` line naming it, where and why (exit 2)."""
+
+    @pytest.mark.parametrize("source, message", [
+        ("def broken(:\n", r"SyntaxError: .* \(.*bad\.py, line 1\)"),
+        ("import no_such_dependency_xyz\n", (r"ModuleNotFoundError: No module named 'no_such_dependency_xyz' "
+                                             r"\(.*bad\.py, line 1\)")),
+        ("import os\nos.no_such_function()\n", r"AttributeError: .*no_such_function.* \(.*bad\.py, line 2\)"),
+        (("from bench.registry import register\nfrom bench.matching import Matcher\n"
+         "@register('matcher', 'orb')\nclass Mine(Matcher):\n    description = 'x'\n"),
+         (r"registers matcher 'orb', a name already taken by entry point matchers\.orb:ORB; give the plugin another "
+         r"name \(e\.g\. 'orb-mine'\)")),
+    ])
+    def test_plugin_file(self, tmp_path, capsys, source, message):
+        plugin = tmp_path / "bad.py"
+        plugin.write_text(source)
+        for args in (["list", "--plugin", str(plugin)],
+                     ["run", "--plugin", str(plugin), "--dataset", str(write_pairs(tmp_path / "d", 1, -1)),
+                      "--out", str(tmp_path / "o"), "--quiet"]):
+            assert main(args) == 2
+            err = capsys.readouterr().err
+            assert err.startswith(f"error: plugin file {str(plugin)!r} cannot be loaded: "), err
+            assert __import__("re").search(message, err) and len(err.strip().splitlines()) == 1, err
+        from bench import registry
+
+        assert registry.get("matcher", "orb").__module__ == "matchers.orb"  # the built-in was not replaced
+
+    def test_unimportable_module_path(self, capsys):
+        assert main(["list", "--plugin", "no_such_pkg_xyz.matchers"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: plugin module 'no_such_pkg_xyz.matchers' cannot be imported (No module named "
+                              "'no_such_pkg_xyz'); is it on PYTHONPATH or installed?"), err
+
+    def test_module_with_a_failing_import(self, tmp_path, capsys, monkeypatch):
+        (tmp_path / "half_plugin.py").write_text("import no_such_dependency_xyz\n")
+        monkeypatch.syspath_prepend(str(tmp_path))
+        assert main(["list", "--plugin", "half_plugin"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: plugin module 'half_plugin' cannot be loaded: ModuleNotFoundError: No module "
+                              "named 'no_such_dependency_xyz'"), err
+
+    def test_builtin_module_imported_directly_keeps_its_name(self):
+        from bench import registry
+        from matchers.orb import ORB
+
+        assert registry.get("matcher", "orb") is ORB
 
 
 def test_cli_shows_real_import_errors(monkeypatch, tmp_path):

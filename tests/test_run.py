@@ -1,7 +1,10 @@
 """End to end: specs -> pairs -> run -> run store -> tables, plugins, resume, bad input."""
 
 import json
+import os
+import signal
 import textwrap
+import time
 from pathlib import Path
 
 import cv2
@@ -113,8 +116,9 @@ def test_interrupted_run_resumes_and_leaves_no_summary(routes_spec, tmp_path, mo
 
     def flaky(pair):
         calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt
+        if calls["n"] == 4:  # a real Ctrl-C (a plugin's own KeyboardInterrupt only fails its pair)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
         return real(pair)
 
     monkeypatch.setattr(ev, "evaluate_pair", flaky)
@@ -214,7 +218,43 @@ def test_corrupt_16bit_and_gray_images(tmp_path):
         with pytest.raises(PairFailures, match=f"ImageError: .*{name}: .*{msg}"):
             bench.run("orb", "gray", str(_pairs_spec(tmp_path, "good.png", name)), workers=1, out=tmp_path / "o",
                       progress=False)
-    assert not list((tmp_path / "o").glob("*/summary.md"))
+    # Every pair failed: the run still writes its tables, which say so (bench table reads them).
+    summaries = list((tmp_path / "o").glob("*/summary.md"))
+    assert len(summaries) == 3 and all("1 failed pair(s) left out" in f.read_text() for f in summaries)
+
+
+class TestExifOrientation:
+    """A photo stored sideways with an EXIF orientation tag is read as a viewer shows it."""
+
+    @pytest.mark.parametrize("orientation", range(1, 9))
+    def test_same_pixels_as_pillows_exif_transpose(self, tmp_path, orientation):
+        from PIL import Image, ImageOps
+
+        from bench.images import read_rgb
+
+        stored = textured_rgb(12, 20, seed=orientation)
+        im = Image.fromarray(stored)
+        exif = im.getexif()
+        exif[0x0112] = orientation
+        path = tmp_path / "photo.png"  # lossless, so the reference is byte-exact
+        im.save(path, exif=exif)
+        expected = np.asarray(ImageOps.exif_transpose(Image.open(path)).convert("RGB"))
+        got = read_rgb(path)
+        assert got.shape == ((12, 20, 3) if orientation < 5 else (20, 12, 3))
+        np.testing.assert_array_equal(got, expected)
+        assert orientation == 1 or not np.array_equal(got[: min(got.shape[0], 12), : min(got.shape[1], 12)],
+                                                      stored[: min(got.shape[0], 12), : min(got.shape[1], 12)])
+
+    def test_jpeg_rotated_90(self, tmp_path):
+        from PIL import Image
+
+        from bench.images import read_rgb
+
+        im = Image.fromarray(textured_rgb(16, 24))
+        exif = im.getexif()
+        exif[0x0112] = 6  # rotate 90 degrees clockwise to display
+        im.save(tmp_path / "p.jpg", exif=exif, quality=95)
+        assert read_rgb(tmp_path / "p.jpg").shape == (24, 16, 3)
 
 
 def test_different_sizes_need_a_resize_policy(tmp_path):
