@@ -241,8 +241,8 @@ def parallel_imap(
     """Yield ``fn(item)`` for each item, computed by ``workers`` processes.
 
     Results come in input order, or as they finish with ``ordered=False``.
-    ``workers`` <= 1 runs in this process (after calling ``initializer`` here), which
-    is what tests and debuggers want. ``fn`` and ``initializer`` must be importable
+    ``workers`` 0 runs in this process (after calling ``initializer`` here), which is
+    what debuggers want; 1 or more start that many worker processes. ``fn`` and ``initializer`` must be importable
     module-level functions. An exception raised by ``fn`` propagates; a worker that
     dies is replaced, and the item that killed it yields ``on_crash(item, message)``
     (without ``on_crash``: :class:`WorkerDied`); ``message`` starts with the kind of
@@ -279,9 +279,9 @@ def parallel_imap(
     else:
         units = [[i] for i in range(len(items))]
     try:
-        # In process only for one item or one worker: several items, even in one affinity
-        # unit, go to a worker so that a crash in native code cannot take this process down.
-        if workers <= 1 or len(items) <= 1:
+        # In process only when asked for (workers 0, for debuggers): one worker is a worker,
+        # so that a crash in native code (a segfault, os._exit) cannot take this process down.
+        if workers <= 0 or not items:
             if initializer is not None:
                 initializer(*initargs)
             # One item at a time: each result is stored as it comes, so an interruption

@@ -41,7 +41,7 @@ def run(ds, tmp_path, matcher="fixture-count", transform="gray", **kw) -> tuple[
     """``bench.run`` with one worker; returns (pairs, summary)."""
     import bench
 
-    df = bench.run(matcher, transform, ds, workers=1, out=tmp_path / "results", progress=False, verbose=False, **kw)
+    df = bench.run(matcher, transform, ds, workers=0, out=tmp_path / "results", progress=False, verbose=False, **kw)
     summary = pd.read_csv(Path(df.attrs["run_dir"]) / "summary.csv", dtype={"sequence": str})
     return df, summary
 

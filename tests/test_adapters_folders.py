@@ -356,7 +356,7 @@ def _hand_gt(ds, pair_id: str, seq: str, k: int) -> tuple[int, float, float]:
 def test_hpatches_shipped_sample_cli_and_ground_truth_metrics(tmp_path):
     # The documented command, through the CLI, on the shipped sequences.
     cmd = [sys.executable, "-m", "bench", "run", "--matcher", "orb", "--transform", "gray",
-           "--dataset", str(HPATCHES), "--data-root", str(SAMPLE), "--workers", "1", "--out", str(tmp_path / "cli")]
+           "--dataset", str(HPATCHES), "--data-root", str(SAMPLE), "--workers", "0", "--out", str(tmp_path / "cli")]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     (run_dir,) = (tmp_path / "cli").iterdir()

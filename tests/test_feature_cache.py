@@ -128,7 +128,7 @@ class TestAffinityUnits:
     def test_unrelated_items_keep_input_order(self):
         from bench.schedule import affinity_units
 
-        units = affinity_units(list(range(10)), lambda i: [i], workers=1, units_per_worker=3, min_unit=1)
+        units = affinity_units(list(range(10)), lambda i: [i], workers=0, units_per_worker=3, min_unit=1)
         assert [i for u in units for i in u] == list(range(10)) and [len(u) for u in units] == [4, 4, 2]
 
     def test_empty(self):
@@ -164,7 +164,7 @@ def test_run_results_equal_without_cache(tmp_path):
     plugin.write_text(textwrap.dedent(ORB_WHOLE))
     kw = {"progress": False, "verbose": False, "plugins": (str(plugin),)}
     cached = bench.run("orb", "gray", str(spec), workers=2, out=tmp_path / "a", **kw).set_index("pair_id")
-    whole = bench.run("orb-whole", "gray", str(spec), workers=1, out=tmp_path / "b", **kw).set_index("pair_id")
+    whole = bench.run("orb-whole", "gray", str(spec), workers=0, out=tmp_path / "b", **kw).set_index("pair_id")
     cols = ["inliers", "matches", "keypoints1", "keypoints2"]
     assert len(cached) == 21 and cached["inliers"].sum() > 0
     pd.testing.assert_frame_equal(cached.sort_index()[cols], whole.sort_index()[cols])

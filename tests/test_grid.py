@@ -191,7 +191,7 @@ class TestRunGrid:
 
     def test_cli_flags(self, routes_spec, tmp_path, capsys):
         rc = main(["grid", "--matcher", "orb", "--transform", "gray", "--transform", "equalize", "--dataset",
-                   str(routes_spec), "--limit", "4", "--workers", "1", "--out", str(tmp_path / "r"), "--quiet",
+                   str(routes_spec), "--limit", "4", "--workers", "0", "--out", str(tmp_path / "r"), "--quiet",
                    "--no-figures"])
         assert rc == 0
         text = capsys.readouterr().out

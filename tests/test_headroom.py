@@ -20,11 +20,11 @@ def test_grid_is_l1_normalised_without_duplicates():
 def test_search_best_weights_reproduce_through_bench_run(tmp_path):
     import bench
 
-    res = headroom.search("orb", "synth-tiny", step=1.0, max_pairs=100, workers=1, progress=False)
+    res = headroom.search("orb", "synth-tiny", step=1.0, max_pairs=100, workers=0, progress=False)
     assert res["grid_size"] == 26 and res["pairs"] == 15  # 5 cross-condition pairs x 3 frames
     assert ("clone", "clone") not in res["condition_pairs"]
     df = bench.run(matcher="orb", transform="sumlog-fixed", dataset="synth-tiny", split="train",
-                   transform_conf={"weights": res["weights"]}, workers=1, out=tmp_path, progress=False,
+                   transform_conf={"weights": res["weights"]}, workers=0, out=tmp_path, progress=False,
                    verbose=False)
     def cross_pairs(table):
         a, b = table["conditions"].str.split("-", expand=True).T.values
@@ -32,7 +32,7 @@ def test_search_best_weights_reproduce_through_bench_run(tmp_path):
 
     cross = cross_pairs(df)
     assert cross["inliers"].mean() == pytest.approx(res["mean_inliers"])
-    gray = bench.run(matcher="orb", transform="gray", dataset="synth-tiny", split="train", workers=1, out=tmp_path,
+    gray = bench.run(matcher="orb", transform="gray", dataset="synth-tiny", split="train", workers=0, out=tmp_path,
                      progress=False, verbose=False)
     assert cross_pairs(gray)["inliers"].mean() == pytest.approx(
         res["gray_mean_inliers"])

@@ -42,9 +42,9 @@ class TestCheckpointsAreAuthoritative:
         ckpt = _sumlog_checkpoint(tmp_path / "s.pt")
         spec = write_routes(tmp_path / "d")
         with pytest.raises(ConfigError, match="holds a trained 'sumlog', not 'mlp'"):
-            bench.run("orb", "mlp", str(spec), weights=str(ckpt), out=tmp_path / "r", workers=1, progress=False)
+            bench.run("orb", "mlp", str(spec), weights=str(ckpt), out=tmp_path / "r", workers=0, progress=False)
         with pytest.raises(ConfigError, match="nothing to load"):
-            bench.run("orb", "gray", str(spec), weights=str(ckpt), out=tmp_path / "r", workers=1, progress=False)
+            bench.run("orb", "gray", str(spec), weights=str(ckpt), out=tmp_path / "r", workers=0, progress=False)
         with pytest.raises(ConfigError, match="holds a trained 'sumlog'"):
             C.load_trained_transform(ckpt, expected="mlp-e")
 
@@ -70,7 +70,7 @@ class TestCheckpointsAreAuthoritative:
     def test_no_train_refuses_when_none_exists(self, tmp_path):
         spec = write_routes(tmp_path / "d")
         with pytest.raises(ConfigError, match="no trained 'sumlog' checkpoint.*--no-train"):
-            bench.run("orb", "sumlog", str(spec), no_train=True, out=tmp_path / "r", workers=1, progress=False)
+            bench.run("orb", "sumlog", str(spec), no_train=True, out=tmp_path / "r", workers=0, progress=False)
 
     def test_empty_validation_is_an_error(self, tmp_path):
         cfg = TC.TrainConfig(transform="sumlog", matcher="test-orb-tiny", epochs=1, proxy_epochs=1, batch_size=4,

@@ -25,7 +25,7 @@ def _has_colour(png: Path, hex_colour: str, min_pixels: int = 20) -> bool:
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("plot")
     spec = write_routes(root / "data")
-    return [bench.run("orb", t, str(spec), workers=1, out=root / "results", progress=False, verbose=False).attrs["run_dir"]
+    return [bench.run("orb", t, str(spec), workers=0, out=root / "results", progress=False, verbose=False).attrs["run_dir"]
             for t in ("gray", "clahe")]
 
 

@@ -27,7 +27,7 @@ def page(tmp_path_factory):
     root = tmp_path_factory.mktemp("page")
     (root / "results.toml").write_text(CONFIG)
     args = ["--config", str(root / "results.toml"), "--output", str(root / "results.md"),
-            "--results", str(root / "results"), "--workers", "1"]
+            "--results", str(root / "results"), "--workers", "0"]
     assert results_page.main(args) == 0
     return root, (root / "results.md").read_text(), args
 

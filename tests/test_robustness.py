@@ -147,7 +147,7 @@ def faulty(tmp_path):
 
 
 def _run(plugin, spec, out, **kw):
-    return bench.run("faulty", "gray", str(spec), workers=kw.pop("workers", 1), out=out, progress=False,
+    return bench.run("faulty", "gray", str(spec), workers=kw.pop("workers", 0), out=out, progress=False,
                      verbose=False, plugins=(str(plugin),), **kw)
 
 
@@ -253,6 +253,16 @@ class TestOneBadPair:
         _, spec = faulty
         assert main(["run", "--dataset", str(spec), "--pair-timeout", "-1", "--out", str(tmp_path / "o")]) == 2
         assert capsys.readouterr().err == "error: --pair-timeout -1.0: expected seconds > 0, or 0 for no limit\n"
+
+    def test_one_worker_is_a_worker_process(self, faulty, tmp_path):
+        # --workers 1 once ran in the main process, so a plugin's segfault or os._exit ended
+        # the whole run silently; 0 is the in-process (debugger) mode.
+        plugin, spec = faulty
+        with pytest.raises(PairFailures, match="1 of 4 pairs failed") as err:
+            _run(plugin, spec, tmp_path / "out", matcher_conf={"fault": "kill"}, workers=1)
+        df = err.value.table.set_index("pair_id")
+        assert df.loc["p2", "error"].startswith("WorkerDied: the worker process died (signal SIGKILL)")
+        assert (df.drop(index="p2")["inliers"] == 32).all()
 
     def test_dead_worker_is_replaced(self, faulty, tmp_path):
         plugin, spec = faulty

@@ -83,7 +83,7 @@ def test_pairs_follow_protocol(routes_spec):
 
 def test_run_writes_store_and_resumes(routes_spec, tmp_path, capsys):
     out = tmp_path / "results"
-    df = bench.run("orb", "gray", str(routes_spec), workers=1, out=out, progress=False)
+    df = bench.run("orb", "gray", str(routes_spec), workers=0, out=out, progress=False)
     run_dir = Path(df.attrs["run_dir"])
     assert run_dir.name.startswith("tiny-orb-gray-")
     assert {"config.toml", "provenance.json", "pairs.csv", "summary.csv", "summary.md", "summary.tex"} <= {
@@ -93,11 +93,11 @@ def test_run_writes_store_and_resumes(routes_spec, tmp_path, capsys):
     assert prov["seed"] == 0 and prov["versions"]["numpy"] and "commit" in prov["git"]
     assert "Table I" in capsys.readouterr().out
     # same config: every pair reused, same numbers
-    again = bench.run("orb", "gray", str(routes_spec), workers=1, out=out, progress=False)
+    again = bench.run("orb", "gray", str(routes_spec), workers=0, out=out, progress=False)
     assert json.loads((run_dir / "provenance.json").read_text())["pairs_reused"] == len(df)
     pd.testing.assert_frame_equal(df.drop(columns="seconds"), again.drop(columns="seconds"))
     # changed config: another run folder, not stale results
-    other = bench.run("orb", "gray", str(routes_spec), workers=1, out=out, progress=False,
+    other = bench.run("orb", "gray", str(routes_spec), workers=0, out=out, progress=False,
                       matcher_conf={"max_features": 100})
     assert other.attrs["run_dir"] != df.attrs["run_dir"]
 
@@ -123,17 +123,17 @@ def test_interrupted_run_resumes_and_leaves_no_summary(routes_spec, tmp_path, mo
 
     monkeypatch.setattr(ev, "evaluate_pair", flaky)
     with pytest.raises(KeyboardInterrupt):
-        bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path, progress=False)
+        bench.run("orb", "gray", str(routes_spec), workers=0, out=tmp_path, progress=False)
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir() and p.name.startswith("tiny")]
     assert not any((run_dir / f).exists() for f in ("summary.csv", "summary.md", "summary.tex", "pairs.csv"))
     monkeypatch.setattr(ev, "evaluate_pair", real)
-    bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path, progress=False)
+    bench.run("orb", "gray", str(routes_spec), workers=0, out=tmp_path, progress=False)
     prov = json.loads((run_dir / "provenance.json").read_text())
     assert prov["pairs_reused"] == 3 and prov["pairs_evaluated"] == 2 * (FRAMES - 1) - 3
 
 
 def test_table_command_merges_runs(routes_spec, tmp_path, capsys):
-    dirs = [bench.run("orb", t, str(routes_spec), workers=1, out=tmp_path, progress=False, verbose=False).attrs["run_dir"]
+    dirs = [bench.run("orb", t, str(routes_spec), workers=0, out=tmp_path, progress=False, verbose=False).attrs["run_dir"]
             for t in ("gray", "clahe")]
     capsys.readouterr()
     assert main(["table", *dirs, "--format", "md"]) == 0
@@ -150,7 +150,7 @@ def test_table_command_merges_runs(routes_spec, tmp_path, capsys):
 def test_table_two_from_a_run(routes_spec, tmp_path):
     from bench.report import table_two
 
-    df = bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path, progress=False, verbose=False)
+    df = bench.run("orb", "gray", str(routes_spec), workers=0, out=tmp_path, progress=False, verbose=False)
     df.loc[df["query_index"] <= 2, "inliers"] = 0  # frames 1, 2 fail: from frame 1 (x=2) to frame 2 (x=4)
     dr = table_two([("gray", df)], (10,))
     assert dr.loc[("r1", "day-day"), (10, "gray")] == pytest.approx(2.0)
@@ -197,7 +197,7 @@ def test_plugin_file_runs_through_bench_run(routes_spec, tmp_path, capsys):
 def test_missing_image_names_the_file(routes_spec, tmp_path):
     (routes_spec.parent / "r1/dusk/003.png").unlink()
     with pytest.raises(ImageError, match=r"r1/dusk/003.png: image file not found"):
-        bench.run("orb", "gray", str(routes_spec), workers=1, out=tmp_path / "o", progress=False)
+        bench.run("orb", "gray", str(routes_spec), workers=0, out=tmp_path / "o", progress=False)
     assert not list((tmp_path / "o").glob("*/summary.*")) if (tmp_path / "o").exists() else True
 
 
@@ -216,7 +216,7 @@ def test_corrupt_16bit_and_gray_images(tmp_path):
     for name, msg in (("bad.jpg", "cannot decode"), ("deep.png", "uint16 image"), ("gray.png", "single-channel")):
         # A pair whose image cannot be used fails alone, with the image error and the file named.
         with pytest.raises(PairFailures, match=f"ImageError: .*{name}: .*{msg}"):
-            bench.run("orb", "gray", str(_pairs_spec(tmp_path, "good.png", name)), workers=1, out=tmp_path / "o",
+            bench.run("orb", "gray", str(_pairs_spec(tmp_path, "good.png", name)), workers=0, out=tmp_path / "o",
                       progress=False)
     # Every pair failed: the run still writes its tables, which say so (bench table reads them).
     summaries = list((tmp_path / "o").glob("*/summary.md"))
@@ -261,19 +261,19 @@ def test_different_sizes_need_a_resize_policy(tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), textured_rgb(64, 64))
     cv2.imwrite(str(tmp_path / "b.png"), textured_rgb(64, 80))
     with pytest.raises(PairFailures, match="ImageError: .*differ in size.*resize"):
-        bench.run("orb", "gray", str(_pairs_spec(tmp_path, "a.png", "b.png")), workers=1, out=tmp_path, progress=False)
+        bench.run("orb", "gray", str(_pairs_spec(tmp_path, "a.png", "b.png")), workers=0, out=tmp_path, progress=False)
     df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "a.png", "b.png", '[images]\nresize = "64x64"')),
-                   workers=1, out=tmp_path, progress=False, verbose=False)
+                   workers=0, out=tmp_path, progress=False, verbose=False)
     assert (df["width"] == 64).all()
 
 
 def test_small_and_black_images_give_zero_not_a_crash(tmp_path):
     cv2.imwrite(str(tmp_path / "tiny.png"), textured_rgb(64, 64)[:10, :10])
     cv2.imwrite(str(tmp_path / "black.png"), np.zeros((64, 64, 3), np.uint8))
-    df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "tiny.png", "tiny.png")), workers=1, out=tmp_path,
+    df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "tiny.png", "tiny.png")), workers=0, out=tmp_path,
                    progress=False, verbose=False)
     assert df["inliers"].iloc[0] == 0 and "smaller than the minimum" in df["warning"].iloc[0]
-    df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "black.png", "black.png")), workers=1, out=tmp_path,
+    df = bench.run("orb", "gray", str(_pairs_spec(tmp_path, "black.png", "black.png")), workers=0, out=tmp_path,
                    progress=False, verbose=False)
     assert df["inliers"].iloc[0] == 0
 
@@ -305,12 +305,12 @@ def test_cli_errors_are_clear(tmp_path, capsys):
 
 
 def test_shipped_robotcar_pairs_run(tmp_path):
-    df = bench.run("orb", "gray", "robotcar-pairs", workers=1, out=tmp_path, progress=False, verbose=False, limit=1)
+    df = bench.run("orb", "gray", "robotcar-pairs", workers=0, out=tmp_path, progress=False, verbose=False, limit=1)
     assert df["height"].iloc[0] == 384 and df["matches"].iloc[0] > 0
 
 
 def test_shipped_hpatches_has_ground_truth_metrics(tmp_path):
-    df = bench.run("sift", "gray", "hpatches-pairs", workers=1, out=tmp_path, progress=False, verbose=False)
+    df = bench.run("sift", "gray", "hpatches-pairs", workers=0, out=tmp_path, progress=False, verbose=False)
     dog = df[df["sequence"] == "v_dogman"].set_index("pair_id")
     # the easiest viewpoint pair agrees with its real homography; a wrong H scaling would not
     assert dog.loc["v_dogman/1-2", "gt_consistent"] > 0.7
@@ -330,7 +330,7 @@ def test_readme_plugin_example_runs(tmp_path):
     img = cv2.imread(str(tmp_path / "a.png"))
     cv2.imwrite(str(tmp_path / "b.png"), np.roll(img, 3, axis=1))
     spec = _pairs_spec(tmp_path, "a.png", "b.png")
-    assert main(["run", "--plugin", str(plugin), "--matcher", "kaze", "--dataset", str(spec), "--workers", "1",
+    assert main(["run", "--plugin", str(plugin), "--matcher", "kaze", "--dataset", str(spec), "--workers", "0",
                  "--out", str(tmp_path / "res"), "--quiet"]) == 0
     (run_dir,) = (tmp_path / "res").iterdir()
     assert pd.read_csv(run_dir / "pairs.csv")["inliers"].iloc[0] > 20
@@ -349,7 +349,7 @@ def test_changed_ground_truth_gets_a_new_run(tmp_path):
 
     def run_id(text):
         spec.write_text(text)
-        return bench.run(matcher="orb", transform="gray", dataset=str(spec), workers=1, out=tmp_path / "r",
+        return bench.run(matcher="orb", transform="gray", dataset=str(spec), workers=0, out=tmp_path / "r",
                          progress=False, verbose=False, limit=1).attrs["run_id"]
 
     first = run_id(src)

@@ -57,7 +57,7 @@ class TestOverrides:
         write_vtr(tmp_path / "data")
         out = tmp_path / "results"
         rc = main(["run", "--dataset", "inthedark", "--data-root", str(tmp_path / "data"), "--set", "routes=0006",
-                   "--matcher", "orb", "--out", str(out), "--quiet", "--workers", "1"])
+                   "--matcher", "orb", "--out", str(out), "--quiet", "--workers", "0"])
         assert rc == 0
         (run_dir,) = out.iterdir()
         pairs = (run_dir / "pairs.csv").read_text().splitlines()
