@@ -128,7 +128,7 @@ class TestAffinityUnits:
     def test_unrelated_items_keep_input_order(self):
         from bench.schedule import affinity_units
 
-        units = affinity_units(list(range(10)), lambda i: [i], workers=0, units_per_worker=3, min_unit=1)
+        units = affinity_units(list(range(10)), lambda i: [i], workers=1, units_per_worker=3, min_unit=1)
         assert [i for u in units for i in u] == list(range(10)) and [len(u) for u in units] == [4, 4, 2]
 
     def test_empty(self):

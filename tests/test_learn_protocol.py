@@ -58,7 +58,7 @@ class TestCheckpointsAreAuthoritative:
         spec = write_routes(tmp_path / "d")
         a = _sumlog_checkpoint(tmp_path / "a.pt")
         b = _sumlog_checkpoint(tmp_path / "b.pt", (-0.4, 0.2, 0.4))
-        kw = {"out": tmp_path / "r", "workers": 1, "progress": False, "verbose": False}
+        kw = {"out": tmp_path / "r", "workers": 0, "progress": False, "verbose": False}
         ra = bench.run("test-orb-tiny", "sumlog", str(spec), weights=str(a), **kw)
         rb = bench.run("test-orb-tiny", "sumlog", str(spec), weights=str(b), **kw)
         assert ra.attrs["run_dir"] != rb.attrs["run_dir"]
@@ -116,7 +116,7 @@ def test_headline_path_trains_then_finds(tmp_path, tiny_preset):
     """``bench run --transform sumlog`` trains a checkpoint when none exists, evaluates it,
     and the next run (even with no_train) finds it instead of training again."""
     spec = write_routes(tmp_path / "d")
-    kw = {"out": tmp_path / "r", "workers": 1, "progress": False, "verbose": False}
+    kw = {"out": tmp_path / "r", "workers": 0, "progress": False, "verbose": False}
     df = bench.run("test-orb-tiny", "sumlog", str(spec), **kw)
     label, config, _ = load_run(df.attrs["run_dir"])
     w = config["transform"]["weights"]
