@@ -188,8 +188,8 @@ def estimate_relative_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K
 
     The points are normalised by each image's intrinsics, an essential matrix is fitted by
     OpenCV's USAC (five-point minimal solver with local optimisation; threshold
-    ``ransac_px`` over the mean focal length) and the cheirality check
-    (``cv2.recoverPose`` on its inliers) picks among its decompositions. USAC runs from a
+    ``ransac_px`` over the mean focal length) and the cheirality check on its inliers
+    (:func:`points_in_front`) picks among its decompositions. USAC runs from a
     fixed random state, so a pair gives the same pose in every run and worker. On the
     synthetic routes it was both faster and closer to the truth than plain RANSAC at the
     same confidence (ORB, 24 test pairs: 1.9 vs 3.8 ms a pair, AUC@5 0.46 vs 0.32).
@@ -209,16 +209,36 @@ def estimate_relative_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K
         keep = mask.ravel() > 0
         if keep.sum() < MIN_POSE_INLIERS:
             return None
-        best, best_good = None, -1
+        candidates = []
         for k in range(E.shape[0] // 3):
-            good, R, t, _ = cv2.recoverPose(E[3 * k:3 * k + 3], n1[keep], n2[keep], np.eye(3))
-            if good > best_good:
-                best, best_good = (R, t.ravel()), good
+            R1, R2, t = cv2.decomposeEssentialMat(E[3 * k:3 * k + 3])
+            candidates += [(R, s * t.ravel()) for R in (R1, R2) for s in (1.0, -1.0)]
     except cv2.error:
         # Degenerate samples (repeated points, zero flow: the five-point polynomial loses its
         # leading coefficient) are a failed pose, not a failed pair.
         return None
-    return best
+    in_front = points_in_front(np.stack([R for R, _ in candidates]), np.stack([t for _, t in candidates]),
+                               n1[keep], n2[keep])
+    return candidates[int(np.argmax(in_front))]
+
+
+def points_in_front(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """``(K,)``: for each candidate pose ``X2 = R[k] X1 + t[k]`` (``R`` ``(K, 3, 3)``, ``t``
+    ``(K, 3)``), how many of the normalised matches ``x1``, ``x2`` ``(N, 2)`` triangulate in
+    front of both cameras: the cheirality vote that picks one of an essential matrix's
+    decompositions, as ``cv2.recoverPose`` does, at a fraction of its per-call cost (which
+    was most of a pair's ground-truth time).
+
+    Depths ``d1``, ``d2`` solve ``d1 R x1 - d2 x2 = -t`` in least squares, per point.
+    """
+    a = np.c_[x1, np.ones(len(x1))] @ R.transpose(0, 2, 1)  # (K, N, 3): R x1
+    c = -np.c_[x2, np.ones(len(x2))]
+    aa, ac, cc = (a * a).sum(-1), (a * c).sum(-1), (c * c).sum(-1)
+    at, ct = -(a @ t[:, :, None])[..., 0], -(t @ c.T)
+    det = aa * cc - ac * ac
+    det = np.where(np.abs(det) > 1e-12, det, np.nan)  # parallel rays: no depth, no vote
+    d1, d2 = (cc * at - ac * ct) / det, (aa * ct - ac * at) / det
+    return np.sum((d1 > 0) & (d2 > 0), axis=1)
 
 
 def pose_auc(errors: np.ndarray, thresholds=POSE_AUC_THRESHOLDS) -> list[float]:
