@@ -127,6 +127,13 @@ def scaled_intrinsics(K: np.ndarray, from_hw: tuple[int, int], to_hw: tuple[int,
     return S @ np.asarray(K, float)
 
 
+def homogeneous(pts: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` float64 ``[x, y, 1]`` rows of ``(N, 2)`` points (np.c_ costs ~40 us a call, a
+    noticeable share of a pair's ground-truth checks)."""
+    pts = np.asarray(pts, np.float64)
+    return np.concatenate([pts, np.ones((len(pts), 1))], axis=1)
+
+
 def sampson_errors(F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.ndarray:
     """``(K,)`` Sampson distance (pixels) of each match ``(pts1_k, pts2_k)`` to ``F``.
 
@@ -136,8 +143,7 @@ def sampson_errors(F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.ndar
     """
     if len(pts1) == 0:
         return np.zeros(0)
-    x1 = np.c_[np.asarray(pts1, float), np.ones(len(pts1))]
-    x2 = np.c_[np.asarray(pts2, float), np.ones(len(pts2))]
+    x1, x2 = homogeneous(pts1), homogeneous(pts2)
     Fx1 = x1 @ F.T
     Ftx2 = x2 @ F
     algebraic = np.abs(np.sum(x2 * Fx1, axis=1))
@@ -149,7 +155,7 @@ def transfer_errors(H: np.ndarray, pts1: np.ndarray, pts2: np.ndarray) -> np.nda
     """``(K,)`` pixel distance between ``H pts1`` and ``pts2``."""
     if len(pts1) == 0:
         return np.zeros(0)
-    p = np.c_[np.asarray(pts1, float), np.ones(len(pts1))] @ np.asarray(H, float).T
+    p = homogeneous(pts1) @ np.asarray(H, float).T
     return np.linalg.norm(p[:, :2] / p[:, 2:3] - pts2, axis=1)
 
 
@@ -231,8 +237,8 @@ def points_in_front(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray
 
     Depths ``d1``, ``d2`` solve ``d1 R x1 - d2 x2 = -t`` in least squares, per point.
     """
-    a = np.c_[x1, np.ones(len(x1))] @ R.transpose(0, 2, 1)  # (K, N, 3): R x1
-    c = -np.c_[x2, np.ones(len(x2))]
+    a = homogeneous(x1) @ R.transpose(0, 2, 1)  # (K, N, 3): R x1
+    c = -homogeneous(x2)
     aa, ac, cc = (a * a).sum(-1), (a * c).sum(-1), (c * c).sum(-1)
     at, ct = -(a @ t[:, :, None])[..., 0], -(t @ c.T)
     det = aa * cc - ac * ac
