@@ -215,6 +215,9 @@ class Pair:
     trace: dict = field(default_factory=dict, compare=False, hash=False)
 
 
+#: ``(map poses (N, 4, 4), (K, (H, W)), query poses (M, 4, 4), (K, (H, W)))`` of a traversal pair.
+TraversalGeometry = tuple[np.ndarray, tuple[np.ndarray, tuple[int, int]], np.ndarray, tuple[np.ndarray, tuple[int, int]]]
+
 GEOMETRY_NOTE = ("verified inliers (Sampson distance to the true fundamental matrix) and relative pose errors, "
                  "from the camera poses and intrinsics")
 
@@ -549,18 +552,18 @@ class RoutesDataset(Dataset):
                     "to derive the true geometry from")
         return GEOMETRY_NOTE
 
-    def traversal_geometry(self, route: str, map_condition: str, query_condition: str):
+    def traversal_geometry(self, route: str, map_condition: str, query_condition: str) -> TraversalGeometry | None:
         """``(map poses, map K, query poses, query K)`` of a traversal pair, or None when the
         dataset lacks camera poses or intrinsics for it."""
-        cams = [self.camera_poses(route, c) for c in (map_condition, query_condition)]
-        if cams[0] is None or cams[1] is None:
+        map_poses, query_poses = (self.camera_poses(route, c) for c in (map_condition, query_condition))
+        if map_poses is None or query_poses is None:
             return None
-        ks = [self.intrinsics(route, c) for c in (map_condition, query_condition)]
-        if ks[0] is None or ks[1] is None:
+        map_k, query_k = (self.intrinsics(route, c) for c in (map_condition, query_condition))
+        if map_k is None or query_k is None:
             return None
-        return cams[0], ks[0], cams[1], ks[1]
+        return map_poses, map_k, query_poses, query_k
 
-    def pose_ground_truth(self, pair: Pair, geometry=None) -> dict | None:
+    def pose_ground_truth(self, pair: Pair, geometry: TraversalGeometry | None = None) -> dict | None:
         """The ``gt`` of a pair of this dataset (:func:`bench.geometry.pose_ground_truth`), or
         None without camera poses and intrinsics. ``geometry``: the traversal's
         :meth:`traversal_geometry`, when the caller has it already."""

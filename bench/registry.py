@@ -127,7 +127,7 @@ def register(kind: str, name: str | None = None) -> Callable[[type], type]:
         cls.name = key  # type: ignore[attr-defined]  # every plugin base class declares `name`
         # The entry point's own class keeps the name's owner, so a later impostor is refused.
         owner = taken.entry_point if taken is not None else None
-        _REGISTRY.entries[kind][key] = _Entry(key, kind, taken.source if owner else "decorator", obj=cls,
+        _REGISTRY.entries[kind][key] = _Entry(key, kind, taken.source if taken is not None and owner else "decorator", obj=cls,
                                               entry_point=owner)
         return cls
 

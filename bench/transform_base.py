@@ -75,7 +75,8 @@ class Transform(nn.Module):
         or an out-of-range value away silently."""
         device = next(self.parameters(), torch.empty(0)).device
         with torch.no_grad():
-            return self(from_uint8_rgb(img1).to(device), from_uint8_rgb(img2).to(device))
+            gray1, gray2 = self(from_uint8_rgb(img1).to(device), from_uint8_rgb(img2).to(device))
+        return gray1, gray2
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v!r}" for k, v in self.conf.items())
