@@ -57,6 +57,14 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _start_sleepy_run(plugin: Path, spec: Path, out: Path, *matcher_opts: str) -> subprocess.Popen:
+    """``bench run`` of the sleepy plugin on 2 workers in a child process, to be signalled."""
+    cmd = [sys.executable, "-m", "bench", "run", "--plugin", str(plugin), "--matcher", "sleepy",
+           *(a for opt in matcher_opts for a in ("--matcher-opt", opt)), "--dataset", str(spec), "--workers", "2",
+           "--out", str(out), "--quiet"]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def test_sigterm_stops_workers_keeps_records_and_resumes(tmp_path):
     plugin = tmp_path / "sleepy.py"
     plugin.write_text(SLOW)
@@ -64,9 +72,7 @@ def test_sigterm_stops_workers_keeps_records_and_resumes(tmp_path):
     pids = tmp_path / "pids"
     pids.mkdir()
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "bench", "run", "--plugin", str(plugin), "--matcher", "sleepy", "--matcher-opt",
-           f"pid_dir={str(pids)!r}", "--dataset", str(spec), "--workers", "2", "--out", str(out), "--quiet"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_sleepy_run(plugin, spec, out, f"pid_dir={str(pids)!r}")
     deadline = time.time() + 180
     records = None
     while time.time() < deadline:
@@ -117,10 +123,7 @@ def test_finished_pairs_of_units_in_flight_are_kept(tmp_path, sig):
     done = tmp_path / "done"
     done.mkdir()
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "bench", "run", "--plugin", str(plugin), "--matcher", "sleepy", "--matcher-opt",
-           f"done_dir={str(done)!r}", "--matcher-opt", "seconds=1.0", "--dataset", str(spec), "--workers", "2",
-           "--out", str(out), "--quiet"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_sleepy_run(plugin, spec, out, f"done_dir={str(done)!r}", "seconds=1.0")
     deadline = time.time() + 180
     while time.time() < deadline and len(list(done.iterdir())) < 4:
         time.sleep(0.05)
