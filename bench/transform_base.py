@@ -75,8 +75,9 @@ class Transform(nn.Module):
         or an out-of-range value away silently."""
         device = next(self.parameters(), torch.empty(0)).device
         with torch.no_grad():
-            gray1, gray2 = self(from_uint8_rgb(img1).to(device), from_uint8_rgb(img2).to(device))
-        return gray1, gray2
+            # Whatever forward returned, unpacked by the harness's check, which names a misfit.
+            out: tuple[torch.Tensor, torch.Tensor] = self(from_uint8_rgb(img1).to(device), from_uint8_rgb(img2).to(device))
+        return out
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v!r}" for k, v in self.conf.items())
