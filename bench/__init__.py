@@ -41,17 +41,17 @@ def run(matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | 
 
 def matcher(name: str, seed: int = 0, **conf: Any) -> Matcher:
     """A ready matcher from the registry, ``conf`` merged over its ``default_conf``."""
-    from bench.evaluate import make_matcher
+    from bench.plugins import build_matcher
 
-    built: Matcher = make_matcher(name, seed, conf)
+    built: Matcher = build_matcher(name, seed, conf)
     return built
 
 
 def transform(name: str, checkpoint: str | None = None, **conf: Any) -> Transform:
     """A ready transform from the registry (trainable ones loaded from ``checkpoint``)."""
-    from bench.evaluate import make_transform
+    from bench.learn.checkpoint import load_transform
 
-    built: Transform = make_transform(name, conf, checkpoint)
+    built: Transform = load_transform(name, conf, checkpoint)
     return built
 
 

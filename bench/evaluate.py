@@ -26,6 +26,7 @@ from bench.executor import interrupted_by_user, parallel_imap
 from bench.images import ImageError, ResizePolicy, exif_orientation, read_rgb, resize_rgb
 from bench.matching import FeatureCache, MatchResult
 from bench.metrics import ground_truth_metrics
+from bench.plugins import build_matcher, transform_class
 from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
 
 
@@ -44,25 +45,6 @@ DEFAULT_PAIR_TIMEOUT = 600.0
 IMAGE_CACHE_SIZE = 32  # decoded images kept per worker (an image's pairs run back to back)
 
 
-def make_transform(name: str, conf: dict | None = None, weights: str | None = None):
-    """A ready transform; a trainable one is loaded from ``weights`` (a checkpoint),
-    which must hold a trained ``name``."""
-    cls = registry.get("transform", name)
-    if weights:
-        from bench.learn.checkpoint import load_trained_transform
-
-        return load_trained_transform(weights, expected=name)
-    return cls(**(conf or {}))
-
-
-def make_matcher(name: str, seed: int = 0, conf: dict | None = None):
-    cls = registry.get("matcher", name)
-    reason = cls.availability()
-    if reason:
-        raise RuntimeError(f"matcher {name!r} is not available here: {reason}")
-    return cls(seed=seed, **(conf or {}))
-
-
 # ----------------------------------------------------------------------------- worker
 
 _STATE: dict[str, Any] = {}
@@ -70,11 +52,13 @@ _STATE: dict[str, Any] = {}
 
 def init_worker(job: dict) -> None:
     """Build the per-process state once: dataset (for image loading), transform, matcher."""
+    from bench.learn.checkpoint import load_transform
+
     registry.load_plugins(job["plugins"])
     _STATE["resize"] = ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in job["resize"].items()})
     _STATE["bayer"] = job["bayer"]
-    _STATE["transform"] = make_transform(job["transform"], job["transform_conf"], job["weights"]).eval()
-    _STATE["matcher"] = make_matcher(job["matcher"], job["seed"], job["matcher_conf"])
+    _STATE["transform"] = load_transform(job["transform"], job["transform_conf"], job["weights"])
+    _STATE["matcher"] = build_matcher(job["matcher"], job["seed"], job["matcher_conf"])
     _STATE["names"] = (job["matcher"], job["transform"])
     # Per-run, per-worker caches (pairs sharing an image are scheduled to one worker):
     # decoded images by path, and the matcher's per-image features by image bytes.
@@ -295,9 +279,9 @@ def resolve(
     check_seed(seed)
     registry.load_plugins(plugins)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset or DEFAULT_DATASET, data_root, resize)
-    tcls = registry.get("transform", transform)
+    tcls = transform_class(transform)
     # Instantiate once here so option errors surface before any work starts.
-    m_conf = make_matcher(matcher, seed, matcher_conf).conf
+    m_conf = build_matcher(matcher, seed, matcher_conf).conf
     if (map_condition is None) != (query_condition is None):
         raise ConfigError("give both --map-condition and --query-condition, or neither")
     cps = [(map_condition, query_condition)] if map_condition else None
@@ -314,7 +298,9 @@ def resolve(
         weights = str(find_or_train(transform, matcher, m_conf, ds, transform_conf or {}, weights=weights,
                                     no_train=no_train, seed=seed, train_dataset=train_dataset, eval_split=split,
                                     eval_pairs=pairs))
-    t = make_transform(transform, transform_conf, weights)
+    from bench.learn.checkpoint import load_transform
+
+    t = load_transform(transform, transform_conf, weights)
     weights_id = None
     if weights:
         from bench.learn.checkpoint import checkpoint_digest, checkpoint_meta
@@ -329,7 +315,7 @@ def resolve(
         "protocol": {"condition_pairs": sorted({p.conditions for p in pairs}), "query_offset": query_offset,
                      "num_pairs": len(pairs), "limit": limit},
         "matcher": {"name": matcher, "conf": m_conf, "code": code_identity("matcher", matcher)},
-        "transform": {"name": transform, "conf": dict(getattr(t, "conf", {})), "weights": weights_id,
+        "transform": {"name": transform, "conf": dict(t.conf), "weights": weights_id,
                       "code": code_identity("transform", transform)},
         "seed": seed, "plugins": list(plugins),
     }
@@ -542,7 +528,7 @@ def plugin_provenance(matcher: str, transform: str) -> dict:
     packages = {}
     for group in ("bench.matchers", "bench.transforms", "bench.datasets"):
         for ep in entry_points(group=group):
-            dist = getattr(ep, "dist", None)
+            dist = ep.dist
             if dist is not None and dist.metadata["Name"] != "matchbench":
                 packages[dist.metadata["Name"]] = dist.version
     return {"matcher": code_identity("matcher", matcher), "transform": code_identity("transform", transform),

@@ -54,9 +54,9 @@ def _init(job: dict, paths: list[tuple[str, str]]) -> None:
 
 def _score(weights: tuple[float, float, float]) -> list[int]:
     """Inliers of every sampled pair with ``sumlog-fixed(weights)``."""
-    from bench import registry
+    from bench.plugins import build_transform
 
-    transform = registry.get("transform", "sumlog-fixed")(weights=list(weights)).eval()
+    transform = build_transform("sumlog-fixed", {"weights": list(weights)})
     return [int(_STATE["matcher"].match(*transform.apply_uint8(a, b)).num_inliers) for a, b in _STATE["images"]]
 
 

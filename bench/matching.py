@@ -19,8 +19,9 @@ from __future__ import annotations
 import hashlib
 import warnings
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
@@ -99,6 +100,8 @@ class Matcher:
             checked when the matcher is built.
         memory_per_pixel: peak bytes per pixel of one image while matching a pair,
             for the harness's memory estimate per worker (measured for built-ins).
+
+    A front end a transform can be trained through is a :class:`DifferentiableMatcher`.
     """
 
     name: ClassVar[str] = ""
@@ -240,3 +243,38 @@ class FeatureCache:
         if len(self._items) > self.size:
             self._items.popitem(last=False)
         return feats
+
+
+class DifferentiableFeatures(Protocol):
+    """What :meth:`DifferentiableMatcher.features` gives per image: tensors on the
+    matcher's device, of which the direct objective (``bench.learn.direct``) reads
+    keypoint centres ``xy (N, 2)`` (no gradient), detection responses ``scores (N,)`` and
+    ``descriptors (N, D)`` (both differentiable in the image)."""
+
+    xy: Any
+    scores: Any
+    descriptors: Any
+
+    def __len__(self) -> int: ...
+
+
+class DifferentiableMatcher(Matcher):
+    """A front end a transform can be trained *through* (``bench train --objective direct``).
+
+    Besides the :class:`Matcher` contract it has a :attr:`device` and two steps whose
+    composition is :meth:`match` on the same (8-bit valued) images:
+
+    * :meth:`features`: a batch of gray images ``(B, 1, H, W)`` float in ``[0, 1]`` on
+      :attr:`device` (which may require grad) -> ``B`` :class:`DifferentiableFeatures`;
+    * :meth:`verify`: two images' features -> the :class:`MatchResult` of matching and
+      verifying them (not differentiable: its inlier count is the real label).
+    """
+
+    differentiable: ClassVar[bool] = True
+    device: Any  # the torch.device the features are computed on (set by the subclass's __init__)
+
+    def features(self, gray: Any) -> Sequence[DifferentiableFeatures]:
+        raise NotImplementedError(f"matcher {type(self).__name__} declares no differentiable features()")
+
+    def verify(self, features1: Any, features2: Any) -> MatchResult:
+        raise NotImplementedError(f"matcher {type(self).__name__} declares no verify()")

@@ -292,8 +292,8 @@ def _sample_pairs(runs: list[RunInfo], n: int) -> list[str]:
 def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
     """RGB and each transform's output (rows) for map and query images of sample pairs."""
     from bench.datasets import load_dataset
-    from bench.evaluate import make_transform
     from bench.images import ResizePolicy, read_rgb, resize_rgb
+    from bench.learn.checkpoint import load_transform
     from bench.pairs import test_pairs
 
     plt = _plt()
@@ -323,8 +323,8 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
         models = {}
         for name, r in transforms.items():
             try:
-                models[name] = make_transform(r.transform, r.config["transform"].get("conf") or {},
-                                              str(r.checkpoint) if r.checkpoint else None).eval()
+                models[name] = load_transform(r.transform, r.config["transform"].get("conf") or {},
+                                              str(r.checkpoint) if r.checkpoint else None)
             except (OSError, ValueError, KeyError, RuntimeError) as exc:  # e.g. a checkpoint moved or of a newer format
                 print(f"[plot] outputs-{dataset}: row {name!r} left out, its transform does not load ({exc})", file=sys.stderr)
         rows = ["RGB"] + list(models)

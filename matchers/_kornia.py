@@ -26,7 +26,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from bench.matching import Matcher, MatchResult
+from bench.matching import DifferentiableMatcher, MatchResult
+from bench.plugins import resolve_device
 from matchers._opencv import VERIFY_CHOICES, VERIFY_CONF, fundamental_inliers
 
 KORNIA_CONF: dict[str, Any] = {
@@ -36,18 +37,6 @@ KORNIA_CONF: dict[str, Any] = {
     "mutual": False,  # also require mutual nearest neighbours (kornia match_smnn)
     **{k: v for k, v in VERIFY_CONF.items() if k.startswith("ransac_") or k in ("confidence", "max_iters")},
 }
-
-
-def resolve_device(name: str):
-    """``torch.device`` for a ``device`` option; ``"auto"`` picks CUDA when torch sees one."""
-    import torch
-
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError(f"device {name!r}: no CUDA device is visible to torch here; use device=cpu or auto")
-    return device
 
 
 @dataclass
@@ -76,7 +65,7 @@ def gray_tensor(images: Sequence[np.ndarray], device) -> Any:
     return batch.unsqueeze(1).float().div_(255.0)
 
 
-class KorniaMatcher(Matcher):
+class KorniaMatcher(DifferentiableMatcher):
     """Base of the kornia front ends; subclasses implement :meth:`build`.
 
     ``build`` returns a kornia ``LocalFeature``-like module: ``module(gray)`` with
@@ -85,7 +74,6 @@ class KorniaMatcher(Matcher):
     module that takes one image per call (kornia's ``SIFTFeature``).
     """
 
-    differentiable = True
     input_kind = "gray uint8 (H, W); gray float (B, 1, H, W) in [0, 1] through features()"
     min_size = (32, 32)
     memory_per_pixel = 350.0  # peak of a pair at 192x640 on the CPU, both kornia front ends

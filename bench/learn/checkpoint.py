@@ -225,7 +225,7 @@ def load_trained_transform(path, device: str = "cpu", expected: str | None = Non
     transform is refused. The returned module has ``checkpoint_meta`` and
     ``checkpoint_path`` set, so a run can say what trained it.
     """
-    from bench import registry
+    from bench.plugins import PluginUnavailable, build_transform
 
     obj = load_checkpoint(path)
     if expected is not None and obj["transform"] != expected:
@@ -233,17 +233,27 @@ def load_trained_transform(path, device: str = "cpu", expected: str | None = Non
             f"{path}: holds a trained {obj['transform']!r}, not {expected!r}; pass --transform {obj['transform']} "
             f"to run it, or the checkpoint of a {expected!r}")
     check_weights(path, obj["transform_state"])
-    cls = registry.get("transform", obj["transform"])
-    t = cls(**obj["transform_conf"])
     try:
-        t.load_state_dict(obj["transform_state"])
+        t = build_transform(obj["transform"], obj["transform_conf"], obj["transform_state"], device)
+    except PluginUnavailable:
+        raise
     except RuntimeError as exc:  # missing, unexpected or mis-shaped tensors
         raise ConfigError(f"{path}: its weights do not fit a {obj['transform']!r} with options "
                           f"{obj['transform_conf']}: {str(exc).splitlines()[0]} (the checkpoint is damaged or "
                           "from another version; retrain with `python -m bench train`)") from None
     t.checkpoint_meta = obj["meta"]
     t.checkpoint_path = str(path)
-    return t.to(device).eval()
+    return t
+
+
+def load_transform(name: str, conf: dict[str, Any] | None = None, weights=None, device: str = "cpu"):
+    """A ready transform: the trained ``name`` in the checkpoint ``weights`` when given
+    (its stored conf is the one used), else ``name`` built with ``conf``."""
+    from bench.plugins import build_transform
+
+    if weights:
+        return load_trained_transform(weights, device, expected=name)
+    return build_transform(name, conf, device=device)
 
 
 def load_proxy(path, device: str = "cpu"):

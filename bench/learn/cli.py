@@ -82,7 +82,7 @@ def main(args: argparse.Namespace) -> int:
 
 def _surrogate_conf(options: list[str]) -> dict:
     from bench.config import merge_conf
-    from bench.learn.direct import SURROGATE_CONF
+    from bench.learn.config import SURROGATE_CONF
 
     given = parse_options(options, "--surrogate-opt")
     merged = merge_conf(SURROGATE_CONF, given, "--surrogate-opt")  # refuses unknown keys, coerces types

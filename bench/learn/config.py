@@ -15,6 +15,15 @@ from typing import Any
 #: ``proxy_size`` runs the proxy on area-downsampled images (``None``: the images' own
 #: size): at 96x320 a proxy step costs about a quarter of one at 192x640, which is what
 #: lets ``quick`` fit a CPU; it still learns the matcher's full-resolution counts.
+#: Options of the direct objective's surrogate (``bench train --objective direct``,
+#: :func:`bench.learn.direct.soft_counts`), with defaults; here with the other training
+#: options because a trained transform's folder name hashes them (``bench.learn.paths``).
+SURROGATE_CONF: dict[str, Any] = {
+    "temperature": 0.01,  # dual-softmax temperature on cosine similarity (RootSIFT cosines crowd near 1)
+    "score_half": 0.005,  # detection response at which a keypoint counts half
+    "sigma_px": 1.0,  # width of the geometric kernel, pixels (the RANSAC threshold's scale)
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "epochs": 3, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,

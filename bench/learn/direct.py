@@ -32,14 +32,10 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.geometry import Geometry, geometry_from_poses
+from bench.learn.config import SURROGATE_CONF
 from bench.learn.trainer import Trainer, _batches
-
-#: Options of the surrogate (``bench train --objective direct``), with defaults.
-SURROGATE_CONF: dict[str, Any] = {
-    "temperature": 0.01,  # dual-softmax temperature on cosine similarity (RootSIFT cosines crowd near 1)
-    "score_half": 0.005,  # detection response at which a keypoint counts half
-    "sigma_px": 1.0,  # width of the geometric kernel, pixels (the RANSAC threshold's scale)
-}
+from bench.matching import DifferentiableMatcher
+from bench.plugins import build_matcher, differentiable_matcher_class
 
 
 def pairwise_errors(xy1, xy2, geometry: Geometry):
@@ -101,15 +97,15 @@ def soft_counts(matcher, gray1, gray2, geometries: list[Geometry], conf: dict[st
     """``(B,)`` surrogate counts of a differentiable ``matcher`` on gray batches.
 
     Args:
-        matcher: a differentiable front end: ``features(gray (B, 1, H, W))`` returns one
-            object per image with ``xy``, ``scores`` and ``descriptors`` tensors (the kornia
-            matchers' ``Features``); gradients flow from the counts to ``gray1``, ``gray2``.
+        matcher: a :class:`~bench.matching.DifferentiableMatcher`: ``features(gray (B, 1,
+            H, W))`` returns one object per image with ``xy``, ``scores`` and
+            ``descriptors`` tensors; gradients flow from the counts to ``gray1``, ``gray2``.
         gray1, gray2: ``(B, 1, H, W)`` in [0, 1].
         geometries: one :class:`Geometry` per pair (image 1 -> image 2).
     """
     import torch
 
-    if not hasattr(matcher, "features"):
+    if not isinstance(matcher, DifferentiableMatcher):
         raise ConfigError(f"matcher {matcher.name!r} has no differentiable features(); "
                           "--objective direct needs a differentiable front end (bench list shows which)")
     feats = matcher.features(torch.cat([gray1, gray2]))
@@ -165,26 +161,13 @@ def pair_geometry(ds, pair, used_hw: tuple[int, int]) -> Geometry:
 # ----------------------------------------------------------------------------- training (bench train --objective direct)
 
 
-def require_differentiable(matcher_name: str) -> None:
-    """ConfigError unless ``matcher_name`` is a differentiable front end."""
-    from bench import registry
-
-    cls = registry.get("matcher", matcher_name)
-    if not getattr(cls, "differentiable", False):
-        usable = [n for n in registry.names("matcher")
-                  if getattr(registry.try_get("matcher", n)[0], "differentiable", False)]
-        raise ConfigError(
-            f"--objective direct trains through the front end itself, and matcher {matcher_name!r} is not "
-            f"differentiable; use --objective proxy for it, or a differentiable matcher ({', '.join(usable) or 'none here'})")
-
-
 class _Geometries:
     """Ground truth of a pair set's pairs, and of its self pairs (identity)."""
 
     def __init__(self, ds, ps) -> None:
-        if len(ps) and len(getattr(ps, "pairs", [])) != len(ps):
+        if len(ps) and len(ps.pairs) != len(ps):
             raise ConfigError("--objective direct needs the dataset pairs behind a pair set (PairSet.pairs)")
-        self.pairs = [pair_geometry(ds, p, ps.image_size) for p in getattr(ps, "pairs", [])]
+        self.pairs = [pair_geometry(ds, p, ps.image_size) for p in ps.pairs]
 
     def __getitem__(self, idx) -> list[Geometry]:
         return [self.pairs[i] for i in idx]
@@ -198,13 +181,9 @@ class DirectTrainer(Trainer):
 
     def __init__(self, cfg, ds, train, val, heldout, dataset_info, folder, log=print) -> None:
         super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
-        from bench.evaluate import make_matcher
-
-        require_differentiable(cfg.matcher)
-        conf = dict(cfg.matcher_conf)
-        if "device" in conf:
-            conf["device"] = str(self.device)
-        self.front_end = make_matcher(cfg.matcher, cfg.seed, conf)
+        differentiable_matcher_class(cfg.matcher)
+        self.front_end: DifferentiableMatcher = build_matcher(  # type: ignore[assignment]  # checked just above
+            cfg.matcher, cfg.seed, cfg.matcher_conf, device=str(self.device))
         self.geo = {name: _Geometries(ds, ps) for name, ps in (("train", train), ("val", val), ("held", heldout))}
 
     # -- real counts and surrogate counts ----------------------------------------------------
@@ -380,7 +359,7 @@ def tune_surrogate(cfg, grid: list[dict[str, Any]], dataset=None, log=print) -> 
 
     cfg = cfg.resolved()
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
-    require_differentiable(cfg.matcher)
+    differentiable_matcher_class(cfg.matcher)
     ds, tr, va, he = load_pairsets(cfg, dataset)
     trainer = DirectTrainer(cfg, ds, tr, va, he, {"name": ds.name, "id": "tuning"}, Path("."), log)
     try:

@@ -30,6 +30,7 @@ import numpy as np
 
 from bench.config import stable_hash
 from bench.datasets import cache_dir
+from bench.plugins import build_matcher
 from bench.store import atomic_write
 
 GrayPair = tuple[np.ndarray, np.ndarray]
@@ -85,19 +86,13 @@ class LabelCache:
 _WORKER_MATCHER = None
 
 
-def _build_matcher(name: str, conf: dict[str, Any], seed: int):
-    from bench import registry
-
-    return registry.get("matcher", name)(seed=seed, **conf)
-
-
 def _init_worker(name: str, conf: dict[str, Any], seed: int, plugin: str | None) -> None:
     global _WORKER_MATCHER
     from bench import registry
 
     if plugin:
         registry.load_plugin(plugin)
-    _WORKER_MATCHER = _build_matcher(name, conf, seed)
+    _WORKER_MATCHER = build_matcher(name, seed, conf)
 
 
 def _count_chunk(pairs: Sequence[GrayPair]) -> list[int]:
@@ -163,18 +158,19 @@ class LabelComputer:
     def _ensure(self) -> None:
         if self.workers <= 0:
             if self._local is None:
-                self._local = _build_matcher(self.matcher_name, self.matcher_conf, self.seed)
+                self._local = build_matcher(self.matcher_name, self.seed, self.matcher_conf)
             return
         if self._pool is None:
             import multiprocessing as mp
 
             from bench import registry
             from bench.executor import init_worker_process
+            from bench.plugins import matcher_class
 
             # spawn, not fork: a fork taken after torch/OpenCV started their thread
             # pools deadlocks the child. Runtime-registered matchers (--plugin, tests)
             # are re-imported in the worker from the module that registered them.
-            plugin = registry.plugin_source(registry.get("matcher", self.matcher_name))
+            plugin = registry.plugin_source(matcher_class(self.matcher_name))
             self._pool = ProcessPoolExecutor(
                 self.workers, mp_context=mp.get_context("spawn"), initializer=init_worker_process,
                 initargs=(_init_worker, (self.matcher_name, self.matcher_conf, self.seed, plugin)),

@@ -25,10 +25,9 @@ def is_cross_condition(pair) -> bool:
     Routes pairs carry their two condition names; explicit pairs label them
     ``"map-query"`` (``"-"`` or an empty label counts as unknown, hence cross).
     """
-    mc, qc = getattr(pair, "map_condition", ""), getattr(pair, "query_condition", "")
-    if mc and qc:
-        return mc != qc
-    parts = str(getattr(pair, "conditions", "")).split("-")
+    if pair.map_condition and pair.query_condition:
+        return bool(pair.map_condition != pair.query_condition)
+    parts = str(pair.conditions).split("-")
     return not (len(parts) == 2 and parts[0] and parts[0] == parts[1])
 
 
@@ -68,9 +67,9 @@ class PairSet:
     def gray(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Gray uint8 ``(H, W)`` pairs, exactly what ``bench run`` feeds a matcher for Gray."""
         if self._gray is None:
-            from bench import registry
+            from bench.plugins import build_transform
 
-            gray = registry.get("transform", "gray")()
+            gray = build_transform("gray")
             cache: dict[int, np.ndarray] = {}
 
             def once(img: np.ndarray) -> np.ndarray:

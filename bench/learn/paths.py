@@ -13,23 +13,21 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from bench.config import ConfigError, stable_hash
+from bench.config import stable_hash
 
 
 def resolve_matcher_conf(name: str, conf: dict[str, Any] | None, seed: int = 0) -> dict[str, Any]:
     """The matcher's full conf (defaults merged), the part of a label's identity."""
-    from bench import registry
+    from bench.plugins import build_matcher
 
-    return dict(registry.get("matcher", name)(seed=seed, **(conf or {})).conf)
+    return dict(build_matcher(name, seed, conf).conf)
 
 
 def dataset_id(ds) -> str:
     """``<name>-<hash>`` of a dataset's description (its root excluded: moving the data
     keeps the checkpoints)."""
-    name = getattr(ds, "name", "dataset")
-    desc = ds.describe() if hasattr(ds, "describe") else {"name": name}
-    desc = {k: v for k, v in desc.items() if k != "root"}
-    return f"{name}-{stable_hash(desc, 6)}"
+    desc = {k: v for k, v in ds.describe().items() if k != "root"}
+    return f"{ds.name}-{stable_hash(desc, 6)}"
 
 
 def model_dir(cfg, ds_id: str) -> Path:
@@ -55,32 +53,18 @@ def proxy_dir(cfg, mdir: Path) -> Path:
     return mdir / f"proxy-{cfg.preset}-s{cfg.seed}-{stable_hash(proxy_schedule(cfg), 6)}"
 
 
-def learned_transform_class(name: str):
-    """The registered class of a learned transform; a ConfigError naming the trainable
-    ones for any other."""
-    from bench import registry
-    from bench.transform_base import LearnedTransform
-
-    def learned(c) -> bool:
-        return isinstance(c, type) and issubclass(c, LearnedTransform)
-
-    cls = registry.get("transform", name)
-    if not learned(cls):
-        trainable = [n for n in registry.names("transform") if learned(registry.try_get("transform", n)[0])]
-        raise ConfigError(f"transform {name!r} has nothing to train; trainable ones: {', '.join(trainable)}")
-    return cls
-
-
 def transform_dir(cfg, mdir: Path) -> Path:
     """Folder of one trained transform, keyed by the transform's
     :meth:`~bench.transform_base.LearnedTransform.training_key` and the schedule."""
+    from bench.plugins import learned_transform_class
+
     conf = learned_transform_class(cfg.transform).training_key(cfg.transform_conf)
     # "select": the best checkpoint is chosen among the epochs and the start (epoch 0).
     key = {"conf": conf, "select": "start-and-epochs", "epochs": cfg.epochs,
            "lr": cfg.lr, "bs": cfg.batch_size, "enc": cfg.encoder_size, "proxy": proxy_schedule(cfg)}
-    objective = getattr(cfg, "objective", "proxy")
+    objective = cfg.objective
     if objective != "proxy":  # proxy-trained folders keep their names
-        from bench.learn.direct import SURROGATE_CONF
+        from bench.learn.config import SURROGATE_CONF
 
         key.pop("proxy")
         key.update(objective=objective, surrogate={**SURROGATE_CONF, **cfg.surrogate_conf},

@@ -36,24 +36,14 @@ from bench.learn.labels import Labeller
 from bench.learn.pairsets import PairSet, load_pairsets
 from bench.learn.paths import (
     dataset_id,
-    learned_transform_class,
     model_dir,
     proxy_dir,
     proxy_schedule,
     resolve_matcher_conf,
     transform_dir,
 )
+from bench.plugins import build_transform, differentiable_matcher_class, learned_transform_class, resolve_device
 from bench.store import atomic_write
-
-
-def _device(name: str):
-    import torch
-
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("--device cuda: no CUDA device is visible to torch here; use --device cpu or auto")
-    return torch.device(name)
 
 
 def _seed_all(seed: int) -> None:
@@ -114,7 +104,7 @@ class Trainer:
         self.dataset_info = dataset_info
         self.folder = Path(folder)
         self.log = log
-        self.device = _device(cfg.device)
+        self.device = resolve_device(cfg.device)
         from bench.executor import default_workers
 
         self.workers = cfg.workers if cfg.workers > 0 else default_workers()
@@ -251,7 +241,7 @@ class Trainer:
         conf = dict(self.cfg.transform_conf)
         if "image_size" in cls.default_conf and "image_size" not in conf:
             conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
-        transform = cls(**conf)
+        transform = build_transform(self.cfg.transform, conf, training=True)
         fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
         if fit is not None:
             self.log(f"stage 2: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
@@ -424,13 +414,11 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
 
         torch.set_num_threads(default_workers())
     if cfg.objective == "direct":
-        from bench.learn.direct import require_differentiable
-
-        require_differentiable(cfg.matcher)  # before any data is loaded
+        differentiable_matcher_class(cfg.matcher)  # before any data is loaded
     ds = None
     if pairsets is None:
         ds, tr, va, he = load_pairsets(cfg, dataset, eval_pairs)
-        dataset_info = {"name": ds.name, "spec": str(getattr(ds, "spec_path", "")), "id": dataset_id(ds)}
+        dataset_info = {"name": ds.name, "spec": str(ds.spec_path), "id": dataset_id(ds)}
     else:
         tr, va, he = pairsets
         dataset_info = dataset_info or {"name": "in-memory", "id": "in-memory"}
@@ -441,14 +429,14 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
 
         log(f"training {cfg.transform} directly through {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
             f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs, {cfg.epochs} epochs, batch {cfg.batch_size}, "
-            f"device {_device(cfg.device)}")
+            f"device {resolve_device(cfg.device)}")
         t0 = time.time()
         path = train_direct(cfg, ds, tr, va, he, dataset_info, folder, log)
         log(f"direct training done in {time.time() - t0:.0f} s; best checkpoint {path}")
         return path
     log(f"training {cfg.transform} for matcher {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
         f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs of {tr.image_size[1]}x{tr.image_size[0]}, "
-        f"{cfg.proxy_epochs} proxy + {cfg.epochs} transform epochs, batch {cfg.batch_size}, device {_device(cfg.device)}")
+        f"{cfg.proxy_epochs} proxy + {cfg.epochs} transform epochs, batch {cfg.batch_size}, device {resolve_device(cfg.device)}")
     trainer = Trainer(cfg, tr, va, he, dataset_info, folder, log)
     try:
         t0 = time.time()
