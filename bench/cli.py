@@ -133,15 +133,15 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, help="evaluate only the first N pairs (smoke tests)")
     p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    from bench.executor import add_executor_options
+    from bench.backends import add_executor_options
 
     add_executor_options(p)
 
 
 def main_run(args: argparse.Namespace) -> int:
+    from bench.backends import executor_from_args
     from bench.config import parse_options
     from bench.evaluate import DEFAULT_PAIR_TIMEOUT, run
-    from bench.executor import executor_from_args
     from bench.images import ResizePolicy
 
     dataset = args.dataset

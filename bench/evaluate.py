@@ -586,7 +586,7 @@ def _warm_up_once(matcher: str, workers: int | None, todo: int) -> None:
     from bench.executor import default_workers
 
     cls = registry.get("matcher", matcher)
-    if todo > 1 and (default_workers() if workers is None else workers) > 1 and hasattr(cls, "warmup"):
+    if todo > 1 and (default_workers() if workers is None else workers) > 1 and cls.provides("warmup"):
         cls.warmup()
 
 

@@ -1,10 +1,11 @@
 """The executor interface: map a function over items on a local process pool or Ray.
 
 Evaluation and the headroom grid go through :func:`parallel_imap`. Which backend
-runs it is chosen by the caller with :func:`use` (``bench run --executor ray``): the
-local process pool below (:class:`LocalExecutor`, the default), or
-:class:`bench.ray_executor.RayExecutor`. A backend only maps; the driver consumes
-the results in order and is the only process that writes the run store. Workers are started with
+runs it is chosen by the caller with :func:`use` (``bench run --executor ray``, built by
+:mod:`bench.backends`): the local process pool below (:class:`LocalExecutor`, the
+default), or :class:`bench.ray_executor.RayExecutor`. A backend only maps; the driver consumes
+the results (in input order, or as they finish with ``ordered=False``, which the
+evaluation uses) and is the only process that writes the run store. Workers are started with
 ``spawn`` (safe with torch and OpenMP threads in the parent), run single-threaded
 OpenCV and torch so N workers use N cores, and call an initializer once to build
 their heavy state (matcher, transform, dataset) instead of receiving it per item.
@@ -523,43 +524,3 @@ def use(executor: Executor | None):
         yield executor
     finally:
         _ACTIVE.remove(executor)
-
-
-EXECUTORS = ("local", "ray")
-
-
-def make_executor(kind: str = "local", workers: int | None = None, address: str | None = None,
-                  plugins: Sequence[str] = ()) -> Executor:
-    """``local`` (process pool of ``workers``) or ``ray`` (``address``: None starts a local
-    Ray instance of ``workers`` CPUs, ``auto`` joins the cluster of this node,
-    ``ray://host:port`` a remote one; ``plugins``: ``--plugin`` specs shipped to the workers)."""
-    if kind == "local":
-        if address:
-            raise ValueError("--ray-address needs --executor ray")
-        return LocalExecutor(workers)
-    if kind == "ray":
-        from bench.ray_executor import RayExecutor
-
-        return RayExecutor(address=address, workers=workers, plugins=plugins)
-    raise ValueError(f"unknown executor {kind!r}; choose one of {', '.join(EXECUTORS)}")
-
-
-def add_executor_options(p) -> None:
-    """``--executor`` and ``--ray-address`` of the commands that evaluate pairs."""
-    p.add_argument("--executor", choices=EXECUTORS, default="local",
-                   help="where pairs are evaluated: local process pool (default) or a Ray cluster "
-                        "(pip install 'matchbench[ray]'); only this process writes the run store")
-    p.add_argument("--ray-address", default=None, metavar="auto|ray://HOST:PORT",
-                   help="Ray cluster to join (default: start a local Ray instance); the dataset's images must be "
-                        "readable at the same path on every node (see docs/scaling.md)")
-
-
-@contextmanager
-def executor_from_args(args):
-    """The backend ``args`` ask for, active for the block and closed after it."""
-    ex = make_executor(args.executor, getattr(args, "workers", None), args.ray_address, tuple(getattr(args, "plugin", ())))
-    try:
-        with use(ex):
-            yield ex
-    finally:
-        ex.close()

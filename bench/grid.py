@@ -214,9 +214,9 @@ def _run_kwargs(spec: GridSpec, cell: Cell) -> dict:
 
 
 def _needs_training(cell: Cell) -> bool:
-    from bench import registry
+    from bench.plugins import transform_class
 
-    return bool(registry.get("transform", cell.transform.name).trainable and not cell.transform.weights)
+    return bool(transform_class(cell.transform.name).trainable and not cell.transform.weights)
 
 
 def train_cell(spec: GridSpec, cell: Cell) -> str:
@@ -269,7 +269,7 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[st
         rows[cell.key] = run_cell(spec, cell, progress)
     backend = active()
     parallel = 1
-    if backend is not None and getattr(backend, "name", "") == "ray" and rest:
+    if backend is not None and backend.name == "ray" and rest:
         parallel = min(len(rest), backend.cluster_cpus())
     if parallel > 1:
         # CPUs split between the cells running at once: no cell waits for actors
@@ -288,13 +288,14 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[st
 def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log=None) -> Path:
     """Train, evaluate and report every cell of ``spec``; returns the report folder."""
     from bench import registry
+    from bench.plugins import matcher_class, transform_class
 
     log = log or (lambda msg: print(f"[grid] {msg}", file=sys.stderr))
     registry.load_plugins(spec.plugins)
-    for c in spec.matchers:  # unknown names fail before any work
-        registry.get("matcher", c.name)
+    for c in spec.matchers:  # unknown or unavailable names fail before any work
+        matcher_class(c.name)
     for c in spec.transforms:
-        registry.get("transform", c.name)
+        transform_class(c.name)
     folder = spec.folder
     folder.mkdir(parents=True, exist_ok=True)
     atomic_write(folder / "grid.toml", spec.to_toml())
@@ -431,13 +432,14 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    from bench.executor import add_executor_options
+    from bench.backends import add_executor_options
 
     add_executor_options(p)
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.executor import make_executor, use
+    from bench.backends import make_executor
+    from bench.executor import use
 
     overrides = {"matchers": args.matcher, "transforms": args.transform, "datasets": args.dataset, "seeds": args.seed,
                  "split": args.split, "limit": args.limit, "query_offset": args.query_offset, "resize": args.resize,

@@ -101,6 +101,19 @@ class Matcher:
         memory_per_pixel: peak bytes per pixel of one image while matching a pair,
             for the harness's memory estimate per worker (measured for built-ins).
 
+    Optional hooks the harness may call, declared below with defaults that do nothing
+    (a plugin overrides those it has; :meth:`provides` says which it did):
+
+    * :meth:`warmup` (class): compile or load what a first match would, before a pool
+      starts, so N workers do not all compile the same kernels (viso2's numba cache);
+    * :meth:`match_batch`: many pairs in one call (batched on a GPU); the default
+      matches them one by one;
+    * ``bench perf`` only: :meth:`perf_suite` (class; labelled pairs to time),
+      :meth:`perf_reference_ms` (class; a reference implementation's times for them),
+      :meth:`profile_stages` (seconds per stage of one pair) and :meth:`bare_match`
+      (the inlier count from the bare library calls, the baseline the harness's
+      overhead is measured against).
+
     A front end a transform can be trained through is a :class:`DifferentiableMatcher`.
     """
 
@@ -197,6 +210,55 @@ class Matcher:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.conf})"
+
+    # -- optional hooks ---------------------------------------------------------------
+
+    #: The hooks :meth:`provides` answers for.
+    OPTIONAL_HOOKS: ClassVar[tuple[str, ...]] = ("warmup", "match_batch", "perf_suite", "perf_reference_ms",
+                                                 "profile_stages", "bare_match")
+
+    @classmethod
+    def provides(cls, hook: str) -> bool:
+        """True when this plugin implements the optional ``hook`` (one of
+        :data:`OPTIONAL_HOOKS`) instead of inheriting the default."""
+        if hook not in Matcher.OPTIONAL_HOOKS:
+            raise ValueError(f"{hook!r} is not an optional matcher hook; expected one of {Matcher.OPTIONAL_HOOKS}")
+        own, default = getattr(cls, hook), getattr(Matcher, hook)
+        return getattr(own, "__func__", own) is not getattr(default, "__func__", default)
+
+    @classmethod
+    def warmup(cls) -> float:
+        """Compile or load, once per process, what the first :meth:`match` would (numba
+        kernels, model weights); the seconds it took. The default has nothing to do."""
+        return 0.0
+
+    def match_batch(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[MatchResult]:
+        """:meth:`match` of each pair, in order; a plugin that batches pairs (on a GPU)
+        overrides it with the same results, faster."""
+        return [self.match(a, b) for a, b in pairs]
+
+    @classmethod
+    def perf_suite(cls) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """``(label, gray1, gray2)`` pairs ``bench perf`` times this matcher on, besides a
+        dataset's pairs; the default has none."""
+        return []
+
+    @classmethod
+    def perf_reference_ms(cls) -> dict[str, float]:
+        """A reference implementation's median milliseconds per :meth:`perf_suite` label,
+        measured elsewhere (printed beside, never compared); the default has none."""
+        return {}
+
+    def profile_stages(self, img1: np.ndarray, img2: np.ndarray) -> dict[str, float]:
+        """Seconds per stage of matching one pair (``bench perf``); the default has no
+        stages to report."""
+        return {}
+
+    def bare_match(self, gray1: np.ndarray, gray2: np.ndarray) -> int:
+        """The inlier count of the pair from the bare library calls, no harness and no
+        :class:`MatchResult` (``bench perf`` measures the harness's overhead against it).
+        Only where :meth:`provides` it."""
+        raise NotImplementedError(f"matcher {self.name!r} has no bare_match perf hook")
 
 
 class FeatureCache:

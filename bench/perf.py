@@ -98,23 +98,23 @@ def _default_dataset() -> str:
 
 def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     import bench
-    from bench import registry
     from bench.evaluate import resolve
     from bench.executor import single_thread
+    from bench.plugins import matcher_class
 
     single_thread()
     lines = [f"== {name}"]
-    cls = registry.get("matcher", name)
-    if hasattr(cls, "warmup"):
+    cls = matcher_class(name)
+    if cls.provides("warmup"):
         lines.append(f"first-call compile/load: {cls.warmup():.2f} s")
-    if hasattr(cls, "perf_suite"):
+    if cls.provides("perf_suite"):
         lines += _suite_lines(name, cls, args)
     dataset = args.dataset or _default_dataset()
     _config, ds, pairs, _job = resolve(name, args.transform, dataset)
     pairs = pairs[: args.pairs or 20]
     ds.prepare(pairs)
     matcher = bench.matcher(name)
-    if hasattr(matcher, "bare_match") and args.transform == "gray":
+    if matcher.provides("bare_match") and args.transform == "gray":
         def bare():
             for p in pairs:
                 bare_opencv(matcher, p.image1, p.image2, ds.resize)
@@ -139,7 +139,7 @@ def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
     lines.append(f"bench run:      {t_full * 1e3:8.2f} ms per pair")
     lines.append(f"{bare_label + ':':16s}{t_bare * 1e3:8.2f} ms per pair")
     lines.append(f"overhead:       {100 * (t_full / t_bare - 1):+.1f} % (ratio {t_full / t_bare:.3f})")
-    if hasattr(matcher, "match_batch"):
+    if matcher.provides("match_batch"):
         lines += _perf_batched(matcher, args.transform, pairs, ds.resize, args.repeat)
     if matcher.splits():
         lines.append("  (bench run detects each image once per run; the bare calls detect both images of every pair)")
@@ -170,7 +170,7 @@ def _suite_lines(name: str, cls, args: argparse.Namespace) -> list[str]:
             t = _median_time(lambda a=a, b=b: m.match(a, b), repeat)
             lines.append(f"{label}: median {t * 1e3:.1f} ms per pair")
             lines += _stage_lines(m, a, b)
-    reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
+    reference = cls.perf_reference_ms()
     if reference:
         lines.append("reference implementation, measured elsewhere, not comparable: "
                      + ", ".join(f"{label} {ms:.1f} ms" for label, ms in reference.items()))
@@ -178,9 +178,9 @@ def _suite_lines(name: str, cls, args: argparse.Namespace) -> list[str]:
 
 
 def _stage_lines(m, a, b) -> list[str]:
-    if not hasattr(m, "profile_stages"):
-        return []
     stages = m.profile_stages(a, b)
+    if not stages:
+        return []
     return ["  stages: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in stages.items())]
 
 
@@ -364,7 +364,10 @@ def _perf_batched(matcher, transform_name: str, pairs, resize, repeat: int) -> l
     matcher.match_batch(grays)  # warm (kernels, allocator)
     t_one = _median_time(lambda: [matcher.match(*g) for g in grays], repeat) / len(grays)
     t_batch = _median_time(lambda: matcher.match_batch(grays), repeat) / len(grays)
-    where = f"{getattr(matcher, 'device', 'cpu')}, batch_size {matcher.conf.get('batch_size', '?')}"
+    from bench.matching import DifferentiableMatcher
+
+    device = matcher.device if isinstance(matcher, DifferentiableMatcher) else "cpu"
+    where = f"{device}, batch_size {matcher.conf.get('batch_size', '?')}"
     return [f"matching only, one pair per call: {t_one * 1e3:8.2f} ms per pair ({where})",
             f"matching only, match_batch:       {t_batch * 1e3:8.2f} ms per pair (ratio {t_batch / t_one:.3f})"]
 

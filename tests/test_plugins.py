@@ -86,3 +86,29 @@ def test_learned_and_differentiable_classes():
     assert issubclass(plugins.differentiable_matcher_class("kornia-sift"), DifferentiableMatcher)
     with pytest.raises(ConfigError, match="matcher 'orb' is not differentiable.*kornia-sift"):
         plugins.differentiable_matcher_class("orb")
+
+
+def test_optional_hooks_are_declared_with_defaults(registered):
+    """What the harness may call is declared on Matcher; provides() says what a plugin
+    implements, so bench perf and the warm-up ask instead of probing with hasattr."""
+    from matchers.orb import ORB
+    from matchers.viso2 import Viso2
+
+    plain = registry.get("matcher", "test-counting-matcher")
+    assert not any(plain.provides(h) for h in Matcher.OPTIONAL_HOOKS)
+    assert plain.warmup() == 0.0 and plain.perf_suite() == [] and plain.perf_reference_ms() == {}
+    assert {h for h in Matcher.OPTIONAL_HOOKS if Viso2.provides(h)} == {"warmup", "perf_suite", "perf_reference_ms",
+                                                                          "profile_stages"}
+    assert {h for h in Matcher.OPTIONAL_HOOKS if ORB.provides(h)} == {"bare_match"}
+    assert plugins.matcher_class("kornia-sift").provides("match_batch")
+    with pytest.raises(ValueError, match="not an optional matcher hook"):
+        ORB.provides("features")
+    orb = plugins.build_matcher("orb")
+    rng = np.random.default_rng(0)
+    a = (rng.random((96, 128)) * 255).astype(np.uint8)
+    b = np.roll(a, 3, axis=1)
+    batch = orb.match_batch([(a, b), (b, a)])  # the default: one match per pair, in order
+    assert [r.num_inliers for r in batch] == [orb.match(a, b).num_inliers, orb.match(b, a).num_inliers]
+    assert plain(seed=0).profile_stages(a, b) == {}
+    with pytest.raises(NotImplementedError, match="no bare_match"):
+        plain(seed=0).bare_match(a, b)

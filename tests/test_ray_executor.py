@@ -12,8 +12,9 @@ ray = pytest.importorskip("ray")
 
 import bench
 from bench import registry
+from bench.backends import make_executor
 from bench.cli import main
-from bench.executor import LocalExecutor, active, make_executor, use
+from bench.executor import LocalExecutor, active, use
 from bench.ray_executor import RayExecutor
 from bench.store import SUMMARY_FILES
 from tests.test_run import PLUGIN, write_routes
