@@ -7,10 +7,11 @@ finished runs and pairs, and writes one report folder ``<out>/grid-<hash>/``:
 
 * ``grid.toml``: the experiment, resolved (rerun it with ``bench grid --config``);
 * ``cells.csv``: one row per cell: run folder, checkpoint, pairs, timings;
-* ``report.md`` and ``report.tex``: Table I (inlier mean and sample std, pairs per row)
-  and Table II (maximum distance on dead reckoning) across all cells, per dataset, and
-  where the dataset has camera poses and intrinsics the verified-inlier Tables I/II and
-  the relative pose table (``bench table --metrics verified,pose``);
+* ``report.md`` and ``report.tex``: Table I (inlier mean and std, pairs per row) and
+  Table II (maximum distance on dead reckoning) across all cells, per dataset, exactly
+  as ``bench table`` prints them for the same run folders, and where the dataset has
+  camera poses and intrinsics the verified-inlier Tables I/II and the relative pose
+  table (``bench table --metrics verified,pose``);
 * ``figures/``: box plots, inliers along the route, transform outputs and proxy
   scatters as PNG and PDF (see :mod:`bench.plot`).
 
@@ -50,11 +51,6 @@ import pandas as pd
 from bench.config import ConfigError, dump_toml, load_toml, stable_hash
 from bench.metrics import DEFAULT_THRESHOLDS
 from bench.store import atomic_write
-
-#: A row of Table I is "at chance level" when no cell reaches this mean inlier count
-#: (the lowest localisation threshold of Table II): nothing localises, so a best
-#: value would only mark noise and is not bold.
-CHANCE_INLIERS = DEFAULT_THRESHOLDS[0]
 
 GRID_KEYS = {"datasets", "seeds", "split", "limit", "matchers", "transforms", "query_offset", "resize", "height",
              "data_root", "plugins", "out", "workers", "no_train"}
@@ -337,61 +333,27 @@ def cell_labels(cells: pd.DataFrame) -> list[str]:
             for m, t, s in zip(cells["matcher"], cells["transform"], cells["seed"])]
 
 
-def _no_contest(values: pd.DataFrame, decimals: int) -> pd.Series:
-    """Rows where marking a best value says nothing: fewer than two values, or all equal."""
-    rounded = values.round(decimals)
-    return (rounded.notna().sum(axis=1) < 2) | (rounded.nunique(axis=1) <= 1)
-
-
 def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAULT_THRESHOLDS) -> str:
-    """Table I (mean, sample std, pairs per row) and Table II of ``runs`` as ``fmt`` text.
+    """The tables of a grid report: ``bench table``'s Tables I and II of ``runs``
+    (:func:`bench.report.tables`), and where the dataset has camera poses and
+    intrinsics the verified-inlier Tables I/II and the relative pose table, as
+    ``bench table --metrics verified,pose`` shows them."""
+    from bench.report import available_metrics, tables
 
-    No value is bold in a row with nothing to compare (one value, or all equal), and
-    none in a Table I row where every mean is below :data:`CHANCE_INLIERS`.
-    """
-    from bench.report import KEYS, _best, _best_per_threshold, available_metrics, render, table_two, tables
-
-    means, stds, counts = {}, {}, {}
-    for label, pairs in runs:
-        g = pairs.groupby(KEYS, sort=False)["inliers"]
-        means[label], stds[label], counts[label] = g.mean(), g.std(ddof=1), g.count()
-    means, stds, counts = pd.DataFrame(means), pd.DataFrame(stds), pd.DataFrame(counts)
-    cells = means.round(0).astype("Int64").astype(str) + " (" + stds.round(0).astype("Int64").astype(str) + ")"
-    cells = cells.where(means.notna(), "-").where(stds.notna() | means.isna(), means.round(0).astype("Int64").astype(str) + " (-)")
-    lo, hi = counts.min(axis=1).astype("Int64"), counts.max(axis=1).astype("Int64")
-    pairs_col = [str(a) if a == b else f"{a}-{b}" for a, b in zip(lo, hi)]
-    bold = _best(means, True)
-    quiet = _no_contest(means, 0) | (means.max(axis=1) < CHANCE_INLIERS)
-    bold.loc[quiet] = False
-    cells.insert(0, "pairs", pairs_col)
-    bold.insert(0, "pairs", False)
-    out = [render(cells, bold, fmt, "Table I: inlier feature matches, mean (sample std); pairs per row")]
-    dr = table_two(runs, thresholds)
-    if not dr.empty:
-        dcells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
-        dbold = _best_per_threshold(dr)
-        for t in dr.columns.get_level_values(0).unique():
-            quiet = _no_contest(dr[t], 1)
-            for c in dr[t].columns:
-                dbold.loc[quiet, (t, c)] = False
-        out.append(render(dcells, dbold, fmt, "Table II: maximum distance on dead reckoning (m) at >= N inliers"))
-    # Verified inliers and pose errors where the dataset has true geometry: the same
-    # tables as `bench table --metrics verified,pose`.
     extra = tuple(m for m in ("verified", "pose") if any(m in available_metrics(p) for _, p in runs))
-    if extra:
-        out.append(tables(runs, fmt, thresholds, metrics=extra))
-    return "\n".join(out)
+    return tables(runs, fmt, thresholds, metrics=("inliers", *extra))
 
 
 def write_report(folder: Path, cells: pd.DataFrame) -> None:
     """``report.md`` and ``report.tex`` of a grid folder from its ``cells.csv`` rows."""
+    from bench.report import load_run
+
     md = [f"# Grid {folder.name}\n", (f"{len(cells)} cells; run folders and timings in `cells.csv`, "
           "figures in `figures/`.\n")]
     tex = [f"% bench grid {folder.name}: {len(cells)} cells"]
     # One section per dataset and front end: a row compares transforms for one front end.
     for (dataset, matcher), sub in cells.groupby(["dataset", "matcher"], sort=False):
-        runs = [(label, pd.read_csv(Path(d) / "pairs.csv", keep_default_na=False, na_values=[""]))
-                for label, d in zip(cell_labels(sub), sub["run_dir"])]
+        runs = [(label, load_run(d)[2]) for label, d in zip(cell_labels(sub), sub["run_dir"])]
         md += [f"## {dataset}, {matcher}\n", grid_tables(runs, "md")]
         tex += [f"% {dataset}, {matcher}",
                 grid_tables(runs, "tex").replace("\\caption{", f"\\caption{{{_tex(dataset)}, {_tex(matcher)}: ")]
@@ -401,14 +363,6 @@ def write_report(folder: Path, cells: pd.DataFrame) -> None:
 
 def _tex(s: str) -> str:
     return str(s).replace("_", r"\_")
-
-
-def load_grid(folder: str | Path) -> pd.DataFrame:
-    """``cells.csv`` of a grid folder."""
-    path = Path(folder) / "cells.csv"
-    if not path.is_file():
-        raise FileNotFoundError(f"{folder}: no cells.csv; is this a finished grid folder (results/grid-<hash>/)?")
-    return pd.read_csv(path, keep_default_na=False, na_values=[""])
 
 
 # ----------------------------------------------------------------------------- CLI

@@ -329,9 +329,3 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
         "gt_error_px": float(err.mean()) if len(err) else nan,
         "gt_median_error_px": float(np.median(err)) if len(err) else nan,
     }
-
-
-def load_pairs(run_dir: str | Path) -> pd.DataFrame:
-    from bench.datasets import PAIR_TEXT_COLUMNS
-
-    return pd.read_csv(Path(run_dir) / "pairs.csv", dtype={c: str for c in PAIR_TEXT_COLUMNS})

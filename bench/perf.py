@@ -319,6 +319,8 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
 
     import pandas as pd
 
+    from bench.report import read_pairs_csv
+
     here = Path(__file__).resolve().parents[1]
     sides = {"this": here, "baseline": BaselineMatcher(args.baseline, name, []).root}
     walls: dict[str, list[float]] = {side: [] for side in sides}
@@ -337,7 +339,7 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
                 if done.returncode != 0:
                     raise SystemExit(f"error: bench run in {root} failed (exit status {done.returncode}):\n"
                                      f"{done.stderr[-2000:]}")
-                tables[side] = pd.read_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
+                tables[side] = read_pairs_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
     lines = [(f"full bench run, {args.transform}, {len(tables['this'])} pairs, {args.repeat} runs per side "
              f"alternating with baseline {sides['baseline']}:")]
     for side, wall in walls.items():

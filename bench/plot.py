@@ -79,13 +79,11 @@ class RunInfo:
 
 def load_runs(paths: list[str | Path]) -> list[RunInfo]:
     """Run folders from run folders and grid folders (``cells.csv``), in the order given."""
-    from bench.report import load_run
+    from bench.report import load_grid, load_run
 
     dirs: list[Path] = []
     for p in map(Path, paths):
         if (p / "cells.csv").is_file():
-            from bench.grid import load_grid
-
             dirs += [Path(d) for d in load_grid(p)["run_dir"]]
         else:
             dirs.append(p)

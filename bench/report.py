@@ -1,13 +1,23 @@
-"""Tables in the paper's layouts, from run folders alone.
+"""Tables in the paper's layouts, from run folders alone: the one home of Tables I and II.
+
+``bench table``, every run's ``summary.md``/``summary.tex``, the ``bench grid`` report
+and ``docs/results.md`` are all built by :func:`tables` from the run folders' ``pairs.csv``
+(read by :func:`read_pairs_csv`, which keeps ids such as sequence ``"0001"`` as text),
+so the same runs read the same everywhere.
 
 Table I: inlier mean (std) per test sequence and condition pair, one column per
-transform (best bold). A mean below the inlier floor (default
-:data:`CHANCE_INLIERS`, ``--inlier-floor``) is at chance level: fundamental-matrix
-RANSAC finds 7-10 "inliers" among random matches of unrelated images, so such a
-cell is marked with a dagger and never bolded; a row where every cell is below the
-floor has no bold cell (nothing localised there). Table II: maximum distance on dead reckoning at >= 10, 20, 30
-inliers, one column per transform per threshold (best = smallest, bold).
-Rendered as markdown, CSV or booktabs LaTeX.
+transform, and how many pairs each mean averages. The std is the population std of the
+row's pairs (ddof 0): the row's pairs are the whole test set of that sequence, not a
+sample of a larger one, and a one-pair row has a std (0) rather than none. A mean below
+the inlier floor (default :data:`CHANCE_INLIERS`, ``--inlier-floor``) is at chance level:
+fundamental-matrix RANSAC finds 7-10 "inliers" among random matches of unrelated images,
+so such a cell is marked with a dagger and never bolded. Table II: maximum distance on
+dead reckoning at >= 10, 20, 30 inliers, one column per transform per threshold (best =
+smallest). The best value of a row is bold, unless the row has nothing to compare (one
+value, or all equal as shown).
+
+Rendered as markdown, booktabs LaTeX (captions numbered by LaTeX itself), or CSV: one
+long table of numbers (:func:`tables_csv`) that reads back with pandas.
 """
 
 from __future__ import annotations
@@ -23,7 +33,11 @@ from bench.geometry import LOCALISED_DEG, POSE_AUC_THRESHOLDS, SAMPSON_THRESHOLD
 from bench.metrics import DEFAULT_THRESHOLDS, dead_reckoning_table, pose_summary, summarize
 
 KEYS = ["sequence", "conditions"]
-CHANCE_INLIERS = 15  # mean inliers below this are what F-RANSAC finds on unrelated images
+#: Mean inliers below this are what F-RANSAC finds among random matches of unrelated
+#: images (7-10), with a margin: such a mean says "not localised", whatever the transform.
+#: Above Table II's lowest threshold (10) on purpose: a sequence whose mean sits at 10-15
+#: loses the 10-inlier track on most of its frames.
+CHANCE_INLIERS = 15
 
 
 def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
@@ -33,11 +47,23 @@ def load_run(run_dir: str | Path) -> tuple[str, dict, pd.DataFrame]:
     if not pairs_csv.is_file():
         raise FileNotFoundError(f"{run_dir}: no pairs.csv; is this a finished run folder (results/<run-id>/)?")
     config = load_toml(run_dir / "config.toml")
+    return run_label(config), config, check_pairs_table(pairs_csv, read_pairs_csv(pairs_csv), config)
+
+
+def read_pairs_csv(path: str | Path) -> pd.DataFrame:
+    """A ``pairs.csv`` as written: the id columns (:data:`bench.datasets.PAIR_TEXT_COLUMNS`)
+    as text, so sequence ``"0001"`` stays ``"0001"``, and an empty cell as missing."""
     from bench.datasets import PAIR_TEXT_COLUMNS
 
-    text = {c: str for c in PAIR_TEXT_COLUMNS}
-    pairs = pd.read_csv(pairs_csv, keep_default_na=False, na_values=[""], dtype=text)
-    return run_label(config), config, check_pairs_table(pairs_csv, pairs, config)
+    return pd.read_csv(path, keep_default_na=False, na_values=[""], dtype={c: str for c in PAIR_TEXT_COLUMNS})
+
+
+def load_grid(folder: str | Path) -> pd.DataFrame:
+    """``cells.csv`` of a grid folder (``bench grid``): one row per cell, its ``run_dir``."""
+    path = Path(folder) / "cells.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no cells.csv; is this a finished grid folder (results/grid-<hash>/)?")
+    return pd.read_csv(path, keep_default_na=False, na_values=[""])
 
 
 #: Columns of pairs.csv every table is computed from, with what they hold.
@@ -125,16 +151,19 @@ def _labels(configs: list[dict]) -> list[str]:
     return out
 
 
-def table_one(runs: list[tuple[str, pd.DataFrame]], count: str = "inliers") -> tuple[pd.DataFrame, pd.DataFrame]:
-    """``(means, stds)`` of ``count`` indexed by (sequence, conditions), one column per run
-    label (runs without the ``count`` column are left out)."""
-    means, stds = {}, {}
+def table_one(runs: list[tuple[str, pd.DataFrame]], count: str = "inliers"
+              ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """``(means, stds, pairs)`` of ``count`` indexed by (sequence, conditions), one column
+    per run label (runs without the ``count`` column are left out). ``stds`` is the
+    population std (ddof 0, :func:`bench.metrics.summarize`); ``pairs`` how many pairs
+    each mean averages (failed pairs are not counted)."""
+    means, stds, pairs_n = {}, {}, {}
     for label, pairs in runs:
         if count not in pairs:
             continue
         s = summarize(pairs, count).set_index(KEYS)
-        means[label], stds[label] = s["mean"], s["std"]
-    return pd.DataFrame(means), pd.DataFrame(stds)
+        means[label], stds[label], pairs_n[label] = s["mean"], s["std"], s["n"]
+    return pd.DataFrame(means), pd.DataFrame(stds), pd.DataFrame(pairs_n)
 
 
 def table_two(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOLDS, count: str = "inliers") -> pd.DataFrame:
@@ -154,41 +183,81 @@ def table_two(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOLD
     return df.sort_index(axis=1, level=0, sort_remaining=False)
 
 
-def _best(values: pd.DataFrame, larger_is_better: bool) -> pd.DataFrame:
-    best = values.max(axis=1) if larger_is_better else values.min(axis=1)
-    return values.eq(best, axis=0) & values.notna()
+def _best(values: pd.DataFrame, larger_is_better: bool, decimals: int,
+          eligible: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Where each row's best value is, as shown (rounded to ``decimals``), among the
+    ``eligible`` cells (Table I: those above the chance floor). A row with nothing to
+    compare (fewer than two values, or all of them equal as shown) has none: a bold
+    cell there would mark no difference."""
+    shown = values.round(decimals)
+    candidates = shown.where(eligible) if eligible is not None else shown
+    best = candidates.max(axis=1) if larger_is_better else candidates.min(axis=1)
+    contest = (shown.notna().sum(axis=1) >= 2) & (shown.nunique(axis=1) > 1)
+    return candidates.eq(best, axis=0) & candidates.notna() & pd.DataFrame({c: contest for c in shown.columns})
 
 
-def _cells_one(means: pd.DataFrame, stds: pd.DataFrame, floor: float = 0, mark: str = "†") -> pd.DataFrame:
+def _best_per_group(values: pd.DataFrame, decimals: int, larger_is_better: bool) -> pd.DataFrame:
+    """:func:`_best` within each first-level column group (a Table II threshold, a pose figure)."""
+    mask = pd.DataFrame(False, index=values.index, columns=values.columns)
+    for group in values.columns.get_level_values(0).unique():
+        best = _best(values[group], larger_is_better, decimals)
+        for c in best.columns:
+            mask[(group, c)] = best[c].to_numpy()
+    return mask
+
+
+def _pairs_column(pairs_n: pd.DataFrame) -> list[str]:
+    lo, hi = pairs_n.min(axis=1).astype("Int64"), pairs_n.max(axis=1).astype("Int64")
+    return ["-" if pd.isna(a) else str(a) if a == b else f"{a}-{b}" for a, b in zip(lo, hi)]
+
+
+def _cells_one(means: pd.DataFrame, stds: pd.DataFrame) -> pd.DataFrame:
+    """``mean (std)`` rounded to whole inliers, ``-`` where a run has no value."""
     text = means.round(0).astype("Int64").astype(str) + " (" + stds.round(0).astype("Int64").astype(str) + ")"
-    text = text.where(~(means < floor), text + mark)
     return text.where(means.notna(), "-")
 
 
-def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str) -> str:
-    """Render a table of strings with a parallel bold mask as md, csv or tex."""
-    if fmt == "csv":
-        return cells.to_csv()
-    wrap = (lambda s: f"**{s}**") if fmt == "md" else (lambda s: f"\\textbf{{{s}}}")
-    shown = cells.copy()
-    for c in shown.columns:
-        shown[c] = [wrap(v) if b else v for v, b in zip(cells[c], bold[c])]
-    flat_cols = [" ".join(str(x) for x in c) if isinstance(c, tuple) else str(c) for c in shown.columns]
-    rows = [(" / ".join(str(i) for i in (idx if isinstance(idx, tuple) else (idx,))), list(r)) for idx, r in zip(shown.index, shown.values)]
+#: Text of the table formats: the chance mark, "at least", and whether the caption
+#: carries "Table I:" (LaTeX numbers a \caption itself, so there it would read twice).
+_STYLE = {"md": {"dagger": "†", "geq": ">=", "numbered": True},
+          "tex": {"dagger": r"$\dag$", "geq": r"$\geq$", "numbered": False}}
+
+
+def _caption(fmt: str, number: str, text: str) -> str:
+    return f"Table {number}: {text}" if _STYLE[fmt]["numbered"] else text[:1].upper() + text[1:]
+
+
+def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str, marked: pd.DataFrame | None = None) -> str:
+    """A table of strings as markdown or booktabs LaTeX: ``bold`` cells in bold,
+    ``marked`` ones followed by the chance dagger; rows named ``sequence / conditions``.
+
+    LaTeX goes through pandas' ``Styler.to_latex``, which escapes every label and cell
+    (``_``, ``%``, ``#``, ``&``, ...); ``caption`` is used as it is, so it may hold
+    LaTeX (``$\\geq$``)."""
+    if fmt not in _STYLE:
+        raise ValueError(f"unknown table format {fmt!r}; use md or tex (csv: tables_csv)")
+    marked = marked if marked is not None else cells.map(lambda _: False)
+    flat_cols = [" ".join(str(x) for x in c) if isinstance(c, tuple) else str(c) for c in cells.columns]
+    names = [" / ".join(str(i) for i in (idx if isinstance(idx, tuple) else (idx,))) for idx in cells.index]
     if fmt == "md":
+        def cell(v: str, b: bool, m: bool) -> str:
+            return (f"**{v}**" if b else v) + (_STYLE["md"]["dagger"] if m else "")
+
+        body = [f"| {name} | " + " | ".join(cell(v, b, m) for v, b, m in zip(row, brow, mrow)) + " |"
+                for name, row, brow, mrow in zip(names, cells.to_numpy(), bold.to_numpy(), marked.to_numpy())]
         head = "| Test sequence | " + " | ".join(flat_cols) + " |"
-        sep = "|---|" + "---|" * len(flat_cols)
-        body = [f"| {name} | " + " | ".join(vals) + " |" for name, vals in rows]
-        return f"{caption}\n\n" + "\n".join([head, sep, *body]) + "\n"
-    if fmt == "tex":
-        esc = lambda s: str(s).replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
-        lines = [r"\begin{table}[t]", r"\centering", f"\\caption{{{esc(caption)}}}",
-                 r"\begin{tabular}{@{}l" + "c" * len(flat_cols) + "@{}}", r"\toprule",
-                 "Test sequence & " + " & ".join(esc(c) for c in flat_cols) + r" \\", r"\midrule"]
-        lines += [esc(name) + " & " + " & ".join(v if v.startswith("\\textbf") else esc(v) for v in vals) + r" \\" for name, vals in rows]
-        lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
-        return "\n".join(lines) + "\n"
-    raise ValueError(f"unknown table format {fmt!r}; use md, csv or tex")
+        return f"{caption}\n\n" + "\n".join([head, "|---|" + "---|" * len(flat_cols), *body]) + "\n"
+    table = pd.DataFrame(cells.to_numpy(), columns=flat_cols)
+    table.insert(0, "Test sequence", names)
+    styles = pd.DataFrame(bold.to_numpy(), columns=flat_cols).replace({True: "textbf:--rwrap;", False: ""})
+    styles.insert(0, "Test sequence", "")
+    st = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
+    st = st.apply(lambda _: styles, axis=None)
+    for i, j in zip(*marked.to_numpy().nonzero()):
+        st = st.format(lambda s: f"{s}{_STYLE['tex']['dagger']}", escape="latex", subset=(table.index[i], flat_cols[j]))
+    latex: str = st.to_latex(caption=caption, hrules=True, column_format="@{}l" + "c" * len(flat_cols) + "@{}",
+                             position="t", position_float="centering", environment="table")
+    return latex
 
 
 #: What ``bench table --metrics`` can show: ``inliers`` (Tables I and II as in the paper, and
@@ -198,29 +267,38 @@ def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str) -> s
 METRICS = ("inliers", "verified", "pose")
 
 
-def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEFAULT_THRESHOLDS,
-           inlier_floor: float = CHANCE_INLIERS, metrics=("inliers",)) -> str:
-    """The tables of ``metrics`` (see :data:`METRICS`) for ``runs`` as one text.
-
-    Table I cells whose mean is below ``inlier_floor`` are marked and not bolded (0: off).
-    A metric no run has (no ground-truth geometry in its dataset) is said in one line
-    instead of an empty table.
-    """
+def _check_metrics(metrics) -> None:
     unknown = [m for m in metrics if m not in METRICS]
     if unknown:
         raise ConfigError(f"--metrics {','.join(unknown)}: unknown; choose from {', '.join(METRICS)}")
+
+
+def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEFAULT_THRESHOLDS,
+           inlier_floor: float = CHANCE_INLIERS, metrics=("inliers",)) -> str:
+    """The tables of ``metrics`` (see :data:`METRICS`) for ``runs`` as one text: what
+    ``bench table``, a run's ``summary.md``/``.tex``, a ``bench grid`` report and
+    ``docs/results.md`` show. ``fmt``: ``md``, ``tex`` or ``csv`` (:func:`tables_csv`:
+    one table of numbers that reads back with pandas).
+
+    Table I cells whose mean is below ``inlier_floor`` are marked with a dagger and not
+    bolded (0: off). A metric no run has (no ground-truth geometry in its dataset) is
+    said in one line instead of an empty table.
+    """
+    if fmt == "csv":
+        return tables_csv(runs, thresholds, inlier_floor, metrics).to_csv(index=False)
+    if fmt not in _STYLE:
+        raise ValueError(f"unknown table format {fmt!r}; use md, csv or tex")
+    _check_metrics(metrics)
     out = []
     if "inliers" in metrics:
         out += _count_tables(runs, fmt, thresholds, inlier_floor, "inliers")
         note = _failed_note(runs)
-        if note and fmt != "csv":
+        if note:
             out.insert(1, note if fmt != "tex" else "% " + note.replace("\n", "\n% ") + "\n")
-        gt = pd.DataFrame({label: summarize(pairs).set_index(KEYS)["gt_consistent"]
-                           for label, pairs in runs if "gt_consistent" in pairs})
-        if not gt.empty and gt.notna().any().any():
+        gt = _gt_consistent(runs)
+        if not gt.empty:
             cells = gt.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}")
-            out.append(render(cells, _best(gt.round(2), True), fmt,
-                              "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"))
+            out.append(render(cells, _best(gt, True, 2), fmt, GT_CAPTION))
     if "verified" in metrics:
         out += _count_tables(runs, fmt, thresholds, inlier_floor, "verified_inliers") or [_absent("verified inliers", fmt)]
     if "pose" in metrics:
@@ -229,37 +307,97 @@ def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEF
             out.append(_absent("relative pose errors", fmt))
         else:
             cells = pose.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}")
-            out.append(render(cells, _best_per_threshold(pose, decimals=2, larger_is_better=True), fmt, POSE_CAPTION))
+            out.append(render(cells, _best_per_group(pose, 2, larger_is_better=True), fmt, POSE_CAPTION))
     return "\n".join(out)
 
 
-VERIFIED_CAPTION = (f"inliers consistent with the true geometry (Sampson distance at most {SAMPSON_THRESHOLD_PX:g} px), "
-                    "mean (std)")
+def tables_csv(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOLDS,
+               inlier_floor: float = CHANCE_INLIERS, metrics=("inliers",)) -> pd.DataFrame:
+    """The numbers of :func:`tables` as one long table, a row per value: ``table`` (``I``,
+    ``II``, ``I verified``, ``II verified``, ``gt consistent``, ``pose``), ``sequence``,
+    ``conditions``, ``column`` (the run's label), ``figure`` (``mean``, ``std``,
+    ``pairs``; ``>=N`` for Table II; ``AUC@5`` ...), ``value``, ``best`` (bold in the
+    other formats) and ``below_floor`` (a Table I mean at chance level)."""
+    _check_metrics(metrics)
+    rows: list[dict] = []
+
+    def add(table: str, values: pd.DataFrame, figure, best: pd.DataFrame | None = None,
+            below: pd.DataFrame | None = None) -> None:
+        for (sequence, conditions), row in values.iterrows():
+            for col, value in row.items():
+                if pd.isna(value):
+                    continue
+                group, label = col if isinstance(col, tuple) else (None, col)
+                rows.append({"table": table, "sequence": sequence, "conditions": conditions, "column": label,
+                             "figure": figure(group), "value": float(value),
+                             "best": bool(best.loc[(sequence, conditions), col]) if best is not None else False,
+                             "below_floor": bool(below.loc[(sequence, conditions), col]) if below is not None else False})
+
+    for count, suffix in (("inliers", ""), ("verified_inliers", " verified")):
+        if ("inliers" if count == "inliers" else "verified") not in metrics:
+            continue
+        means, stds, pairs_n = table_one(runs, count)
+        if means.empty:
+            continue
+        add("I" + suffix, means, lambda _: "mean", _best(means, True, 0, eligible=means >= inlier_floor),
+            means < inlier_floor if inlier_floor > 0 else None)
+        add("I" + suffix, stds, lambda _: "std")
+        add("I" + suffix, pairs_n, lambda _: "pairs")
+        dr = table_two(runs, thresholds, count)
+        if not dr.empty:
+            add("II" + suffix, dr, lambda t: f">={t}", _best_per_group(dr, 1, larger_is_better=False))
+    if "inliers" in metrics:
+        gt = _gt_consistent(runs)
+        if not gt.empty:
+            add("gt consistent", gt, lambda _: "fraction", _best(gt, True, 2))
+    if "pose" in metrics:
+        pose = pose_table(runs)
+        if not pose.empty:
+            add("pose", pose, str, _best_per_group(pose, 2, larger_is_better=True))
+    columns = ["table", "sequence", "conditions", "column", "figure", "value", "best", "below_floor"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+VERIFIED_TEXT = (f"inliers consistent with the true geometry (Sampson distance at most {SAMPSON_THRESHOLD_PX:g} px), "
+                 "mean (std)")
+GT_CAPTION = "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"
 POSE_CAPTION = (f"Relative pose from the inliers: AUC of the pose error (max of rotation and translation-direction "
                 f"error) up to {', '.join(f'{t:g}' for t in POSE_AUC_THRESHOLDS)} degrees, and the share of pairs "
                 f"localised (pose error at most {LOCALISED_DEG:g} degrees; a failed pose counts as not localised)")
 
 
+def _gt_consistent(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
+    gt = pd.DataFrame({label: summarize(pairs).set_index(KEYS)["gt_consistent"]
+                       for label, pairs in runs if "gt_consistent" in pairs})
+    return gt if not gt.empty and gt.notna().any().any() else pd.DataFrame()
+
+
 def _count_tables(runs, fmt: str, thresholds, inlier_floor: float, count: str) -> list[str]:
     """Table I and (when positions exist) Table II of ``count``; empty when no run has it."""
-    means, stds = table_one(runs, count)
+    means, stds, pairs_n = table_one(runs, count)
     if means.empty:
         return []
     verified = count == "verified_inliers"
-    mark = "\\dag" if fmt == "tex" else "†"
-    caption = f"Table I{' (verified)' if verified else ''}: " + (VERIFIED_CAPTION if verified else
-                                                                  "inlier feature matches, mean (std)")
-    if inlier_floor > 0 and fmt != "csv":
-        caption += f"; {'$' + mark + '$' if fmt == 'tex' else mark} below {inlier_floor:g} inliers, chance level (not localised)"
-    best = _best(means.where(means >= inlier_floor), True)
-    out = [render(_cells_one(means, stds, inlier_floor if fmt != "csv" else 0, f"${mark}$" if fmt == "tex" else mark),
-                  best, fmt, caption)]
+    style = _STYLE[fmt]
+    number = "I (verified)" if verified else "I"
+    text = VERIFIED_TEXT if verified else "inlier feature matches, mean (std)"
+    text += "; pairs per row"
+    if inlier_floor > 0:
+        text += f"; {style['dagger']} below {inlier_floor:g} inliers, chance level (not localised)"
+    cells = _cells_one(means, stds)
+    bold = _best(means, True, 0, eligible=means >= inlier_floor)
+    marked = means < inlier_floor
+    cells.insert(0, "pairs", _pairs_column(pairs_n))
+    for mask in (bold, marked):
+        mask.insert(0, "pairs", False)
+    out = [render(cells, bold, fmt, _caption(fmt, number, text), marked)]
     dr = table_two(runs, thresholds, count)
     if not dr.empty:
         cells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
-        caption = ("Table II (verified): maximum distance on dead reckoning (m) at N or more verified inliers"
-                   if verified else "Table II: maximum distance on dead reckoning (m) at >= N inliers")
-        out.append(render(cells, _best_per_threshold(dr), fmt, caption))
+        what = "verified inliers" if verified else "inliers"
+        text = f"maximum distance on dead reckoning (m) at {style['geq']} N {what}"
+        out.append(render(cells, _best_per_group(dr, 1, larger_is_better=False), fmt,
+                          _caption(fmt, "II (verified)" if verified else "II", text)))
     return out
 
 
@@ -293,16 +431,6 @@ def _failed_note(runs: list[tuple[str, pd.DataFrame]]) -> str:
     return ("Failed pairs. " + "\n".join(lines) + "\n") if lines else ""
 
 
-def _best_per_threshold(dr: pd.DataFrame, decimals: int = 1, larger_is_better: bool = False) -> pd.DataFrame:
-    mask = pd.DataFrame(False, index=dr.index, columns=dr.columns)
-    for t in dr.columns.get_level_values(0).unique():
-        sub = dr[t]
-        best = _best(sub.round(decimals), larger_is_better=larger_is_better)
-        for c in sub.columns:
-            mask[(t, c)] = best[c].values
-    return mask
-
-
 def available_metrics(pairs: pd.DataFrame) -> tuple[str, ...]:
     """The :data:`METRICS` a run's pairs have columns for."""
     return ("inliers", *(["verified"] if "verified_inliers" in pairs else []),
@@ -332,7 +460,9 @@ def write_run_summaries(store, pairs: pd.DataFrame, config: dict) -> None:
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", help="run folders (results/<run-id>)")
-    p.add_argument("--format", choices=["md", "csv", "tex"], default="md")
+    p.add_argument("--format", choices=["md", "csv", "tex"], default="md",
+                   help="md (default), tex (booktabs tables), or csv: one long table of numbers, a row per value "
+                        "(table, sequence, conditions, column, figure, value, best, below_floor)")
     p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS))
     p.add_argument("--output", help="write to this file instead of stdout")
     p.add_argument("--inlier-floor", type=float, default=CHANCE_INLIERS,

@@ -3,8 +3,9 @@
 The page is generated, never edited by hand. ``docs/results.toml`` lists its tables
 (dataset, matcher, transforms) and the paper's figures they are compared with; for each
 table this module runs the missing runs through :func:`bench.evaluate.run` (finished
-run folders are reused by the run store), merges them with :func:`bench.report.tables`,
-adds each transform's mean inliers as a ratio to Gray's, and writes the page with the
+run folders are reused by the run store), merges them with :func:`bench.report.tables`
+(the Tables I and II of ``bench table``), adds each transform's mean inliers as a ratio
+to Gray's (a table of the same module), and writes the page with the
 commit, the commands and the machine that produced every table.
 """
 
@@ -53,18 +54,15 @@ def run_command(table: dict, transform: str) -> str:
 
 
 def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
-    """Markdown table: each transform's mean inliers / Gray's, per (sequence, conditions)."""
-    from bench.report import table_one
+    """Markdown table: each transform's mean inliers / Gray's, per (sequence, conditions),
+    from the means of Table I (:func:`bench.report.table_one`)."""
+    from bench.report import render, table_one
 
-    means, _ = table_one(runs)
+    means = table_one(runs)[0]
     gray = means["gray"]
     ratio = means.drop(columns="gray").div(gray.where(gray > 0), axis=0)
-    head = "| Test sequence | " + " | ".join(ratio.columns) + " |"
-    rows = [head, "|---|" + "---|" * len(ratio.columns)]
-    for idx, row in ratio.iterrows():
-        name = " / ".join(str(x) for x in (idx if isinstance(idx, tuple) else (idx,)))
-        rows.append(f"| {name} | " + " | ".join("-" if pd.isna(v) else f"{v:.2f}x" for v in row) + " |")
-    return "Mean inliers relative to Gray (same pairs, same matcher)\n\n" + "\n".join(rows) + "\n"
+    cells = ratio.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}x")
+    return render(cells, cells.map(lambda _: False), "md", "Mean inliers relative to Gray (same pairs, same matcher)")
 
 
 def build_table(table: dict, results: Path, workers: int | None, run_missing: bool) -> str:

@@ -76,7 +76,7 @@ class TestSpec:
 class TestTables:
     def _runs(self):
         def pairs(rows):
-            return pd.DataFrame([{"sequence": s, "conditions": c, "inliers": v, "query_index": i}
+            return pd.DataFrame([{"sequence": s, "conditions": c, "inliers": v, "matches": v, "query_index": i}
                                  for i, (s, c, v) in enumerate(rows)])
         a = pairs([("r", "day-day", 100), ("r", "day-day", 110), ("r", "day-day", 120),
                    ("r", "day-night", 2), ("r", "day-night", 3), ("r", "dusk-dusk", 40)])
@@ -84,13 +84,13 @@ class TestTables:
                    ("r", "day-night", 5), ("r", "day-night", 4), ("r", "dusk-dusk", 40)])
         return [("gray", a), ("clahe", b)]
 
-    def test_pairs_sample_std_and_bold_rules(self):
+    def test_pairs_std_and_bold_rules(self):
         md = grid_tables(self._runs(), "md")
         rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in md.splitlines()
                 if line.startswith("| r /")}
-        assert rows["r / day-day"] == ["3", "**110 (10)**", "60 (10)"]  # sample std of 100, 110, 120 is 10
-        assert rows["r / day-night"] == ["2", "2 (1)", "4 (1)"]  # below 10 inliers everywhere: chance, no bold
-        assert rows["r / dusk-dusk"] == ["1", "40 (-)", "40 (-)"]  # a tie: nothing to mark; one pair: no std
+        assert rows["r / day-day"] == ["3", "**110 (8)**", "60 (8)"]  # population std of 100, 110, 120 is 8.2
+        assert rows["r / day-night"] == ["2", "2 (0)†", "4 (0)†"]  # below the floor everywhere: chance, no bold
+        assert rows["r / dusk-dusk"] == ["1", "40 (0)", "40 (0)"]  # a tie: nothing to mark
 
     def test_one_column_has_nothing_to_compare(self):
         md = grid_tables(self._runs()[:1], "md")
@@ -98,7 +98,14 @@ class TestTables:
 
     def test_tex(self):
         tex = grid_tables(self._runs(), "tex")
-        assert "\\textbf{110 (10)}" in tex and "pairs" in tex and "\\toprule" in tex
+        assert "\\textbf{110 (8)}" in tex and "pairs" in tex and "\\toprule" in tex
+        assert "Table I" not in tex and "Table II" not in tex  # LaTeX numbers its captions itself
+        assert "r / day-night & 2 & 2 (0)$\\dag$ & 4 (0)$\\dag$" in tex
+
+    def test_tex_escapes_labels(self):
+        (_, a), (_, b) = self._runs()
+        tex = grid_tables([("sumlog_e#1", a), ("50%", b)], "tex")
+        assert "sumlog\\_e\\#1" in tex and "50\\%" in tex and "sumlog_e#1" not in tex
 
 
 def _checkpoint(tmp_path):
@@ -156,7 +163,7 @@ class TestRunGrid:
         assert "| Test sequence | pairs | gray | clahe | sumlog |" in md and "| r1 / day-day | 5 |" in md
         gray = pd.read_csv(Path(cells.loc[0, "run_dir"]) / "pairs.csv")
         dd = gray.loc[gray["conditions"] == "day-day", "inliers"]
-        assert f"{dd.mean():.0f} ({dd.std(ddof=1):.0f})" in md
+        assert f"{dd.mean():.0f} ({dd.std(ddof=0):.0f})" in md
         assert "\\begin{tabular}" in (folder / "report.tex").read_text()
         figs = {p.name for p in (folder / "figures").iterdir()}
         assert {"box-tiny-orb.png", "box-tiny-orb.pdf", "route-tiny-orb-r1.png", "outputs-tiny.png",
@@ -227,3 +234,93 @@ def test_grid_report_shows_verified_and_pose_tables_where_the_dataset_has_geomet
     assert "| Test sequence | AUC@5 gray | AUC@5 clahe |" in synth  # one column per cell, figure by figure
     assert "verified" not in tiny and "AUC" not in tiny  # positions only: counts alone
     assert "Relative pose" in (folder / "report.tex").read_text()
+
+
+LEVEL_MATCHER = """
+import numpy as np
+from bench.matching import Matcher, MatchResult
+from bench.registry import register
+
+
+@register("matcher", "level-count")
+class LevelCount(Matcher):
+    description = "test double: inliers = gray level of image 2 at (0, 0)"
+
+    def _match(self, img1, img2):
+        n = int(img2[0, 0])
+        xs = np.linspace(1, img1.shape[1] - 2, max(n, 1))[:n]
+        pts = np.stack([xs, np.full(n, img1.shape[0] / 2)], 1).astype(np.float32)
+        return MatchResult.from_point_matches(pts, pts.copy(), np.ones(n, bool))
+"""
+
+
+def _level_routes(root: Path) -> Path:
+    """Routes "0000" (train) and "0001" (test) of uniform frames whose gray level is the
+    inlier count of ``level-count``: day frames 40-65 inliers, night frames 6-9 (below
+    the chance floor of 15)."""
+    import cv2
+    import numpy as np
+
+    for route in ("0000", "0001"):
+        for cond, levels in (("day", [40, 45, 50, 55, 60, 65]), ("night", [6, 9, 7, 8, 6, 9])):
+            d = root / route / cond
+            d.mkdir(parents=True)
+            for k, level in enumerate(levels):
+                cv2.imwrite(str(d / f"{k:03d}.png"), np.full((32, 48, 3), level, np.uint8))
+        np.savetxt(root / route / "xyz.txt", np.c_[np.arange(6) * 2.0, np.zeros(6), np.zeros(6)])
+    spec = root / "digits.toml"
+    spec.write_text(textwrap.dedent("""
+        name = "digits"
+        kind = "routes"
+        root = "."
+        routes = ["0000", "0001"]
+        conditions = ["day", "night"]
+        [layout]
+        image = "{route}/{condition}/{frame:03d}.png"
+        poses = "{route}/xyz.txt"
+        poses_format = "xyz"
+        [splits]
+        train = ["0000"]
+        test = ["0001"]
+        [protocol]
+        condition_pairs = [["day", "day"], ["day", "night"]]
+        query_offset = 1
+    """))
+    return spec
+
+
+def test_bench_table_and_bench_grid_print_the_same_tables(tmp_path, capsys):
+    """One Table I/II for the same runs: the grid report, ``bench table`` of its run
+    folders, in md and tex; sequence "0001" stays "0001", the night row is below the floor."""
+    plugin = tmp_path / "level_count.py"
+    plugin.write_text(LEVEL_MATCHER)
+    spec = load_spec(None, {"matchers": ["level-count"], "transforms": ["gray", "sumlog-fixed"],
+                            "datasets": [str(_level_routes(tmp_path / "data"))], "out": str(tmp_path / "r"),
+                            "workers": 0, "plugins": [str(plugin)]})
+    folder = run_grid(spec, progress=False, figures=False, log=lambda m: None)
+    run_dirs = list(pd.read_csv(folder / "cells.csv")["run_dir"])
+    for fmt, report in (("md", folder / "report.md"), ("tex", folder / "report.tex")):
+        capsys.readouterr()
+        assert main(["table", *run_dirs, "--format", fmt]) == 0
+        printed = capsys.readouterr().out
+        grid = report.read_text()
+        if fmt == "tex":  # the grid names the section in each caption
+            grid = grid.replace("\\caption{digits, level-count: ", "\\caption{")
+        assert printed.strip() and printed in grid, (printed, grid)
+    tex = (folder / "report.tex").read_text()
+    assert "Maximum distance on dead reckoning (m) at $\\geq$ N inliers" in tex and ">=" not in tex
+    assert "Table I" not in tex
+    md = (folder / "report.md").read_text()
+    assert "| 0001 / day-day | 5 | **55 (7)** | " in md  # levels 45..65 as inliers: mean 55, std 7.1
+    night = next(line for line in md.splitlines() if line.startswith("| 0001 / day-night |"))
+    assert night.startswith("| 0001 / day-night | 5 | 8 (1)†")  # 9, 7, 8, 6, 9: chance level, marked
+    assert "**" not in night
+    csv = tmp_path / "tables.csv"
+    assert main(["table", *run_dirs, "--format", "csv", "--output", str(csv)]) == 0
+    back = pd.read_csv(csv, dtype={"sequence": str})
+    means = back[(back["table"] == "I") & (back["figure"] == "mean")].set_index(["conditions", "column"])
+    assert set(back["sequence"]) == {"0001"}
+    assert means.loc[("day-night", "gray"), "value"] == pytest.approx(7.8)
+    assert means.loc[("day-night", "gray"), "below_floor"] and not means.loc[("day-night", "gray"), "best"]
+    assert means.loc[("day-day", "gray"), "best"] and not means.loc[("day-day", "gray"), "below_floor"]
+    assert set(back.loc[back["table"] == "II", "figure"]) == {">=10", ">=20", ">=30"}

@@ -1,5 +1,6 @@
 """End to end: specs -> pairs -> run -> run store -> tables, plugins, resume, bad input."""
 
+import io
 import json
 import os
 import signal
@@ -138,13 +139,14 @@ def test_table_command_merges_runs(routes_spec, tmp_path, capsys):
     capsys.readouterr()
     assert main(["table", *dirs, "--format", "md"]) == 0
     md = capsys.readouterr().out
-    assert "| Test sequence | gray | clahe |" in md and "**" in md and "Table II" in md
+    assert "| Test sequence | pairs | gray | clahe |" in md and "**" in md and "Table II" in md
     assert main(["table", *dirs, "--format", "tex"]) == 0
     tex = capsys.readouterr().out
     assert "\\toprule" in tex and "\\textbf{" in tex
     assert main(["table", *dirs, "--format", "csv"]) == 0
-    csv = capsys.readouterr().out
-    assert csv.splitlines()[0].startswith("sequence,conditions,gray,clahe")
+    csv = pd.read_csv(io.StringIO(capsys.readouterr().out), dtype={"sequence": str})
+    assert list(csv.columns) == ["table", "sequence", "conditions", "column", "figure", "value", "best", "below_floor"]
+    assert set(csv["column"]) == {"gray", "clahe"} and {"I", "II"} <= set(csv["table"])
 
 
 def test_table_two_from_a_run(routes_spec, tmp_path):
