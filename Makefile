@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # that ships on the CI/dev machines instead of pulling a CUDA build.
 TORCH ?= torch>=2.3,<2.14
 
-.PHONY: run test lint typecheck format results install install-dev perf clean
+.PHONY: run test lint imports typecheck format results install install-dev perf clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,11 @@ test: install-dev
 # ruff's rule set and the reasons for what is off: [tool.ruff] in pyproject.toml.
 lint: install-dev
 	$(PY) -m ruff check .
+
+# The layer rules of docs/architecture.md ([tool.importlinter] in pyproject.toml):
+# no import circles, the harness never imports a plugin, contracts import nothing above them.
+imports: install-dev
+	$(VENV)/bin/lint-imports
 
 # mypy on the public API (the files listed under [tool.mypy] in pyproject.toml).
 typecheck: install-dev
