@@ -1,0 +1,174 @@
+"""A fast differentiable front end: single-scale keypoints and an upright SIFT-like
+descriptor sampled from dense gradient histograms, batched, no weights.
+
+Why it exists: training a transform through ``kornia-sift`` costs seconds per pair on a
+CPU. Its time goes to per-keypoint work (measured at 192x640 on 2 loaded cores, one
+pair, about 1,100 keypoints per image, forward 5.8 s): the 41x41 ``SIFTDescriptor`` on
+every patch 3.1 s, cutting those patches out of the image (``LAFDescriptor``'s
+sampling) 0.9 s, the DoG of every pyramid level 0.7 s, the pyramid's non-maximum
+suppression 0.5 s, the orientation patches 0.35 s, the pyramid itself and the rest
+0.3 s; matching and RANSAC 0.03 s. The backward pass through it took another 10 s.
+kornia's own options do not close the gap: its ``DenseSIFTDescriptor`` (a 128-channel
+descriptor at every pixel) takes 3 s forward and 7 s backward on the same pair.
+``python -m bench perf --differentiable --matcher kornia-sift`` prints these stages
+(forward hooks on the kornia modules) with the per-pair forward and forward+backward
+times.
+
+What this front end does instead, all as whole-image tensor operations:
+
+* **detection**: the square root of the determinant of the Hessian (scale-normalised)
+  of the image blurred at ``sigma``, ``nms_size`` non-maximum suppression by max pooling, a border
+  that keeps every descriptor inside the image, ``max_features`` strongest per image
+  above ``score_threshold``; positions get a quadratic sub-pixel step (no gradient).
+* **description**: the gradient of the same blurred image is split
+  into 8 orientation channels (its positive projection on 8 directions, sharpened by a
+  power), each blurred by a Gaussian of a cell's width; a keypoint's descriptor samples
+  these 8 maps at a 4x4 grid of ``cell_size``-pixel cells around it (``grid_sample``,
+  bilinear), Gaussian-weighted over the window like SIFT's, then normalised, clipped at
+  0.2 and made RootSIFT. The cost is one pass over the image whatever the number of
+  keypoints, plus 16 samples per keypoint.
+
+It is upright (no orientation) and single-scale: made for street sequences without
+in-plane rotation or large scale change (the synthetic routes, HPatches viewpoint pairs
+of moderate change), not as a general SIFT. Matching (``match_snn``) and the OpenCV
+F-RANSAC are the shared ones of :mod:`matchers._kornia`. Responses and descriptors are
+differentiable in the image; keypoint positions are not (as for the other kornia
+front ends).
+"""
+
+from __future__ import annotations
+
+import math
+
+from bench.config import Range
+from bench.registry import register
+from matchers._kornia import KORNIA_CONF, KorniaMatcher
+from matchers._opencv import VERIFY_CHOICES
+
+
+def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: float, score_threshold: float,
+                     orientation_power: float):
+    """The detector + descriptor module (``LocalFeature`` contract of :class:`KorniaMatcher`)."""
+    import torch
+    import torch.nn.functional as F
+    from kornia.feature import laf_from_center_scale_ori
+    from kornia.filters import get_gaussian_kernel1d
+
+    def blur(x, s: float):
+        """Separable Gaussian of each channel, zero padding (kornia's filter2d is several
+        times slower on a CPU than torch's convolution)."""
+        radius = max(1, math.ceil(3 * s))
+        k = get_gaussian_kernel1d(2 * radius + 1, s).to(x)
+        B, C, H, W = x.shape
+        y = F.conv2d(x.reshape(B * C, 1, H, W), k.view(1, 1, 1, -1), padding=(0, radius))
+        return F.conv2d(y, k.view(1, 1, -1, 1), padding=(radius, 0)).view(B, C, H, W)
+
+    def central(x):
+        """``d/dx``, ``d/dy`` by central differences (zero at the border)."""
+        dx = F.pad((x[..., :, 2:] - x[..., :, :-2]) * 0.5, (1, 1, 0, 0))
+        dy = F.pad((x[..., 2:, :] - x[..., :-2, :]) * 0.5, (0, 0, 1, 1))
+        return dx, dy
+
+    class DenseSIFT(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            angles = torch.arange(8, dtype=torch.float32) * (2 * math.pi / 8)
+            self.register_buffer("directions", torch.stack([angles.cos(), angles.sin()], 1))  # (8, 2)
+            centres = (torch.arange(4, dtype=torch.float32) - 1.5) * cell_size
+            oy, ox = torch.meshgrid(centres, centres, indexing="ij")
+            self.register_buffer("offsets", torch.stack([ox.flatten(), oy.flatten()], 1))  # (16, 2), x fastest
+            centres = torch.arange(4, dtype=torch.float32) - 1.5
+            cy, cx = torch.meshgrid(centres, centres, indexing="ij")
+            # SIFT's window: a Gaussian of half the descriptor's width
+            self.register_buffer("window", torch.exp(-(cx ** 2 + cy ** 2) / 8).view(1, 1, 1, 16))
+            self.border = math.ceil(2.5 * cell_size) + 2
+
+        def image_gradient(self, gray):
+            """``(dx, dy)`` of the image blurred at ``sigma``, each ``(B, 1, H, W)``: the
+            detector's Hessian is taken from it and the descriptor's histograms made of it."""
+            return central(blur(gray, sigma))
+
+        def detect(self, gradient):
+            """``(B, N, 2)`` keypoints (detached) and ``(B, N)`` responses (0 = empty slot)."""
+            dx, dy = gradient
+            dxx, dxy = central(dx)
+            dyy = central(dy)[1]
+            # square root of the scale-normalised determinant of the Hessian: the geometric
+            # mean of the two principal curvatures, in intensity units like a DoG (the
+            # surrogate's score_half is on that scale); saddles (det < 0) are no blobs
+            resp = ((dxx * dyy - dxy * dxy).clamp(min=0) + 1e-12).sqrt() * sigma ** 2
+            H, W = resp.shape[-2:]
+            r = resp.detach()
+            peak = F.max_pool2d(r, nms_size, stride=1, padding=nms_size // 2) == r
+            b = self.border
+            inside = torch.zeros_like(peak)
+            inside[..., b:H - b, b:W - b] = True
+            masked = torch.where(peak & inside & (r > score_threshold), r, torch.zeros_like(r)).flatten(1)
+            top, idx = masked.topk(min(max_features, H * W), dim=1)
+            ys, xs = (idx // W), (idx % W)
+            # quadratic sub-pixel step on the 3x3 neighbourhood (positions carry no gradient)
+            flat = r.flatten(1)
+
+            def at(oy: int, ox: int):
+                return flat.gather(1, ((ys + oy).clamp(0, H - 1) * W + (xs + ox).clamp(0, W - 1)))
+
+            c = at(0, 0)
+            cxx, cyy = at(0, 1) - 2 * c + at(0, -1), at(1, 0) - 2 * c + at(-1, 0)
+            sx = torch.where(cxx < 0, -0.5 * (at(0, 1) - at(0, -1)) / cxx.clamp(max=-1e-12), torch.zeros_like(c))
+            sy = torch.where(cyy < 0, -0.5 * (at(1, 0) - at(-1, 0)) / cyy.clamp(max=-1e-12), torch.zeros_like(c))
+            xy = torch.stack([xs + sx.clamp(-0.5, 0.5), ys + sy.clamp(-0.5, 0.5)], -1).to(dx.dtype)
+            scores = resp.flatten(1).gather(1, idx) * (top > 0)
+            return xy, scores
+
+        def describe(self, gradient, xy):
+            """``(B, N, 128)`` RootSIFT-like descriptors at ``xy`` ``(B, N, 2)`` from the
+            image gradient ``(dx, dy)``, each ``(B, 1, H, W)``."""
+            dx, dy = gradient
+            magnitude = (dx * dx + dy * dy + 1e-10).sqrt()
+            projection = torch.einsum("bchw,kc->bkhw", torch.cat([dx, dy], 1), self.directions).clamp(min=0)
+            hist = magnitude * (projection / magnitude).pow(orientation_power)  # (B, 8, H, W)
+            # Each cell pools its orientation channels with a Gaussian of half a cell's width
+            # (SIFT's bilinear spatial bins have that spread). The blur is done at half
+            # resolution: it is four times cheaper there and removes what the halving aliases.
+            pooled = blur(F.avg_pool2d(hist, 2), 0.25 * cell_size)  # (B, 8, H/2, W/2)
+            h, w = pooled.shape[-2:]
+            points = (xy[:, :, None, :] + self.offsets + 0.5) / 2 - 0.5  # (B, N, 16, 2), half-resolution pixels
+            scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=dx.dtype, device=dx.device)
+            cells = F.grid_sample(pooled, points * scale - 1, mode="bilinear", align_corners=True)  # (B, 8, N, 16)
+            d = (cells * self.window).permute(0, 2, 3, 1).flatten(2)  # (B, N, 128): cell-major, 8 orientations each
+            d = F.normalize(d, dim=2, eps=1e-8).clamp(max=0.2)
+            d = F.normalize(d, p=1, dim=2, eps=1e-8)
+            return d.clamp(min=0).add(1e-12).sqrt()
+
+        def forward(self, gray):
+            gradient = self.image_gradient(gray)
+            xy, scores = self.detect(gradient)
+            descriptors = self.describe(gradient, xy)
+            scale = torch.full(xy.shape[:2] + (1, 1), 4.0 * cell_size, dtype=gray.dtype, device=gray.device)
+            lafs = laf_from_center_scale_ori(xy, scale, torch.zeros_like(scale[..., 0]))
+            # empty slots: zero frame, zero response (laf_is_filled drops them)
+            lafs = lafs * (scores.detach() != 0)[..., None, None]
+            return lafs, scores, descriptors
+
+    return DenseSIFT()
+
+
+@register("matcher", "kornia-dense-sift")
+class KorniaDenseSIFT(KorniaMatcher):
+    description = ("fast differentiable: single-scale Hessian keypoints + upright SIFT-like descriptor from dense "
+                   "gradient histograms (kornia ops, no weights), ratio matching, F-RANSAC")
+    default_conf = {"max_features": 2000, "sigma": 1.6, "nms_size": 5, "cell_size": 5.0, "score_threshold": 1e-3,
+                    "orientation_power": 4.0, **KORNIA_CONF}
+    conf_ranges = {"max_features": Range(1), "sigma": Range(0.5, 8), "nms_size": Range(3, 31),
+                   "cell_size": Range(1, 16), "score_threshold": Range(0), "orientation_power": Range(1, 16)}
+    conf_choices = VERIFY_CHOICES
+
+    def __init__(self, seed: int = 0, **conf) -> None:
+        super().__init__(seed=seed, **conf)
+        if int(self.conf["nms_size"]) % 2 == 0:
+            raise ValueError(f"matcher 'kornia-dense-sift': nms_size must be odd, got {self.conf['nms_size']}")
+
+    def build(self):
+        c = self.conf
+        return build_dense_sift(int(c["max_features"]), float(c["sigma"]), int(c["nms_size"]), float(c["cell_size"]),
+                                float(c["score_threshold"]), float(c["orientation_power"]))
