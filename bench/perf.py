@@ -21,6 +21,9 @@
   pair) and whether every pair's inliers and matches are the same.
 * Times a matcher publishes for another machine (viso2's ``timing.csv`` of the C++
   reference) are printed as such, never as a ratio.
+* ``--differentiable``: seconds per pair of each differentiable front end, forward and
+  forward + backward through the direct objective, its forward stages, and the direct
+  training step's pairs per second (:mod:`bench.perf_differentiable`).
 * ``--synth``: the synthetic renderer's own report.
 * ``--executors``: pairs per second of ``bench run`` of the first ``--matcher`` (default
   orb) on every test pair, local process pool vs a local Ray instance, side by side
@@ -51,9 +54,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                    help="with --baseline: time whole bench run invocations of the test split, both checkouts in turn")
     p.add_argument("--executors", action="store_true", help="pairs/s: local pool vs Ray (needs matchbench[ray])")
     p.add_argument("--workers", type=int, default=None, help="--executors: processes / Ray CPUs (default: all cores)")
+    from bench.perf_differentiable import configure_parser as differentiable_options
     from bench.perf_train import configure_parser as training_options
 
     training_options(p)
+    differentiable_options(p)
 
 
 def _median_time(fn, repeat: int) -> float:
@@ -385,8 +390,14 @@ def main(args: argparse.Namespace) -> int:
 
         print("\n".join(training_lines(args)))
         return 0
+    if args.differentiable:
+        from bench.perf_differentiable import differentiable_lines
+
+        print("\n".join(differentiable_lines(args)))
+        return 0
     if not args.matcher and not args.synth and not args.executors:
-        print("error: give --matcher NAME (repeatable), --synth, --executors and/or --training", file=sys.stderr)
+        print("error: give --matcher NAME (repeatable), --synth, --executors, --differentiable and/or --training",
+              file=sys.stderr)
         return 2
     if args.full_run and not args.baseline:
         print("error: --full-run compares against a checkout: give --baseline DIR", file=sys.stderr)

@@ -69,27 +69,19 @@ def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: 
         dy = F.pad((x[..., 2:, :] - x[..., :-2, :]) * 0.5, (0, 0, 1, 1))
         return dx, dy
 
-    class DenseSIFT(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            angles = torch.arange(8, dtype=torch.float32) * (2 * math.pi / 8)
-            self.register_buffer("directions", torch.stack([angles.cos(), angles.sin()], 1))  # (8, 2)
-            centres = (torch.arange(4, dtype=torch.float32) - 1.5) * cell_size
-            oy, ox = torch.meshgrid(centres, centres, indexing="ij")
-            self.register_buffer("offsets", torch.stack([ox.flatten(), oy.flatten()], 1))  # (16, 2), x fastest
-            centres = torch.arange(4, dtype=torch.float32) - 1.5
-            cy, cx = torch.meshgrid(centres, centres, indexing="ij")
-            # SIFT's window: a Gaussian of half the descriptor's width
-            self.register_buffer("window", torch.exp(-(cx ** 2 + cy ** 2) / 8).view(1, 1, 1, 16))
-            self.border = math.ceil(2.5 * cell_size) + 2
+    border = math.ceil(2.5 * cell_size) + 2  # keeps every descriptor cell inside the image
 
-        def image_gradient(self, gray):
-            """``(dx, dy)`` of the image blurred at ``sigma``, each ``(B, 1, H, W)``: the
-            detector's Hessian is taken from it and the descriptor's histograms made of it."""
+    class ImageGradient(torch.nn.Module):
+        """``(dx, dy)`` of the image blurred at ``sigma``, each ``(B, 1, H, W)``: the
+        detector's Hessian is taken from it and the descriptor's histograms made of it."""
+
+        def forward(self, gray):
             return central(blur(gray, sigma))
 
-        def detect(self, gradient):
-            """``(B, N, 2)`` keypoints (detached) and ``(B, N)`` responses (0 = empty slot)."""
+    class HessianKeypoints(torch.nn.Module):
+        """``(B, N, 2)`` keypoints (detached) and ``(B, N)`` responses (0 = empty slot)."""
+
+        def forward(self, gradient):
             dx, dy = gradient
             dxx, dxy = central(dx)
             dyy = central(dy)[1]
@@ -100,7 +92,7 @@ def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: 
             H, W = resp.shape[-2:]
             r = resp.detach()
             peak = F.max_pool2d(r, nms_size, stride=1, padding=nms_size // 2) == r
-            b = self.border
+            b = border
             inside = torch.zeros_like(peak)
             inside[..., b:H - b, b:W - b] = True
             masked = torch.where(peak & inside & (r > score_threshold), r, torch.zeros_like(r)).flatten(1)
@@ -120,9 +112,15 @@ def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: 
             scores = resp.flatten(1).gather(1, idx) * (top > 0)
             return xy, scores
 
-        def describe(self, gradient, xy):
-            """``(B, N, 128)`` RootSIFT-like descriptors at ``xy`` ``(B, N, 2)`` from the
-            image gradient ``(dx, dy)``, each ``(B, 1, H, W)``."""
+    class OrientationHistograms(torch.nn.Module):
+        """``(B, 8, H/2, W/2)``: gradient magnitude in 8 orientation channels, pooled over a cell."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            angles = torch.arange(8, dtype=torch.float32) * (2 * math.pi / 8)
+            self.register_buffer("directions", torch.stack([angles.cos(), angles.sin()], 1))  # (8, 2)
+
+        def forward(self, gradient):
             dx, dy = gradient
             magnitude = (dx * dx + dy * dy + 1e-10).sqrt()
             projection = torch.einsum("bchw,kc->bkhw", torch.cat([dx, dy], 1), self.directions).clamp(min=0)
@@ -131,14 +129,44 @@ def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: 
             # (SIFT's bilinear spatial bins have that spread). The blur is done at half
             # resolution: it is four times cheaper there and removes what the halving aliases.
             pooled = blur(F.avg_pool2d(hist, 2), 0.25 * cell_size)  # (B, 8, H/2, W/2)
+            return pooled
+
+    class CellSampler(torch.nn.Module):
+        """``(B, N, 128)`` RootSIFT-like descriptors: the pooled histograms at a 4x4 grid of
+        cells around each keypoint ``xy`` ``(B, N, 2)``."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            centres = (torch.arange(4, dtype=torch.float32) - 1.5) * cell_size
+            oy, ox = torch.meshgrid(centres, centres, indexing="ij")
+            self.register_buffer("offsets", torch.stack([ox.flatten(), oy.flatten()], 1))  # (16, 2), x fastest
+            centres = torch.arange(4, dtype=torch.float32) - 1.5
+            cy, cx = torch.meshgrid(centres, centres, indexing="ij")
+            # SIFT's window: a Gaussian of half the descriptor's width
+            self.register_buffer("window", torch.exp(-(cx ** 2 + cy ** 2) / 8).view(1, 1, 1, 16))
+
+        def forward(self, pooled, xy):
             h, w = pooled.shape[-2:]
             points = (xy[:, :, None, :] + self.offsets + 0.5) / 2 - 0.5  # (B, N, 16, 2), half-resolution pixels
-            scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=dx.dtype, device=dx.device)
+            scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=pooled.dtype, device=pooled.device)
             cells = F.grid_sample(pooled, points * scale - 1, mode="bilinear", align_corners=True)  # (B, 8, N, 16)
             d = (cells * self.window).permute(0, 2, 3, 1).flatten(2)  # (B, N, 128): cell-major, 8 orientations each
             d = F.normalize(d, dim=2, eps=1e-8).clamp(max=0.2)
             d = F.normalize(d, p=1, dim=2, eps=1e-8)
             return d.clamp(min=0).add(1e-12).sqrt()
+
+    class DenseSIFT(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.border = border
+            self.image_gradient = ImageGradient()
+            self.detect = HessianKeypoints()
+            self.histograms = OrientationHistograms()
+            self.sample = CellSampler()
+
+        def describe(self, gradient, xy):
+            """``(B, N, 128)`` descriptors at ``xy`` from the image gradient ``(dx, dy)``."""
+            return self.sample(self.histograms(gradient), xy)
 
         def forward(self, gray):
             gradient = self.image_gradient(gray)
