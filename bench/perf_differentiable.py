@@ -137,7 +137,7 @@ def _direct_step_line(cfg, tr, geos, front_end, repeat: int) -> str:
     cls = learned_transform_class(cfg.transform)
     conf: dict[str, Any] = dict(cfg.transform_conf)
     if "image_size" in cls.default_conf and "image_size" not in conf:
-        conf["image_size"] = list(tr.image_size)
+        conf["image_size"] = list(cfg.encoder_size or tr.image_size)
     transform = cls(**conf)
     transform.warm_start(cfg.seed)
     opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))

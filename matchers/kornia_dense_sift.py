@@ -54,14 +54,19 @@ def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: 
     from kornia.feature import laf_from_center_scale_ori
     from kornia.filters import get_gaussian_kernel1d
 
-    def blur(x, s: float):
-        """Separable Gaussian of each channel, zero padding (kornia's filter2d is several
-        times slower on a CPU than torch's convolution)."""
+    def band(n: int, s: float, like):
+        """``(n, n)`` matrix of a 1-D Gaussian blur with zero padding: ``x @ band`` blurs rows."""
         radius = max(1, math.ceil(3 * s))
-        k = get_gaussian_kernel1d(2 * radius + 1, s).to(x)
-        B, C, H, W = x.shape
-        y = F.conv2d(x.reshape(B * C, 1, H, W), k.view(1, 1, 1, -1), padding=(0, radius))
-        return F.conv2d(y, k.view(1, 1, -1, 1), padding=(radius, 0)).view(B, C, H, W)
+        k = get_gaussian_kernel1d(2 * radius + 1, s).to(like).flatten()
+        offset = torch.arange(n, device=like.device)[:, None] - torch.arange(n, device=like.device)[None, :]
+        return torch.where(offset.abs() <= radius, k[(offset + radius).clamp(0, 2 * radius)], torch.zeros((), dtype=like.dtype, device=like.device))
+
+    def blur(x, s: float):
+        """Separable Gaussian of each channel as two matrix products with banded matrices:
+        on a CPU these (and their backward) are several times faster than a one-channel
+        convolution, kornia's ``filter2d`` included."""
+        H, W = x.shape[-2:]
+        return band(H, s, x) @ (x @ band(W, s, x))
 
     def central(x):
         """``d/dx``, ``d/dy`` by central differences (zero at the border)."""
