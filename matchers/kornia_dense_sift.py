@@ -21,8 +21,8 @@ What this front end does instead, all as whole-image tensor operations:
   that keeps every descriptor inside the image, ``max_features`` strongest per image
   above ``score_threshold``; positions get a quadratic sub-pixel step (no gradient).
 * **description**: the gradient of the same blurred image is split
-  into 8 orientation channels (its positive projection on 8 directions, sharpened by a
-  power), each blurred by a Gaussian of a cell's width; a keypoint's descriptor samples
+  into 8 orientation channels (its magnitude times the 4th power of the cosine to each of
+  8 directions, 0 beyond 90 degrees), each blurred by a Gaussian of a cell's width; a keypoint's descriptor samples
   these 8 maps at a 4x4 grid of ``cell_size``-pixel cells around it (``grid_sample``,
   bilinear), Gaussian-weighted over the window like SIFT's, then normalised, clipped at
   0.2 and made RootSIFT. The cost is one pass over the image whatever the number of
@@ -46,8 +46,7 @@ from matchers._kornia import KORNIA_CONF, KorniaMatcher
 from matchers._opencv import VERIFY_CHOICES
 
 
-def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: float, score_threshold: float,
-                     orientation_power: float):
+def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: float, score_threshold: float):
     """The detector + descriptor module (``LocalFeature`` contract of :class:`KorniaMatcher`)."""
     import torch
     import torch.nn.functional as F
@@ -127,9 +126,12 @@ def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: 
 
         def forward(self, gradient):
             dx, dy = gradient
-            magnitude = (dx * dx + dy * dy + 1e-10).sqrt()
+            squared = dx * dx + dy * dy + 1e-10
             projection = torch.einsum("bchw,kc->bkhw", torch.cat([dx, dy], 1), self.directions).clamp(min=0)
-            hist = magnitude * (projection / magnitude).pow(orientation_power)  # (B, 8, H, W)
+            # magnitude * cos^4 of the angle to each direction: an angular bin about 65 degrees
+            # wide at half height, SIFT's 45-degree bins with linear interpolation being 45
+            p2 = projection * projection
+            hist = p2 * p2 / (squared * squared.sqrt())  # (B, 8, H, W)
             # Each cell pools its orientation channels with a Gaussian of half a cell's width
             # (SIFT's bilinear spatial bins have that spread). The blur is done at half
             # resolution: it is four times cheaper there and removes what the halving aliases.
@@ -188,12 +190,12 @@ def build_dense_sift(max_features: int, sigma: float, nms_size: int, cell_size: 
 
 @register("matcher", "kornia-dense-sift")
 class KorniaDenseSIFT(KorniaMatcher):
-    description = ("fast differentiable: single-scale Hessian keypoints + upright SIFT-like descriptor from dense "
-                   "gradient histograms (kornia ops, no weights), ratio matching, F-RANSAC")
+    description = ("fast differentiable: single-scale Hessian keypoints + upright RootSIFT-like descriptor from dense "
+                   "gradient histograms (no weights), ratio matching, F-RANSAC")
     default_conf = {"max_features": 2000, "sigma": 1.6, "nms_size": 5, "cell_size": 5.0, "score_threshold": 1e-3,
-                    "orientation_power": 4.0, **KORNIA_CONF}
+                    **KORNIA_CONF}
     conf_ranges = {"max_features": Range(1), "sigma": Range(0.5, 8), "nms_size": Range(3, 31),
-                   "cell_size": Range(1, 16), "score_threshold": Range(0), "orientation_power": Range(1, 16)}
+                   "cell_size": Range(1, 16), "score_threshold": Range(0)}
     conf_choices = VERIFY_CHOICES
 
     def __init__(self, seed: int = 0, **conf) -> None:
@@ -204,4 +206,4 @@ class KorniaDenseSIFT(KorniaMatcher):
     def build(self):
         c = self.conf
         return build_dense_sift(int(c["max_features"]), float(c["sigma"]), int(c["nms_size"]), float(c["cell_size"]),
-                                float(c["score_threshold"]), float(c["orientation_power"]))
+                                float(c["score_threshold"]))
