@@ -16,7 +16,8 @@ two images in one ``features()`` batch):
   on RGB batches of the preset's batch size, the surrogate, backward, Adam), as
   ``bench train --objective direct`` runs it.
 
-Torch uses ``--threads`` threads (default: what torch picks). On a machine shared with
+``--matcher-opt KEY=VALUE`` sets front-end options (``max_features=1000``). Torch uses
+``--threads`` threads (default: what torch picks). On a machine shared with
 other work, 1 thread is often faster than 2 (threads wait for each other).
 """
 
@@ -33,6 +34,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                    help="seconds per pair of each differentiable front end (forward; forward+backward through the "
                         "direct objective) and the direct training step's pairs/s")
     p.add_argument("--threads", type=int, default=None, help="--differentiable: torch threads (default: torch's)")
+    p.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE",
+                   help="--differentiable: option of the front ends timed (e.g. max_features=1000)")
 
 
 def _median(fn, repeat: int) -> float:
@@ -77,6 +80,7 @@ def differentiable_lines(args: argparse.Namespace) -> list[str]:
 
     import bench
     from bench import registry
+    from bench.config import parse_options
     from bench.datasets import load_dataset
     from bench.learn.config import TrainConfig
     from bench.learn.direct import pair_geometry, soft_counts
@@ -89,6 +93,7 @@ def differentiable_lines(args: argparse.Namespace) -> list[str]:
                              and registry.try_get("matcher", n)[0].availability() is None]
     ds = load_dataset(args.dataset or "synth")
     n_pairs = args.pairs or 4
+    options = parse_options(args.matcher_opt, "--matcher-opt")
     lines = []
     for name in names:
         cfg = TrainConfig(transform=args.train_transform, matcher=name, dataset=str(ds.spec_path), preset="quick",
@@ -96,7 +101,7 @@ def differentiable_lines(args: argparse.Namespace) -> list[str]:
                           objective="direct").resolved()
         _ds, tr, _va, _he = load_pairsets(cfg, ds)
         geos = [pair_geometry(ds, p, tr.image_size) for p in tr.pairs]
-        m = bench.matcher(name, device="cpu")
+        m = bench.matcher(name, **{"device": "cpu", **options})
         idx = list(range(len(tr)))
         grays = [tuple(t for t in tr.gray_batch([i], "cpu")) for i in idx]
 
@@ -115,7 +120,8 @@ def differentiable_lines(args: argparse.Namespace) -> list[str]:
         t_fwd = _median(forward, args.repeat) / len(idx)
         t_bwd = _median(forward_backward, args.repeat) / len(idx)
         stages = stage_seconds(m.module, forward)
-        lines.append(f"== {name} (differentiable), {len(idx)} training pairs of {ds.name} at "
+        shown = "".join(f", {k}={v}" for k, v in options.items())
+        lines.append(f"== {name}{shown} (differentiable), {len(idx)} training pairs of {ds.name} at "
                      f"{tr.image_size[0]}x{tr.image_size[1]}, {torch.get_num_threads()} torch threads, "
                      f"median of {args.repeat}")
         lines.append(f"forward (features + matching + F-RANSAC): {t_fwd:7.3f} s per pair")
