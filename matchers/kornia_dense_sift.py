@@ -2,38 +2,37 @@
 descriptor sampled from dense gradient histograms, batched, no weights.
 
 Why it exists: training a transform through ``kornia-sift`` costs seconds per pair on a
-CPU. Its time goes to per-keypoint work (measured at 192x640 on 2 loaded cores, one
-pair, about 1,100 keypoints per image, forward 5.8 s): the 41x41 ``SIFTDescriptor`` on
-every patch 3.1 s, cutting those patches out of the image (``LAFDescriptor``'s
-sampling) 0.9 s, the DoG of every pyramid level 0.7 s, the pyramid's non-maximum
-suppression 0.5 s, the orientation patches 0.35 s, the pyramid itself and the rest
-0.3 s; matching and RANSAC 0.03 s. The backward pass through it took another 10 s.
-kornia's own options do not close the gap: its ``DenseSIFTDescriptor`` (a 128-channel
-descriptor at every pixel) takes 3 s forward and 7 s backward on the same pair.
-``python -m bench perf --differentiable --matcher kornia-sift`` prints these stages
-(forward hooks on the kornia modules) with the per-pair forward and forward+backward
-times.
+CPU, and its time goes to per-keypoint work. ``python -m bench perf --differentiable
+--matcher kornia-sift --pairs 2 --repeat 1 --threads 1`` (192x640 synth pairs, about 1,100
+keypoints per image, a loaded 2-core machine) gave 6.9 s forward and 21.1 s forward +
+backward per pair; of the forward, the 41x41 ``SIFTDescriptor`` on every patch took 50 %,
+cutting the patches out (``LAFDescriptor``) 23 %, the orientation patches 11 %, the
+pyramid's non-maximum suppression 9 %, the DoG of every level 4 %, matching and RANSAC
+1 %. kornia's own ``DenseSIFTDescriptor`` (128 channels at every pixel) is no way out:
+3 s forward and 7 s backward on one such pair.
 
 What this front end does instead, all as whole-image tensor operations:
 
-* **detection**: the square root of the determinant of the Hessian (scale-normalised)
-  of the image blurred at ``sigma``, ``nms_size`` non-maximum suppression by max pooling, a border
-  that keeps every descriptor inside the image, ``max_features`` strongest per image
-  above ``score_threshold``; positions get a quadratic sub-pixel step (no gradient).
-* **description**: the gradient of the same blurred image is split
-  into 8 orientation channels (its magnitude times the 4th power of the cosine to each of
-  8 directions, 0 beyond 90 degrees), each blurred by a Gaussian of a cell's width; a keypoint's descriptor samples
-  these 8 maps at a 4x4 grid of ``cell_size``-pixel cells around it (``grid_sample``,
-  bilinear), Gaussian-weighted over the window like SIFT's, then normalised, clipped at
-  0.2 and made RootSIFT. The cost is one pass over the image whatever the number of
-  keypoints, plus 16 samples per keypoint.
+* **detection**: the square root of the scale-normalised determinant of the Hessian of
+  the image blurred at ``sigma``, ``nms_size`` non-maximum suppression by max pooling, a
+  border that keeps every descriptor inside the image, the ``max_features`` strongest
+  per image above ``score_threshold``; positions get a quadratic sub-pixel step (no
+  gradient).
+* **description**: the gradient of the same blurred image is split into 8 orientation
+  channels (its magnitude times the 4th power of the cosine to each of 8 directions, 0
+  beyond 90 degrees), pooled at half resolution by a Gaussian of half a cell's width; a
+  keypoint's descriptor samples these 8 maps at a 4x4 grid of ``cell_size``-pixel cells
+  around it (``grid_sample``, bilinear), Gaussian-weighted over the window like SIFT's,
+  then normalised, clipped at 0.2 and made RootSIFT. The cost is one pass over the image
+  whatever the number of keypoints, plus 16 samples per keypoint.
 
 It is upright (no orientation) and single-scale: made for street sequences without
 in-plane rotation or large scale change (the synthetic routes, HPatches viewpoint pairs
 of moderate change), not as a general SIFT. Matching (``match_snn``) and the OpenCV
 F-RANSAC are the shared ones of :mod:`matchers._kornia`. Responses and descriptors are
 differentiable in the image; keypoint positions are not (as for the other kornia
-front ends).
+front ends). README ("A front end fast enough to train through on a CPU") has its
+measured speed, inliers and surrogate fidelity.
 """
 
 from __future__ import annotations
