@@ -51,10 +51,11 @@ def test_stage_seconds_attributes_time_to_each_module_and_the_rest():
 def test_report_on_the_tiny_routes():
     from bench.perf_differentiable import differentiable_lines
 
-    args = argparse.Namespace(matcher=["kornia-dense-sift"], dataset="synth-tiny", pairs=2, repeat=1, threads=1,
-                              train_transform="sumlog")
+    args = argparse.Namespace(matcher=["kornia-dense-sift"], matcher_opt=["max_features=500"], dataset="synth-tiny",
+                              pairs=2, repeat=1, threads=1, train_transform="sumlog")
     text = "\n".join(differentiable_lines(args))
-    assert "== kornia-dense-sift (differentiable), 2 training pairs of synth-tiny at 192x640, 1 torch threads" in text
+    assert ("== kornia-dense-sift, max_features=500 (differentiable), 2 training pairs of synth-tiny at 192x640, "
+            "1 torch threads") in text
     fwd = float(re.search(r"forward \(features \+ matching \+ F-RANSAC\): +([\d.]+) s per pair", text).group(1))
     both = float(re.search(r"forward \+ backward \(direct surrogate\): +([\d.]+) s per pair", text).group(1))
     assert 0 < fwd < both
