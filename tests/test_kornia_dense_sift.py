@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import bench
+import matchers.kornia_dense_sift  # noqa: F401  (registers it where the installed entry points predate it)
 from bench.geometry import Geometry
 from tests.conftest import textured_rgb
 

@@ -9,6 +9,8 @@ import time
 import pytest
 import torch
 
+import matchers.kornia_dense_sift  # noqa: F401  (registers it where the installed entry points predate it)
+
 
 class _Sleeper(torch.nn.Module):
     def __init__(self, seconds: float) -> None:
