@@ -78,19 +78,27 @@ def stage_seconds(module, run) -> dict[str, float]:
 def differentiable_lines(args: argparse.Namespace) -> list[str]:
     import torch
 
-    import bench
     from bench import registry
-    from bench.config import parse_options
+    from bench.config import ConfigError, parse_options
     from bench.datasets import load_dataset
     from bench.learn.config import TrainConfig
     from bench.learn.direct import pair_geometry, soft_counts
     from bench.learn.pairsets import load_pairsets
+    from bench.matching import DifferentiableMatcher
+    from bench.plugins import PluginUnavailable, build_matcher, differentiable_matcher_class
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    names = args.matcher or [n for n in registry.names("matcher")
-                             if getattr(registry.try_get("matcher", n)[0], "differentiable", False)
-                             and registry.try_get("matcher", n)[0].availability() is None]
+    def usable_here(name: str) -> bool:
+        try:
+            differentiable_matcher_class(name)
+        except (PluginUnavailable, ConfigError):
+            return False
+        return True
+
+    names = args.matcher or [n for n in registry.names("matcher") if usable_here(n)]
+    for name in names:
+        differentiable_matcher_class(name)  # a named front end that is not differentiable is refused here
     ds = load_dataset(args.dataset or "synth")
     n_pairs = args.pairs or 4
     options = parse_options(args.matcher_opt, "--matcher-opt")
@@ -101,7 +109,8 @@ def differentiable_lines(args: argparse.Namespace) -> list[str]:
                           objective="direct").resolved()
         _ds, tr, _va, _he = load_pairsets(cfg, ds)
         geos = [pair_geometry(ds, p, tr.image_size) for p in tr.pairs]
-        m = bench.matcher(name, **{"device": "cpu", **options})
+        m = build_matcher(name, conf={"device": "cpu", **options})
+        assert isinstance(m, DifferentiableMatcher)
         idx = list(range(len(tr)))
         grays = [tuple(t for t in tr.gray_batch([i], "cpu")) for i in idx]
 
@@ -138,7 +147,7 @@ def _direct_step_line(cfg, tr, geos, front_end, repeat: int) -> str:
     import torch
 
     from bench.learn.direct import soft_counts
-    from bench.learn.paths import learned_transform_class
+    from bench.plugins import learned_transform_class
 
     cls = learned_transform_class(cfg.transform)
     conf: dict[str, Any] = dict(cfg.transform_conf)
