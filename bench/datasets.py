@@ -21,7 +21,7 @@ from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 
-from bench.config import ConfigError, load_toml
+from bench.config import ConfigError, load_toml, stable_hash
 from bench.images import ResizePolicy, read_rgb, resize_rgb
 
 SPEC_DIR = Path(__file__).resolve().parent.parent / "datasets_spec"
@@ -318,6 +318,26 @@ class Dataset:
             return Path(path).relative_to(self.root).as_posix()
         except ValueError:
             return str(path)
+
+    def portable_path(self, path: str | os.PathLike) -> str:
+        """``path`` as it reads wherever the dataset lies: relative to the dataset root,
+        else to the spec's folder, else the file name alone (its content is hashed
+        beside it wherever a run's identity uses it)."""
+        for base in (self.root, self.spec_path.parent):
+            try:
+                return Path(path).resolve().relative_to(Path(base).resolve()).as_posix()
+            except ValueError:
+                continue
+        return Path(path).name
+
+    def identity(self) -> dict:
+        """What of :meth:`describe` decides a run's numbers, without where the spec and
+        the data lie (``spec``, ``root``): the same spec and images in two checkouts or
+        on two machines give the same run id and the same checkpoint folder. The spec's
+        content (its ``root`` and ``description`` left out) stands for its path."""
+        out = {k: v for k, v in self.describe().items() if k not in ("spec", "root")}
+        out["spec_sha1"] = stable_hash({k: v for k, v in self.spec.items() if k not in ("root", "description")}, 12)
+        return out
 
     def load_image(self, path: str | os.PathLike) -> np.ndarray:
         """``(H, W, 3)`` uint8 RGB, resized by the dataset's policy."""

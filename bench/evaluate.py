@@ -374,8 +374,8 @@ def run(
     # Which images pair up and their ground truth are part of a run's identity: a spec
     # edit that re-pairs frames or changes ground truth must not reuse old records.
     config["protocol"]["pairs_digest"] = stable_hash(
-        [(p.pair_id, p.image1, p.image2, _plain(p.gt)) for p in pairs], 12)
-    config_hash = stable_hash(config)
+        [(p.pair_id, ds.portable_path(p.image1), ds.portable_path(p.image2), _portable_gt(ds, p.gt)) for p in pairs], 12)
+    config_hash = stable_hash(run_identity(config, ds))
     run_id = f"{ds.name}-{matcher}-{transform}-{config_hash}"
     store = RunStore(Path(out), run_id, config, config_hash)
     with store.lock(wait=True):
@@ -614,7 +614,28 @@ def _fingerprint(ds: Dataset, pairs: list[Pair]) -> str:
         digests = file_digests(files)
     except FileNotFoundError as exc:
         raise ImageError(f"{exc.filename}: image file not found (dataset {ds.name!r}, spec {ds.spec_path})") from None
-    return stable_hash([(str(f), digests[str(f)]) for f in files], 12)
+    return stable_hash(sorted((ds.portable_path(f), digests[str(f)]) for f in files), 12)
+
+
+def run_identity(config: dict, ds: Dataset) -> dict:
+    """What a run's id hashes: ``config`` without where things lie on this machine (the
+    spec and data folders, the checkpoint's path, ``--plugin`` file paths), which
+    ``config.toml`` keeps for the reader. What decides the numbers stays: the options,
+    the images' and checkpoint's content, the pairs, the plugins' code
+    (:func:`code_identity`), so results can be moved and compared between checkouts."""
+    ident = {**config, "dataset": {**ds.identity(), "fingerprint": config["dataset"]["fingerprint"]}}
+    weights = config["transform"].get("weights")
+    if weights:
+        ident["transform"] = {**config["transform"], "weights": {k: v for k, v in weights.items() if k != "path"}}
+    ident["plugins"] = [Path(p).name if p.endswith(".py") or os.sep in p else p for p in config.get("plugins", [])]
+    return ident
+
+
+def _portable_gt(ds: Dataset, gt: dict | None) -> Any:
+    """A pair's ground truth for hashing, its file named as :meth:`Dataset.portable_path` does."""
+    if not gt:
+        return _plain(gt)
+    return _plain({k: ds.portable_path(v) if k == "file" and v else v for k, v in gt.items()})
 
 
 def _plain(obj):

@@ -24,11 +24,10 @@ def resolve_matcher_conf(name: str, conf: dict[str, Any] | None, seed: int = 0) 
 
 
 def dataset_id(ds) -> str:
-    """``<name>-<hash>`` of a dataset's description (its root excluded: moving the data
-    keeps the checkpoints)."""
+    """``<name>-<hash>`` of a dataset's identity (:meth:`bench.datasets.Dataset.identity`:
+    where the spec and data lie excluded, so moving them keeps the checkpoints)."""
     name = getattr(ds, "name", "dataset")
-    desc = ds.describe() if hasattr(ds, "describe") else {"name": name}
-    desc = {k: v for k, v in desc.items() if k != "root"}
+    desc = ds.identity() if hasattr(ds, "identity") else {"name": name}
     return f"{name}-{stable_hash(desc, 6)}"
 
 
