@@ -124,6 +124,9 @@ def configure_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pair-timeout", type=float, default=None, metavar="SECONDS",
                    help="fail a pair still running in a worker after this long and replace its worker "
                         "(default 600; 0: no limit; --workers 0 runs without one)")
+    p.add_argument("--lock-timeout", type=float, default=None, metavar="SECONDS",
+                   help="wait at most this long for another run of the same config to release the run folder "
+                        "(default 3600; 0: no limit)")
     p.add_argument("--device", help="torch device of a matcher with a 'device' option (kornia-*): auto, cpu, cuda")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results", help="results folder (default: results/)")
@@ -143,6 +146,7 @@ def main_run(args: argparse.Namespace) -> int:
     from bench.evaluate import DEFAULT_PAIR_TIMEOUT, run
     from bench.executor import executor_from_args
     from bench.images import ResizePolicy
+    from bench.store import DEFAULT_LOCK_TIMEOUT
 
     dataset = args.dataset
     if args.dataset_set:
@@ -165,6 +169,7 @@ def main_run(args: argparse.Namespace) -> int:
             plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
             fail_fast=args.fail_fast,
             pair_timeout=DEFAULT_PAIR_TIMEOUT if args.pair_timeout is None else args.pair_timeout,
+            lock_timeout=DEFAULT_LOCK_TIMEOUT if args.lock_timeout is None else args.lock_timeout,
         )
     return 0
 

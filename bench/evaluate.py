@@ -26,7 +26,7 @@ from bench.executor import interrupted_by_user, parallel_imap
 from bench.images import ImageError, ResizePolicy, exif_orientation, read_rgb, resize_rgb
 from bench.matching import FeatureCache, MatchResult
 from bench.metrics import ground_truth_metrics
-from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
+from bench.store import DEFAULT_LOCK_TIMEOUT, SUMMARY_FILES, PairFailures, RunStore, provenance
 
 
 class MatchResultError(ValueError):
@@ -342,7 +342,8 @@ def resolve(
 def run(
     matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None, *, workers: int | None = None,
     out: str | Path = "results", progress: bool = True, verbose: bool = True, fail_fast: bool = False,
-    pair_timeout: float | None = DEFAULT_PAIR_TIMEOUT, **kwargs: Any,
+    pair_timeout: float | None = DEFAULT_PAIR_TIMEOUT, lock_timeout: float | None = DEFAULT_LOCK_TIMEOUT,
+    **kwargs: Any,
 ) -> pd.DataFrame:
     """Evaluate ``transform`` x ``matcher`` on a dataset's test split.
 
@@ -360,10 +361,17 @@ def run(
     ``fail_fast`` the run stops at the first failure instead. A pair still running in a
     worker after ``pair_timeout`` seconds (None or 0: no limit) fails as ``PairTimeout``
     and its worker is replaced; pairs run in this process (``workers=0``) have no limit.
+    Another run of the same config writing to the same folder is waited for up to
+    ``lock_timeout`` seconds (None or 0: no limit), then a :class:`ConfigError` says who holds it.
+
+    Worker processes re-import the calling script: call this under
+    ``if __name__ == "__main__":`` (a call from a script's top level inside a starting
+    worker is refused with that advice instead of waiting on its parent's lock).
     """
     from bench import report
-    from bench.executor import plan_workers
+    from bench.executor import check_not_in_worker, plan_workers
 
+    check_not_in_worker("bench.run")
     plan_workers(workers, 1)  # a bad count fails before any work
     if pair_timeout is not None and (isinstance(pair_timeout, bool) or not pair_timeout >= 0):
         raise ConfigError(f"--pair-timeout {pair_timeout}: expected seconds > 0, or 0 for no limit")
@@ -378,7 +386,7 @@ def run(
     config_hash = stable_hash(run_identity(config, ds))
     run_id = f"{ds.name}-{matcher}-{transform}-{config_hash}"
     store = RunStore(Path(out), run_id, config, config_hash)
-    with store.lock(wait=True):
+    with store.lock(wait=True, timeout=lock_timeout):
         store.open()
         done = store.finished()
         todo = [p for p in pairs if p.pair_id not in done]

@@ -49,6 +49,7 @@ from bench.config import ConfigError
 
 PARENT_POLL_SECONDS = 0.5
 INIT_FAILED_EXIT = 70  # exit status of a worker whose initializer raised
+MAIN_REIMPORT_EXIT = 71  # exit status of a worker whose re-imported main script started a run (no main guard)
 
 
 class WorkerDied(RuntimeError):
@@ -173,6 +174,35 @@ def _exit_with_parent(parent: int) -> None:
 
 
 _RESULTS: tuple[Any, Any] | None = None  # (pipe end, lock) of a pool worker: each result goes back on it
+
+
+def main_guard_advice(what: str, script: str = "the script") -> str:
+    return (f"{what} was called while a worker process started: worker processes re-import the script that "
+            f"started them ({script}), and it calls {what} at its top level. Put the call under "
+            f'`if __name__ == "__main__":` (README, Python API), or pass workers=0 to run in this process')
+
+
+def check_not_in_worker(what: str) -> None:
+    """Refuse ``what`` (``"bench.run"``) called where it can only deadlock or nest pools:
+    from the top level of a script that a spawned worker is re-importing (the script
+    has no ``if __name__ == "__main__":`` guard, so each worker would run the whole
+    evaluation again and wait on the run folder's lock its parent holds), or inside a
+    bench worker process (a plugin calling it)."""
+    import inspect
+
+    frame = inspect.currentframe()
+    while frame is not None:
+        if frame.f_code.co_name == "<module>" and frame.f_globals.get("__name__") == "__mp_main__":
+            # Only a starting spawn/forkserver worker runs a script as __mp_main__: say why,
+            # exit with a status its parent recognises, which then stops with the same
+            # advice instead of replacing the worker forever.
+            print(f"error: {main_guard_advice(what, frame.f_globals.get('__file__', 'the script'))}",
+                  file=sys.stderr, flush=True)
+            os._exit(MAIN_REIMPORT_EXIT)
+        frame = frame.f_back
+    if _RESULTS is not None:
+        raise ConfigError(f"{what} was called inside a bench worker process (by a plugin?); a worker evaluates "
+                          f"pairs and cannot start its own run: call {what} from the main process")
 
 
 def init_worker_process(initializer: Callable | None, initargs: tuple, parent: int | None = None,
@@ -368,8 +398,14 @@ def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, tim
         codes = yield from pool.close()
         if not pool.broken:
             continue
+        if MAIN_REIMPORT_EXIT in codes:
+            raise ConfigError(main_guard_advice("bench.run", sys.argv[0] or "the script"))
         if INIT_FAILED_EXIT in codes:
             raise WorkerDied("the worker processes could not start: their initializer failed (traceback above)")
+        if not pool.started and not pool.timed_out:
+            # Dying before any item started is no item's fault, and a fresh pool dies alike.
+            raise WorkerDied(f"the worker processes died while starting, before any item (exit codes {sorted({c for c in codes if c}, key=str)}); "
+                             "see the messages above, or run with workers=0 to see the error in this process")
         for rest in (r for r in pool.inflight.values() if r):
             culprit = next((i for i in rest if i in pool.timed_out), None)
             if culprit is None and alone:
@@ -405,6 +441,7 @@ class _Pool:
         self.inflight: dict[Any, list[int]] = {}  # future -> its unit's items not delivered yet
         self.running: dict[int, tuple[int, float]] = {}  # item -> (worker pid, start time)
         self.timed_out: set[int] = set()
+        self.started = False  # whether any item started: a pool that breaks before dies while starting
         self.seen: dict[int, Any] = {}  # the worker processes by pid
         self.broken = False
 
@@ -456,6 +493,7 @@ class _Pool:
     def _deliver(self, message: tuple) -> tuple[int, Any] | None:
         kind, idx, value = message
         if kind == "start":
+            self.started = True
             self.running[idx] = (value, time.monotonic())
             return None
         self.running.pop(idx, None)

@@ -3,9 +3,9 @@ records and summaries. Files are written atomically (temporary file, then rename
 an interrupted run never leaves a half-written summary; per-pair records are appended
 to ``pairs.jsonl`` as they finish so a rerun of the same config resumes.
 
-A run folder is locked while a run writes to it (``.lock``, an advisory ``flock``):
-a second identical run waits for the first and then reuses its records instead of
-computing every pair again. A record cut short by a kill (a torn last line) is cut
+A run folder is locked while a run writes to it (``.lock``, ``filelock``): a second
+identical run waits for the first (up to ``--lock-timeout``) and then reuses its
+records instead of computing every pair again. A record cut short by a kill (a torn last line) is cut
 off before the next record is appended, with a message; that pair is evaluated again.
 The run id becomes a single folder name under ``--out`` (characters other than
 letters, digits, ``.``, ``_``, ``-`` and ``+`` become ``_``), so a dataset named
@@ -31,6 +31,10 @@ from bench.config import ConfigError, dump_toml, load_toml
 
 PACKAGES = ("matchbench", "numpy", "torch", "opencv-contrib-python-headless", "kornia", "pandas", "scipy", "numba")
 SUMMARY_FILES = ("pairs.csv", "summary.csv", "summary.md", "summary.tex")
+#: Seconds a run waits for another run of the same config to release the run folder
+#: (``--lock-timeout``): long enough for a typical run to finish, short enough that a
+#: forgotten or hung holder fails with a message instead of waiting forever.
+DEFAULT_LOCK_TIMEOUT = 3600.0
 
 
 class PairFailures(RuntimeError):
@@ -130,38 +134,43 @@ class RunStore:
         return self.dir / "pairs.jsonl"
 
     @contextlib.contextmanager
-    def lock(self, wait: bool = True):
-        """Hold the run folder's lock; another holder makes this wait (or, with ``wait``
-        False, raise :class:`ConfigError`). Where ``fcntl`` is missing it does nothing."""
+    def lock(self, wait: bool = True, timeout: float | None = DEFAULT_LOCK_TIMEOUT):
+        """Hold the run folder's lock; another holder makes this wait up to ``timeout``
+        seconds (None or 0: no limit), then raise :class:`ConfigError` naming the holder
+        and what to do; with ``wait`` False that error comes at once. The lock is
+        ``filelock``'s (an OS lock the kernel drops when its holder dies, also on
+        Windows); who holds it is written beside it (``.lock-holder``) for the message."""
+        from filelock import FileLock, Timeout
+
         check_out_dir(self.root)
         try:
             self.dir.mkdir(exist_ok=True)
         except OSError as exc:
             raise ConfigError(f"{self.dir}: cannot create the run folder ({exc.strerror or exc})") from None
+        lock = FileLock(self.dir / ".lock")
+        holder_file = self.dir / ".lock-holder"
         try:
-            import fcntl
-        except ImportError:  # pragma: no cover - Windows
+            lock.acquire(blocking=False)
+        except Timeout:
+            holder = _read_text(holder_file) or "another process"
+            msg = f"{self.dir}: another run of this config is writing here ({holder})"
+            if not wait:
+                raise ConfigError(f"{msg}; wait for it to finish or choose another --out") from None
+            print(f"[bench] {msg}; waiting for it to finish, then reusing its records"
+                  + (f" (at most {timeout:g} s)" if timeout else ""), file=sys.stderr)
+            try:
+                lock.acquire(timeout=timeout if timeout else -1)
+            except Timeout:
+                raise ConfigError(
+                    f"{msg}, still after {timeout:g} s. If that run is alive, let it finish (its records will be "
+                    "reused) or stop it; else choose another --out, or wait longer with --lock-timeout SECONDS "
+                    "(0: no limit)") from None
+        try:
+            atomic_write(holder_file, f"pid {os.getpid()} on {platform.node()}\n")
             yield
-            return
-        with open(self.dir / ".lock", "a+") as fh:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                fh.seek(0)
-                holder = fh.read().strip() or "another process"
-                msg = f"{self.dir}: another run of this config is writing here ({holder})"
-                if not wait:
-                    raise ConfigError(f"{msg}; wait for it to finish or choose another --out") from None
-                print(f"[bench] {msg}; waiting for it to finish, then reusing its records", file=sys.stderr)
-                fcntl.flock(fh, fcntl.LOCK_EX)
-            fh.seek(0)
-            fh.truncate()
-            fh.write(f"pid {os.getpid()} on {platform.node()}\n")
-            fh.flush()
-            try:
-                yield
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
+        finally:
+            holder_file.unlink(missing_ok=True)
+            lock.release()
 
     def open(self) -> None:
         check_out_dir(self.root)
@@ -247,6 +256,13 @@ class RunStore:
         """Delete stale files (a summary or errors list an earlier attempt left)."""
         for name in names:
             (self.dir / name).unlink(missing_ok=True)
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text().strip()
+    except OSError:
+        return ""
 
 
 def _json_default(obj: Any) -> Any:
