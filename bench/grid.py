@@ -285,16 +285,43 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[st
     return rows
 
 
+def check_grid(spec: GridSpec) -> None:
+    """Everything a cell needs that can be checked without work, for every cell, before
+    the first is trained or evaluated: names, options, datasets and their split, and
+    that each ``weights`` file exists and holds that transform. A mistake in the last
+    cell then fails in seconds instead of after the others ran."""
+    from bench import registry
+    from bench.datasets import load_dataset
+    from bench.evaluate import make_matcher, make_transform
+    from bench.images import ResizePolicy
+
+    for c in spec.matchers:
+        registry.get("matcher", c.name)  # an unknown name lists the known ones
+        make_matcher(c.name, spec.seeds[0] if spec.seeds else 0, c.conf_dict)
+    for c in spec.transforms:
+        cls = registry.get("transform", c.name)
+        where = f"grid: transform {c.label or c.name!r}"
+        if c.weights:
+            if not cls.trainable:
+                raise ConfigError(f"{where}: weights is for a trainable transform; {c.name!r} has nothing to load")
+            if not Path(c.weights).is_file():
+                raise ConfigError(f"{where}: weights file {c.weights!r} not found (from {Path.cwd()}); train one with "
+                                  f"`python -m bench train --transform {c.name}`, or leave weights out to train it")
+            make_transform(c.name, c.conf_dict, c.weights)  # a checkpoint of another transform is refused
+        else:
+            make_transform(c.name, c.conf_dict)
+    resize = ResizePolicy.parse(spec.resize, spec.height, where="grid resize/height")
+    for name in spec.datasets:
+        load_dataset(name, spec.data_root, resize).check_split(spec.split)
+
+
 def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log=None) -> Path:
     """Train, evaluate and report every cell of ``spec``; returns the report folder."""
     from bench import registry
 
     log = log or (lambda msg: print(f"[grid] {msg}", file=sys.stderr))
     registry.load_plugins(spec.plugins)
-    for c in spec.matchers:  # unknown names fail before any work
-        registry.get("matcher", c.name)
-    for c in spec.transforms:
-        registry.get("transform", c.name)
+    check_grid(spec)
     folder = spec.folder
     folder.mkdir(parents=True, exist_ok=True)
     atomic_write(folder / "grid.toml", spec.to_toml())

@@ -114,6 +114,17 @@ def _check_reachable(address: str) -> None:
                            "with `ray start --head`, or leave --ray-address out for a local instance") from None
 
 
+def _require_ray_client(address: str) -> None:
+    """A ``ray://`` address goes through Ray Client, which needs ``grpcio`` (the
+    ``ray[client]`` extra, which ``matchbench[ray]`` installs): say so before any work."""
+    import importlib.util
+
+    if importlib.util.find_spec("grpc") is None:
+        raise RuntimeError(f"--ray-address {address}: a ray:// address connects through Ray Client, which needs "
+                           "grpcio: pip install 'ray[client]' (or 'matchbench[ray]'), or run on a cluster node with "
+                           "--ray-address auto")
+
+
 class RayExecutor:
     """Map over a Ray cluster (or a local Ray instance) with per-actor initialisation.
 
@@ -130,6 +141,8 @@ class RayExecutor:
 
     def __init__(self, address: str | None = None, workers: int | None = None, plugins: Sequence[str] = (),
                  min_batch: int = 4) -> None:
+        if address and address.startswith("ray://"):
+            _require_ray_client(address)
         if address:
             _check_reachable(address)  # before any work: ray.init would retry for minutes
         self.address = address

@@ -413,6 +413,7 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
     import torch
 
     cfg = cfg.resolved()
+    learned_transform_class(cfg.transform)  # a fixed transform is refused before any data is rendered or loaded
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
     _seed_all(cfg.seed)
     if cfg.device in ("auto", "cpu") and not torch.cuda.is_available():

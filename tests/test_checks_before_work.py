@@ -1,0 +1,64 @@
+"""Mistakes anywhere in a command fail before any data is rendered, trained on or
+evaluated (docs/grid.md: every name is checked before work starts)."""
+
+import pytest
+
+from bench.cli import main
+from bench.datasets import cache_dir
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    """A cache of this test's own, so that "nothing rendered" cannot be another test's doing."""
+    monkeypatch.setenv("BENCH_CACHE", str(tmp_path / "cache"))
+
+
+def _rendered() -> list:
+    synth = cache_dir() / "synth"
+    return sorted(synth.rglob("*.png")) if synth.exists() else []
+
+
+def test_grid_refuses_a_missing_weights_file_of_its_last_transform_before_rendering(tmp_path, capsys):
+    config = tmp_path / "exp.toml"
+    config.write_text('datasets = ["synth-tiny"]\nlimit = 2\nmatchers = ["orb"]\n'
+                      'transforms = ["gray", {name = "sumlog-e", weights = "sumlog-e.pt"}]\n')
+    rc = main(["grid", "--config", str(config), "--out", str(tmp_path / "r"), "--quiet", "--no-figures"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "weights file 'sumlog-e.pt' not found" in err and "bench train --transform sumlog-e" in err
+    assert _rendered() == [] and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--transform", "gray", "--dataset", "synth-tiny", "--split", "tset"], "no split 'tset'"),
+    (["--transform", "gray", "--dataset", "synth-tinny"], "unknown dataset 'synth-tinny'"),
+])
+def test_grid_checks_datasets_and_splits_first(tmp_path, capsys, extra, message):
+    rc = main(["grid", "--matcher", "orb", *extra, "--out", str(tmp_path / "r"), "--quiet", "--no-figures"])
+    assert rc == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_grid_refuses_weights_for_a_fixed_transform(tmp_path, capsys):
+    (tmp_path / "w.pt").write_bytes(b"x")
+    config = tmp_path / "exp.toml"
+    config.write_text(f'datasets = ["synth-tiny"]\nmatchers = ["orb"]\n'
+                      f'transforms = [{{name = "gray", weights = "{tmp_path / "w.pt"}"}}]\n')
+    assert main(["grid", "--config", str(config), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert "'gray' has nothing to load" in capsys.readouterr().err
+
+
+def test_train_refuses_a_fixed_transform_before_rendering(tmp_path, capsys):
+    rc = main(["train", "--matcher", "orb", "--transform", "gray", "--dataset", "synth-tiny",
+               "--out", str(tmp_path / "models")])
+    assert rc == 2
+    assert "transform 'gray' has nothing to train; trainable ones: " in capsys.readouterr().err
+    assert _rendered() == [] and not (tmp_path / "models").exists()
+
+
+@pytest.mark.skipif(__import__("importlib.util").util.find_spec("grpc") is not None, reason="Ray Client is installed")
+def test_ray_client_address_without_ray_client_says_what_to_install():
+    from bench.ray_executor import RayExecutor
+
+    with pytest.raises(RuntimeError, match=r"ray:// address connects through Ray Client.*pip install 'ray\[client\]'"):
+        RayExecutor("ray://127.0.0.1:1")
