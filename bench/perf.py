@@ -8,7 +8,7 @@
   harness overhead. Matchers may offer ``warmup()`` (compile seconds), ``perf_suite()``
   (labelled image pairs) and ``profile_stages(img1, img2)`` (seconds per stage); they
   are reported too.
-* ``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add ../base main``):
+* ``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add --detach ../base main``):
   the perf suite is also timed by that checkout's code in a second process on the same
   decoded images, calls alternating between the two (3 warm-ups each, then the median
   of ``--repeat`` calls per pair, at least 5), and the ratio this/baseline is printed
