@@ -159,7 +159,7 @@ def main_run(args: argparse.Namespace) -> int:
     if args.device:
         matcher_conf["device"] = args.device  # a matcher without the option refuses it by name
     with executor_from_args(args):
-        run(
+        table = run(
             args.matcher, args.transform, dataset, split=args.split, map_condition=args.map_condition,
             query_condition=args.query_condition, query_offset=args.query_offset,
             matcher_conf=matcher_conf,
@@ -171,6 +171,7 @@ def main_run(args: argparse.Namespace) -> int:
             pair_timeout=DEFAULT_PAIR_TIMEOUT if args.pair_timeout is None else args.pair_timeout,
             lock_timeout=DEFAULT_LOCK_TIMEOUT if args.lock_timeout is None else args.lock_timeout,
         )
+    print(f"run folder: {table.attrs['run_dir']}")
     return 0
 
 

@@ -166,7 +166,11 @@ def load_toml(path: str | Path) -> dict:
 
 
 def dump_toml(data: Mapping[str, Any]) -> str:
-    """Write a nested dict of scalars/lists/dicts as TOML (enough for resolved configs)."""
+    """Write a nested dict of scalars/lists/dicts as TOML (enough for resolved configs).
+
+    TOML has no null: a key whose value is None is left out, so a reader's
+    ``.get(key)`` gives None back (inside an array, where it cannot be left out, None
+    is written as ``"none"``)."""
     lines: list[str] = []
 
     def scalar(v: Any) -> str:
@@ -181,7 +185,7 @@ def dump_toml(data: Mapping[str, Any]) -> str:
         return _toml_string(str(v))
 
     def table(prefix: str, d: Mapping[str, Any]) -> None:
-        plain = {k: v for k, v in d.items() if not isinstance(v, Mapping)}
+        plain = {k: v for k, v in d.items() if not isinstance(v, Mapping) and v is not None}
         nested = {k: v for k, v in d.items() if isinstance(v, Mapping)}
         if prefix and (plain or not nested):
             lines.append(f"\n[{prefix}]")

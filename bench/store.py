@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import platform
 import re
@@ -48,6 +49,17 @@ class PairFailures(RuntimeError):
         self.failed = failed or []
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of the files :func:`atomic_write` writes: what ``open`` would give (0644 under
+#: the usual umask 022), not ``mkstemp``'s private 0600, so results can be shared.
+FILE_MODE = 0o666 & ~_umask()
+
+
 def atomic_write(path: Path, text: str | bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -55,6 +67,7 @@ def atomic_write(path: Path, text: str | bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(text.encode() if isinstance(text, str) else text)
+        os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -198,7 +211,7 @@ class RunStore:
         with open(self.records_path) as fh:
             for lineno, line in enumerate(fh, 1):
                 try:
-                    rec = json.loads(line)
+                    rec = json.loads(line, object_hook=_missing_as_nan)
                 except json.JSONDecodeError:
                     print(f"[bench] warning: {self.records_path}:{lineno}: unreadable record skipped; "
                           "that pair is evaluated again", file=sys.stderr)
@@ -240,14 +253,14 @@ class RunStore:
     def append(self, records: Iterable[dict]) -> None:
         with open(self.records_path, "a") as fh:
             for rec in records:
-                fh.write(json.dumps(rec, default=_json_default) + "\n")
+                fh.write(record_line(rec))
                 fh.flush()
 
     def rewrite_records(self, records: Iterable[dict]) -> None:
         """Replace ``pairs.jsonl`` (atomically) with ``records``, one per pair in the run's
         pair order: records land in completion order, which depends on the executor and
         the scheduling; a finished run's records do not."""
-        atomic_write(self.records_path, "".join(json.dumps(r, default=_json_default) + "\n" for r in records))
+        atomic_write(self.records_path, "".join(record_line(r) for r in records))
 
     def write(self, name: str, text: str) -> None:
         atomic_write(self.dir / name, text)
@@ -256,6 +269,29 @@ class RunStore:
         """Delete stale files (a summary or errors list an earlier attempt left)."""
         for name in names:
             (self.dir / name).unlink(missing_ok=True)
+
+
+def record_line(rec: dict) -> str:
+    """One line of ``pairs.jsonl``: strict JSON, a missing number (NaN: no position, no
+    pose error) as ``null``, so any JSON reader takes the file."""
+    return json.dumps(_finite_or_none(rec), default=_json_default, allow_nan=False) + "\n"
+
+
+def _finite_or_none(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    if hasattr(obj, "item") and hasattr(obj, "dtype") and getattr(obj, "ndim", 1) == 0:  # a numpy scalar
+        return _finite_or_none(obj.item())
+    return obj
+
+
+def _missing_as_nan(rec: dict) -> dict:
+    """A record read back as it was computed: ``null`` is the NaN it was written from."""
+    return {k: math.nan if v is None else v for k, v in rec.items()}
 
 
 def _read_text(path: Path) -> str:
