@@ -222,6 +222,18 @@ GEOMETRY_NOTE = ("verified inliers (Sampson distance to the true fundamental mat
                  "from the camera poses and intrinsics")
 
 # Columns of pairs.csv that are text even when they look like numbers ("0001", "000123").
+#: The condition-pair label of a pair of two different places (a pairs spec's
+#: ``conditions = "distractor"``): it shows the inlier count a wrong match reaches by
+#: chance, so figures draw it apart from the true pairs and leave it out of their best
+#: and mean.
+DISTRACTOR = "distractor"
+
+
+def is_distractor(conditions: Any) -> bool:
+    """Whether a pair's ``conditions`` label marks it as a distractor (:data:`DISTRACTOR`)."""
+    return str(conditions).strip().lower() == DISTRACTOR
+
+
 PAIR_TEXT_COLUMNS = ("pair_id", "sequence", "conditions", "image1", "image2", "map_frame", "query_frame")
 
 

@@ -1,17 +1,35 @@
 """``bench plot``: the paper's figures from run folders (or grid folders) alone.
 
+Each dataset gets the figures that fit what it has. Routes (many frames per sequence
+and condition pair):
+
 * ``box-<dataset>-<matcher>``: inlier distributions per test sequence and condition
   pair, one box per transform (the paper's Fig. 4);
 * ``route-<dataset>-<matcher>-<sequence>``: inliers along the route, one panel per
   condition pair, with the 10/20/30 thresholds and, under the curves, the stretches
-  each transform drives on dead reckoning (what Table II summarises);
+  each transform drives on dead reckoning (what Table II summarises).
+
+Pairs (one pair per sequence and condition pair: ``robotcar-pairs``, ``hpatches-pairs``):
+
+* ``pairs-<dataset>-<matcher>``: one bar per pair and transform (verified inliers
+  hatched where the pair has ground truth), the best transform of each true pair in
+  bold; distractor pairs (two different places, :data:`bench.datasets.DISTRACTOR`)
+  drawn apart on grey, their best count as the chance line, and left out of the best
+  and of the mean in the legend.
+
+Every dataset:
+
 * ``outputs-<dataset>``: RGB and every transform's output for a map and a query image
   of sample pairs (the paper's Fig. 5);
 * ``proxy-<dataset>-<matcher>-<transform>``: proxy estimate vs actual inliers, copied
   from the training folder of the run's checkpoint (drawn there by ``bench train``).
 
-PNG (200 dpi) and PDF; sized for a paper column (3.5 in) or the page width (7.16 in),
-8 pt text. Each transform keeps its colour in every figure (:func:`transform_colour`).
+PNG (200 dpi) and PDF in one style (:func:`figure_style`, :func:`save_figure`, also
+used for the proxy scatter ``bench train`` draws); sized for a paper column (3.5 in) or
+the page width (7.16 in), 8 pt text. Each transform keeps its colour in every figure
+(:func:`transform_colour`). ``bench plot RUN`` writes into ``RUN/figures`` (a grid
+folder: ``GRID/figures``; several runs: ``results/figures/runs-<hash>``), so one
+run's figures never replace another's.
 """
 
 from __future__ import annotations
@@ -109,7 +127,24 @@ def _groups(runs: list[RunInfo]) -> dict[tuple[str, str], list[RunInfo]]:
     return out
 
 
-def _plt():
+def is_route_run(run: RunInfo) -> bool:
+    """Whether a run's dataset is routes (frames along a traversal: box and route
+    plots) rather than pairs (a bar per pair): its kind's class, through the registry,
+    or where that kind's plugin is not loaded here, whether any sequence and condition
+    pair has more than one pair."""
+    from bench import registry
+    from bench.datasets import RoutesDataset
+
+    kind = str(run.config["dataset"].get("kind", ""))
+    cls = registry.try_get("dataset", kind)[0] if kind in registry.names("dataset") else None
+    if isinstance(cls, type):
+        return issubclass(cls, RoutesDataset)
+    return bool(len(run.pairs) and run.pairs.groupby(["sequence", "conditions"]).size().max() > 1)
+
+
+def figure_style():
+    """``matplotlib.pyplot`` set to the one style of every figure (8 pt text, no top
+    or right spines, tight bounding box, embeddable PDF fonts)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,7 +157,8 @@ def _plt():
     return plt
 
 
-def _save(fig, out: Path, stem: str) -> list[Path]:
+def save_figure(fig, out: Path, stem: str) -> list[Path]:
+    """``out/stem.png`` (200 dpi) and ``out/stem.pdf``, each written atomically."""
     import io
 
     from bench.store import atomic_write
@@ -154,10 +190,11 @@ def _legend(fig, labels: list[str], title: str, ncol: int | None = None) -> None
 
 
 def box_plots(runs: list[RunInfo], out: Path) -> list[Path]:
-    """Inlier distributions per sequence (rows) and condition pair (x), a box per transform."""
-    plt = _plt()
+    """Inlier distributions per sequence (rows) and condition pair (x), a box per
+    transform; routes only (a pairs dataset has one pair per box: :func:`pair_bars`)."""
+    plt = figure_style()
     written = []
-    for (dataset, matcher), group in _groups(runs).items():
+    for (dataset, matcher), group in _groups([r for r in runs if is_route_run(r)]).items():
         seqs = list(dict.fromkeys(s for r in group for s in r.pairs["sequence"].astype(str)))
         conds = list(dict.fromkeys(c for r in group for c in r.pairs["conditions"].astype(str)))
         width = COLUMN_IN if len(conds) * len(group) <= 12 else PAGE_IN
@@ -186,7 +223,88 @@ def box_plots(runs: list[RunInfo], out: Path) -> list[Path]:
         axes[-1, 0].set_xticklabels([c.replace("-", "\n") if len(conds) > 3 else c for c in conds])
         axes[-1, 0].set_xlabel("map / query condition")
         _legend(fig, [r.label for r in group], f"inliers per condition pair: {dataset}, {matcher}")
-        written += _save(fig, out, f"box-{_safe(dataset)}-{_safe(matcher)}")
+        written += save_figure(fig, out, f"box-{_safe(dataset)}-{_safe(matcher)}")
+        plt.close(fig)
+    return written
+
+
+# ----------------------------------------------------------------------------- pairs
+
+
+def pair_bars(runs: list[RunInfo], out: Path, floor: float = DEFAULT_THRESHOLDS[0]) -> list[Path]:
+    """Inliers of every pair, a bar per transform: pairs datasets only.
+
+    True pairs on top, the best transform of each in bold; distractors (two different
+    places) below on grey, never bold, their best count drawn across the true pairs as
+    the chance line (without distractors: the ``floor`` of Table I). Verified inliers
+    (ground truth) are the hatched part of a bar. The legend's mean is over true pairs.
+    """
+    from matplotlib.patches import Patch
+
+    from bench.datasets import is_distractor
+
+    plt = figure_style()
+    written = []
+    for (dataset, matcher), group in _groups([r for r in runs if not is_route_run(r)]).items():
+        ids = list(dict.fromkeys(str(p) for r in group for p in r.pairs["pair_id"]))
+        conditions = {str(p): str(c) for r in group for p, c in zip(r.pairs["pair_id"], r.pairs["conditions"])}
+        true = [i for i in ids if not is_distractor(conditions[i])]
+        wrong = [i for i in ids if is_distractor(conditions[i])]
+        values = {r.label: r.pairs.assign(pair_id=r.pairs["pair_id"].astype(str)).set_index("pair_id") for r in group}
+        n = len(group)
+        slot = 0.16 * n + 0.12  # inches per pair
+        gap = 0.8 if wrong else 0.0  # between the true pairs and the distractors, in slots
+        fig, ax = plt.subplots(figsize=(COLUMN_IN, 0.9 + slot * (len(ids) + gap)), layout="constrained")
+        y_of = {p: k for k, p in enumerate(true)} | {p: len(true) + gap + k for k, p in enumerate(wrong)}
+        bar = 0.8 / n
+        top = 1.0
+        for k, r in enumerate(group):
+            table = values[r.label]
+            colour = transform_colour(r.label)
+            for pid in ids:
+                if pid not in table.index:
+                    continue
+                row = table.loc[pid]
+                y = y_of[pid] - 0.4 + bar * (k + 0.5)
+                inl = float(row["inliers"]) if pd.notna(row["inliers"]) else 0.0
+                top = max(top, inl)
+                ax.barh(y, inl, height=bar * 0.9, color=colour, edgecolor="black", linewidth=0.4,
+                        alpha=0.55 if pid in wrong else 1.0)
+                if "verified_inliers" in table and pd.notna(row.get("verified_inliers")):
+                    ax.barh(y, float(row["verified_inliers"]), height=bar * 0.9, color="none", edgecolor="black",
+                            linewidth=0, hatch="/////")
+                best = pid in true and inl > 0 and inl >= max(
+                    float(values[o.label].loc[pid, "inliers"]) for o in group if pid in values[o.label].index)
+                ax.text(inl, y, f" {inl:g}", va="center", ha="left", fontsize=6, fontweight="bold" if best else "normal")
+        chance_counts = [float(values[r.label].loc[p, "inliers"]) for r in group for p in wrong
+                         if p in values[r.label].index and pd.notna(values[r.label].loc[p, "inliers"])]
+        chance, chance_label = (max(chance_counts), "best distractor") if chance_counts else (floor, "inlier floor")
+        if true:
+            ax.plot([chance, chance], [-0.5, len(true) - 0.5], color="0.3", linestyle=(0, (2, 2)), linewidth=0.7)
+            ax.text(chance, -0.55, f"{chance_label}: {chance:g}", fontsize=6, ha="center", va="bottom", color="0.3")
+        if wrong:
+            ax.axhspan(len(true) + gap - 0.5, len(ids) + gap - 0.5, color="0.92", zorder=0, linewidth=0)
+            ax.text(0, len(true) - 0.5 + gap / 2, " distractors below: a wrong place (chance level)", fontsize=6,
+                    ha="left", va="center", color="0.3", style="italic")
+        show_cond = len({conditions[p] for p in true}) > 1
+        ax.set_yticks([y_of[p] for p in ids])
+        ax.set_yticklabels([f"{p} ({conditions[p]})" if show_cond and p in true else p for p in ids])
+        ax.set_ylim(len(ids) + gap - 0.5, -0.9)
+        ax.set_xlim(0, top * 1.2)
+        ax.set_xlabel("inliers" + (" (hatched: verified by ground truth)" if any(
+            "verified_inliers" in t for t in values.values()) else ""))
+        ax.grid(axis="x", linewidth=0.3, alpha=0.5)
+        handles = []
+        for r in group:
+            own = values[r.label]
+            mean = own.loc[[p for p in true if p in own.index], "inliers"].astype(float).mean()
+            handles.append(Patch(facecolor=transform_colour(r.label), edgecolor="black", linewidth=0.5,
+                                 label=f"{r.label}: mean {mean:.1f}"))
+        conds = sorted({conditions[p] for p in true})
+        fig.legend(handles=handles, loc="outside upper center", ncol=min(n, 3), frameon=False, handlelength=1.2,
+                   title=f"inliers per pair: {dataset}, {matcher}; mean over {len(true)} true pairs"
+                         + (f" ({', '.join(conds)})" if len(conds) == 1 else ""), title_fontsize=7)
+        written += save_figure(fig, out, f"pairs-{_safe(dataset)}-{_safe(matcher)}")
         plt.close(fig)
     return written
 
@@ -217,11 +335,12 @@ def _stretches(ok: np.ndarray) -> list[tuple[int, int]]:
 
 
 def route_plots(runs: list[RunInfo], out: Path, thresholds=DEFAULT_THRESHOLDS) -> list[Path]:
-    """Inliers along each test route, a panel per condition pair, dead-reckoning stretches below."""
-    plt = _plt()
+    """Inliers along each test route, a panel per condition pair, dead-reckoning
+    stretches below; routes only (pairs have no route to drive along)."""
+    plt = figure_style()
     written = []
     shades = np.linspace(0.25, 0.9, len(thresholds))  # darker bar: failing a lower threshold
-    for (dataset, matcher), group in _groups(runs).items():
+    for (dataset, matcher), group in _groups([r for r in runs if is_route_run(r)]).items():
         have = [r for r in group if (r.pairs["query_index"] >= 0).any()]
         if not have:
             continue
@@ -272,7 +391,7 @@ def route_plots(runs: list[RunInfo], out: Path, thresholds=DEFAULT_THRESHOLDS) -
             _legend(fig, [r.label for r in have],
                     f"inliers along {seq} ({dataset}, {matcher}); dashed: {'/'.join(map(str, thresholds))} inliers; "
                     "bars: dead reckoning below them (darker = lower)")
-            written += _save(fig, out, f"route-{_safe(dataset)}-{_safe(matcher)}-{_safe(seq)}")
+            written += save_figure(fig, out, f"route-{_safe(dataset)}-{_safe(matcher)}-{_safe(seq)}")
             plt.close(fig)
     return written
 
@@ -282,8 +401,13 @@ def route_plots(runs: list[RunInfo], out: Path, thresholds=DEFAULT_THRESHOLDS) -
 
 def _sample_pairs(runs: list[RunInfo], n: int) -> list[str]:
     """Pair ids to show: the first pair of the ``n`` condition pairs with the fewest
-    inliers on average over the runs (appearance change is what the figure is about)."""
+    inliers on average over the runs (appearance change is what the figure is about).
+    Distractors are left out: two different places show no appearance change."""
+    from bench.datasets import is_distractor
+
     both = pd.concat([r.pairs[["pair_id", "conditions", "inliers"]] for r in runs])
+    true = both[~both["conditions"].map(is_distractor)]
+    both = true if len(true) else both
     order = both.groupby("conditions", sort=False)["inliers"].mean().sort_values().index[:n]
     first = runs[0].pairs
     return [str(first.loc[first["conditions"] == c, "pair_id"].iloc[len(first.loc[first["conditions"] == c]) // 2]) for c in order]
@@ -296,7 +420,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
     from bench.images import ResizePolicy, read_rgb, resize_rgb
     from bench.pairs import test_pairs
 
-    plt = _plt()
+    plt = figure_style()
     written = []
     by_ds: dict[str, list[RunInfo]] = {}
     for r in runs:
@@ -359,7 +483,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
                     if 2 * j + k == 0:
                         ax.set_ylabel(name.replace("-", "-\n", 1) if len(name) > 9 else name, fontsize=7)
         fig.subplots_adjust(wspace=wspace, hspace=hspace, left=left, right=right, top=top, bottom=bottom)
-        written += _save(fig, out, f"outputs-{_safe(dataset)}")
+        written += save_figure(fig, out, f"outputs-{_safe(dataset)}")
         plt.close(fig)
     return written
 
@@ -382,27 +506,44 @@ def proxy_figures(runs: list[RunInfo], out: Path) -> list[Path]:
             print(f"[plot] {stem}: no {src} (trained elsewhere?); skipped", file=sys.stderr)
             continue
         out.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src, out / f"{stem}.png")
-        written.append(out / f"{stem}.png")
+        for ext in ("png", "pdf"):  # the PDF where the training folder has one (drawn by this version)
+            if src.with_suffix(f".{ext}").is_file():
+                shutil.copyfile(src.with_suffix(f".{ext}"), out / f"{stem}.{ext}")
+                written.append(out / f"{stem}.{ext}")
     return written
 
 
 # ----------------------------------------------------------------------------- entry points
 
 FIGURES: dict[str, Callable[[list[RunInfo], Path], list[Path]]] = {
-    "box": box_plots, "route": route_plots, "outputs": output_grid, "proxy": proxy_figures,
+    "box": box_plots, "route": route_plots, "pairs": pair_bars, "outputs": output_grid, "proxy": proxy_figures,
 }
 
 
-def draw(paths: list[str | Path], out: Path, kinds=tuple(FIGURES)) -> list[Path]:
+def draw(paths: list[str | Path], out: Path, kinds=tuple(FIGURES), progress: bool = False) -> list[Path]:
     """Every figure of ``kinds`` for run or grid folders ``paths`` into ``out``."""
+    from tqdm import tqdm
+
     runs = load_runs(paths)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for kind in kinds:
+    bar = tqdm(kinds, desc="figures", unit="kind", disable=not progress, file=sys.stderr)
+    for kind in bar:
+        bar.set_postfix_str(kind)
         written += FIGURES[kind](runs, out)
     return written
+
+
+def default_out(paths: list[str | Path]) -> Path:
+    """Where ``bench plot`` writes without ``--out``: a grid's or a run's own
+    ``figures/`` for one folder, else ``results/figures/runs-<hash of the folders' names>``:
+    one run's figures never replace another's."""
+    from bench.config import stable_hash
+
+    if len(paths) == 1:
+        return Path(paths[0]) / "figures"
+    return Path("results") / "figures" / f"runs-{stable_hash(sorted(Path(p).resolve().name for p in paths))}"
 
 
 def grid_figures(folder: Path, log=print) -> list[Path]:
@@ -413,18 +554,18 @@ def grid_figures(folder: Path, log=print) -> list[Path]:
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", help="run folders (results/<run-id>) and/or grid folders (results/grid-<hash>)")
-    p.add_argument("--out", help="figures folder (default: <grid>/figures for one grid folder, else results/figures)")
+    p.add_argument("--out", help="figures folder (default: RUN/figures or GRID/figures for one folder, else "
+                                 "results/figures/runs-<hash> of the folders given)")
     p.add_argument("--figure", action="append", choices=sorted(FIGURES), default=[],
-                   help="which figures (repeatable; default all)")
+                   help="which figures (repeatable; default all that fit each dataset: box and route for routes, "
+                        "pairs for pairs datasets, outputs and proxy for both)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.out:
-        out = Path(args.out)
-    elif len(args.runs) == 1 and (Path(args.runs[0]) / "cells.csv").is_file():
-        out = Path(args.runs[0]) / "figures"
-    else:
-        out = Path("results") / "figures"
-    for path in draw(args.runs, out, tuple(args.figure) or tuple(FIGURES)):
+    out = Path(args.out) if args.out else default_out(args.runs)
+    written = draw(args.runs, out, tuple(args.figure) or tuple(FIGURES), progress=not args.quiet)
+    for path in written:
         print(path)
+    print(f"[plot] {len(written)} figure files in {out}", file=sys.stderr)  # stdout: the files, one a line
     return 0

@@ -67,19 +67,17 @@ def describe(report: dict) -> str:
 
 def save_fidelity(folder: Path, pred: np.ndarray, actual: np.ndarray, kinds: np.ndarray, title: str,
                   stem: str = "fidelity") -> dict:
-    """Write ``<stem>.json`` (:func:`fidelity_report`) and ``<stem>.png`` (the paper's Fig. 3,
+    """Write ``<stem>.json`` (:func:`fidelity_report`) and ``<stem>.png``/``.pdf`` (the paper's Fig. 3,
     one colour per pair kind, r within each kind in the legend)."""
-    import matplotlib
+    from bench.plot import COLUMN_IN, figure_style, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = figure_style()
     pred, actual, kinds = (np.asarray(x).ravel() for x in (pred, actual, kinds))
     folder.mkdir(parents=True, exist_ok=True)
     stats = fidelity_report(pred, actual, kinds)
     stats["title"] = title
     atomic_write(folder / f"{stem}.json", json.dumps(stats, indent=1))
-    fig, ax = plt.subplots(figsize=(4.2, 4.0), dpi=120)
+    fig, ax = plt.subplots(figsize=(COLUMN_IN, COLUMN_IN * 0.95), layout="constrained")
     for k, s in stats["by_kind"].items():
         m = kinds == k
         ax.scatter(actual[m], pred[m], s=8, alpha=0.6, color=_COLOURS[k],
@@ -93,7 +91,6 @@ def save_fidelity(folder: Path, pred: np.ndarray, actual: np.ndarray, kinds: np.
     ax.set_title(f"{title}\nr={stats['pearson_r']:.3f}  rho={stats['spearman_rho']:.3f}  RMSE={stats['rmse']:.1f}",
                  fontsize=8)
     ax.legend(fontsize=6, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(folder / f"{stem}.png")
+    save_figure(fig, folder, stem)  # PNG (200 dpi) and PDF, the style of every figure
     plt.close(fig)
     return stats
