@@ -37,82 +37,114 @@ def configure_list(p: argparse.ArgumentParser) -> None:
 
 
 def main_list(args: argparse.Namespace) -> int:
+    import fnmatch
+
     from bench import registry
     from bench.config import load_toml
     from bench.datasets import spec_paths
 
     registry.load_plugins(args.plugin)
+    found = {kind: registry.names(kind, args.pattern) for kind in ("matcher", "transform", "dataset")}
+    specs = {name: path for name, path in spec_paths().items() if fnmatch.fnmatch(name, args.pattern)}
+    if not any(found.values()) and not specs:
+        import difflib
+
+        every = sorted({*registry.names("matcher"), *registry.names("transform"), *registry.names("dataset"),
+                        *spec_paths()})
+        close = difflib.get_close_matches(args.pattern, every, n=3, cutoff=0.5)
+        hint = f" Did you mean: {', '.join(close)}?" if close else ""
+        print(f"error: no matcher, transform, dataset kind or dataset spec matches {args.pattern!r}.{hint} "
+              "`python -m bench list` shows every name; patterns are fnmatch globs ('s*', '*sift*')", file=sys.stderr)
+        return 1
+    # One name column for every section, as wide as the longest name shown.
+    width = max(14, *(len(n) for names in (*found.values(), specs) for n in names)) + 1
     avail: dict[tuple[str, str], str | None] = {}
-    print("Matchers")
-    for name in registry.names("matcher", args.pattern):
+    heading = _headings()
+    if found["matcher"]:
+        heading("Matchers")
+    for name in found["matcher"]:
         cls, err = registry.try_get("matcher", name)
         reason = err or cls.availability()
         avail[("matcher", name)] = reason
         if cls is None:
-            print(f"  {name:14s} unavailable: {reason}")
+            print(f"  {name:{width}s}unavailable: {reason}")
             continue
         flags = [f"input: {cls.input_kind}", "differentiable" if cls.differentiable else "not differentiable"]
         if cls.needs_gpu:
             flags.append("needs GPU")
-        print(f"  {name:14s} {cls.description}")
-        print(f"  {'':14s} [{'; '.join(flags)}] {'available' if not reason else 'UNAVAILABLE: ' + reason}")
-    print("\nTransforms")
-    for name in registry.names("transform", args.pattern):
+        print(f"  {name:{width}s}{cls.description}")
+        print(f"  {'':{width}s}[{'; '.join(flags)}] {'available' if not reason else 'UNAVAILABLE: ' + reason}")
+    if found["transform"]:
+        heading("Transforms")
+    for name in found["transform"]:
         cls, err = registry.try_get("transform", name)
         reason = err or (cls.availability() if cls else None)
         avail[("transform", name)] = reason
         if cls is None:
-            print(f"  {name:14s} unavailable: {reason}")
+            print(f"  {name:{width}s}unavailable: {reason}")
             continue
         flags = ["trainable" if cls.trainable else "fixed", "pairwise" if cls.pairwise else "per-image",
                  "differentiable" if cls.differentiable else "not differentiable"]
-        print(f"  {name:14s} {cls.description}")
-        print(f"  {'':14s} [{'; '.join(flags)}] {'available' if not reason else 'UNAVAILABLE: ' + reason}")
-    print("\nDataset kinds")
-    for name in registry.names("dataset", args.pattern):
+        print(f"  {name:{width}s}{cls.description}")
+        print(f"  {'':{width}s}[{'; '.join(flags)}] {'available' if not reason else 'UNAVAILABLE: ' + reason}")
+    if found["dataset"]:
+        heading("Dataset kinds")
+    for name in found["dataset"]:
         cls, err = registry.try_get("dataset", name)
-        print(f"  {name:14s} {cls.description if cls else 'unavailable: ' + str(err)}")
-    print("\nDatasets (specs)")
-    import fnmatch
-
-    for name, path in spec_paths().items():
-        if not fnmatch.fnmatch(name, args.pattern):
-            continue
+        print(f"  {name:{width}s}{cls.description if cls else 'unavailable: ' + str(err)}")
+    if specs:
+        heading("Datasets (specs)")
+    for name, path in specs.items():
         try:
             spec = load_toml(path)
-            print(f"  {name:14s} [{spec.get('kind', '?')}] {spec.get('description', '')}"
+            print(f"  {name:{width}s}[{spec.get('kind', '?')}] {spec.get('description', '')}"
                   + (f" (licence: {spec['licence']})" if spec.get("licence") else ""))
         except ConfigError as exc:
-            print(f"  {name:14s} broken spec: {exc}")
+            print(f"  {name:{width}s}broken spec: {exc}")
     ms = [n for (k, n) in avail if k == "matcher"]
     ts = [n for (k, n) in avail if k == "transform"]
     if ms and ts:
         print("\nValid transform x matcher pairs (every transform outputs gray uint8 for every matcher;"
               " '-' = one of the two is unavailable here)")
-        width = max(len(t) for t in ts) + 2
-        print(" " * width + " ".join(f"{m:>7s}" for m in ms))
+        tw = max(len(t) for t in ts) + 2
+        cw = [max(7, len(m)) for m in ms]
+        print(" " * tw + " ".join(f"{m:>{w}s}" for m, w in zip(ms, cw)))
         for t in ts:
             cells = ["yes" if not avail[("matcher", m)] and not avail[("transform", t)] else "-" for m in ms]
-            print(f"{t:{width}s}" + " ".join(f"{c:>7s}" for c in cells))
+            print(f"{t:{tw}s}" + " ".join(f"{c:>{w}s}" for c, w in zip(cells, cw)))
     return 0
+
+
+def _headings():
+    """``heading(title)``: prints the title, after a blank line unless it is the first."""
+    printed = []
+
+    def heading(title: str) -> None:
+        print(("\n" if printed else "") + title)
+        printed.append(title)
+
+    return heading
 
 
 # ----------------------------------------------------------------------------- run
 
 
 def configure_run(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--matcher", default="orb")
-    p.add_argument("--transform", default="gray")
+    p.add_argument("--matcher", default="orb", help="front end (registry name; `bench list` shows them)")
+    p.add_argument("--transform", default="gray", help="RGB-to-gray transform (registry name)")
     p.add_argument("--dataset", default=None, help="spec name or path (default: the synthetic routes, 'synth')")
     p.add_argument("--split", default="test", help="which pairs (default test); unknown names list the valid ones")
     p.add_argument("--set", action="append", default=[], dest="dataset_set", metavar="KEY=VALUE",
                    help="override a dataset spec field, e.g. --set routes=0001,0002 or "
                         "--set protocol.max_distance_m=10 (docs/datasets.md, Overriding spec fields)")
-    p.add_argument("--map-condition")
-    p.add_argument("--query-condition")
+    p.add_argument("--map-condition", help="routes: the map images' condition (with --query-condition; default: "
+                                            "the spec's condition pairs)")
+    p.add_argument("--query-condition", help="routes: the query images' condition (with --map-condition)")
     p.add_argument("--query-offset", type=int, help="query frame = map frame + offset (routes; spec default 1)")
-    p.add_argument("--matcher-opt", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--transform-opt", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--matcher-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="matcher option (repeatable); an unknown key lists the valid ones")
+    p.add_argument("--transform-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="transform option (repeatable)")
     p.add_argument("--weights", help="checkpoint of a trainable transform")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
     p.add_argument("--train-dataset", help="where a learned transform is trained (default: this dataset if it has "
@@ -128,8 +160,8 @@ def configure_run(p: argparse.ArgumentParser) -> None:
                    help="wait at most this long for another run of the same config to release the run folder "
                         "(default 3600; 0: no limit)")
     p.add_argument("--device", help="torch device of a matcher with a 'device' option (kornia-*): auto, cpu, cuda")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="results", help="results folder (default: results/)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the matcher's randomness (RANSAC)")
+    p.add_argument("--out", default="results", help="results folder")
     p.add_argument("--data-root", help="folder that relative dataset roots resolve against")
     p.add_argument("--resize", help="HxW: resize every image to exactly this size")
     p.add_argument("--height", type=int, help="resize to this height keeping the aspect ratio")
@@ -178,6 +210,29 @@ def main_run(args: argparse.Namespace) -> int:
 LOCAL = {"list": (configure_list, main_list), "run": (configure_run, main_run)}
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Help that shows each option's default, as argparse's ArgumentDefaultsHelpFormatter
+    does, except where there is none to show (None, off, empty) or the help already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        nothing = default is None or default is False or default == [] or default == argparse.SUPPRESS
+        if (nothing or "default" in text.lower()
+                or not (action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE))):
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, (list, tuple)) else "%(default)s"
+        return f"{text} (default: {shown})"
+
+
+def _every_parser(parser: argparse.ArgumentParser):
+    yield parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                yield from _every_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from bench import __version__
 
@@ -198,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
                     raise
                 p.set_defaults(_unavailable=f"'{name}' is not available in this build: it needs the package "
                                             f"{exc.name!r} (pip install {exc.name})")
+    for p in _every_parser(parser):  # nested subcommands (data synth) too, whichever module made them
+        p.formatter_class = DefaultsHelpFormatter
     return parser
 
 

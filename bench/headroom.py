@@ -94,15 +94,16 @@ def search(matcher: str, dataset: str | None = None, *, split: str = "train", ma
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    parser.add_argument("--matcher", required=True)
-    parser.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--matcher", required=True, help="front end whose inliers the weights are searched for")
+    parser.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE",
+                        help="matcher option (repeatable)")
     parser.add_argument("--dataset", default=None, help="dataset name or spec (default: synth)")
-    parser.add_argument("--data-root", default=None)
+    parser.add_argument("--data-root", default=None, help="folder that relative dataset roots resolve against")
     parser.add_argument("--split", default="train", help="split searched on (default: train; report on test)")
     parser.add_argument("--pairs", type=int, default=40, help="cross-condition pairs sampled for the search")
     parser.add_argument("--step", type=float, default=0.5, help="grid step over [-1, 1] per weight")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the pair sample and the matcher")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
 

@@ -38,7 +38,7 @@ import time
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", action="append", default=[], help="matcher to time (repeatable)")
-    p.add_argument("--transform", default="gray")
+    p.add_argument("--transform", default="gray", help="transform applied before matching")
     p.add_argument("--dataset", default=None, help="default: synth when it renders here, else robotcar-pairs")
     p.add_argument("--pairs", type=int, default=None,
                    help="number of pairs to time (default 20; --training: 32 training pairs)")
@@ -398,11 +398,17 @@ def main(args: argparse.Namespace) -> int:
         print("\n".join(compare_executors(args.matcher[0] if args.matcher else "orb", args.transform,
                                           args.dataset or _default_dataset(), args.workers, args.repeat)))
         return 0
-    for name in args.matcher:
-        out += full_run_lines(name, args) if args.full_run else perf_matcher(name, args)
-    if args.synth:
-        from bench.synth import perf_report
+    from tqdm import tqdm
 
-        out += ["== synthetic renderer", perf_report()]
+    steps = [*args.matcher, *(["synthetic renderer"] if args.synth else [])]
+    bar = tqdm(steps, desc="perf", unit="step", file=sys.stderr)
+    for step in bar:
+        bar.set_postfix_str(step)
+        if step in args.matcher:
+            out += full_run_lines(step, args) if args.full_run else perf_matcher(step, args)
+        else:
+            from bench.synth import perf_report
+
+            out += ["== synthetic renderer", perf_report()]
     print("\n".join(out))
     return 0

@@ -332,8 +332,9 @@ def write_run_summaries(store, pairs: pd.DataFrame, config: dict) -> None:
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", help="run folders (results/<run-id>)")
-    p.add_argument("--format", choices=["md", "csv", "tex"], default="md")
-    p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS))
+    p.add_argument("--format", choices=["md", "csv", "tex"], default="md", help="output format")
+    p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS),
+                   help="Table II: inlier counts below which a query frame is on dead reckoning")
     p.add_argument("--output", help="write to this file instead of stdout")
     p.add_argument("--inlier-floor", type=float, default=CHANCE_INLIERS,
                    help=f"Table I: mark means below this as chance level, never bold (default {CHANCE_INLIERS}; 0: off)")

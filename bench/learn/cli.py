@@ -23,10 +23,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
                         help="quick: ~10 min on 2 CPU cores; paper: Adam lr 1e-4, batch 8, 10 epochs, all pairs")
     parser.add_argument("--epochs", type=int, default=None, help="transform epochs (stage 2)")
     parser.add_argument("--proxy-epochs", type=int, default=None, help="proxy pre-training epochs (stage 1)")
-    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument("--batch-size", type=int, default=None, help="pairs per training step (preset default)")
     parser.add_argument("--lr", type=float, default=None, help="learning rate of the transform, times its lr_scale (SumLog's three weights: 20), "
                         "and of the proxy unless --proxy-lr")
-    parser.add_argument("--proxy-lr", type=float, default=None)
+    parser.add_argument("--proxy-lr", type=float, default=None, help="learning rate of the proxy (default: --lr)")
     parser.add_argument("--cross-weight", type=float, default=None,
                         help="weight of cross-condition pairs in the proxy loss (preset default)")
     parser.add_argument("--max-pairs", type=int, default=None, help="subsample training pairs (0 = all)")
@@ -42,8 +42,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--surrogate-grid", action="append", default=[], metavar="KEY=V1,V2,...",
                         help="with --objective direct: print the surrogate's fidelity on the training split's "
                              "validation pairs (Gray) for each value, and exit without training")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                        help="torch device (auto: CUDA when torch sees one)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, sampling and the matcher")
     parser.add_argument("--workers", type=int, default=0, help="label worker processes (0 = one per CPU, -1 = in process)")
     parser.add_argument("--out", default=None, help="models folder (default ${BENCH_CACHE:-~/.cache/matchbench}/models)")
     parser.add_argument("--no-resume", action="store_true", help="start over instead of resuming a partial run")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.config import load_toml
+from bench.config import ConfigError, load_toml
 from bench.datasets import cache_dir
 
 ALL_CONDITIONS = ["clone", "morning", "sunset", "overcast", "night"]
@@ -18,20 +18,26 @@ ALL_CONDITIONS = ["clone", "morning", "sunset", "overcast", "night"]
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="data_command", required=True)
-    s = sub.add_parser("synth", help="render the synthetic VKITTI-like routes (resumable)")
-    s.add_argument("--preset", default="default", choices=["default", "small", "tiny"])
+    synth_help = "render the synthetic VKITTI-like routes (resumable)"
+    s = sub.add_parser("synth", help=synth_help,
+                       description=f"{synth_help}: every route under every condition, with depth, poses and "
+                                   "intrinsics (docs/synthetic.md). Frames already rendered are kept.")
+    s.add_argument("--preset", default="default", choices=["default", "small", "tiny"],
+                   help="default: 3 routes x 100 frames; small: 2 x 30; tiny: 2 x 4 (tests)")
     s.add_argument("--routes", type=int, default=None, help="number of routes (worlds)")
     s.add_argument("--frames", type=int, default=None, help="frames per route")
     s.add_argument("--conditions", nargs="+", default=None, help=f"default: {' '.join(ALL_CONDITIONS)}")
     s.add_argument("--size", default=None, help="HxW, default 192x640")
-    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--seed", type=int, default=None, help="world seed (default: the preset's)")
     s.add_argument("--repeat-traversals", action="store_true",
                    help="non-clone conditions get their own nearby drive (own poses)")
     s.add_argument("--out", default=None, help="dataset folder (default: the cache folder the dataset spec uses)")
-    v = sub.add_parser("show", help="contact sheet of one frame under every condition plus depth")
+    show_help = "contact sheet of one frame under every condition plus depth"
+    v = sub.add_parser("show", help=show_help,
+                       description=f"{show_help}, rendered first if missing; the route must be one the spec lists.")
     v.add_argument("dataset", help="dataset name (datasets_spec/<name>.toml) or a spec path")
     v.add_argument("--route", required=True, help="route name or index")
-    v.add_argument("--frame", type=int, required=True)
+    v.add_argument("--frame", type=int, required=True, help="frame index along the route")
     v.add_argument("--out", default=None, help="PNG path (default: <dataset>_<route>_<frame>.png)")
 
 
@@ -91,7 +97,15 @@ def _show(args) -> int:
     if not root.is_absolute():
         root = spec_file.parent / root
     routes = spec["routes"]
-    route = routes[int(args.route)] if args.route.isdigit() and args.route not in routes else args.route
+    route = args.route
+    if route.isdigit() and route not in routes and int(route) < len(routes):
+        route = routes[int(route)]
+    if route not in routes:
+        raise ConfigError(f"data show: {spec_file} lists no route {args.route!r}; its routes are "
+                          f"{', '.join(routes)} (or their index, 0 to {len(routes) - 1})")
+    frames = spec.get("frames")
+    if isinstance(frames, int) and not 0 <= args.frame < frames:
+        raise ConfigError(f"data show: --frame {args.frame}: {spec_file} has frames 0 to {frames - 1}")
     conds = spec["conditions"]
     gen = dict(spec.get("generate", {}))
     fn = gen.pop("function", None)
