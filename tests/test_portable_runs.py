@@ -71,3 +71,29 @@ def test_a_plugin_file_in_two_folders_gives_one_run_id_and_its_edit_another(tmp_
                        verbose=False, plugins=(str(plugin),))
         ids.append(df.attrs["run_id"])
     assert ids[0] == ids[1] != ids[2]
+
+
+def test_two_checkouts_give_one_run_id(tmp_path):
+    """The shipped sample evaluated from two copies of the code (another folder, as a
+    second clone or worktree of the same commit would be) gets one run id."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    skip = shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc")
+    ids = []
+    for name in ("clone-a", "deeper/clone-b"):
+        checkout = tmp_path / name
+        for part in ("bench", "matchers", "transforms", "datasets_spec"):
+            shutil.copytree(ROOT / part, checkout / part, ignore=skip)
+        env = {**os.environ, "PYTHONPATH": str(checkout), "BENCH_CACHE": str(tmp_path / f"cache-{len(ids)}")}
+        proc = subprocess.run([sys.executable, "-m", "bench", "run", "--dataset", "robotcar-pairs", "--limit", "1",
+                               "--height", "96", "--workers", "0", "--quiet", "--out", str(tmp_path / "res")],
+                              cwd=checkout, env=env, capture_output=True, text=True, timeout=300, check=False)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        line = next(x for x in proc.stdout.splitlines() if x.startswith("run folder: "))
+        assert line.startswith(f"run folder: {tmp_path / 'res'}")
+        ids.append(Path(line.removeprefix("run folder: ")).name)
+    assert ids[0] == ids[1]
