@@ -141,10 +141,10 @@ class RayExecutor:
 
     def __init__(self, address: str | None = None, workers: int | None = None, plugins: Sequence[str] = (),
                  min_batch: int = 4) -> None:
-        if address and address.startswith("ray://"):
-            _require_ray_client(address)
         if address:
             _check_reachable(address)  # before any work: ray.init would retry for minutes
+        if address and address.startswith("ray://"):
+            _require_ray_client(address)
         self.address = address
         self.workers = workers
         self.min_batch = max(1, int(min_batch))

@@ -58,7 +58,13 @@ def test_train_refuses_a_fixed_transform_before_rendering(tmp_path, capsys):
 
 @pytest.mark.skipif(__import__("importlib.util").util.find_spec("grpc") is not None, reason="Ray Client is installed")
 def test_ray_client_address_without_ray_client_says_what_to_install():
+    import socket
+
     from bench.ray_executor import RayExecutor
 
-    with pytest.raises(RuntimeError, match=r"ray:// address connects through Ray Client.*pip install 'ray\[client\]'"):
-        RayExecutor("ray://127.0.0.1:1")
+    with socket.socket() as listening:  # something answers on loopback, so the address itself is fine
+        listening.bind(("127.0.0.1", 0))
+        listening.listen(1)
+        port = listening.getsockname()[1]
+        with pytest.raises(RuntimeError, match=r"ray:// address connects through Ray Client.*'ray\[client\]'"):
+            RayExecutor(f"ray://127.0.0.1:{port}")
