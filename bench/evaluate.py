@@ -27,7 +27,7 @@ from bench.images import ImageError, ResizePolicy, exif_orientation, read_rgb, r
 from bench.matching import FeatureCache, MatchResult
 from bench.metrics import ground_truth_metrics
 from bench.plugins import build_matcher, transform_class
-from bench.store import SUMMARY_FILES, PairFailures, RunStore, provenance
+from bench.store import DEFAULT_LOCK_TIMEOUT, SUMMARY_FILES, PairFailures, RunStore, provenance
 
 
 class MatchResultError(ValueError):
@@ -328,7 +328,8 @@ def resolve(
 def run(
     matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None, *, workers: int | None = None,
     out: str | Path = "results", progress: bool = True, verbose: bool = True, fail_fast: bool = False,
-    pair_timeout: float | None = DEFAULT_PAIR_TIMEOUT, **kwargs: Any,
+    pair_timeout: float | None = DEFAULT_PAIR_TIMEOUT, lock_timeout: float | None = DEFAULT_LOCK_TIMEOUT,
+    **kwargs: Any,
 ) -> pd.DataFrame:
     """Evaluate ``transform`` x ``matcher`` on a dataset's test split.
 
@@ -346,10 +347,17 @@ def run(
     ``fail_fast`` the run stops at the first failure instead. A pair still running in a
     worker after ``pair_timeout`` seconds (None or 0: no limit) fails as ``PairTimeout``
     and its worker is replaced; pairs run in this process (``workers=0``) have no limit.
+    Another run of the same config writing to the same folder is waited for up to
+    ``lock_timeout`` seconds (None or 0: no limit), then a :class:`ConfigError` says who holds it.
+
+    Worker processes re-import the calling script: call this under
+    ``if __name__ == "__main__":`` (a call from a script's top level inside a starting
+    worker is refused with that advice instead of waiting on its parent's lock).
     """
     from bench import report
-    from bench.executor import plan_workers
+    from bench.executor import check_not_in_worker, plan_workers
 
+    check_not_in_worker("bench.run")
     plan_workers(workers, 1)  # a bad count fails before any work
     if pair_timeout is not None and (isinstance(pair_timeout, bool) or not pair_timeout >= 0):
         raise ConfigError(f"--pair-timeout {pair_timeout}: expected seconds > 0, or 0 for no limit")
@@ -360,11 +368,11 @@ def run(
     # Which images pair up and their ground truth are part of a run's identity: a spec
     # edit that re-pairs frames or changes ground truth must not reuse old records.
     config["protocol"]["pairs_digest"] = stable_hash(
-        [(p.pair_id, p.image1, p.image2, _plain(p.gt)) for p in pairs], 12)
-    config_hash = stable_hash(config)
+        [(p.pair_id, ds.portable_path(p.image1), ds.portable_path(p.image2), _portable_gt(ds, p.gt)) for p in pairs], 12)
+    config_hash = stable_hash(run_identity(config, ds))
     run_id = f"{ds.name}-{matcher}-{transform}-{config_hash}"
     store = RunStore(Path(out), run_id, config, config_hash)
-    with store.lock(wait=True):
+    with store.lock(wait=True, timeout=lock_timeout):
         store.open()
         done = store.finished()
         todo = [p for p in pairs if p.pair_id not in done]
@@ -600,7 +608,28 @@ def _fingerprint(ds: Dataset, pairs: list[Pair]) -> str:
         digests = file_digests(files)
     except FileNotFoundError as exc:
         raise ImageError(f"{exc.filename}: image file not found (dataset {ds.name!r}, spec {ds.spec_path})") from None
-    return stable_hash([(str(f), digests[str(f)]) for f in files], 12)
+    return stable_hash(sorted((ds.portable_path(f), digests[str(f)]) for f in files), 12)
+
+
+def run_identity(config: dict, ds: Dataset) -> dict:
+    """What a run's id hashes: ``config`` without where things lie on this machine (the
+    spec and data folders, the checkpoint's path, ``--plugin`` file paths), which
+    ``config.toml`` keeps for the reader. What decides the numbers stays: the options,
+    the images' and checkpoint's content, the pairs, the plugins' code
+    (:func:`code_identity`), so results can be moved and compared between checkouts."""
+    ident = {**config, "dataset": {**ds.identity(), "fingerprint": config["dataset"]["fingerprint"]}}
+    weights = config["transform"].get("weights")
+    if weights:
+        ident["transform"] = {**config["transform"], "weights": {k: v for k, v in weights.items() if k != "path"}}
+    ident["plugins"] = [Path(p).name if p.endswith(".py") or os.sep in p else p for p in config.get("plugins", [])]
+    return ident
+
+
+def _portable_gt(ds: Dataset, gt: dict | None) -> Any:
+    """A pair's ground truth for hashing, its file named as :meth:`Dataset.portable_path` does."""
+    if not gt:
+        return _plain(gt)
+    return _plain({k: ds.portable_path(v) if k == "file" and v else v for k, v in gt.items()})
 
 
 def _plain(obj):

@@ -281,17 +281,42 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[st
     return rows
 
 
+def check_grid(spec: GridSpec) -> None:
+    """Everything a cell needs that can be checked without work, for every cell, before
+    the first is trained or evaluated: names, options, datasets and their split, and
+    that each ``weights`` file exists and holds that transform. A mistake in the last
+    cell then fails in seconds instead of after the others ran."""
+    from bench.datasets import load_dataset
+    from bench.images import ResizePolicy
+    from bench.learn.checkpoint import load_transform
+    from bench.plugins import build_matcher, transform_class
+
+    for c in spec.matchers:  # an unknown name lists the known ones; an unavailable one says why
+        build_matcher(c.name, spec.seeds[0] if spec.seeds else 0, c.conf_dict)
+    for c in spec.transforms:
+        cls = transform_class(c.name)
+        where = f"grid: transform {c.label or c.name!r}"
+        if c.weights:
+            if not cls.trainable:
+                raise ConfigError(f"{where}: weights is for a trainable transform; {c.name!r} has nothing to load")
+            if not Path(c.weights).is_file():
+                raise ConfigError(f"{where}: weights file {c.weights!r} not found (from {Path.cwd()}); train one with "
+                                  f"`python -m bench train --transform {c.name}`, or leave weights out to train it")
+            load_transform(c.name, c.conf_dict, c.weights)  # a checkpoint of another transform is refused
+        else:
+            load_transform(c.name, c.conf_dict)
+    resize = ResizePolicy.parse(spec.resize, spec.height, where="grid resize/height")
+    for name in spec.datasets:
+        load_dataset(name, spec.data_root, resize).check_split(spec.split)
+
+
 def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log=None) -> Path:
     """Train, evaluate and report every cell of ``spec``; returns the report folder."""
     from bench import registry
-    from bench.plugins import matcher_class, transform_class
 
     log = log or (lambda msg: print(f"[grid] {msg}", file=sys.stderr))
     registry.load_plugins(spec.plugins)
-    for c in spec.matchers:  # unknown or unavailable names fail before any work
-        matcher_class(c.name)
-    for c in spec.transforms:
-        transform_class(c.name)
+    check_grid(spec)
     folder = spec.folder
     folder.mkdir(parents=True, exist_ok=True)
     atomic_write(folder / "grid.toml", spec.to_toml())
@@ -374,12 +399,12 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transform", action="append", default=[], help="transform (repeatable)")
     p.add_argument("--dataset", action="append", default=[], help="spec name or path (repeatable; default synth)")
     p.add_argument("--seed", action="append", type=int, default=[], help="seed (repeatable; default 0)")
-    p.add_argument("--split", default=None)
+    p.add_argument("--split", default=None, help="split evaluated (default: the file's, else test)")
     p.add_argument("--limit", type=int, help="evaluate only the first N pairs of each cell")
-    p.add_argument("--query-offset", type=int)
+    p.add_argument("--query-offset", type=int, help="routes: query frame = map frame + offset (spec default 1)")
     p.add_argument("--resize", help="HxW for every image")
-    p.add_argument("--height", type=int)
-    p.add_argument("--data-root")
+    p.add_argument("--height", type=int, help="resize to this height keeping the aspect ratio")
+    p.add_argument("--data-root", help="folder that relative dataset roots resolve against")
     p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
     p.add_argument("--out", default=None, help="results folder (default results/)")
     p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")

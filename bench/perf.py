@@ -8,7 +8,7 @@
   harness overhead. Matchers may offer ``warmup()`` (compile seconds), ``perf_suite()``
   (labelled image pairs) and ``profile_stages(img1, img2)`` (seconds per stage); they
   are reported too.
-* ``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add ../base main``):
+* ``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add --detach ../base main``):
   the perf suite is also timed by that checkout's code in a second process on the same
   decoded images, calls alternating between the two (3 warm-ups each, then the median
   of ``--repeat`` calls per pair, at least 5), and the ratio this/baseline is printed
@@ -41,7 +41,7 @@ import time
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", action="append", default=[], help="matcher to time (repeatable)")
-    p.add_argument("--transform", default="gray")
+    p.add_argument("--transform", default="gray", help="transform applied before matching")
     p.add_argument("--dataset", default=None, help="default: synth when it renders here, else robotcar-pairs")
     p.add_argument("--pairs", type=int, default=None,
                    help="number of pairs to time (default 20; --training: 32 training pairs)")
@@ -414,11 +414,17 @@ def main(args: argparse.Namespace) -> int:
         print("\n".join(compare_executors(args.matcher[0] if args.matcher else "orb", args.transform,
                                           args.dataset or _default_dataset(), args.workers, args.repeat)))
         return 0
-    for name in args.matcher:
-        out += full_run_lines(name, args) if args.full_run else perf_matcher(name, args)
-    if args.synth:
-        from bench.synth import perf_report
+    from tqdm import tqdm
 
-        out += ["== synthetic renderer", perf_report()]
+    steps = [*args.matcher, *(["synthetic renderer"] if args.synth else [])]
+    bar = tqdm(steps, desc="perf", unit="step", file=sys.stderr)
+    for step in bar:
+        bar.set_postfix_str(step)
+        if step in args.matcher:
+            out += full_run_lines(step, args) if args.full_run else perf_matcher(step, args)
+        else:
+            from bench.synth import perf_report
+
+            out += ["== synthetic renderer", perf_report()]
     print("\n".join(out))
     return 0

@@ -463,7 +463,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=["md", "csv", "tex"], default="md",
                    help="md (default), tex (booktabs tables), or csv: one long table of numbers, a row per value "
                         "(table, sequence, conditions, column, figure, value, best, below_floor)")
-    p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS))
+    p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS),
+                   help="Table II: inlier counts below which a query frame is on dead reckoning")
     p.add_argument("--output", help="write to this file instead of stdout")
     p.add_argument("--inlier-floor", type=float, default=CHANCE_INLIERS,
                    help=f"Table I: mark means below this as chance level, never bold (default {CHANCE_INLIERS}; 0: off)")

@@ -3,9 +3,9 @@ records and summaries. Files are written atomically (temporary file, then rename
 an interrupted run never leaves a half-written summary; per-pair records are appended
 to ``pairs.jsonl`` as they finish so a rerun of the same config resumes.
 
-A run folder is locked while a run writes to it (``.lock``, an advisory ``flock``):
-a second identical run waits for the first and then reuses its records instead of
-computing every pair again. A record cut short by a kill (a torn last line) is cut
+A run folder is locked while a run writes to it (``.lock``, ``filelock``): a second
+identical run waits for the first (up to ``--lock-timeout``) and then reuses its
+records instead of computing every pair again. A record cut short by a kill (a torn last line) is cut
 off before the next record is appended, with a message; that pair is evaluated again.
 The run id becomes a single folder name under ``--out`` (characters other than
 letters, digits, ``.``, ``_``, ``-`` and ``+`` become ``_``), so a dataset named
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import platform
 import re
@@ -31,6 +32,10 @@ from bench.config import ConfigError, dump_toml, load_toml
 
 PACKAGES = ("matchbench", "numpy", "torch", "opencv-contrib-python-headless", "kornia", "pandas", "scipy", "numba")
 SUMMARY_FILES = ("pairs.csv", "summary.csv", "summary.md", "summary.tex")
+#: Seconds a run waits for another run of the same config to release the run folder
+#: (``--lock-timeout``): long enough for a typical run to finish, short enough that a
+#: forgotten or hung holder fails with a message instead of waiting forever.
+DEFAULT_LOCK_TIMEOUT = 3600.0
 
 
 class PairFailures(RuntimeError):
@@ -44,6 +49,17 @@ class PairFailures(RuntimeError):
         self.failed = failed or []
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of the files :func:`atomic_write` writes: what ``open`` would give (0644 under
+#: the usual umask 022), not ``mkstemp``'s private 0600, so results can be shared.
+FILE_MODE = 0o666 & ~_umask()
+
+
 def atomic_write(path: Path, text: str | bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -51,6 +67,7 @@ def atomic_write(path: Path, text: str | bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(text.encode() if isinstance(text, str) else text)
+        os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -130,38 +147,43 @@ class RunStore:
         return self.dir / "pairs.jsonl"
 
     @contextlib.contextmanager
-    def lock(self, wait: bool = True):
-        """Hold the run folder's lock; another holder makes this wait (or, with ``wait``
-        False, raise :class:`ConfigError`). Where ``fcntl`` is missing it does nothing."""
+    def lock(self, wait: bool = True, timeout: float | None = DEFAULT_LOCK_TIMEOUT):
+        """Hold the run folder's lock; another holder makes this wait up to ``timeout``
+        seconds (None or 0: no limit), then raise :class:`ConfigError` naming the holder
+        and what to do; with ``wait`` False that error comes at once. The lock is
+        ``filelock``'s (an OS lock the kernel drops when its holder dies, also on
+        Windows); who holds it is written beside it (``.lock-holder``) for the message."""
+        from filelock import FileLock, Timeout
+
         check_out_dir(self.root)
         try:
             self.dir.mkdir(exist_ok=True)
         except OSError as exc:
             raise ConfigError(f"{self.dir}: cannot create the run folder ({exc.strerror or exc})") from None
+        lock = FileLock(self.dir / ".lock")
+        holder_file = self.dir / ".lock-holder"
         try:
-            import fcntl
-        except ImportError:  # pragma: no cover - Windows
+            lock.acquire(blocking=False)
+        except Timeout:
+            holder = _read_text(holder_file) or "another process"
+            msg = f"{self.dir}: another run of this config is writing here ({holder})"
+            if not wait:
+                raise ConfigError(f"{msg}; wait for it to finish or choose another --out") from None
+            print(f"[bench] {msg}; waiting for it to finish, then reusing its records"
+                  + (f" (at most {timeout:g} s)" if timeout else ""), file=sys.stderr)
+            try:
+                lock.acquire(timeout=timeout if timeout else -1)
+            except Timeout:
+                raise ConfigError(
+                    f"{msg}, still after {timeout:g} s. If that run is alive, let it finish (its records will be "
+                    "reused) or stop it; else choose another --out, or wait longer with --lock-timeout SECONDS "
+                    "(0: no limit)") from None
+        try:
+            atomic_write(holder_file, f"pid {os.getpid()} on {platform.node()}\n")
             yield
-            return
-        with open(self.dir / ".lock", "a+") as fh:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                fh.seek(0)
-                holder = fh.read().strip() or "another process"
-                msg = f"{self.dir}: another run of this config is writing here ({holder})"
-                if not wait:
-                    raise ConfigError(f"{msg}; wait for it to finish or choose another --out") from None
-                print(f"[bench] {msg}; waiting for it to finish, then reusing its records", file=sys.stderr)
-                fcntl.flock(fh, fcntl.LOCK_EX)
-            fh.seek(0)
-            fh.truncate()
-            fh.write(f"pid {os.getpid()} on {platform.node()}\n")
-            fh.flush()
-            try:
-                yield
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
+        finally:
+            holder_file.unlink(missing_ok=True)
+            lock.release()
 
     def open(self) -> None:
         check_out_dir(self.root)
@@ -189,7 +211,7 @@ class RunStore:
         with open(self.records_path) as fh:
             for lineno, line in enumerate(fh, 1):
                 try:
-                    rec = json.loads(line)
+                    rec = json.loads(line, object_hook=_missing_as_nan)
                 except json.JSONDecodeError:
                     print(f"[bench] warning: {self.records_path}:{lineno}: unreadable record skipped; "
                           "that pair is evaluated again", file=sys.stderr)
@@ -231,14 +253,14 @@ class RunStore:
     def append(self, records: Iterable[dict]) -> None:
         with open(self.records_path, "a") as fh:
             for rec in records:
-                fh.write(json.dumps(rec, default=_json_default) + "\n")
+                fh.write(record_line(rec))
                 fh.flush()
 
     def rewrite_records(self, records: Iterable[dict]) -> None:
         """Replace ``pairs.jsonl`` (atomically) with ``records``, one per pair in the run's
         pair order: records land in completion order, which depends on the executor and
         the scheduling; a finished run's records do not."""
-        atomic_write(self.records_path, "".join(json.dumps(r, default=_json_default) + "\n" for r in records))
+        atomic_write(self.records_path, "".join(record_line(r) for r in records))
 
     def write(self, name: str, text: str) -> None:
         atomic_write(self.dir / name, text)
@@ -247,6 +269,36 @@ class RunStore:
         """Delete stale files (a summary or errors list an earlier attempt left)."""
         for name in names:
             (self.dir / name).unlink(missing_ok=True)
+
+
+def record_line(rec: dict) -> str:
+    """One line of ``pairs.jsonl``: strict JSON, a missing number (NaN: no position, no
+    pose error) as ``null``, so any JSON reader takes the file."""
+    return json.dumps(_finite_or_none(rec), default=_json_default, allow_nan=False) + "\n"
+
+
+def _finite_or_none(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    if hasattr(obj, "item") and hasattr(obj, "dtype") and getattr(obj, "ndim", 1) == 0:  # a numpy scalar
+        return _finite_or_none(obj.item())
+    return obj
+
+
+def _missing_as_nan(rec: dict) -> dict:
+    """A record read back as it was computed: ``null`` is the NaN it was written from."""
+    return {k: math.nan if v is None else v for k, v in rec.items()}
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text().strip()
+    except OSError:
+        return ""
 
 
 def _json_default(obj: Any) -> Any:

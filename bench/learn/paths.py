@@ -24,10 +24,9 @@ def resolve_matcher_conf(name: str, conf: dict[str, Any] | None, seed: int = 0) 
 
 
 def dataset_id(ds) -> str:
-    """``<name>-<hash>`` of a dataset's description (its root excluded: moving the data
-    keeps the checkpoints)."""
-    desc = {k: v for k, v in ds.describe().items() if k != "root"}
-    return f"{ds.name}-{stable_hash(desc, 6)}"
+    """``<name>-<hash>`` of a dataset's identity (:meth:`bench.datasets.Dataset.identity`:
+    where the spec and data lie excluded, so moving them keeps the checkpoints)."""
+    return f"{ds.name}-{stable_hash(ds.identity(), 6)}"
 
 
 def model_dir(cfg, ds_id: str) -> Path:
