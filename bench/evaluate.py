@@ -589,8 +589,26 @@ def plugin_code_files(cls: type) -> list[Path]:
     folders = [Path(p).resolve() for p in getattr(package, "__path__", [])]
     if folders:
         return sorted({f.resolve() for d in folders for f in d.rglob("*.py")} | {own})
-    near = {Path(m.__file__).resolve() for m in list(sys.modules.values())
-            if isinstance(getattr(m, "__file__", None), str) and Path(m.__file__).resolve().parent == own.parent}
+    # Thousands of modules are loaded (torch alone brings over a thousand): each of their
+    # folders is compared with the plugin's by identity (one stat) instead of resolving
+    # every file's path; a file is resolved only in the plugin's folder or where it is a link.
+    own_folder = os.stat(own.parent)
+    same_folder: dict[str, bool] = {}
+    near = set()
+    for m in list(sys.modules.values()):
+        file = getattr(m, "__file__", None)
+        if not isinstance(file, str):
+            continue
+        folder = os.path.dirname(file) or "."
+        if folder not in same_folder:
+            try:
+                same_folder[folder] = os.path.samestat(os.stat(folder), own_folder)
+            except OSError:
+                same_folder[folder] = False
+        if same_folder[folder] or os.path.islink(file):
+            path = Path(file).resolve()
+            if path.parent == own.parent:
+                near.add(path)
     return sorted({f for f in near if f.suffix == ".py" and f.is_file()} | {own})
 
 
