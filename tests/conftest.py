@@ -3,15 +3,44 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# One torch thread in the test process, as in bench's worker processes: the tests share the
+# machine's cores with the workers they start, and torch's threads spin when the cores are
+# oversubscribed (a SumLog transform of a 192x640 pair took 0.98 s with 2 threads on a busy
+# 2-core machine, 0.11 s with 1).
+torch.set_num_threads(1)
+
+
+#: The conditions of the ``synth-tiny`` spec (datasets_spec/synth-tiny.toml).
+SYNTH_TINY_CONDITIONS = ["clone", "morning", "sunset", "overcast", "night"]
+
+
+@pytest.fixture(scope="session")
+def bench_cache(tmp_path_factory) -> Path:
+    """The session's BENCH_CACHE: a temporary folder, never ~/.cache."""
+    return tmp_path_factory.getbasetemp() / "bench-cache"
+
 
 @pytest.fixture(autouse=True)
-def _isolated_cache(tmp_path_factory, monkeypatch):
+def _isolated_cache(bench_cache, tmp_path_factory, monkeypatch):
     """Each test session renders and caches under a temporary BENCH_CACHE, never ~/.cache."""
     if "BENCH_CACHE" not in os.environ or not os.environ["BENCH_CACHE"].startswith(str(tmp_path_factory.getbasetemp())):
-        monkeypatch.setenv("BENCH_CACHE", str(tmp_path_factory.getbasetemp() / "bench-cache"))
+        monkeypatch.setenv("BENCH_CACHE", str(bench_cache))
+
+
+@pytest.fixture(scope="session")
+def synth_tiny(bench_cache) -> Path:
+    """The ``synth-tiny`` dataset folder, every route, condition and frame rendered once per
+    session, where ``bench.dataset("synth-tiny")`` renders it: tests that read its files and
+    tests that run on it share one render (a render costs seconds)."""
+    from bench.synth import ensure
+
+    root = bench_cache / "synth" / "tiny"
+    ensure(root, ["route0", "route1"], SYNTH_TINY_CONDITIONS, None, preset="tiny")
+    return root
 
 
 def textured_rgb(h: int = 192, w: int = 256, seed: int = 0) -> np.ndarray:

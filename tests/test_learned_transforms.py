@@ -9,8 +9,6 @@ from transforms.mlp import MLP, MLPE
 from transforms.sumlog_e import SumLogE
 from transforms.sumlog_learned import SumLog
 
-torch.set_num_threads(1)
-
 SMALL_ENC = {"image_size": [24, 32], "encoder_init_channels": 4, "encoder_max_channels": 16}
 CASES = [
     (SumLog, {}),

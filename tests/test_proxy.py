@@ -5,8 +5,6 @@ import torch
 from bench.learn.proxy import MatcherProxy, triplet_batch
 from bench.nn import PixelMLP, ResidualBlock, SiameseNet, conv_block, siamese_output_size
 
-torch.set_num_threads(1)
-
 
 class TestPixelMLP:
     """The blocked matrix-product forward pass is the 1x1-convolution stack it stores."""

@@ -14,14 +14,11 @@ from bench.synth import ensure, render, spectra
 from bench.synth.generate import _Route, resolve_params
 from tests import _realism as realism
 
-CONDS = ["clone", "morning", "sunset", "overcast", "night"]
-
 
 @pytest.fixture(scope="session")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("synth") / "tiny"
-    ensure(root, ["route0", "route1"], CONDS, None, preset="tiny")
-    return root
+def tiny(synth_tiny):
+    """The tiny preset rendered once for the session, where the ``synth-tiny`` spec renders it."""
+    return synth_tiny
 
 
 def _rgb(root, route, cond, k):

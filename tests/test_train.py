@@ -18,7 +18,6 @@ from bench.learn import trainer as TR
 from bench.learn.proxy import MatcherProxy
 from tests._learned_fixtures import H, W, rgb_pairs, scene
 
-torch.set_num_threads(1)
 SMALL_ENC = {"image_size": [24, 32], "encoder_init_channels": 4, "encoder_max_channels": 16}
 
 
@@ -142,6 +141,7 @@ def _tiny_sets():
 
 
 class TestTraining:
+    @pytest.mark.slow
     def test_end_to_end_and_round_trip(self, tmp_path, cache):
         logs = []
         path = TR.train(_tiny_cfg(tmp_path), pairsets=_tiny_sets(), log=logs.append)
