@@ -127,6 +127,7 @@ def _png() -> bytes:
 
 
 class TestRunGrid:
+    @pytest.mark.slow
     def test_trains_first_reuses_resumes_and_reports(self, routes_spec, tmp_path, monkeypatch, capsys):
         import bench.learn.find as T
 
@@ -140,8 +141,10 @@ class TestRunGrid:
 
         monkeypatch.setattr(T, "find_or_train", find_or_train)
         out = tmp_path / "results"
+        # In this process (workers 0): no pool to start per cell; a grid on worker pools is
+        # test_ray_executor's local grid.
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "clahe", "sumlog"],
-                                "datasets": [str(routes_spec)], "out": str(out), "workers": 1})
+                                "datasets": [str(routes_spec)], "out": str(out), "workers": 0})
         folder = run_grid(spec, progress=False, log=lambda m: None)
         assert folder == out / f"grid-{spec.grid_hash}"
         assert calls[0] == ("sumlog", "orb", 0, [])  # trained before any run folder existed
@@ -184,7 +187,7 @@ class TestRunGrid:
             cv2.imwrite(str(png), cv2.imread(str(png))[:, ::-1])
         out = tmp_path / "results"
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "mlp"], "datasets": [str(routes_spec)],
-                                "out": str(out), "no_train": True, "workers": 1})
+                                "out": str(out), "no_train": True, "workers": 0})
         with pytest.raises(ConfigError, match="no trained 'mlp' checkpoint"):
             run_grid(spec, progress=False, log=lambda m: None)
         assert not list(out.glob("tiny-*"))
@@ -201,6 +204,7 @@ class TestRunGrid:
 
     def test_list_valued_options(self, routes_spec, tmp_path):
         spec = load_spec(None, {"matchers": ["orb"], "datasets": [str(routes_spec)], "out": str(tmp_path), "limit": 2,
+                                "workers": 0,
                                 "transforms": [{"name": "sumlog-fixed", "conf": {"weights": [2.0, -1.0, -1.0]}}]})
         folder = run_grid(spec, progress=False, figures=False, log=lambda m: None)
         (run_dir,) = pd.read_csv(folder / "cells.csv")["run_dir"]

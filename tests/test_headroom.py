@@ -17,13 +17,18 @@ def test_grid_is_l1_normalised_without_duplicates():
         headroom.weight_grid(0)
 
 
+@pytest.mark.slow
 def test_search_best_weights_reproduce_through_bench_run(tmp_path):
     import bench
 
-    res = headroom.search("orb", "synth-tiny", step=1.0, max_pairs=100, workers=0, progress=False)
+    # At half the native 192x640 (a quarter of the pixels): the 26 x 15 grid is the bulk of
+    # this test's time, and ORB still finds tens of inliers per pair there.
+    ds = bench.dataset("synth-tiny", resize="96x320")
+    res = headroom.search("orb", ds, step=1.0, max_pairs=100, workers=0, progress=False)
     assert res["grid_size"] == 26 and res["pairs"] == 15  # 5 cross-condition pairs x 3 frames
     assert ("clone", "clone") not in res["condition_pairs"]
-    df = bench.run(matcher="orb", transform="sumlog-fixed", dataset="synth-tiny", split="train",
+    assert res["mean_inliers"] > res["gray_mean_inliers"] > 10  # the search found a gain over Gray
+    df = bench.run(matcher="orb", transform="sumlog-fixed", dataset=ds, split="train",
                    transform_conf={"weights": res["weights"]}, workers=0, out=tmp_path, progress=False,
                    verbose=False)
     def cross_pairs(table):
@@ -32,7 +37,7 @@ def test_search_best_weights_reproduce_through_bench_run(tmp_path):
 
     cross = cross_pairs(df)
     assert cross["inliers"].mean() == pytest.approx(res["mean_inliers"])
-    gray = bench.run(matcher="orb", transform="gray", dataset="synth-tiny", split="train", workers=0, out=tmp_path,
+    gray = bench.run(matcher="orb", transform="gray", dataset=ds, split="train", workers=0, out=tmp_path,
                      progress=False, verbose=False)
     assert cross_pairs(gray)["inliers"].mean() == pytest.approx(
         res["gray_mean_inliers"])
