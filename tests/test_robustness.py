@@ -224,6 +224,7 @@ class TestOneBadPair:
         assert __import__("re").search(message, rec["error"]), rec["error"]
         assert (err.value.table["error"].notna()).sum() == 1
 
+    @pytest.mark.slow
     def test_a_pair_that_never_returns_times_out(self, faulty, tmp_path):
         import time
 
@@ -238,6 +239,7 @@ class TestOneBadPair:
         df = err.value.table.set_index("pair_id")
         assert (df.drop(index="p2")["inliers"] == 32).all()  # p3, after it in the same unit, too
 
+    @pytest.mark.slow
     def test_dead_worker_among_several_units_blames_only_its_pair(self, tmp_path):
         plugin = tmp_path / "faulty.py"
         plugin.write_text(FAULTY)
@@ -840,6 +842,7 @@ def slow_pid(_):
     return os.getpid()
 
 
+@pytest.mark.slow
 def test_workers_exit_when_the_parent_is_killed(tmp_path):
     import signal
     import subprocess
@@ -911,7 +914,8 @@ class TestRunFolder:
         _run(plugin, spec, tmp_path / "o", **kw)
         assert json.loads((Path(again.attrs["run_dir"]) / "provenance.json").read_text())["pairs_reused"] == 4
 
-    def test_second_run_waits_for_the_first_then_reuses(self, faulty, tmp_path, capsys):
+    def test_second_run_waits_for_the_first_then_reuses(self, faulty, tmp_path, capsys, monkeypatch):
+        import fcntl
         import threading
         import time
 
@@ -925,12 +929,23 @@ class TestRunFolder:
         with store.lock(), pytest.raises(ConfigError, match="another run of this config is writing here \\(pid "), \
                 RunStore(run_dir.parent, run_dir.name, {}, "").lock(wait=False):
             pass
-        held = threading.Event()
+        held, waiting = threading.Event(), threading.Event()
+        real_flock = fcntl.flock
+
+        def flock(fh, operation):
+            if operation == fcntl.LOCK_EX and threading.current_thread() is threading.main_thread():
+                waiting.set()  # the second run is about to block on the held lock
+            return real_flock(fh, operation)
+
+        monkeypatch.setattr(fcntl, "flock", flock)
 
         def hold():
+            # Held until the second run waits for it (however long that run takes to get
+            # there on a loaded machine), then 0.5 s more.
             with store.lock():
                 held.set()
-                time.sleep(1.0)
+                waiting.wait(120)
+                time.sleep(0.5)
 
         t = threading.Thread(target=hold)
         t.start()
