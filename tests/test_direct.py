@@ -153,7 +153,6 @@ class TestThroughTheFrontEnd:
             soft_counts(bench.matcher("orb"), g, g, [Geometry.identity()])
 
 
-@pytest.mark.slow
 class TestDirectTraining:
     """``bench train --objective direct`` end to end on the tiny synthetic routes at 48x160."""
 
@@ -166,6 +165,7 @@ class TestDirectTraining:
                 "out": str(tmp_path / "models")}
         return TrainConfig(**{**base, **kw})
 
+    @pytest.mark.slow
     def test_end_to_end(self, tmp_path):
         import json
 
@@ -195,6 +195,7 @@ class TestDirectTraining:
         assert train(self._cfg(tmp_path), dataset=ds, log=logs.append) == path
         assert any("already trained" in m for m in logs)
 
+    @pytest.mark.slow
     def test_surrogate_grid_scores_the_validation_pairs(self, tmp_path):
         from bench.learn.direct import tune_surrogate
 

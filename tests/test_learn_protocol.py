@@ -112,6 +112,7 @@ class TestNoLeakage:
         assert kinds == {"day-day": False, "day-dusk": True, "dusk-dusk": False}
 
 
+@pytest.mark.slow
 def test_headline_path_trains_then_finds(tmp_path, tiny_preset):
     """``bench run --transform sumlog`` trains a checkpoint when none exists, evaluates it,
     and the next run (even with no_train) finds it instead of training again."""

@@ -111,6 +111,7 @@ def test_make_executor_choices():
         make_executor("local", address="auto")
 
 
+@pytest.mark.slow
 def test_grid_cells_side_by_side_on_ray_match_a_local_grid(ray_local, routes_spec, tmp_path):
     from bench.grid import load_spec, run_grid
 

@@ -18,6 +18,10 @@ from tests.test_robustness import write_pairs
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# Every test here runs `bench run` in a child process with its own worker pool and waits on
+# sleeping pairs: seconds each, on any machine.
+pytestmark = pytest.mark.slow
+
 SLOW = '''
 import multiprocessing, os, time
 import numpy as np
