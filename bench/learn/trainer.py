@@ -409,7 +409,21 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
     ``dataset`` (default: ``cfg.dataset`` loaded) gives the pair sets, unless
     ``pairsets`` (train, val, held-out) are given directly; ``eval_pairs``: pairs the
     result will be evaluated on, which training must not share an image with.
+    Training on a CPU uses every core; the caller's torch thread count is restored after.
     """
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        return _train(cfg, dataset, pairsets, dataset_info, eval_pairs, log)
+    finally:
+        # What runs after training in the same process (an evaluation, in-process or beside
+        # worker processes) keeps the thread count it had.
+        torch.set_num_threads(threads)
+
+
+def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet] | None, dataset_info: dict | None,
+           eval_pairs, log) -> Path:
     import torch
 
     cfg = cfg.resolved()
