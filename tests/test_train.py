@@ -56,12 +56,16 @@ class TestLabelCache:
         assert labels_mod.image_digest(a) != labels_mod.image_digest(b)
         assert labels_mod.image_digest(a) != labels_mod.image_digest(a.reshape(5, 4))
 
-    def test_worker_pool_matches_in_process(self, cache):
+    def test_worker_pool_counts_and_triplets_equal_in_process(self, cache):
+        # One pool for both requests (starting one costs seconds): counts, then triplets.
         g = PS.PairSet(rgb_pairs(3)).gray
         with labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=2) as pool:
-            par = pool.count(g)
-        loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0).count(g)
-        np.testing.assert_array_equal(par, loc)
+            par_counts = pool.count(g)
+            par = pool.submit_triplets(g).result()
+        loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0)
+        np.testing.assert_array_equal(par_counts, loc.count(g))
+        np.testing.assert_array_equal(par, loc.submit_triplets(g).result())
+        np.testing.assert_array_equal(par[:, 1], loc.count(g))
 
     def test_empty(self, cache):
         c = labels_mod.LabelComputer("test-orb-tiny", {}, 0, workers=0)
@@ -85,13 +89,6 @@ class TestLabelCache:
         assert labels_mod.count_triplets(m, g) == [tuple(r) for r in expected]
         assert len(calls) == 2 * len(g)
 
-    def test_triplets_on_the_pool_equal_in_process(self, cache):
-        g = PS.PairSet(rgb_pairs(3)).gray
-        with labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=2) as pool:
-            par = pool.submit_triplets(g).result()
-        loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0)
-        np.testing.assert_array_equal(par, loc.submit_triplets(g).result())
-        np.testing.assert_array_equal(par[:, 1], loc.count(g))
 
 
 class TestFidelity:
@@ -186,6 +183,7 @@ class TestTraining:
         assert any("reusing the pre-trained proxy" in m for m in logs)
         assert any("already trained" in m for m in logs)
 
+    @pytest.mark.slow
     def test_resume_from_latest(self, tmp_path, cache):
         cfg = _tiny_cfg(tmp_path, transform="mlp")
         TR.train(TC.TrainConfig(**{**cfg.__dict__, "epochs": 1}), pairsets=_tiny_sets(), log=lambda m: None)
