@@ -18,7 +18,6 @@ from bench.learn import trainer as TR
 from bench.learn.proxy import MatcherProxy
 from tests._learned_fixtures import H, W, rgb_pairs, scene
 
-torch.set_num_threads(1)
 SMALL_ENC = {"image_size": [24, 32], "encoder_init_channels": 4, "encoder_max_channels": 16}
 
 
@@ -57,12 +56,16 @@ class TestLabelCache:
         assert labels_mod.image_digest(a) != labels_mod.image_digest(b)
         assert labels_mod.image_digest(a) != labels_mod.image_digest(a.reshape(5, 4))
 
-    def test_worker_pool_matches_in_process(self, cache):
+    def test_worker_pool_counts_and_triplets_equal_in_process(self, cache):
+        # One pool for both requests (starting one costs seconds): counts, then triplets.
         g = PS.PairSet(rgb_pairs(3)).gray
         with labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=2) as pool:
-            par = pool.count(g)
-        loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0).count(g)
-        np.testing.assert_array_equal(par, loc)
+            par_counts = pool.count(g)
+            par = pool.submit_triplets(g).result()
+        loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0)
+        np.testing.assert_array_equal(par_counts, loc.count(g))
+        np.testing.assert_array_equal(par, loc.submit_triplets(g).result())
+        np.testing.assert_array_equal(par[:, 1], loc.count(g))
 
     def test_empty(self, cache):
         c = labels_mod.LabelComputer("test-orb-tiny", {}, 0, workers=0)
@@ -86,13 +89,6 @@ class TestLabelCache:
         assert labels_mod.count_triplets(m, g) == [tuple(r) for r in expected]
         assert len(calls) == 2 * len(g)
 
-    def test_triplets_on_the_pool_equal_in_process(self, cache):
-        g = PS.PairSet(rgb_pairs(3)).gray
-        with labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=2) as pool:
-            par = pool.submit_triplets(g).result()
-        loc = labels_mod.LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=0)
-        np.testing.assert_array_equal(par, loc.submit_triplets(g).result())
-        np.testing.assert_array_equal(par[:, 1], loc.count(g))
 
 
 class TestFidelity:
@@ -142,6 +138,7 @@ def _tiny_sets():
 
 
 class TestTraining:
+    @pytest.mark.slow
     def test_end_to_end_and_round_trip(self, tmp_path, cache):
         logs = []
         path = TR.train(_tiny_cfg(tmp_path), pairsets=_tiny_sets(), log=logs.append)
@@ -186,6 +183,7 @@ class TestTraining:
         assert any("reusing the pre-trained proxy" in m for m in logs)
         assert any("already trained" in m for m in logs)
 
+    @pytest.mark.slow
     def test_resume_from_latest(self, tmp_path, cache):
         cfg = _tiny_cfg(tmp_path, transform="mlp")
         TR.train(TC.TrainConfig(**{**cfg.__dict__, "epochs": 1}), pairsets=_tiny_sets(), log=lambda m: None)
