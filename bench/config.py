@@ -1,9 +1,8 @@
-"""Configuration helpers: merging ``default_conf`` with user options, parsing
-``key=value`` options from the command line, stable hashing of resolved configs."""
+"""Configuration helpers: merging ``default_conf`` with user options, the command
+line's ``KEY=VALUE`` grammar, TOML reading and writing, stable hashing of resolved configs."""
 
 from __future__ import annotations
 
-import ast
 import hashlib
 import json
 import math
@@ -113,28 +112,53 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
         return coerced
     if isinstance(default, (list, tuple)) and isinstance(value, (list, tuple)):
-        return type(default)(value)
+        # Items take the type of the default's items (``1,0,0`` from the command line is text).
+        item = default[0] if default else None
+        return type(default)(_coerce(v, item, f"{where} item {i}") for i, v in enumerate(value))
     if isinstance(default, str) and not isinstance(value, str):
         raise ConfigError(f"{where}: expected a string, got {value!r}")
     return value
 
 
-def parse_options(items: list[str] | None, flag: str) -> dict[str, Any]:
-    """Parse ``["key=value", ...]``; values are Python/TOML-like literals when they parse."""
+def parse_value(raw: str) -> Any:
+    """A command-line value: a TOML value when it is one (``0.5``, ``true``, ``"text"``,
+    ``[1, 2]``, ``[["clone", "night"]]``), else a comma-separated list of strings
+    (``0001,0002``), else the text itself. Dates stay text (``2014-12-10-18-10-50`` is a
+    folder name). A string reaching an option is coerced to the option's type by
+    :func:`merge_conf` (``500`` for an int option, each item of ``1,0,0`` for a list)."""
+    import datetime
+
+    raw = raw.strip()
+    try:
+        value = loads_toml(f"v = {raw}")["v"]
+        if not isinstance(value, (datetime.date, datetime.time)):
+            return value
+    except TOMLDecodeError:
+        pass
+    if "," in raw:
+        return [x.strip() for x in raw.split(",") if x.strip()]
+    return raw
+
+
+def parse_key_values(items: Sequence[str] | None, flag: str, example: str) -> dict[str, Any]:
+    """The one ``KEY=VALUE`` grammar of the command line (``--matcher-opt``, ``--set``,
+    ``--surrogate-grid``, ...): ``["key=value", ...]`` -> ``{key: parse_value(value)}``, a
+    later key replacing an earlier one. A token without ``=`` or with an empty key is a
+    :class:`ConfigError` naming ``flag`` and the token, with ``example`` (``KEY=VALUE``
+    as the flag takes it)."""
     out: dict[str, Any] = {}
     for item in items or []:
-        if "=" not in item:
-            raise ConfigError(f"{flag} {item!r}: expected key=value")
-        key, raw = item.split("=", 1)
-        key = key.strip()
-        raw = raw.strip()
-        try:
-            value = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            low = raw.lower()
-            value = {"true": True, "false": False}.get(low, raw)
-        out[key] = value
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE, e.g. {flag} {example}")
+        out[key.strip()] = parse_value(raw)
     return out
+
+
+def parse_options(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
+    """Plugin options (``--matcher-opt``, ``--transform-opt``, ...) in the grammar of
+    :func:`parse_key_values`."""
+    return parse_key_values(items, flag, "max_features=500")
 
 
 def stable_hash(obj: Any, length: int = 8) -> str:
@@ -166,40 +190,29 @@ def load_toml(path: str | Path) -> dict:
 
 
 def dump_toml(data: Mapping[str, Any]) -> str:
-    """Write a nested dict of scalars/lists/dicts as TOML (enough for resolved configs)."""
-    lines: list[str] = []
+    """``data`` as TOML text, written by tomli-w (the one TOML writer; files go through
+    :func:`bench.store.write_toml`). Mappings become tables and lists of mappings arrays
+    of tables. TOML has no null: a None value is left out, so it reads back as a missing
+    key (readers take a missing key as unset). numpy scalars and arrays, tuples and
+    paths are written as the numbers, arrays and strings they hold."""
+    import tomli_w
 
-    def scalar(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if v is None:
-            return '"none"'
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(scalar(x) for x in v) + "]"
-        return _toml_string(str(v))
-
-    def table(prefix: str, d: Mapping[str, Any]) -> None:
-        plain = {k: v for k, v in d.items() if not isinstance(v, Mapping)}
-        nested = {k: v for k, v in d.items() if isinstance(v, Mapping)}
-        if prefix and (plain or not nested):
-            lines.append(f"\n[{prefix}]")
-        for k, v in plain.items():
-            lines.append(f"{_key(k)} = {scalar(v)}")
-        for k, v in nested.items():
-            table(f"{prefix}.{_key(k)}" if prefix else _key(k), v)
-
-    table("", data)
-    return "\n".join(lines).lstrip("\n") + "\n"
+    return tomli_w.dumps(_toml_ready(data, ""))
 
 
-def _key(k: str) -> str:
-    return k if k.isascii() and k.replace("_", "").replace("-", "").isalnum() else _toml_string(k)
+def _toml_ready(value: Any, where: str) -> Any:
+    import numpy as np
 
-
-def _toml_string(s: str) -> str:
-    """A TOML basic string. JSON's escapes are TOML's, except that JSON writes a
-    character beyond U+FFFF as a surrogate pair, which TOML rejects: keep those
-    characters as they are (UTF-8) and escape only the controls TOML forbids raw."""
-    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(value, Mapping):
+        return {str(k): _toml_ready(v, f"{where}.{k}" if where else str(k)) for k, v in value.items()
+                if v is not None}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        items = value.tolist() if isinstance(value, np.ndarray) else value
+        if any(v is None for v in items):
+            raise ValueError(f"{where}: a TOML array cannot hold None ({list(items)!r})")
+        return [_toml_ready(v, where) for v in items]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value

@@ -338,35 +338,12 @@ class Dataset:
         return out
 
 
-def parse_override_value(raw: str) -> Any:
-    """A ``--set`` value: a TOML value when it is one (``0.5``, ``true``, ``"text"``,
-    ``[["clone", "night"]]``), else a comma-separated list of strings (``0001,0002``), else
-    the text itself. Dates stay text (``2014-12-10-18-10-50`` is a folder name)."""
-    import datetime
-
-    from bench.config import TOMLDecodeError, loads_toml
-
-    raw = raw.strip()
-    try:
-        value = loads_toml(f"v = {raw}")["v"]
-        if not isinstance(value, (datetime.date, datetime.time)):
-            return value
-    except TOMLDecodeError:
-        pass
-    if "," in raw:
-        return [x.strip() for x in raw.split(",") if x.strip()]
-    return raw
-
-
 def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``["routes=0001,0002", ...]`` -> ``{"routes": ["0001", "0002"], ...}`` (see :func:`parse_override_value`)."""
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set routes=0001,0002")
-        key, raw = item.split("=", 1)
-        out[key.strip()] = parse_override_value(raw)
-    return out
+    """``["routes=0001,0002", ...]`` -> ``{"routes": ["0001", "0002"], ...}``: ``--set`` in the
+    command line's one grammar (:func:`bench.config.parse_key_values`)."""
+    from bench.config import parse_key_values
+
+    return parse_key_values(items, "--set", "routes=0001,0002")
 
 
 def apply_overrides(spec: dict, overrides: dict[str, Any], cls: type[Dataset], path: Path) -> dict:

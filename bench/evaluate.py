@@ -288,8 +288,6 @@ def resolve(
     split, else ``synth``), training it first unless ``no_train``. Either way its
     training images must not be among the evaluated ones.
     """
-    from bench.pairs import test_pairs
-
     if limit is not None and (isinstance(limit, bool) or int(limit) < 1):
         raise ConfigError(f"--limit {limit}: expected a positive number of pairs (leave it out to evaluate all)")
     check_seed(seed)
@@ -301,7 +299,7 @@ def resolve(
     if (map_condition is None) != (query_condition is None):
         raise ConfigError("give both --map-condition and --query-condition, or neither")
     cps = [(map_condition, query_condition)] if map_condition else None
-    pairs = test_pairs(ds, split, cps, query_offset)
+    pairs = ds.pairs(split, cps, query_offset)
     if limit:
         pairs = pairs[: int(limit)]
     if not pairs:

@@ -232,7 +232,6 @@ def parallel_imap(
     initargs: tuple = (),
     desc: str | None = None,
     progress: bool = True,
-    chunksize: int = 1,
     ordered: bool = True,
     on_crash: Callable[[Any, str], Any] | None = None,
     affinity: Callable[[Any], Iterable[Hashable]] | None = None,
@@ -246,8 +245,7 @@ def parallel_imap(
     module-level functions. An exception raised by ``fn`` propagates; a worker that
     dies is replaced, and the item that killed it yields ``on_crash(item, message)``
     (without ``on_crash``: :class:`WorkerDied`); ``message`` starts with the kind of
-    failure (``WorkerDied:``, ``PairTimeout:``). ``chunksize`` is accepted for
-    compatibility; items are submitted one by one.
+    failure (``WorkerDied:``, ``PairTimeout:``). Items are submitted one by one.
 
     ``affinity(item)`` gives keys (e.g. the images of a pair): items sharing a key run
     back to back in one worker, so a per-worker cache sees them together (see
@@ -264,8 +262,7 @@ def parallel_imap(
     backend = active()
     if backend is not None and not isinstance(backend, LocalExecutor):
         # Another backend maps in order; worker affinity and crash records are the local pool's.
-        yield from backend.imap(fn, items, initializer, initargs, desc=desc, progress=progress, chunksize=chunksize,
-                                workers=workers)
+        yield from backend.imap(fn, items, initializer, initargs, desc=desc, progress=progress, workers=workers)
         return
     if backend is not None and workers is None:
         workers = backend.workers
@@ -465,9 +462,9 @@ class _Pool:
         return idx, value
 
 
-def parallel_map(fn, items, workers=None, initializer=None, initargs=(), desc=None, progress=True, chunksize=1) -> list:
+def parallel_map(fn, items, workers=None, initializer=None, initargs=(), desc=None, progress=True) -> list:
     """List form of :func:`parallel_imap`."""
-    return list(parallel_imap(fn, items, workers, initializer, initargs, desc, progress, chunksize))
+    return list(parallel_imap(fn, items, workers, initializer, initargs, desc, progress))
 
 
 # ----------------------------------------------------------------------------- backends
@@ -481,7 +478,7 @@ class Executor(Protocol):
     name: str
 
     def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
-             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1,
+             initargs: tuple = (), desc: str | None = None, progress: bool = True,
              workers: int | None = None) -> Iterator[Any]:
         """``workers``: at most this many workers for this call (None: the backend's own)."""
 
@@ -496,9 +493,9 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers
 
-    def imap(self, fn, items, initializer=None, initargs=(), desc=None, progress=True, chunksize=1, workers=None):
+    def imap(self, fn, items, initializer=None, initargs=(), desc=None, progress=True, workers=None):
         with use(self):
-            yield from parallel_imap(fn, items, workers or self.workers, initializer, initargs, desc, progress, chunksize)
+            yield from parallel_imap(fn, items, workers or self.workers, initializer, initargs, desc, progress)
 
     def close(self) -> None:
         pass

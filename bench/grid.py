@@ -136,15 +136,11 @@ class GridSpec:
                 d["weights"] = c.weights
             return d
 
-        head = {k: v for k, v in {"datasets": self.datasets, "seeds": self.seeds, "split": self.split,
-                                  "limit": self.limit or 0, "query_offset": self.query_offset, "resize": self.resize,
-                                  "height": self.height, "plugins": self.plugins}.items() if v is not None}
-        # dump_toml writes scalars and tables; the component lists are arrays of tables.
-        text = f"# bench grid experiment {self.grid_hash}\n" + dump_toml(head)
-        for key, items, ww in (("matchers", self.matchers, False), ("transforms", self.transforms, True)):
-            for c in items:
-                text += f"\n[[{key}]]\n" + dump_toml(comp(c, ww)).replace("\n[conf", f"\n[{key}.conf")
-        return text
+        spec = {"datasets": self.datasets, "seeds": self.seeds, "split": self.split, "limit": self.limit or 0,
+                "query_offset": self.query_offset, "resize": self.resize, "height": self.height,
+                "plugins": self.plugins, "matchers": [comp(c, False) for c in self.matchers],
+                "transforms": [comp(c, True) for c in self.transforms]}
+        return f"# bench grid experiment {self.grid_hash}\n" + dump_toml(spec)
 
 
 def _component(entry: Any, where: str, allow_weights: bool) -> Component:

@@ -1,4 +1,6 @@
-"""``python -m bench perf``: speed figures measured side by side in one process.
+"""``python -m bench perf``: speed figures, and two checkouts measured side by side.
+
+What is measured (each part is a *section* of figures):
 
 * ``--matcher M`` (repeatable): median seconds per pair of ``bench run`` (one worker,
   fresh run folder, so loading, transform, matching and the run store all count) and of
@@ -6,57 +8,145 @@
   match + ``cv2.findFundamentalMat`` for the OpenCV front ends; ``cv2.imread`` + resize +
   the transform's uint8 path + the matcher call for others), and their ratio: the
   harness overhead. Matchers may offer ``warmup()`` (compile seconds), ``perf_suite()``
-  (labelled image pairs) and ``profile_stages(img1, img2)`` (seconds per stage); they
-  are reported too.
-* ``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add ../base main``):
-  the perf suite is also timed by that checkout's code in a second process on the same
-  decoded images, calls alternating between the two (3 warm-ups each, then the median
-  of ``--repeat`` calls per pair, at least 5), and the ratio this/baseline is printed
-  with a check that both give the same counts. This is the only comparison that holds
-  on a shared machine: both sides see the same load.
-* ``--full-run`` (with ``--baseline``): whole ``bench run`` invocations of the test split
-  (``--dataset``, default synth; all cores), this checkout and the baseline in turn,
-  ``--repeat`` each in fresh run folders: wall time, pairs per second, detections per
-  pair (the ``extractions`` column; a checkout without it detects both images of every
-  pair) and whether every pair's inliers and matches are the same.
-* Times a matcher publishes for another machine (viso2's ``timing.csv`` of the C++
-  reference) are printed as such, never as a ratio.
-* ``--synth``: the synthetic renderer's own report.
-* ``--executors``: pairs per second of ``bench run`` of the first ``--matcher`` (default
-  orb) on every test pair, local process pool vs a local Ray instance, side by side
-  (:func:`bench.ray_executor.compare_executors`).
+  (labelled image pairs, each timed as the median of ``max(5, --repeat)`` calls after
+  ``--warmups``), ``profile_stages(img1, img2)`` (seconds per stage) and ``match_batch``;
+  they are reported too. Times a matcher publishes for another machine (viso2's
+  ``timing.csv`` of the C++ reference) are printed as such, never as a ratio.
+* ``--training``: the training stages (:mod:`bench.perf_train`).
+* ``--synth``: the synthetic renderer's own report; ``--executors``: ``bench run`` on the
+  local pool vs a local Ray instance (:func:`bench.ray_executor.compare_executors`).
+
+**The probe.** ``--json`` prints the figures of ``--matcher``/``--training`` as one JSON
+document instead of text (format :data:`PROBE_FORMAT`, layout version
+:data:`PROBE_VERSION`); that document is the interface between checkouts.
+
+**Side by side.** ``--baseline DIR`` (the root of another checkout, e.g.
+``git worktree add ../base main``) runs ``python -m bench perf --json ...`` with the same
+options in this checkout and in DIR, each in its own process and with its own code,
+alternating, ``--repeat`` runs per side; every figure is the median of its runs, so the
+speed-up this/baseline is measured under the same load. What both checkouts must agree
+on (inlier counts, labels) is compared too. The baseline must print the same
+:data:`PROBE_VERSION`; older checkouts are refused with the reason (CHANGELOG.md says
+from which version on a baseline can be compared).
+
+``--full-run`` (with ``--baseline``): whole ``bench run`` invocations of the test split
+(``--dataset``, default synth; all cores), this checkout and the baseline in turn,
+``--repeat`` each in fresh run folders: wall time, pairs per second, detections per
+pair and whether every pair's inliers and matches are the same.
+
+Adding a figure: a function that measures it and returns a :class:`Figure`, called
+where its section is built (:func:`matcher_section`, or
+:data:`bench.perf_train.FIGURES` for training).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import json
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from bench import perf_train
+from bench.perf_probe import (
+    PROBE_FORMAT,
+    PROBE_VERSION,
+    Derive,
+    Figure,
+    Section,
+    checkout_root,
+    describe_checkout,
+    report_lines,
+    run_probe,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
+# ------------------------------------------------------------------------ options
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--matcher", action="append", default=[], help="matcher to time (repeatable)")
     p.add_argument("--transform", default="gray")
     p.add_argument("--dataset", default=None, help="default: synth when it renders here, else robotcar-pairs")
     p.add_argument("--pairs", type=int, default=None,
                    help="number of pairs to time (default 20; --training: 32 training pairs)")
-    p.add_argument("--repeat", type=int, default=3, help="timing repeats (median taken)")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="timing repeats (median taken); with --baseline: probe runs per checkout")
     p.add_argument("--synth", action="store_true", help="time the synthetic renderer")
     p.add_argument("--baseline", default=None, metavar="DIR",
-                   help="checkout of another commit: time its code side by side on the perf suite")
-    p.add_argument("--warmups", type=int, default=3, help="untimed calls per pair and side before timing")
+                   help="root of a checkout of another commit: the same figures measured by its code, side by side")
+    p.add_argument("--json", action="store_true",
+                   help=f"print the --matcher/--training figures as one JSON document ({PROBE_FORMAT} "
+                        f"version {PROBE_VERSION}), the interface --baseline reads")
+    p.add_argument("--warmups", type=int, default=3, help="untimed calls per perf-suite pair before timing")
     p.add_argument("--full-run", action="store_true",
                    help="with --baseline: time whole bench run invocations of the test split, both checkouts in turn")
     p.add_argument("--executors", action="store_true", help="pairs/s: local pool vs Ray (needs matchbench[ray])")
     p.add_argument("--workers", type=int, default=None, help="--executors: processes / Ray CPUs (default: all cores)")
-    from bench.perf_train import configure_parser as training_options
-
-    training_options(p)
+    perf_train.configure_parser(p)
 
 
-def _median_time(fn, repeat: int) -> float:
+def probe_argv(args: argparse.Namespace) -> list[str]:
+    """The options of ``bench perf --json`` that measure what ``args`` asks for, for one
+    probe run of a side-by-side comparison (its medians are taken over the runs)."""
+    argv = ["--json", "--transform", args.transform, "--warmups", str(args.warmups), "--repeat", "1"]
+    for name in args.matcher:
+        argv += ["--matcher", name]
+    for opt, value in (("--dataset", args.dataset), ("--pairs", args.pairs)):
+        if value is not None:
+            argv += [opt, str(value)]
+    if args.training:
+        argv += ["--training", "--train-transform", args.train_transform, "--rounds", str(args.rounds)]
+        for preset in args.preset:
+            argv += ["--preset", preset]
+    return argv
+
+
+# ------------------------------------------------------------------------ the probe
+def probe_document(args: argparse.Namespace) -> dict[str, Any]:
+    """The figures ``args`` asks for, as the JSON-ready probe document."""
+    import bench
+
+    sections: list[Section] = []
+    code = {bench.__file__}
+    if args.training:  # --matcher names the front ends whose labels training counts
+        sections += perf_train.training_sections(args)
+    else:
+        for name in args.matcher:
+            section, files = matcher_section(name, args)
+            sections.append(section)
+            code |= files
+    return {"format": PROBE_FORMAT, "version": PROBE_VERSION, "bench_version": bench.__version__,
+            "code": sorted(code), "sections": [asdict(s) for s in sections]}
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[Any]:
+    """Whatever the measured code prints (Python or native) goes to stderr; the probe
+    document alone goes to stdout. Yields a text stream onto the real stdout."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with open(saved, "w", closefd=False) as real, contextlib.redirect_stdout(sys.stderr):
+            yield real
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+# ------------------------------------------------------------------------ matcher figures
+def _median_time(fn: Callable[[], Any], repeat: int) -> float:
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -96,231 +186,128 @@ def _default_dataset() -> str:
         return "robotcar-pairs"
 
 
-def perf_matcher(name: str, args: argparse.Namespace) -> list[str]:
-    import bench
+def matcher_section(name: str, args: argparse.Namespace) -> tuple[Section, set[str]]:
+    """The figures of one matcher; also the files of the code that was timed."""
+    import inspect
+
     from bench import registry
-    from bench.evaluate import resolve
     from bench.executor import single_thread
 
     single_thread()
-    lines = [f"== {name}"]
     cls = registry.get("matcher", name)
+    section = Section(f"matcher:{name}", "matcher", f"{name}, transform {args.transform}")
     if hasattr(cls, "warmup"):
-        lines.append(f"first-call compile/load: {cls.warmup():.2f} s")
+        section.figures.append(Figure("warmup", "first-call compile/load", cls.warmup(), "s"))
     if hasattr(cls, "perf_suite"):
-        lines += _suite_lines(name, cls, args)
-    dataset = args.dataset or _default_dataset()
-    _config, ds, pairs, _job = resolve(name, args.transform, dataset)
+        suite_figures(section, name, cls, max(5, args.repeat), args.warmups)
+    run_figures(section, name, args)
+    return section, {inspect.getfile(cls)}
+
+
+def suite_figures(section: Section, name: str, cls, repeat: int, warmups: int) -> None:
+    """The matcher's own perf suite: ms per pair (median of ``repeat`` calls), stages."""
+    import bench
+
+    m = bench.matcher(name)
+    for label, a, b in cls.perf_suite():
+        for _ in range(warmups):
+            res = m.match(a, b)
+        res = m.match(a, b)
+        section.figures.append(Figure(f"suite:{label}", label, 1e3 * _median_time(lambda a=a, b=b: m.match(a, b),
+                                                                                     repeat), "ms"))
+        section.checks[f"suite:{label} inliers/matches"] = [res.num_inliers, res.num_matches]
+        if hasattr(m, "profile_stages"):
+            for stage, seconds in m.profile_stages(a, b).items():
+                section.figures.append(Figure(f"stage:{label}:{stage}", f"  {label} stage {stage}", 1e3 * seconds,
+                                              "ms"))
+    reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
+    if reference:
+        section.notes.append("reference implementation, measured elsewhere, not comparable: "
+                             + ", ".join(f"{label} {ms:.1f} ms" for label, ms in reference.items()))
+
+
+def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
+    """``bench run`` vs the bare calls on the same pairs, and ``match_batch``."""
+    import bench
+    from bench.evaluate import resolve
+
+    _config, ds, pairs, _job = resolve(name, args.transform, args.dataset or _default_dataset())
     pairs = pairs[: args.pairs or 20]
     ds.prepare(pairs)
     matcher = bench.matcher(name)
+    transform = bench.transform(args.transform).eval()
     if hasattr(matcher, "bare_match") and args.transform == "gray":
         def bare():
-            for p in pairs:
-                bare_opencv(matcher, p.image1, p.image2, ds.resize)
+            return [bare_opencv(matcher, p.image1, p.image2, ds.resize) for p in pairs]
         bare_label = "bare OpenCV calls"
     else:
-        transform = bench.transform(args.transform).eval()
-
         def bare():
-            for p in pairs:
-                matcher.match(*transform.apply_uint8(_bare_read(p.image1, ds.resize), _bare_read(p.image2, ds.resize)))
+            return [matcher.match(*transform.apply_uint8(_bare_read(p.image1, ds.resize),
+                                                         _bare_read(p.image2, ds.resize))).num_inliers for p in pairs]
         bare_label = "bare calls"
+    inliers: list[int] = []
 
     def full():
-        with tempfile.TemporaryDirectory() as out:
-            _run_quiet(name, args.transform, ds, out, len(pairs))
+        with tempfile.TemporaryDirectory() as out, contextlib.redirect_stdout(io.StringIO()):  # its tables
+            df = bench.run(name, args.transform, ds, workers=1, out=out, progress=False, verbose=False,
+                           limit=len(pairs))
+        inliers[:] = [int(x) for x in df.sort_values("pair_id")["inliers"]]
 
     bare()  # warm caches (files, OpenCV, torch)
     full()
-    t_bare = _median_time(bare, args.repeat) / len(pairs)
-    t_full = _median_time(full, args.repeat) / len(pairs)
-    lines.append(f"dataset {ds.name}, {len(pairs)} pairs, resize {ds.resize.describe()}, one core")
-    lines.append(f"bench run:      {t_full * 1e3:8.2f} ms per pair")
-    lines.append(f"{bare_label + ':':16s}{t_bare * 1e3:8.2f} ms per pair")
-    lines.append(f"overhead:       {100 * (t_full / t_bare - 1):+.1f} % (ratio {t_full / t_bare:.3f})")
+    section.title += f"; dataset {ds.name}, {len(pairs)} pairs, resize {ds.resize.describe()}, one core"
+    section.figures.append(Figure("run", "bench run", 1e3 * _median_time(full, args.repeat) / len(pairs), "ms"))
+    section.figures.append(Figure("bare", bare_label, 1e3 * _median_time(bare, args.repeat) / len(pairs), "ms"))
+    section.checks["bench run inliers per pair"] = inliers
     if hasattr(matcher, "match_batch"):
-        lines += _perf_batched(matcher, args.transform, pairs, ds.resize, args.repeat)
+        grays = [transform.apply_uint8(_bare_read(p.image1, ds.resize), _bare_read(p.image2, ds.resize))
+                 for p in pairs]
+        matcher.match_batch(grays)  # warm (kernels, allocator)
+        where = f"{getattr(matcher, 'device', 'cpu')}, batch_size {matcher.conf.get('batch_size', '?')}"
+        section.figures.append(Figure("match_one", f"matching only, one pair per call ({where})",
+                                      1e3 * _median_time(lambda: [matcher.match(*g) for g in grays], args.repeat)
+                                      / len(grays), "ms"))
+        section.figures.append(Figure("match_batch", "matching only, match_batch",
+                                      1e3 * _median_time(lambda: matcher.match_batch(grays), args.repeat)
+                                      / len(grays), "ms"))
     if matcher.splits():
-        lines.append("  (bench run detects each image once per run; the bare calls detect both images of every pair)")
-    return lines
+        section.notes.append("bench run detects each image once per run; the bare calls detect both images of "
+                             "every pair")
 
 
-def _suite_lines(name: str, cls, args: argparse.Namespace) -> list[str]:
-    import bench
-
-    suite = cls.perf_suite()
-    m = bench.matcher(name)
-    repeat = max(5, args.repeat)
+def _matcher_derived(medians: dict[str, dict[str, float]], params: dict[str, Any]) -> list[str]:
     lines = []
-    if args.baseline:
-        with BaselineMatcher(args.baseline, name, suite) as base:
-            lines.append(f"side by side with {base.describe()}: calls alternate, {args.warmups} warm-ups, "
-                         f"median of {repeat}")
-            lines.append(f"  first-call compile/load of the baseline: {base.warmup_s:.2f} s")
-            for i, (label, a, b) in enumerate(suite):
-                t_new, t_base, same = _alternate(lambda a=a, b=b: m.match(a, b), lambda i=i: base.match(i), repeat,
-                                                 args.warmups)
-                lines.append(f"{label}: {t_new * 1e3:.1f} ms per pair vs baseline {t_base * 1e3:.1f} ms, "
-                             f"ratio {t_new / t_base:.2f} ({same})")
-                lines += _stage_lines(m, a, b)
-    else:
-        for label, a, b in suite:
-            m.match(a, b)
-            t = _median_time(lambda a=a, b=b: m.match(a, b), repeat)
-            lines.append(f"{label}: median {t * 1e3:.1f} ms per pair")
-            lines += _stage_lines(m, a, b)
-    reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
-    if reference:
-        lines.append("reference implementation, measured elsewhere, not comparable: "
-                     + ", ".join(f"{label} {ms:.1f} ms" for label, ms in reference.items()))
+    for side, fig in medians.items():
+        if "run" in fig and "bare" in fig:
+            lines.append(f"  harness overhead ({side}): {100 * (fig['run'] / fig['bare'] - 1):+.1f} % "
+                         f"(bench run / bare calls {fig['run'] / fig['bare']:.3f})")
     return lines
 
 
-def _stage_lines(m, a, b) -> list[str]:
-    if not hasattr(m, "profile_stages"):
-        return []
-    stages = m.profile_stages(a, b)
-    return ["  stages: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in stages.items())]
+#: Lines computed from a section's median figures, per side, by section kind.
+DERIVED: dict[str, Derive] = {"matcher": _matcher_derived, "training": perf_train.derived_lines}
 
 
-def _alternate(new, base, repeat: int, warmups: int) -> tuple[float, float, str]:
-    """Median seconds of ``new()`` and ``base()`` called in turn (who goes first alternates).
-
-    ``base()`` returns ``(seconds, inliers, matches)`` timed on its side; the last
-    string says whether the two gave the same counts.
-    """
-    for _ in range(warmups):
-        new()
-        base()
-    t_new, t_base = [], []
-    counts = set()
-    for r in range(repeat):
-        for side in ((0, 1) if r % 2 == 0 else (1, 0)):
-            if side == 0:
-                t0 = time.perf_counter()
-                res = new()
-                t_new.append(time.perf_counter() - t0)
-                counts.add(("new", res.num_inliers, res.num_matches))
-            else:
-                seconds, inl, mat = base()
-                t_base.append(seconds)
-                counts.add(("base", inl, mat))
-    got = {side: (i, m) for side, i, m in counts}
-    if len(counts) == 2 and got["new"] == got["base"]:
-        same = f"same counts {got['new'][0]}/{got['new'][1]}"
-    else:
-        same = "COUNTS DIFFER: " + ", ".join(f"{s} {i}/{m}" for s, i, m in sorted(counts))
-    return statistics.median(t_new), statistics.median(t_base), same
-
-
-# The baseline side: runs with the other checkout first on sys.path and answers pickled
-# requests on its stdin/stdout; whatever the code under test prints goes to stderr.
-_BASELINE_SERVER = r"""
-import os, pickle, sys, time
-sys.path.insert(0, os.getcwd())
-reply = os.fdopen(os.dup(1), "wb")
-os.dup2(2, 1)
-requests = sys.stdin.buffer
-import bench
-from bench.executor import single_thread
-single_thread()
-name, suite = pickle.load(requests)
-matcher = bench.matcher(name)
-cls = type(matcher)
-t0 = time.perf_counter()
-if hasattr(cls, "warmup"):
-    cls.warmup()
-warm = time.perf_counter() - t0
-import inspect
-pickle.dump(([bench.__file__, inspect.getfile(cls)], warm), reply); reply.flush()
-while True:
-    i = pickle.load(requests)
-    if i is None:
-        break
-    a, b = suite[i]
-    t0 = time.perf_counter()
-    res = matcher.match(a, b)
-    pickle.dump((time.perf_counter() - t0, res.num_inliers, res.num_matches), reply); reply.flush()
-"""
-
-
-class BaselineMatcher:
-    """A matcher of another checkout (``root``), in its own process, timed on request.
-
-    Args:
-        root: the other checkout's repository root (it must import as ``bench``).
-        name: registry name of the matcher.
-        suite: ``[(label, img1, img2)]`` sent once; :meth:`match` takes an index into it.
-    """
-
-    def __init__(self, root: str, name: str, suite) -> None:
-        from pathlib import Path
-
-        self.root = Path(root).resolve()
-        if not (self.root / "bench" / "__init__.py").is_file():
-            raise SystemExit(f"error: --baseline {root}: no bench/__init__.py there; give the root of a checkout "
-                             "(e.g. git worktree add ../base main)")
-        self.name = name
-        self.suite = [(a, b) for _, a, b in suite]
-
-    def __enter__(self) -> BaselineMatcher:  # noqa: PYI034 (typing.Self needs Python 3.11)
-        import os
-        import pickle
-        import subprocess
-
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(self.root), os.environ.get("PYTHONPATH", "")])}
-        self.proc = subprocess.Popen([sys.executable, "-c", _BASELINE_SERVER], cwd=self.root, env=env,
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        pickle.dump((self.name, self.suite), self.proc.stdin)
-        self.proc.stdin.flush()
-        try:
-            files, self.warmup_s = pickle.load(self.proc.stdout)
-        except EOFError:
-            raise SystemExit(f"error: --baseline {self.root}: its matcher {self.name!r} failed to start "
-                             "(see the messages above)") from None
-        outside = [f for f in files if not str(f).startswith(str(self.root))]
-        if outside:
-            self.__exit__()
-            raise SystemExit(f"error: --baseline {self.root}: the baseline process imported {outside[0]}, "
-                             "not code of the baseline checkout")
-        return self
-
-    def match(self, i: int) -> tuple[float, int, int]:
-        import pickle
-
-        pickle.dump(i, self.proc.stdin)
-        self.proc.stdin.flush()
-        return pickle.load(self.proc.stdout)
-
-    def describe(self) -> str:
-        import subprocess
-
-        commit = subprocess.run(["git", "-C", str(self.root), "rev-parse", "--short", "HEAD"],
-                                capture_output=True, text=True, check=False).stdout.strip()
-        return f"baseline {self.root} (commit {commit or 'unknown'})"
-
-    def __exit__(self, *exc) -> None:
-        import pickle
-
-        try:
-            pickle.dump(None, self.proc.stdin)
-            self.proc.stdin.close()
-        except (BrokenPipeError, OSError):
-            pass
-        self.proc.wait(timeout=30)
+# ------------------------------------------------------------------------ reports
+def side_by_side(args: argparse.Namespace) -> list[str]:
+    """Probe runs of this checkout and ``args.baseline``, alternating, ``--repeat`` per side."""
+    roots = {"this": ROOT, "baseline": checkout_root(args.baseline)}
+    argv = probe_argv(args)
+    docs: dict[str, list[dict[str, Any]]] = {side: [] for side in roots}
+    for r in range(max(1, args.repeat)):
+        for side in (list(roots) if r % 2 == 0 else list(roots)[::-1]):
+            docs[side].append(run_probe(roots[side], argv))
+    head = [f"this     {describe_checkout(ROOT)}, bench {docs['this'][0]['bench_version']}",
+            f"baseline {describe_checkout(roots['baseline'])}, bench {docs['baseline'][0]['bench_version']}"]
+    return head + report_lines(docs, DERIVED)
 
 
 def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
     """``bench run`` of the whole test split, this checkout and ``args.baseline`` alternating."""
-    import os
-    import subprocess
-    from pathlib import Path
-
     import pandas as pd
 
-    here = Path(__file__).resolve().parents[1]
-    sides = {"this": here, "baseline": BaselineMatcher(args.baseline, name, []).root}
+    sides = {"this": ROOT, "baseline": checkout_root(args.baseline)}
+    run_probe(sides["baseline"], ["--json"])  # the baseline is recent enough to compare with
     walls: dict[str, list[float]] = {side: [] for side in sides}
     tables: dict[str, pd.DataFrame] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -339,67 +326,48 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
                                      f"{done.stderr[-2000:]}")
                 tables[side] = pd.read_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
     lines = [(f"full bench run, {args.transform}, {len(tables['this'])} pairs, {args.repeat} runs per side "
-             f"alternating with baseline {sides['baseline']}:")]
+             f"alternating with baseline {describe_checkout(sides['baseline'])}:")]
     for side, wall in walls.items():
         t = tables[side]
-        per_pair = t["extractions"].mean() if "extractions" in t else 2.0
-        note = "" if "extractions" in t else " (no per-image step: both images of every pair)"
         lines.append(f"  {side:8s} median wall {statistics.median(wall):7.1f} s "
-                     f"({len(t) / statistics.median(wall):6.1f} pairs/s), detections per pair {per_pair:.2f}{note}, "
-                     f"median {t['seconds'].median() * 1e3:.1f} ms per pair in its worker (the records' seconds)")
-    ratio = statistics.median(walls["this"]) / statistics.median(walls["baseline"])
+                     f"({len(t) / statistics.median(wall):6.1f} pairs/s), detections per pair "
+                     f"{t['extractions'].mean():.2f}, median {t['seconds'].median() * 1e3:.1f} ms per pair in its "
+                     "worker (the records' seconds)")
+    ratio = statistics.median(walls["baseline"]) / statistics.median(walls["this"])
     cols = ["inliers", "matches"]
     same = tables["this"].index.equals(tables["baseline"].index) and tables["this"][cols].equals(tables["baseline"][cols])
-    lines.append(f"  ratio this/baseline {ratio:.2f}; per-pair inliers and matches "
+    lines.append(f"  speed-up this/baseline {ratio:.2f}x; per-pair inliers and matches "
                  + ("identical" if same else "DIFFER"))
     return lines
 
 
-def _perf_batched(matcher, transform_name: str, pairs, resize, repeat: int) -> list[str]:
-    """Matching alone on decoded gray pairs: one pair per call vs ``match_batch``."""
-    import bench
-
-    transform = bench.transform(transform_name).eval()
-    grays = [transform.apply_uint8(_bare_read(p.image1, resize), _bare_read(p.image2, resize)) for p in pairs]
-    matcher.match_batch(grays)  # warm (kernels, allocator)
-    t_one = _median_time(lambda: [matcher.match(*g) for g in grays], repeat) / len(grays)
-    t_batch = _median_time(lambda: matcher.match_batch(grays), repeat) / len(grays)
-    where = f"{getattr(matcher, 'device', 'cpu')}, batch_size {matcher.conf.get('batch_size', '?')}"
-    return [f"matching only, one pair per call: {t_one * 1e3:8.2f} ms per pair ({where})",
-            f"matching only, match_batch:       {t_batch * 1e3:8.2f} ms per pair (ratio {t_batch / t_one:.3f})"]
-
-
-def _run_quiet(matcher: str, transform: str, ds, out: str, limit: int) -> None:
-    import contextlib
-    import io
-
-    import bench
-
-    with contextlib.redirect_stdout(io.StringIO()):
-        bench.run(matcher, transform, ds, workers=1, out=out, progress=False, verbose=False, limit=limit)
-
-
 def main(args: argparse.Namespace) -> int:
-    if args.training:
-        from bench.perf_train import training_lines
-
-        print("\n".join(training_lines(args)))
+    measured = bool(args.matcher or args.training)
+    if args.json:
+        with _stdout_to_stderr() as real:
+            doc = probe_document(args)
+            real.write(json.dumps(doc) + "\n")
         return 0
-    if not args.matcher and not args.synth and not args.executors:
+    if not measured and not args.synth and not args.executors:
         print("error: give --matcher NAME (repeatable), --synth, --executors and/or --training", file=sys.stderr)
         return 2
     if args.full_run and not args.baseline:
         print("error: --full-run compares against a checkout: give --baseline DIR", file=sys.stderr)
         return 2
-    out: list[str] = []
     if args.executors:
         from bench.ray_executor import compare_executors
 
         print("\n".join(compare_executors(args.matcher[0] if args.matcher else "orb", args.transform,
                                           args.dataset or _default_dataset(), args.workers, args.repeat)))
         return 0
-    for name in args.matcher:
-        out += full_run_lines(name, args) if args.full_run else perf_matcher(name, args)
+    out: list[str] = []
+    if args.full_run:
+        for name in args.matcher:
+            out += full_run_lines(name, args)
+    elif measured and args.baseline:
+        out += side_by_side(args)
+    elif measured:
+        out += report_lines({"this": [probe_document(args)]}, DERIVED)
     if args.synth:
         from bench.synth import perf_report
 

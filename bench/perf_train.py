@@ -10,167 +10,221 @@ Each training stage has two costs that compete for the same cores:
 
 This module times each one separately, in pairs per second, and stage 2's step as the
 trainer runs it (labels counted on the pool while the next network step runs), on real
-training pairs of the dataset, for each ``--preset``. From them it estimates the
-whole training time of the preset on the dataset's full training split (the formula is
-printed; validation and fidelity passes are counted as label work).
+training pairs of the dataset, for each ``--preset``, through the trainer's public
+steps (:class:`bench.learn.trainer.Trainer`). From them it estimates the whole training
+time of the preset on the dataset's full training split (the formula is printed;
+validation and fidelity passes are counted as label work).
 
-The probe runs in a child process per checkout: this one and, with ``--baseline DIR``,
-another commit's, alternating, on the same decoded images; every figure is the median
-of the rounds, so the ratio this/baseline is measured side by side under the same load.
+Each figure is a function of a :class:`TrainingProbe` in :data:`FIGURES`; with
+``--baseline DIR`` the figures of both checkouts come from their ``bench perf --json``
+(:mod:`bench.perf`).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import pickle
-import statistics
-import subprocess
-import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-#: What the probe reports (pairs/s), in the order printed. The stage-2 label figure goes
-#: through the trainer's path for outputs (float batches -> uint8 -> pool) on Gray batches.
-FIGURES = (
-    ("labels", "labels, Gray triplets (stage 1)"),
-    ("labels_outputs", "labels, stage-2 path (float batches)"),
-    ("net1", "stage-1 proxy step"),
-    ("net2", "stage-2 transform + proxy step"),
-    ("step2", "stage-2 step as trained (labels overlapped)"),
-)
-
-# Runs inside the checkout under test (its root first on sys.path) and prints one JSON
-# line. It uses only what both this commit and earlier ones have (Labeller,
-# MatcherProxy, triplet_batch, transform_step, Trainer's proxy step); where the newer
-# code moved a step into a function, the older inline code is the fallback.
-_PROBE = r"""
-import json, os, pickle, sys, tempfile, time
-from pathlib import Path
-sys.path.insert(0, os.getcwd())
-out = os.fdopen(os.dup(1), "w")
-os.dup2(2, 1)
-job = pickle.load(sys.stdin.buffer)
 import numpy as np
-import torch
-import bench
-from bench.learn import trainer as T
-from bench.learn.config import TrainConfig
-from bench.learn.labels import Labeller, _DoneFuture
-from bench.learn.pairsets import PairSet
-from bench.learn.paths import resolve_matcher_conf
-from bench.learn.proxy import MatcherProxy, triplet_batch
 
-torch.set_num_threads(job["threads"])
-cfg = TrainConfig(transform=job["transform"], matcher=job["matcher"], preset=job["preset"], workers=job["workers"],
-                  resume=False, device="cpu").resolved()
-cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
-T._seed_all(cfg.seed)
-ps = PairSet(job["rgb"], cross=job["cross"])
-B = cfg.batch_size
-batches = [np.arange(i, i + B) for i in range(0, len(ps) - B + 1, B)]
-res = {"files": [bench.__file__, T.__file__], "batch": B, "pairs": len(ps)}
-with tempfile.TemporaryDirectory() as tmp:
-    tr = T.Trainer(cfg, ps, ps, PairSet([]), {"name": "perf", "id": "perf"}, Path(tmp) / "t", log=lambda *a: None)
-    tr.labeller.close()
-    tr.labeller = Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, tr.workers, use_cache=False)
-    try:
-        warm = PairSet(job["rgb"][:2], cross=job["cross"][:2])
-        tr.labeller.triplets_cached(warm, None)  # pool start, kernels compiled
+from bench.perf_probe import Figure, Section
+
+
+@dataclass
+class TrainingProbe:
+    """What the figures time: a trainer of the preset on the probe pairs, their Gray
+    labels, a fresh proxy and transform with their optimisers, and the batches."""
+
+    trainer: Any
+    pairs: Any  # PairSet
+    batches: list[np.ndarray]
+    labels: Any  # (N, 3) float tensor of the Gray triplet labels
+    proxy: Any
+    transform: Any
+    rounds: int
+
+    @classmethod
+    def build(cls, trainer, pairs, rounds: int) -> TrainingProbe:
+        """The probe of ``trainer``'s config on ``pairs`` (their Gray labels counted here,
+        by the trainer's labeller)."""
+        import torch
+
+        from bench.learn.proxy import MatcherProxy
+
+        cfg = trainer.cfg
+        labels = trainer.labeller.triplets_cached(pairs, None)
+        scale = float(max(1.0, np.mean(labels[:, [0, 2]])))
+        size = (tuple(min(int(a), b) for a, b in zip(cfg.proxy_size, pairs.image_size)) if cfg.proxy_size
+                else pairs.image_size)
+        B = cfg.batch_size
+        batches = [np.arange(i, i + B) for i in range(0, len(pairs) - B + 1, B)]
+        return cls(trainer, pairs, batches, torch.from_numpy(labels).float(), MatcherProxy(size, scale),
+                   trainer.make_transform(), max(1, rounds))
+
+    def timed(self, step: Callable[[np.ndarray], object]) -> float:
+        """Pairs per second of ``step(batch)`` over ``rounds`` passes (after one warm-up call)."""
+        step(self.batches[0])  # allocator, first-call dispatch
         t0 = time.perf_counter()
-        lab = tr.labeller.triplets_cached(ps, None)
-        res["labels"] = len(ps) / (time.perf_counter() - t0)
-        res["label_counts"] = lab.tolist()
-        t0 = time.perf_counter()
-        for idx in batches:
-            g1, g2 = ps.gray_batch(idx, "cpu")
-            tr.labeller.submit_outputs(g1, g2).result()
-        res["labels_outputs"] = len(batches) * B / (time.perf_counter() - t0)
-        scale = float(max(1.0, np.mean(lab[:, [0, 2]])))
-        size = tuple(min(int(a), b) for a, b in zip(cfg.proxy_size, ps.image_size)) if cfg.proxy_size else ps.image_size
-        labt = torch.from_numpy(lab).float()
-        proxy = MatcherProxy(size, scale)
-        opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
+        for _ in range(self.rounds):
+            for idx in self.batches:
+                step(idx)
+        return self.rounds * len(self.batches) * len(self.batches[0]) / (time.perf_counter() - t0)
 
-        def pretrain_step(idx):
-            step = getattr(tr, "_pretrain_step", None)
-            if step is not None:
-                return step(proxy, opt, labt, idx)
-            g1, g2 = ps.gray_batch(idx, tr.device)
-            c = labt[torch.as_tensor(idx)]
-            x1, x2, y = triplet_batch(g1, g2, c[:, 0], c[:, 1], c[:, 2])
-            loss = proxy.loss(x1, x2, y, tr._weights(idx))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            return float(loss.detach())
 
-        def timed(fn, rounds):
-            fn(batches[0])  # warm-up (allocator, first-call dispatch)
-            t0 = time.perf_counter()
-            n = 0
-            for r in range(rounds):
-                for idx in batches:
-                    fn(idx)
-                    n += len(idx)
-            return n / (time.perf_counter() - t0)
+def labels_gray(probe: TrainingProbe) -> float:
+    t0 = time.perf_counter()
+    probe.trainer.labeller.triplets_cached(probe.pairs, None)
+    return len(probe.pairs) / (time.perf_counter() - t0)
 
-        proxy.train()
-        res["net1"] = timed(pretrain_step, job["rounds"])
-        transform = tr._make_transform()
-        t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
-        p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
-        import inspect
-        # older checkouts take triplet_batch as the proxy step's last argument
-        extra = (triplet_batch,) if "triplet_batch" in inspect.signature(tr._proxy_step).parameters else ()
 
-        def net2(idx):
-            rgb1, rgb2 = ps.rgb_batch(idx, tr.device)
-            _, o1, o2 = T.transform_step(transform, proxy, t_opt, rgb1, rgb2)
-            fut = _DoneFuture(labt[torch.as_tensor(idx)].numpy())  # labels known: network alone
-            tr._proxy_step(proxy, p_opt, labt, idx, o1, o2, fut, *extra)
+def labels_outputs(probe: TrainingProbe) -> float:
+    """The trainer's path for outputs (float batches -> uint8 -> pool), on Gray batches."""
+    def label(idx):
+        probe.trainer.labeller.submit_outputs(*probe.pairs.gray_batch(idx, "cpu")).result()
+    t0 = time.perf_counter()
+    for idx in probe.batches:
+        label(idx)
+    return len(probe.batches) * len(probe.batches[0]) / (time.perf_counter() - t0)
 
-        res["net2"] = timed(net2, job["rounds"])
 
-        def epoch():
-            pending = None
-            n = 0
-            for idx in batches:
-                rgb1, rgb2 = ps.rgb_batch(idx, tr.device)
-                _, o1, o2 = T.transform_step(transform, proxy, t_opt, rgb1, rgb2)
-                fut = tr.labeller.submit_outputs(o1, o2)
-                if pending is not None:
-                    tr._proxy_step(proxy, p_opt, labt, *pending, *extra)
-                pending = (idx, o1, o2, fut)
-                n += len(idx)
-            tr._proxy_step(proxy, p_opt, labt, *pending, *extra)
-            return n
+def proxy_step_stage1(probe: TrainingProbe) -> float:
+    import torch
 
+    opt = torch.optim.Adam(probe.proxy.parameters(), lr=probe.trainer.cfg.proxy_lr)
+    probe.proxy.train()
+    return probe.timed(lambda idx: probe.trainer.pretrain_step(probe.proxy, opt, probe.labels, idx))
+
+
+def _stage2_optimisers(probe: TrainingProbe):
+    import torch
+
+    cfg = probe.trainer.cfg
+    return (torch.optim.Adam(probe.transform.parameters(), lr=cfg.lr * float(probe.transform.lr_scale)),
+            torch.optim.Adam(probe.proxy.parameters(), lr=cfg.proxy_lr))
+
+
+def network_step_stage2(probe: TrainingProbe) -> float:
+    """Transform step and proxy update with the labels given: the network alone."""
+    from bench.learn.trainer import transform_step
+
+    tr = probe.trainer
+    t_opt, p_opt = _stage2_optimisers(probe)
+
+    def step(idx):
+        _, o1, o2 = transform_step(probe.transform, probe.proxy, t_opt, *probe.pairs.rgb_batch(idx, tr.device))
+        tr.proxy_step(probe.proxy, p_opt, probe.labels, idx, o1, o2, probe.labels[idx].numpy())
+    return probe.timed(step)
+
+
+def step_stage2_as_trained(probe: TrainingProbe) -> float:
+    """Stage 2 as the trainer runs it: the outputs' labels counted while the next step runs."""
+    from bench.learn.trainer import transform_step
+
+    tr = probe.trainer
+    t_opt, p_opt = _stage2_optimisers(probe)
+
+    def epoch():
+        pending = None
+        for idx in probe.batches:
+            _, o1, o2 = transform_step(probe.transform, probe.proxy, t_opt, *probe.pairs.rgb_batch(idx, tr.device))
+            fut = tr.labeller.submit_outputs(o1, o2)
+            if pending is not None:
+                tr.proxy_step(probe.proxy, p_opt, probe.labels, *pending[:3], pending[3].result())
+            pending = (idx, o1, o2, fut)
+        tr.proxy_step(probe.proxy, p_opt, probe.labels, *pending[:3], pending[3].result())
+
+    epoch()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(probe.rounds):
         epoch()
-        t0 = time.perf_counter()
-        n = sum(epoch() for _ in range(job["rounds"]))
-        res["step2"] = n / (time.perf_counter() - t0)
-    finally:
-        tr.labeller.close()
-out.write(json.dumps(res) + "\n")
-out.flush()
-"""
+    return probe.rounds * len(probe.batches) * len(probe.batches[0]) / (time.perf_counter() - t0)
 
 
-def _probe(root: Path, job: dict[str, Any]) -> dict[str, Any]:
-    """Run :data:`_PROBE` in checkout ``root``; its JSON result."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", _PROBE], cwd=root, env=env, input=pickle.dumps(job),
-                          capture_output=True, check=False)
-    if done.returncode != 0:
-        raise SystemExit(f"error: the training probe in {root} failed (exit status {done.returncode}):\n"
-                         f"{done.stderr.decode(errors='replace')[-3000:]}")
-    res = json.loads(done.stdout.decode().strip().splitlines()[-1])
-    outside = [f for f in res["files"] if not str(Path(f).resolve()).startswith(str(root))]
-    if outside:
-        raise SystemExit(f"error: the probe for {root} imported {outside[0]}, not that checkout's code")
-    return res
+#: ``(key, label, function)`` of every training figure (pairs/s), in the order measured
+#: and printed; the keys are the probe document's and :func:`estimate_seconds`'s names.
+FIGURES: list[tuple[str, str, Callable[[TrainingProbe], float]]] = [
+    ("labels", "labels, Gray triplets (stage 1)", labels_gray),
+    ("labels_outputs", "labels, stage-2 path (float batches)", labels_outputs),
+    ("net1", "stage-1 proxy step", proxy_step_stage1),
+    ("net2", "stage-2 transform + proxy step", network_step_stage2),
+    ("step2", "stage-2 step as trained (labels overlapped)", step_stage2_as_trained),
+]
+
+
+def training_section(args: argparse.Namespace, ds, matcher: str, preset: str, pairs) -> Section:
+    """Every figure of :data:`FIGURES` for one matcher and preset on the probe ``pairs``."""
+    import torch
+
+    from bench.executor import default_workers
+    from bench.learn.config import TrainConfig
+    from bench.learn.labels import Labeller
+    from bench.learn.pairsets import PairSet
+    from bench.learn.paths import resolve_matcher_conf
+    from bench.learn.trainer import Trainer, seed_all
+
+    workers = default_workers()
+    torch.set_num_threads(workers)
+    cfg = TrainConfig(transform=args.train_transform, matcher=matcher, preset=preset, workers=workers,
+                      resume=False, device="cpu").resolved()
+    cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
+    seed_all(cfg.seed)
+    labeller = Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, workers, use_cache=False)
+    section = Section(f"training:{matcher}:{preset}", "training",
+                      f"training throughput: {matcher}, {args.train_transform}, {preset} preset, {len(pairs)} "
+                      f"training pairs of {ds.name} ({pairs.image_size[1]}x{pairs.image_size[0]}), "
+                      f"{workers} label workers + {workers} torch threads",
+                      params={"preset": preset, "sizes": split_sizes(ds, preset)})
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(cfg, pairs, pairs, PairSet([]), {"name": "perf", "id": "perf"}, Path(tmp) / "t",
+                          log=lambda *a: None, labeller=labeller)
+        try:
+            labeller.triplets_cached(PairSet(pairs.rgb[:2], cross=list(pairs.cross[:2])), None)  # pool start
+            probe = TrainingProbe.build(trainer, pairs, args.rounds)
+            section.checks["Gray triplet labels"] = probe.labels.int().tolist()
+            for key, label, measure in FIGURES:
+                section.figures.append(Figure(key, label, measure(probe), "pairs/s"))
+        finally:
+            trainer.close()
+    return section
+
+
+def training_sections(args: argparse.Namespace) -> list[Section]:
+    """The sections of ``bench perf --training``: each ``--matcher`` and ``--preset``, on
+    the first ``--pairs`` training pairs of the quick preset's sample of ``--dataset``."""
+    from bench.datasets import load_dataset
+    from bench.learn.config import TrainConfig
+    from bench.learn.pairsets import load_pairsets
+
+    ds = load_dataset(args.dataset or "synth")
+    sections = []
+    for matcher in args.matcher or ["viso2"]:
+        cfg = TrainConfig(transform=args.train_transform, matcher=matcher, dataset=str(ds.spec_path),
+                          max_train_pairs=args.pairs or 32, max_val_pairs=2, max_fidelity_pairs=2).resolved()
+        _ds, pairs, _va, _he = load_pairsets(cfg, ds)
+        for preset in args.preset or ["quick", "paper"]:
+            sections.append(training_section(args, ds, matcher, preset, pairs))
+    return sections
+
+
+def derived_lines(medians: dict[str, dict[str, float]], params: dict[str, Any]) -> list[str]:
+    """The whole-training estimate of each side and the largest cost (``bench.perf.DERIVED``)."""
+    preset, sizes = params["preset"], params["sizes"]
+    lines = [(f"  estimated {preset} training on all of it ({sizes['train']} train / {sizes['val']} val / "
+              f"{sizes['held']} fidelity pairs):")]
+    for side, fig in medians.items():
+        est = estimate_seconds(fig, sizes, preset)
+        lines.append(f"    {side:8s} stage 1 {_fmt_time(est['stage1'])}, stage 2 {_fmt_time(est['stage2'])}, "
+                     f"total {_fmt_time(est['total'])}")
+    side = next(iter(medians))
+    lines.append(f"  largest cost ({side}): {_largest_cost(medians[side], sizes, preset)}")
+    lines.append("  estimate: stage 1 = (train+val)/labels + proxy_epochs*train/net1; stage 2 = epochs*(train/step2 "
+                 "+ val/labels_outputs) + val/labels_outputs + 2*fidelity/labels_outputs")
+    return lines
 
 
 def split_sizes(ds, preset: str, seed: int = 0) -> dict[str, int]:
@@ -205,67 +259,6 @@ def estimate_seconds(fig: dict[str, float], sizes: dict[str, int], preset: str) 
 
 def _fmt_time(s: float) -> str:
     return f"{s / 3600:.1f} h" if s >= 5400 else f"{s / 60:.1f} min"
-
-
-def training_lines(args: argparse.Namespace) -> list[str]:
-    """The report of ``bench perf --training`` for each ``--matcher`` and ``--preset``."""
-    from bench.datasets import load_dataset
-    from bench.executor import default_workers
-    from bench.learn.config import TrainConfig
-    from bench.learn.pairsets import load_pairsets
-
-    here = Path(__file__).resolve().parents[1]
-    sides: dict[str, Path] = {"this": here}
-    if args.baseline:
-        base = Path(args.baseline).resolve()
-        if not (base / "bench" / "__init__.py").is_file():
-            raise SystemExit(f"error: --baseline {args.baseline}: no bench/__init__.py there; give the root of a "
-                             "checkout (e.g. git worktree add ../base main)")
-        sides["baseline"] = base
-    ds = load_dataset(args.dataset or "synth")
-    workers = default_workers()
-    lines = []
-    for matcher in args.matcher or ["viso2"]:
-        # The probe pairs: the first --pairs training pairs of the quick preset's sample.
-        cfg = TrainConfig(transform=args.train_transform, matcher=matcher, dataset=str(ds.spec_path),
-                          max_train_pairs=args.pairs or 32, max_val_pairs=2, max_fidelity_pairs=2).resolved()
-        _ds, tr, _va, _he = load_pairsets(cfg, ds)
-        for preset in args.preset or ["quick", "paper"]:
-            job = {"matcher": matcher, "transform": args.train_transform, "preset": preset, "rgb": tr.rgb,
-                   "cross": [bool(c) for c in tr.cross], "workers": workers, "threads": workers,
-                   "rounds": max(1, args.rounds)}
-            runs: dict[str, list[dict]] = {side: [] for side in sides}
-            for r in range(max(1, args.repeat)):
-                order = list(sides) if r % 2 == 0 else list(sides)[::-1]
-                for side in order:
-                    runs[side].append(_probe(sides[side], job))
-            sizes = split_sizes(ds, preset)
-            lines.append(f"== training throughput: {matcher}, {args.train_transform}, {preset} preset, "
-                         f"{len(tr)} training pairs of {ds.name} ({tr.image_size[1]}x{tr.image_size[0]}), "
-                         f"{workers} label workers + {workers} torch threads, median of {args.repeat} rounds"
-                         + (f" alternating with baseline {sides['baseline']}" if args.baseline else ""))
-            med = {side: {k: statistics.median(run[k] for run in rs) for k, _ in FIGURES} for side, rs in runs.items()}
-            head = f"  {'':46s}{'this':>10s}" + (f"{'baseline':>10s}{'ratio':>8s}" if args.baseline else "")
-            lines.append(head + "   (pairs/s; ratio = speed-up this/baseline)")
-            for key, label in FIGURES:
-                row = f"  {label:46s}{med['this'][key]:10.2f}"
-                if args.baseline:
-                    row += f"{med['baseline'][key]:10.2f}{med['this'][key] / med['baseline'][key]:8.2f}x"
-                lines.append(row)
-            if args.baseline:
-                same = runs["this"][0]["label_counts"] == runs["baseline"][0]["label_counts"]
-                lines.append(f"  Gray triplet labels of both checkouts: {'identical' if same else 'DIFFER'}")
-            lines.append(f"  estimated {preset} training on all of it ({sizes['train']} train / {sizes['val']} val / "
-                         f"{sizes['held']} fidelity pairs):")
-            for side in sides:
-                est = estimate_seconds(med[side], sizes, preset)
-                lines.append(f"    {side:8s} stage 1 {_fmt_time(est['stage1'])}, stage 2 {_fmt_time(est['stage2'])}, "
-                             f"total {_fmt_time(est['total'])}")
-            share = _largest_cost(med["this"], sizes, preset)
-            lines.append(f"  largest cost (this): {share}")
-    lines.append("  estimate: stage 1 = (train+val)/labels + proxy_epochs*train/net1; stage 2 = epochs*(train/step2 "
-                 "+ val/labels_outputs) + val/labels_outputs + 2*fidelity/labels_outputs")
-    return lines
 
 
 def _largest_cost(fig: dict[str, float], sizes: dict[str, int], preset: str) -> str:

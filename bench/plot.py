@@ -294,7 +294,6 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
     from bench.datasets import load_dataset
     from bench.evaluate import make_transform
     from bench.images import ResizePolicy, read_rgb, resize_rgb
-    from bench.pairs import test_pairs
 
     plt = _plt()
     written = []
@@ -303,12 +302,13 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
         by_ds.setdefault(r.dataset, []).append(r)
     for dataset, group in by_ds.items():
         cfg = group[0].config
-        stored = {k: (None if v == "none" else v) for k, v in cfg["dataset"]["resize"].items()}  # TOML has no None
+        # Unset fields are missing (TOML has no None); run folders written by 0.2 store "none".
+        stored = {k: v for k, v in cfg["dataset"]["resize"].items() if v != "none"}
         resize = ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in stored.items()})
         try:
             ds = load_dataset(cfg["dataset"]["spec"], resize=resize)
             wanted = _sample_pairs(group, n_pairs)
-            pairs = {p.pair_id: p for p in test_pairs(ds, cfg.get("split", "test"))}
+            pairs = {p.pair_id: p for p in ds.pairs(cfg.get("split", "test"))}
             chosen = [pairs[w] for w in wanted if w in pairs]
         except Exception as exc:  # noqa: BLE001 - the data may not be on this machine: the other figures still come
             print(f"[plot] outputs-{dataset}: skipped, cannot load the dataset's images ({exc})", file=sys.stderr)

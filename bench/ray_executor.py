@@ -177,12 +177,12 @@ class RayExecutor:
         self.close()
 
     # -- mapping ------------------------------------------------------------
-    def batch_size(self, n_items: int, n_actors: int, chunksize: int = 1) -> int:
+    def batch_size(self, n_items: int, n_actors: int) -> int:
         """Items per task for ``n_items`` over ``n_actors``."""
-        return max(self.min_batch, int(chunksize), math.ceil(n_items / max(1, n_actors * BATCHES_PER_ACTOR)))
+        return max(self.min_batch, math.ceil(n_items / max(1, n_actors * BATCHES_PER_ACTOR)))
 
     def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
-             initargs: tuple = (), desc: str | None = None, progress: bool = True, chunksize: int = 1,
+             initargs: tuple = (), desc: str | None = None, progress: bool = True,
              workers: int | None = None) -> Iterator[Any]:
         """Yield ``fn(item)`` for each item, in order, on at most ``workers`` actors
         (None: the executor's ``workers``, else every CPU of the cluster)."""
@@ -193,7 +193,7 @@ class RayExecutor:
             return
         ray = self._connect()
         n_actors = min(workers or self.workers or self.cluster_cpus(), len(items))
-        size = self.batch_size(len(items), n_actors, chunksize)
+        size = self.batch_size(len(items), n_actors)
         batches = [items[i:i + size] for i in range(0, len(items), size)]
         n_actors = min(n_actors, len(batches))
         actor_cls = ray.remote(num_cpus=1)(_Worker)

@@ -88,7 +88,7 @@ def different_pairs_warnings(loaded: list[tuple[str, dict, pd.DataFrame]], dirs:
 
 
 def _pairs_note(run_dir: str, config: dict, pairs: pd.DataFrame) -> str:
-    limit = (config.get("protocol") or {}).get("limit")  # TOML has no None: "none" when not limited
+    limit = (config.get("protocol") or {}).get("limit")  # missing when not limited (TOML has no None)
     return f"{run_dir} ({len(pairs)} pairs" + (f", --limit {limit}" if isinstance(limit, int) else "") + ")"
 
 
@@ -100,7 +100,7 @@ def run_label(config: dict) -> str:
     dataset than the one evaluated (a transfer result, not the usual one)."""
     name = config["transform"]["name"]
     weights = config["transform"].get("weights")
-    if not isinstance(weights, dict):  # TOML stores None as ""
+    if not isinstance(weights, dict):  # missing: no weights (TOML has no None)
         return name
     if weights.get("objective") not in (None, "", "proxy"):
         name += f"[{weights['objective']}]"

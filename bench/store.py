@@ -22,7 +22,7 @@ import re
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,12 @@ def atomic_write(path: Path, text: str | bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_toml(path: Path, data: Mapping[str, Any], comment: str = "") -> None:
+    """``data`` as a TOML file (:func:`bench.config.dump_toml`), written atomically;
+    ``comment``: a first line, without its ``#``."""
+    atomic_write(path, (f"# {comment}\n" if comment else "") + dump_toml(data))
 
 
 def git_state() -> dict[str, Any]:
@@ -174,7 +180,7 @@ class RunStore:
                     f"now {self.config_hash}); remove the folder or choose another --out"
                 )
         else:
-            atomic_write(cfg_path, dump_toml({"config_hash": self.config_hash, **self.config}))
+            write_toml(cfg_path, {"config_hash": self.config_hash, **self.config})
 
     def finished(self) -> dict[str, dict]:
         """Records of pairs already evaluated by an earlier (possibly interrupted) run.

@@ -85,10 +85,9 @@ def test_template_split_nearest_and_dead_reckoning(tmp_path, capsys):
 
 def test_train_segment(tmp_path):
     write_fixture(tmp_path)
-    from bench.pairs import test_pairs
 
     ds = load_dataset(SPEC, data_root=tmp_path)
-    pairs = test_pairs(ds, "train")
+    pairs = ds.pairs("train")
     assert len(pairs) == 2 * 7
     assert {p.query_index for p in pairs} == set(range(7))
 

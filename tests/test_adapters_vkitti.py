@@ -91,11 +91,10 @@ def test_leave_one_world_out_splits(tmp_path):
     write_vkitti1(tmp_path)
     ds = load_dataset(SPEC_DIR / "vkitti.toml", data_root=tmp_path)
     assert ds.routes("test-0006") == ["0006"] and ds.routes("train-0006") == ["0001", "0002", "0018", "0020"]
-    from bench.pairs import test_pairs, training_pairs
 
-    assert len(test_pairs(ds, "test-0006")) == 2 * N
+    assert len(ds.pairs("test-0006")) == 2 * N
     # +/- 3 frames over 5: query 0 and 4 see 4 map frames, queries 1-3 see all 5 -> 23.
-    tr = training_pairs(ds, "train-0006", condition_pairs=[("sunset", "morning")])
+    tr = ds.training_pairs("train-0006", condition_pairs=[("sunset", "morning")])
     assert len(tr) == 4 * 23 and not any(p.sequence == "0006" for p in tr)
 
 

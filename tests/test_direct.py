@@ -162,7 +162,7 @@ class TestDirectTraining:
 
         base = {"transform": "sumlog", "matcher": "kornia-sift", "matcher_conf": {"max_features": 150, "device": "cpu"},
                 "dataset": "synth-tiny", "objective": "direct", "epochs": 1, "batch_size": 2, "lr": 1e-2,
-                "max_train_pairs": 2, "max_val_pairs": 2, "max_fidelity_pairs": 2, "workers": -1,
+                "max_train_pairs": 2, "max_val_pairs": 2, "max_fidelity_pairs": 2, "workers": 0,
                 "out": str(tmp_path / "models")}
         return TrainConfig(**{**base, **kw})
 

@@ -68,12 +68,11 @@ def _write(data: bytes, name: str) -> Path:
 
 def _load_and_list(path: Path) -> None:
     from bench.datasets import load_dataset
-    from bench.pairs import test_pairs
 
     try:
         ds = load_dataset(str(path))
         ds.describe()
-        test_pairs(ds)
+        ds.pairs()
     except OWN_ERRORS as exc:
         assert str(path) in str(exc) or "dataset" in str(exc) or "image" in str(exc), exc
 

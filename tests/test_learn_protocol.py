@@ -74,7 +74,7 @@ class TestCheckpointsAreAuthoritative:
 
     def test_empty_validation_is_an_error(self, tmp_path):
         cfg = TC.TrainConfig(transform="sumlog", matcher="test-orb-tiny", epochs=1, proxy_epochs=1, batch_size=4,
-                             workers=-1, out=str(tmp_path / "m"))
+                             workers=0, out=str(tmp_path / "m"))
         with pytest.raises(ConfigError, match="empty validation set"):
             TR.train(cfg, pairsets=(PS.PairSet(rgb_pairs(6)), PS.PairSet([]), PS.PairSet([])), log=lambda m: None)
 
@@ -94,21 +94,19 @@ class TestNoLeakage:
 
     def test_evaluation_pairs_of_another_dataset_checked(self, tmp_path):
         train_ds = bench.dataset(str(write_routes(tmp_path / "d")))
-        from bench.pairs import test_pairs, training_pairs
 
-        own_train = training_pairs(train_ds, "train")
+        own_train = train_ds.training_pairs("train")
         assert FIND.training_dataset("ignored", train_ds)[0] is train_ds
         assert FIND.training_dataset(train_ds)[1:] == ("train", "test")
         with pytest.raises(ConfigError, match="also evaluation images"):
             FIND.find_or_train("sumlog", "test-orb-tiny", {}, train_ds, train_dataset=train_ds, eval_pairs=own_train[:2])
         # the test split is disjoint: no complaint before training would start
-        assert PS.assert_disjoint(own_train, test_pairs(train_ds, "test"), "x") is None
+        assert PS.assert_disjoint(own_train, train_ds.pairs("test"), "x") is None
 
     def test_pair_kinds(self, tmp_path):
-        from bench.pairs import training_pairs
 
         ds = bench.dataset(str(write_routes(tmp_path / "d")))
-        kinds = {p.conditions: PS.is_cross_condition(p) for p in training_pairs(ds, "train")}
+        kinds = {p.conditions: PS.is_cross_condition(p) for p in ds.training_pairs("train")}
         assert kinds == {"day-day": False, "day-dusk": True, "dusk-dusk": False}
 
 

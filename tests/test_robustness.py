@@ -795,11 +795,10 @@ class TestWorkers:
         from bench.datasets import load_dataset
         from bench.evaluate import WORKER_BASE_BYTES, estimate_worker_memory
         from bench.images import ResizePolicy
-        from bench.pairs import test_pairs
 
         spec = write_pairs(tmp_path / "data", n=1, bad=-1)
         ds = load_dataset(str(spec))
-        pairs = test_pairs(ds)
+        pairs = ds.pairs()
         orb = estimate_worker_memory(ds, pairs, "orb", "gray")
         sift = estimate_worker_memory(ds, pairs, "sift", "gray")
         assert orb == pytest.approx(WORKER_BASE_BYTES + 48 * 48 * (2 * 3 * 2 + 16 + 32))

@@ -66,16 +66,15 @@ def routes_spec(tmp_path):
 
 
 def test_pairs_follow_protocol(routes_spec):
-    from bench.pairs import test_pairs, training_pairs
 
     ds = bench.dataset(str(routes_spec))
-    pairs = test_pairs(ds)
+    pairs = ds.pairs()
     assert len(pairs) == 2 * (FRAMES - 1)  # two condition pairs, offset 1
     p = pairs[0]
     assert (p.map_index, p.query_index, p.conditions) == (0, 1, "day-day")
     assert p.image1.endswith("r1/day/000.png") and p.image2.endswith("r1/day/001.png")
     assert p.query_position == (2.0, 0.0, 0.0)
-    train = training_pairs(ds, window=1, condition_pairs=[("day", "dusk")])
+    train = ds.training_pairs(window=1, condition_pairs=[("day", "dusk")])
     # each query frame with map frames within +/-1: 2 + 3*(FRAMES-2) + 2
     assert len(train) == 2 + 3 * (FRAMES - 2) + 2
     assert all(p.sequence == "r0" for p in train)

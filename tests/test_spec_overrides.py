@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.config import ConfigError
-from bench.datasets import load_dataset, parse_override_value
+from bench.config import ConfigError, parse_value
+from bench.datasets import load_dataset
 from tests.test_adapters_common import SPEC_DIR
 from tests.test_adapters_inthedark import V, write_vtr
 from tests.test_adapters_vkitti import write_vkitti1
@@ -26,7 +26,7 @@ class TestParse:
         ("night", "night"),
     ])
     def test_values(self, raw, value):
-        assert parse_override_value(raw) == value
+        assert parse_value(raw) == value
 
 
 class TestOverrides:
@@ -50,7 +50,7 @@ class TestOverrides:
     def test_unknown_field_suggests_the_right_one(self):
         with pytest.raises(ConfigError, match=r"--set rotues: .* has no field 'rotues' \(did you mean 'routes'\?\)"):
             load_dataset("vkitti", overrides=["rotues=0001"])
-        with pytest.raises(ConfigError, match=r"--set 'routes': expected key=value"):
+        with pytest.raises(ConfigError, match=r"--set 'routes': expected KEY=VALUE"):
             load_dataset("vkitti", overrides=["routes"])
 
     def test_cli_set_changes_the_evaluated_runs(self, tmp_path):

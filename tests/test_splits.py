@@ -7,7 +7,6 @@ import pytest
 from bench.cli import main
 from bench.config import ConfigError
 from bench.datasets import load_dataset
-from bench.pairs import test_pairs, training_pairs
 from tests.test_adapters_common import SPEC_DIR
 from tests.test_adapters_vkitti import N, write_vkitti1
 from tests.test_run import write_routes
@@ -61,12 +60,12 @@ class TestPairsSplits:
         assert len(ds.pairs("test")) == len(ds.pairs("all")) > 0
         assert ds.train_split("test") is None
         with pytest.raises(ConfigError, match=r"no split 'train'.*splits are test, all.*train the transform on another"):
-            training_pairs(ds, "train")
+            ds.training_pairs("train")
 
     def test_unknown_split_lists_the_valid_ones(self):
         ds = load_dataset("hpatches-pairs")
         with pytest.raises(ConfigError, match=r"no split 'nonsense'; its splits are test, all"):
-            test_pairs(ds, "nonsense")
+            ds.pairs("nonsense")
 
     def test_split_per_pair_and_per_sequence(self, tmp_path):
         ds = load_dataset(write_pairs_spec(tmp_path, PAIRS, "[splits]\ntrain = ['b']"))
@@ -78,7 +77,7 @@ class TestPairsSplits:
         assert ids("val") == ["c/c3-c4"]
         assert len(ids("all")) == 4
         assert ds.train_split("test") == "train" and ds.train_split("train") is None
-        assert [p.pair_id for p in training_pairs(ds, "train")] == ids("train")
+        assert [p.pair_id for p in ds.training_pairs("train")] == ids("train")
 
     def test_condition_filter(self, tmp_path):
         ds = load_dataset(write_pairs_spec(tmp_path, PAIRS))
@@ -110,7 +109,7 @@ class TestRoutesSplits:
         assert ds.split_names() == ["test", "train", "all"]
         assert {p.sequence for p in ds.pairs("test")} == {"r1"}
         assert {p.sequence for p in ds.pairs("all")} == {"r0", "r1"}
-        assert {p.sequence for p in training_pairs(ds, "train", window=1)} == {"r0"}
+        assert {p.sequence for p in ds.training_pairs("train", window=1)} == {"r0"}
         assert ds.train_split("test") == "train"
         with pytest.raises(ConfigError, match=r"no split 'tset' \(did you mean 'test'\?\); its splits are test, train, all"):
             ds.pairs("tset")
@@ -124,7 +123,7 @@ class TestRoutesSplits:
         # `test` is every world: no single training split is disjoint from it.
         assert ds.train_split("test") is None
         for w in ["0001", "0002", "0006", "0018", "0020"]:
-            train = {p.sequence for p in training_pairs(ds, f"train-{w}", 0, [("sunset", "morning")])}
+            train = {p.sequence for p in ds.training_pairs(f"train-{w}", 0, [("sunset", "morning")])}
             assert w not in train and train | {w} == set(ds.route_names)
         with pytest.raises(ConfigError, match=r"no split 'train'"):
-            training_pairs(ds, "train")
+            ds.training_pairs("train")

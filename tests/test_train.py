@@ -134,7 +134,7 @@ def test_steps_raise_predicted_count(name, conf):
 
 def _tiny_cfg(tmp_path, transform="sumlog", **kw):
     return TC.TrainConfig(transform=transform, matcher="test-orb-tiny", epochs=2, proxy_epochs=2, batch_size=4,
-                         lr=1e-2, proxy_lr=1e-3, workers=-1, out=str(tmp_path / "models"), encoder_size=[24, 32], **kw)
+                         lr=1e-2, proxy_lr=1e-3, workers=0, out=str(tmp_path / "models"), encoder_size=[24, 32], **kw)
 
 
 def _tiny_sets():
@@ -216,3 +216,40 @@ def test_parser_and_find_or_train_no_train(tmp_path, cache):
     assert TC.PRESETS["paper"]["batch_size"] == 8 and TC.PRESETS["paper"]["epochs"] == 10
     with pytest.raises(ConfigError, match="--weights"):
         FIND.find_or_train("mlp", "test-orb-tiny", {}, "x", weights=str(tmp_path / "nope.pt"))
+
+
+def test_workers_mean_what_they_mean_for_run(tmp_path, cache):
+    """--workers: left out one per core, 0 in this process, a negative count the error run gives."""
+    from bench.executor import default_workers
+
+    sets = _tiny_sets()
+    info = {"name": "in-memory", "id": "in-memory"}
+
+    def trainer(workers):
+        cfg = TC.TrainConfig(**{**_tiny_cfg(tmp_path).__dict__, "workers": workers}).resolved()
+        return TR.Trainer(cfg, *sets, info, tmp_path / "t", log=lambda m: None)
+
+    assert trainer(0).labeller.computer.workers == 0
+    assert trainer(None).labeller.computer.workers == min(default_workers(), sum(len(s) for s in sets))
+    with pytest.raises(ConfigError, match=r"^--workers -1: expected 0 \(run in this process\), a positive count"):
+        trainer(-1)
+    args = train_cli.configure_parser(argparse.ArgumentParser()).parse_args(["--matcher", "orb", "--transform", "mlp"])
+    assert args.workers is None
+
+
+def test_perf_training_figures_time_the_trainers_public_steps(tmp_path, cache):
+    """``bench perf --training`` (each checkout's own) times the steps the trainer runs:
+    every figure of perf_train.FIGURES is measured on a tiny trainer, none is missing."""
+    from bench import perf_train
+
+    train = PS.PairSet(rgb_pairs(8))
+    cfg = _tiny_cfg(tmp_path).resolved()
+    trainer = TR.Trainer(cfg, train, train, PS.PairSet([]), {"name": "in-memory", "id": "in-memory"},
+                         tmp_path / "t", log=lambda m: None,
+                         labeller=labels_mod.Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, 0, use_cache=False))
+    probe = perf_train.TrainingProbe.build(trainer, train, rounds=1)
+    assert [len(b) for b in probe.batches] == [4, 4]
+    rates = {key: measure(probe) for key, _label, measure in perf_train.FIGURES}
+    assert set(rates) == {"labels", "labels_outputs", "net1", "net2", "step2"}
+    assert all(np.isfinite(r) and r > 0 for r in rates.values()), rates
+    assert not (cache / "labels").exists()  # counted every time, never read from the label cache

@@ -44,7 +44,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
                              "validation pairs (Gray) for each value, and exit without training")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=0, help="label worker processes (0 = one per CPU, -1 = in process)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="label worker processes (default: one per core; 0: in this process)")
     parser.add_argument("--out", default=None, help="models folder (default ${BENCH_CACHE:-~/.cache/matchbench}/models)")
     parser.add_argument("--no-resume", action="store_true", help="start over instead of resuming a partial run")
     return parser
@@ -94,18 +95,16 @@ def _tune(cfg: TrainConfig, specs: list[str]) -> int:
     import itertools
     import math
 
-    from bench.config import ConfigError
-    from bench.learn.direct import tune_surrogate
+    from bench.config import ConfigError, merge_conf, parse_key_values
+    from bench.learn.direct import SURROGATE_CONF, tune_surrogate
 
     if cfg.objective != "direct":
         raise ConfigError("--surrogate-grid tunes the direct objective's surrogate: add --objective direct")
     axes = {}
-    for spec in specs:
-        key, _, values = spec.partition("=")
-        if not values:
-            raise ConfigError(f"--surrogate-grid {spec!r}: expected KEY=V1,V2,... (e.g. temperature=0.005,0.01,0.02)")
-        merged = [_surrogate_conf([f"{key}={v}"]) for v in values.split(",")]
-        axes[key] = [m[key] for m in merged]
+    for key, values in parse_key_values(specs, "--surrogate-grid", "temperature=0.005,0.01,0.02").items():
+        # each value checked and coerced as --surrogate-opt would (unknown keys refused)
+        axes[key] = [merge_conf(SURROGATE_CONF, {key: v}, "--surrogate-grid")[key]
+                     for v in (values if isinstance(values, list) else [values])]
     grid = [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())]
     rows = tune_surrogate(cfg, grid)
     print(f"surrogate fidelity on the validation pairs of {cfg.dataset} (Gray triplets), {cfg.matcher}:")

@@ -52,7 +52,7 @@ class TrainConfig:
     preset: str = "quick"
     seed: int = 0
     device: str = "auto"
-    workers: int = 0  # 0 = one per usable core
+    workers: int | None = None  # label processes: None one per core, 0 in this process (bench.executor.plan_workers)
     epochs: int | None = None
     proxy_epochs: int | None = None
     batch_size: int | None = None

@@ -314,7 +314,7 @@ class DirectTrainer(Trainer):
 
         cfg, folder = self.cfg, self.folder
         latest, best_path = folder / "latest.pt", folder / "best.pt"
-        transform = self._make_transform().to(self.device)
+        transform = self.make_transform().to(self.device)
         opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
         start_epoch, best, history = 0, -math.inf, []
         st = self._resume(latest, {"transform_state": transform}, {"t_opt": opt})

@@ -6,6 +6,20 @@
   (``fidelity.json``, ``fidelity.png``), shared by every transform trained for it;
 * ``<transform>-<h>-<preset>-s<seed>/best.pt``, ``latest.pt``, ``history.json``,
   ``fidelity.*``: one trained transform.
+
+**Frozen keys.** A folder's hash is its identity: a changed key means a model trained
+again (hours for the ``paper`` preset), so the keys keep the layout they had when the
+models were trained. Three rules exist for that alone, all here and nowhere else:
+
+1. the proxy key carries ``output = "softplus"``: proxies with a linear output (before
+   0.2) had the same key without it and must not be reused;
+2. ``train_split`` enters the proxy key only when it is not ``"train"`` (it was added
+   after models were trained on ``"train"``);
+3. a transform trained by the ``proxy`` objective keeps its folder name and key (no
+   ``objective`` field); another objective adds its name and its own fields.
+
+A change that must not reuse earlier models changes the key on purpose, and says in
+CHANGELOG.md that they are trained again.
 """
 
 from __future__ import annotations
@@ -45,9 +59,9 @@ def proxy_schedule(cfg) -> dict:
     out = {k: getattr(cfg, k) for k in keys}
     out["cross_weight"] = cfg.cross_weight
     out["proxy_size"] = cfg.proxy_size
-    if cfg.train_split != "train":  # the usual split keeps the short key
+    if cfg.train_split != "train":  # frozen keys, rule 2 (module docstring)
         out["train_split"] = cfg.train_split
-    out["output"] = "softplus"  # proxies with a linear output (before 0.2) are not reused
+    out["output"] = "softplus"  # frozen keys, rule 1
     return out
 
 
@@ -79,7 +93,7 @@ def transform_dir(cfg, mdir: Path) -> Path:
     key = {"conf": conf, "select": "start-and-epochs", "epochs": cfg.epochs,
            "lr": cfg.lr, "bs": cfg.batch_size, "enc": cfg.encoder_size, "proxy": proxy_schedule(cfg)}
     objective = getattr(cfg, "objective", "proxy")
-    if objective != "proxy":  # proxy-trained folders keep their names
+    if objective != "proxy":  # frozen keys, rule 3
         from bench.learn.direct import SURROGATE_CONF
 
         key.pop("proxy")

@@ -56,7 +56,8 @@ def _device(name: str):
     return torch.device(name)
 
 
-def _seed_all(seed: int) -> None:
+def seed_all(seed: int) -> None:
+    """Seed Python's, numpy's and torch's generators (training is reproducible from ``cfg.seed``)."""
     import random
 
     import torch
@@ -103,7 +104,7 @@ class Trainer:
     """Runs both stages for one :class:`TrainConfig` on in-memory pair sets."""
 
     def __init__(self, cfg: TrainConfig, train: PairSet, val: PairSet, heldout: PairSet,
-                 dataset_info: dict[str, Any], folder: Path, log=print) -> None:
+                 dataset_info: dict[str, Any], folder: Path, log=print, labeller: Labeller | None = None) -> None:
         self.cfg = cfg
         if not len(train) or not len(val):
             raise ConfigError(
@@ -115,10 +116,14 @@ class Trainer:
         self.folder = Path(folder)
         self.log = log
         self.device = _device(cfg.device)
-        from bench.executor import default_workers
+        from bench.executor import plan_workers
 
-        self.workers = cfg.workers if cfg.workers > 0 else default_workers()
-        self.labeller = Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, self.workers if cfg.workers >= 0 else 0)
+        # --workers as for every command: None one per core, 0 in this process, N processes.
+        self.workers, notes = plan_workers(cfg.workers, len(train) + len(val) + len(heldout))
+        for note in notes:
+            log(note)
+        # ``labeller``: one the caller made (``bench perf --training`` counts without the label cache).
+        self.labeller = labeller or Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, self.workers)
         self.image_size = train.image_size
 
     def close(self) -> None:
@@ -169,7 +174,7 @@ class Trainer:
             bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng), desc=f"proxy epoch {epoch + 1}/{cfg.proxy_epochs}", leave=False)
             losses = []
             for idx in bar:
-                losses.append(self._pretrain_step(proxy, opt, lab, idx))
+                losses.append(self.pretrain_step(proxy, opt, lab, idx))
                 bar.set_postfix(rmse=f"{math.sqrt(np.mean(losses[-20:])):.1f}")
             val = self._proxy_val(proxy, self.val_set, self.val_labels, gray=True)
             self.log(f"stage 1 epoch {epoch + 1}: train RMSE {math.sqrt(np.mean(losses)):.1f}, val RMSE {val['rmse']:.1f}, val r {val['pearson_r']:.3f}")
@@ -187,7 +192,7 @@ class Trainer:
                             "schedule": proxy_schedule(cfg)}, pfile)
         return proxy
 
-    def _pretrain_step(self, proxy, opt, lab, idx) -> float:
+    def pretrain_step(self, proxy, opt, lab, idx) -> float:
         """One stage-1 update (Eq. 3) on the Gray triplets of training pairs ``idx``;
         ``lab``: ``(N, 3)`` labels of the training set. Returns the loss in counts^2."""
         import torch
@@ -246,7 +251,8 @@ class Trainer:
         return stats
 
     # -------------------------------------------------------------- stage 2
-    def _make_transform(self):
+    def make_transform(self):
+        """A new transform of ``cfg.transform``, warm-started (stage 2's starting point)."""
         cls = learned_transform_class(self.cfg.transform)
         conf = dict(self.cfg.transform_conf)
         if "image_size" in cls.default_conf and "image_size" not in conf:
@@ -264,7 +270,7 @@ class Trainer:
         cfg = self.cfg
         folder = self.folder
         latest, best_path = folder / "latest.pt", folder / "best.pt"
-        transform = self._make_transform().to(self.device)
+        transform = self.make_transform().to(self.device)
         t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
         p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
         start_epoch, best, history = 0, -math.inf, []
@@ -305,11 +311,11 @@ class Trainer:
                 # The real labels of this step's outputs are counted by the worker pool
                 # while the next transform step runs; the proxy update lags one step.
                 if pending is not None:
-                    plosses.append(self._proxy_step(proxy, p_opt, lab, *pending))
+                    plosses.append(self.proxy_step(proxy, p_opt, lab, *pending[:3], pending[3].result()))
                 pending = (idx, o1, o2, fut)
                 bar.set_postfix(pred=f"{np.mean(gains[-10:]):.0f}")
             if pending is not None:
-                plosses.append(self._proxy_step(proxy, p_opt, lab, *pending))
+                plosses.append(self.proxy_step(proxy, p_opt, lab, *pending[:3], pending[3].result()))
             val = self._transform_val(transform, proxy)
             row = {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
                    "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
@@ -360,12 +366,12 @@ class Trainer:
             opt.load_state_dict(st[key])
         return st
 
-    def _proxy_step(self, proxy, p_opt, lab, idx, o1, o2, fut) -> float:
+    def proxy_step(self, proxy, p_opt, lab, idx, o1, o2, out_labels) -> float:
         """One proxy update on the triplets of Gray pairs ``idx`` and of the transform's
-        outputs ``o1``, ``o2`` (their real labels: ``fut``), in one batch."""
+        outputs ``o1``, ``o2`` (their real labels: ``out_labels``, ``(B, 3)``), in one batch."""
         import torch
 
-        c_out = torch.from_numpy(fut.result()).float().to(self.device)
+        c_out = torch.from_numpy(out_labels).float().to(self.device)
         g1, g2 = self.train_set.gray_batch(idx, self.device)
         c_gray = lab[torch.as_tensor(idx, device=self.device)]
         proxy.train()
@@ -414,7 +420,7 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
 
     cfg = cfg.resolved()
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
-    _seed_all(cfg.seed)
+    seed_all(cfg.seed)
     if cfg.device in ("auto", "cpu") and not torch.cuda.is_available():
         # Every core for the network: the label workers' bursts (a few hundred ms of
         # matching per step) overlap the network step and cost less than idling a core

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.store import atomic_write
+from bench.config import dump_toml, load_toml, loads_toml
+from bench.store import atomic_write, write_toml
 
 from . import GENERATOR_VERSION
 
@@ -69,28 +70,6 @@ def resolve_params(preset: str = "default", **overrides) -> dict:
         if v is not None:
             p[k] = v
     return p
-
-
-def _toml(d: dict) -> str:
-    """Tiny TOML writer for flat tables of scalars / lists (nested dicts as [tables])."""
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        if isinstance(v, (int, np.integer)):
-            return str(int(v))
-        if isinstance(v, (float, np.floating)):
-            return repr(float(v))
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        raise TypeError(type(v))
-
-    lines = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict)]
-    for k, v in d.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{k}]"] + [f"{kk} = {val(vv)}" for kk, vv in v.items()]
-    return "\n".join(lines) + "\n"
 
 
 def _route_seed(seed: int, ridx: int) -> int:
@@ -177,13 +156,13 @@ def ensure(root, routes, conditions, frames=None, preset: str = "default", **ove
     meta = {"generator": "bench.synth", "version": GENERATOR_VERSION, "seed": int(params["seed"]),
             "params": {k: v for k, v in params.items() if v is not None}, "camera": camera}
     meta_path = root / "meta.toml"
-    text = _toml(meta).encode()
     if meta_path.exists():
-        if meta_path.read_bytes() != text:
+        # Compared as data: the text of an equal file may differ (another TOML writer's layout).
+        if load_toml(meta_path) != loads_toml(dump_toml(meta)):
             raise ValueError(f"synth: {meta_path} was rendered with other parameters; remove it or use another root "
                              "(--out)")
     else:
-        atomic_write(meta_path, text)
+        write_toml(meta_path, meta)
 
     rep = bool(params.get("repeat_traversals"))
     # jobs: (route, traversal key, frame, [conditions missing])
@@ -255,6 +234,6 @@ def _write_route_files(root: Path, ro: _Route, conditions, table, camera, rep: b
         d["route_mean_heading_rad"] = round(ro.world.mean_heading, 9)
         d["camera"] = camera
         d["repeat_traversal"] = bool(rep and c != "clone")
-        atomic_write(rd / c / "condition.toml", _toml(d).encode())
+        write_toml(rd / c / "condition.toml", d)
         if rep and c != "clone":
             atomic_write(rd / c / "poses.txt", _poses_text(ro.poses(c)))

@@ -1,0 +1,150 @@
+"""The probe document of ``bench perf --json``: what two checkouts exchange to be timed
+side by side, its reading and its text report.
+
+A document is ``{"format": PROBE_FORMAT, "version": PROBE_VERSION, "bench_version",
+"code": [files of the timed code], "sections": [Section]}``; a section (named by its
+``key``) holds
+:class:`Figure` values (``key``, ``label``, ``value``, ``unit``), ``checks`` both
+checkouts must agree on, ``notes`` shown as they are and ``params`` for derived lines.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: The probe document's ``format`` field.
+PROBE_FORMAT = "matchbench-perf"
+#: Layout version of the probe document: raise it when a field is renamed, removed or
+#: changes meaning (new figures and sections do not change it: a side lacking a figure
+#: prints ``-`` for it).
+PROBE_VERSION = 1
+
+#: Units a figure may have, and whether a larger value is faster.
+UNITS = {"ms": False, "s": False, "pairs/s": True}
+
+#: Lines computed from a section's median figures (``{side: {key: value}}``) and its
+#: ``params``, by section kind.
+Derive = Callable[[dict[str, dict[str, float]], dict[str, Any]], list[str]]
+
+
+@dataclass
+class Figure:
+    """One measured figure. ``key`` is stable across checkouts (the JSON name); ``label``
+    is what a reader sees."""
+
+    key: str
+    label: str
+    value: float
+    unit: str
+
+    def __post_init__(self) -> None:
+        if self.unit not in UNITS:
+            raise ValueError(f"figure {self.key!r}: unit {self.unit!r} is not one of {sorted(UNITS)}")
+
+
+@dataclass
+class Section:
+    """Figures measured together; ``key`` names the section across checkouts
+    (``matcher:orb``, ``training:viso2:quick``). ``checks``: results both checkouts must agree on
+    (counts, labels); ``notes``: lines shown as they are, never compared; ``params``: what
+    a section kind's derived lines (:data:`Derive`) need besides the figures."""
+
+    key: str
+    kind: str
+    title: str
+    figures: list[Figure] = field(default_factory=list)
+    checks: dict[str, Any] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Section:
+        return cls(**{**d, "figures": [Figure(**f) for f in d["figures"]]})
+
+
+def run_probe(root: Path, argv: list[str]) -> dict[str, Any]:
+    """``python -m bench perf <argv>`` run in checkout ``root`` (its code first on the path);
+    its probe document, checked: the right format and version, and code from ``root``."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-m", "bench", "perf", *argv], cwd=root, env=env, capture_output=True,
+                          text=True, check=False)
+    older = ("the baseline must be a checkout whose `bench perf --json` prints "
+             f"{PROBE_FORMAT} version {PROBE_VERSION} (see CHANGELOG.md: from which version a baseline can be "
+             "compared); make one with git worktree add")
+    if done.returncode != 0:
+        if "unrecognized arguments: --json" in done.stderr:
+            raise SystemExit(f"error: --baseline {root}: its bench perf has no --json probe; {older}")
+        raise SystemExit(f"error: bench perf in {root} failed (exit status {done.returncode}):\n{done.stderr[-3000:]}")
+    try:
+        doc = json.loads(done.stdout)
+    except json.JSONDecodeError:
+        raise SystemExit(f"error: bench perf --json in {root} printed no JSON document; {older}\n"
+                         f"it printed: {done.stdout[-500:]!r}") from None
+    if not isinstance(doc, dict) or doc.get("format") != PROBE_FORMAT or doc.get("version") != PROBE_VERSION:
+        got = f"{doc.get('format')} version {doc.get('version')}" if isinstance(doc, dict) else type(doc).__name__
+        raise SystemExit(f"error: bench perf --json in {root} printed {got}; {older}")
+    outside = [f for f in doc["code"] if not Path(f).resolve().is_relative_to(root)]
+    if outside:
+        raise SystemExit(f"error: the probe run in {root} imported {outside[0]}, not that checkout's code "
+                         "(is the package installed from another checkout, not editable?)")
+    return doc
+
+
+def checkout_root(path: str) -> Path:
+    root = Path(path).resolve()
+    if not (root / "bench" / "__init__.py").is_file():
+        raise SystemExit(f"error: --baseline {path}: no bench/__init__.py there; give the root of a checkout "
+                         "(e.g. git worktree add ../base main)")
+    return root
+
+
+def describe_checkout(root: Path) -> str:
+    commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                            capture_output=True, text=True, check=False).stdout.strip()
+    return f"{root} (commit {commit or 'unknown'})"
+
+
+def _value(v: float | None) -> str:
+    return f"{v:10.2f}" if v is not None else f"{'-':>10s}"
+
+
+def report_lines(docs: dict[str, list[dict[str, Any]]], derived: dict[str, Derive]) -> list[str]:
+    """The text report of probe documents: ``{side: [document per run]}`` (one side: its
+    figures; two: each figure's median per side and the speed-up this/baseline)."""
+    sides = list(docs)
+    runs = {side: [[Section.from_dict(s) for s in d["sections"]] for d in ds] for side, ds in docs.items()}
+    lines: list[str] = []
+    for section in runs[sides[0]][0]:
+        per_side = {side: [s for run in runs[side] for s in run if s.key == section.key] for side in sides}
+        medians = {side: {f.key: statistics.median(g.value for s in secs for g in s.figures if g.key == f.key)
+                          for f in secs[0].figures} if secs else {} for side, secs in per_side.items()}
+        n = len(runs[sides[0]])
+        lines.append(f"== {section.title}" + (f"; median of {n} runs per side, alternating" if len(sides) > 1 else ""))
+        width = max([len(f.label) for f in section.figures] + [20]) + 2
+        if len(sides) > 1:
+            lines.append(f"  {'':{width}s}{'unit':>8s}" + "".join(f"{s:>10s}" for s in sides)
+                         + f"{'speed-up':>10s}   (speed-up: times faster this is than the baseline)")
+        for f in section.figures:
+            this, other = medians[sides[0]].get(f.key), medians[sides[-1]].get(f.key)
+            row = f"  {f.label:{width}s}{f.unit:>8s}" + "".join(_value(medians[s].get(f.key)) for s in sides)
+            if len(sides) > 1 and this and other:
+                row += f"{(this / other if UNITS[f.unit] else other / this):9.2f}x"
+            lines.append(row)
+        if len(sides) > 1:
+            checks = {side: per_side[side][0].checks if per_side[side] else {} for side in sides}
+            for key in checks[sides[0]]:
+                same = all(checks[s].get(key) == checks[sides[0]][key] for s in sides)
+                lines.append(f"  {key} of both checkouts: {'identical' if same else 'DIFFER'}")
+        derive = derived.get(section.kind)
+        if derive is not None:
+            lines += derive(medians, section.params)
+        lines += [f"  {note}" for note in section.notes]
+    return lines
