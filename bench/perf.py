@@ -190,11 +190,11 @@ def matcher_section(name: str, args: argparse.Namespace) -> tuple[Section, set[s
     """The figures of one matcher; also the files of the code that was timed."""
     import inspect
 
-    from bench import registry
     from bench.executor import single_thread
+    from bench.plugins import matcher_class
 
     single_thread()
-    cls = registry.get("matcher", name)
+    cls = matcher_class(name)
     section = Section(f"matcher:{name}", "matcher", f"{name}, transform {args.transform}")
     if hasattr(cls, "warmup"):
         section.figures.append(Figure("warmup", "first-call compile/load", cls.warmup(), "s"))

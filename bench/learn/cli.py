@@ -83,7 +83,7 @@ def main(args: argparse.Namespace) -> int:
 
 def _surrogate_conf(options: list[str]) -> dict:
     from bench.config import merge_conf
-    from bench.learn.direct import SURROGATE_CONF
+    from bench.learn.config import SURROGATE_CONF
 
     given = parse_options(options, "--surrogate-opt")
     merged = merge_conf(SURROGATE_CONF, given, "--surrogate-opt")  # refuses unknown keys, coerces types
@@ -96,7 +96,8 @@ def _tune(cfg: TrainConfig, specs: list[str]) -> int:
     import math
 
     from bench.config import ConfigError, merge_conf, parse_key_values
-    from bench.learn.direct import SURROGATE_CONF, tune_surrogate
+    from bench.learn.config import SURROGATE_CONF
+    from bench.learn.direct import tune_surrogate
 
     if cfg.objective != "direct":
         raise ConfigError("--surrogate-grid tunes the direct objective's surrogate: add --objective direct")
