@@ -423,7 +423,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-root")
     p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
     p.add_argument("--out", default=None, help="results folder (default results/)")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local processes (default: one per core; 0: in this process)")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -102,7 +102,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--pairs", type=int, default=40, help="cross-condition pairs sampled for the search")
     parser.add_argument("--step", type=float, default=0.5, help="grid step over [-1, 1] per weight")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes (default: one per core; 0: in this process)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
 

@@ -188,6 +188,11 @@ class TestDirectTraining:
             assert "pearson_r" in fid and json.loads((folder / f"{key}.json").read_text())["n"] == 6
         hist = json.loads((folder / "history.json").read_text())
         assert [r["epoch"] for r in hist] == [1] and np.isfinite(hist[0]["train_soft_mean"])
+        assert any(m.startswith("direct epoch 1: val cross-pair inliers") for m in logs)  # the shared loop's line
+        # the front end counts its own real inliers: no label pool, nothing in the label cache
+        from bench.datasets import cache_dir
+
+        assert not (cache_dir() / "labels").exists()
         t = load_trained_transform(path)
         assert t.name == "sumlog"
         # finished: the same config returns at once

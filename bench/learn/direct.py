@@ -33,7 +33,7 @@ import numpy as np
 from bench.config import ConfigError
 from bench.geometry import Geometry, geometry_from_poses
 from bench.learn.config import SURROGATE_CONF
-from bench.learn.trainer import Trainer, _batches
+from bench.learn.trainer import TransformTrainer, _batches
 from bench.matching import DifferentiableMatcher
 from bench.plugins import build_matcher, differentiable_matcher_class
 
@@ -173,11 +173,14 @@ class _Geometries:
         return [self.pairs[i] for i in idx]
 
 
-class DirectTrainer(Trainer):
+class DirectTrainer(TransformTrainer):
     """Trains a learned transform by gradient ascent on :func:`soft_counts` of the real
-    (differentiable) front end, with no proxy. The best epoch is chosen on real
-    validation inliers, as for the proxy objective.
+    (differentiable) front end, with no proxy and no label pool (its real counts come
+    from the front end's own ``verify`` here). The loop is the proxy objective's
+    (:meth:`TransformTrainer.fit`); the best epoch is chosen on real validation inliers.
     """
+
+    stage = "direct"
 
     def __init__(self, cfg, ds, train, val, heldout, dataset_info, folder, log=print) -> None:
         super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
@@ -281,74 +284,61 @@ class DirectTrainer(Trainer):
     # -- the training loop -----------------------------------------------------------------
 
     def run(self) -> Path:
-        import json
+        """Train (or resume); returns the path of ``best.pt``."""
+        import torch
+
+        transform = self.make_transform().to(self.device)
+        opt = torch.optim.Adam(transform.parameters(), lr=self.cfg.lr * float(transform.lr_scale))
+        return self.fit(transform, {"t_opt": opt})
+
+    def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
+        self.gray = self._val(None)
+        self.log(f"direct: Gray on validation: real cross-pair inliers {self.gray['actual']:.1f}, "
+                 f"surrogate {self.gray['pred']:.1f}")
+        return best
+
+    def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
         import math
-        import time
 
         import torch
         from tqdm.auto import tqdm
 
-        from bench.learn.checkpoint import load_checkpoint, save_checkpoint, torch_save_atomic
-        from bench.store import atomic_write
+        cfg, opt = self.cfg, optimizers["t_opt"]
+        gains = []
+        bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng),
+                   desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
+        for idx in bar:
+            transform.train()
+            o1, o2 = transform(*self.train_set.rgb_batch(idx, self.device))
+            counts = soft_counts(self.front_end, o1, o2, self.geo["train"][idx], cfg.surrogate_conf)
+            opt.zero_grad()
+            (-counts.mean()).backward()  # Adam's steps do not depend on the loss scale
+            opt.step()
+            gains.append(float(counts.detach().mean()))
+            bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
+        transform.eval()
+        val = self._val(transform)
+        with torch.no_grad():
+            summary = transform.summary() or {}
+        return {"epoch": epoch + 1, "train_soft_mean": float(np.mean(gains)) if gains else math.nan,
+                "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
+                "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights")}
 
-        cfg, folder = self.cfg, self.folder
-        latest, best_path = folder / "latest.pt", folder / "best.pt"
-        transform = self.make_transform().to(self.device)
-        opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
-        start_epoch, best, history = 0, -math.inf, []
-        st = self._resume(latest, {"transform_state": transform}, {"t_opt": opt})
-        if st is not None:
-            if st.get("finished"):
-                self.log(f"already trained: {best_path}")
-                return best_path
-            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
-            self.log(f"direct: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
-        gray = self._val(None)
-        self.log(f"direct: Gray on validation: real cross-pair inliers {gray['actual']:.1f}, surrogate {gray['pred']:.1f}")
-        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
-        for epoch in range(start_epoch, cfg.epochs):
-            t0 = time.time()
-            gains = []
-            bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng), desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
-            for idx in bar:
-                transform.train()
-                o1, o2 = transform(*self.train_set.rgb_batch(idx, self.device))
-                counts = soft_counts(self.front_end, o1, o2, self.geo["train"][idx], cfg.surrogate_conf)
-                opt.zero_grad()
-                (-counts.mean()).backward()  # Adam's steps do not depend on the loss scale
-                opt.step()
-                gains.append(float(counts.detach().mean()))
-                bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
-            transform.eval()
-            val = self._val(transform)
-            with torch.no_grad():
-                summary = transform.summary() or {}
-            row = {"epoch": epoch + 1, "train_soft_mean": float(np.mean(gains)) if gains else math.nan,
-                   "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
-                   "val_gray_cross_inliers": gray["actual"], "weights": summary.get("weights"),
-                   "seconds": time.time() - t0}
-            history.append(row)
-            self.log(f"direct epoch {epoch + 1}: val cross-pair inliers {val['actual']:.1f} (Gray {gray['actual']:.1f}), "
-                     f"surrogate {val['pred']:.1f}, {row['seconds']:.0f} s")
-            meta = {**self._meta(epoch + 1, row), "objective": "direct", "surrogate_conf": dict(cfg.surrogate_conf)}
-            if val["actual"] > best or not best_path.is_file():
-                best = val["actual"]
-                save_checkpoint(best_path, transform, {**meta, "best": True})
-            save_checkpoint(latest, transform, meta, state={"t_opt": opt.state_dict(), "epoch": epoch + 1, "best": best,
-                                                            "history": history, "finished": False})
-            atomic_write(folder / "history.json", json.dumps(history, indent=1))
+    def epoch_message(self, row: dict) -> str:
+        return (f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f} "
+                f"(Gray {row['val_gray_cross_inliers']:.1f}), surrogate {row['val_cross_soft']:.1f}")
+
+    def checkpoint_meta(self) -> dict:
+        return {"objective": "direct", "surrogate_conf": dict(self.cfg.surrogate_conf)}
+
+    def final_fidelity(self, best_path: Path) -> tuple[dict, dict]:
         from bench.learn.checkpoint import load_trained_transform
 
+        cfg = self.cfg
         best_t = load_trained_transform(best_path, str(self.device))
         fid_gray = self.fidelity(None, "fidelity_gray", f"direct surrogate ({cfg.matcher}) on Gray pairs (held-out)")
         fid = self.fidelity(best_t, "fidelity", f"direct surrogate ({cfg.matcher}) on {cfg.transform} outputs (held-out)")
-        obj = load_checkpoint(best_path)
-        obj["meta"].update(fidelity=fid, fidelity_gray=fid_gray)
-        torch_save_atomic(obj, best_path)
-        obj = load_checkpoint(latest)
-        obj["state"]["finished"] = True
-        torch_save_atomic(obj, latest)
-        return best_path
+        return fid, fid_gray
 
 
 def tune_surrogate(cfg, grid: list[dict[str, Any]], dataset=None, log=print) -> list[dict[str, Any]]:

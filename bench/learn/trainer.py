@@ -90,11 +90,21 @@ def transform_step(transform, proxy, opt, rgb1, rgb2):
     return float(pred.detach().mean()), o1.detach(), o2.detach()
 
 
-class Trainer:
-    """Runs both stages for one :class:`TrainConfig` on in-memory pair sets."""
+class TransformTrainer:
+    """What both objectives share: the pair sets, run folder and device, the transform
+    to train, and the loop over its epochs (:meth:`fit`: resume from ``latest.pt``, the
+    best epoch chosen on real validation inliers into ``best.pt``, ``history.json``, the
+    final fidelity). An objective (:class:`Trainer`, the paper's proxy;
+    :class:`bench.learn.direct.DirectTrainer`) provides one epoch of training and what
+    it reports (:meth:`begin`, :meth:`train_epoch`, :meth:`final_fidelity`, ...)."""
+
+    #: what the loop's log lines start with
+    stage = "training"
+    #: a module saved beside the transform in every checkpoint (the proxy objective's), or None
+    proxy: Any = None
 
     def __init__(self, cfg: TrainConfig, train: PairSet, val: PairSet, heldout: PairSet,
-                 dataset_info: dict[str, Any], folder: Path, log=print, labeller: Labeller | None = None) -> None:
+                 dataset_info: dict[str, Any], folder: Path, log=print) -> None:
         self.cfg = cfg
         if not len(train) or not len(val):
             raise ConfigError(
@@ -106,6 +116,117 @@ class Trainer:
         self.folder = Path(folder)
         self.log = log
         self.device = resolve_device(cfg.device)
+        self.image_size = train.image_size
+
+    def close(self) -> None:
+        """Release what the objective holds (worker processes)."""
+
+    def make_transform(self):
+        """A new transform of ``cfg.transform``, warm-started (the loop's starting point)."""
+        cls = learned_transform_class(self.cfg.transform)
+        conf = dict(self.cfg.transform_conf)
+        if "image_size" in cls.default_conf and "image_size" not in conf:
+            conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
+        transform = build_transform(self.cfg.transform, conf, training=True)
+        fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
+        if fit is not None:
+            self.log(f"{self.stage}: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
+        return transform
+
+    # -- what an objective provides ---------------------------------------------------------
+    def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
+        """Before the first epoch (also of a resumed run): the best validation count so far."""
+        return best
+
+    def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
+        """Train ``transform`` one epoch and validate it: the history row (``epoch``,
+        ``val_cross_inliers``, ...; the loop adds ``seconds``)."""
+        raise NotImplementedError
+
+    def epoch_message(self, row: dict) -> str:
+        return f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f}"
+
+    def checkpoint_meta(self) -> dict:
+        """Fields the objective adds to every checkpoint's metadata."""
+        return {}
+
+    def final_fidelity(self, best_path: Path) -> tuple[dict, dict]:
+        """``(fidelity on the transform's outputs, on Gray)`` of the best checkpoint."""
+        return {}, {}
+
+    # -- the loop -------------------------------------------------------------------------
+    def fit(self, transform, optimizers: dict, modules: dict | None = None) -> Path:
+        """Train ``transform`` (with ``optimizers`` and other ``modules``, both restored on
+        resume by checkpoint key) for ``cfg.epochs``; returns the path of ``best.pt``."""
+        cfg, folder = self.cfg, self.folder
+        latest, best_path = folder / "latest.pt", folder / "best.pt"
+        start_epoch, best, history = 0, -math.inf, []
+        st = self._resume(latest, {"transform_state": transform, **(modules or {})}, optimizers)
+        if st is not None:
+            if st.get("finished"):
+                self.log(f"already trained: {best_path}")
+                return best_path
+            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
+            self.log(f"{self.stage}: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
+        best = self.begin(transform, start_epoch, history, best)
+        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
+        for epoch in range(start_epoch, cfg.epochs):
+            t0 = time.time()
+            row = self.train_epoch(transform, optimizers, rng, epoch)
+            row["seconds"] = time.time() - t0
+            history.append(row)
+            self.log(f"{self.stage} {self.epoch_message(row)}, {row['seconds']:.0f} s"
+                     + (f", weights {row['weights']}" if row.get("weights") else ""))
+            meta = {**self._meta(epoch + 1, row), **self.checkpoint_meta()}
+            if row["val_cross_inliers"] > best or not best_path.is_file():  # a resumed copy may lack best.pt
+                best = row["val_cross_inliers"]
+                save_checkpoint(best_path, transform, {**meta, "best": True}, self.proxy)
+            save_checkpoint(latest, transform, meta, self.proxy,
+                            state={**{k: o.state_dict() for k, o in optimizers.items()}, "epoch": epoch + 1,
+                                   "best": best, "history": history, "finished": False})
+            atomic_write(folder / "history.json", json.dumps(history, indent=1))
+        fid, fid_gray = self.final_fidelity(best_path)
+        obj = load_checkpoint(best_path)
+        obj["meta"].update(fidelity=fid, fidelity_gray=fid_gray)
+        torch_save_atomic(obj, best_path)
+        obj = load_checkpoint(latest)
+        obj["state"]["finished"] = True
+        torch_save_atomic(obj, latest)
+        return best_path
+
+    def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
+        """The state of an earlier run in this folder: None to start afresh, ``{"finished":
+        True}`` when it completed; else ``modules`` (checkpoint key -> module) and
+        ``optimizers`` (state key -> optimiser) are restored from ``latest`` first."""
+        if not (self.cfg.resume and latest.is_file()):
+            return None
+        obj = load_checkpoint(latest)
+        st = obj.get("state", {})
+        if st.get("finished"):
+            return {"finished": True}
+        for key, module in modules.items():
+            module.load_state_dict(obj[key])
+        for key, opt in optimizers.items():
+            opt.load_state_dict(st[key])
+        return st
+
+    def _meta(self, epoch: int, row: dict) -> dict:
+        cfg = self.cfg
+        return {"config": asdict(cfg), "seed": cfg.seed, "dataset": self.dataset_info, "matcher": cfg.matcher,
+                "matcher_conf": cfg.matcher_conf, "transform": cfg.transform, "preset": cfg.preset,
+                "epoch": epoch, "metrics": row, "image_size": list(self.image_size),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+class Trainer(TransformTrainer):
+    """The paper's two stages for one :class:`TrainConfig` on in-memory pair sets: the
+    proxy objective, its labels counted by the real matcher on a worker pool."""
+
+    stage = "stage 2"
+
+    def __init__(self, cfg: TrainConfig, train: PairSet, val: PairSet, heldout: PairSet,
+                 dataset_info: dict[str, Any], folder: Path, log=print, labeller: Labeller | None = None) -> None:
+        super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
         from bench.executor import plan_workers
 
         # --workers as for every command: None one per core, 0 in this process, N processes.
@@ -114,7 +235,6 @@ class Trainer:
             log(note)
         # ``labeller``: one the caller made (``bench perf --training`` counts without the label cache).
         self.labeller = labeller or Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, self.workers)
-        self.image_size = train.image_size
 
     def close(self) -> None:
         self.labeller.close()
@@ -241,120 +361,73 @@ class Trainer:
         return stats
 
     # -------------------------------------------------------------- stage 2
-    def make_transform(self):
-        """A new transform of ``cfg.transform``, warm-started (stage 2's starting point)."""
-        cls = learned_transform_class(self.cfg.transform)
-        conf = dict(self.cfg.transform_conf)
-        if "image_size" in cls.default_conf and "image_size" not in conf:
-            conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
-        transform = build_transform(self.cfg.transform, conf, training=True)
-        fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
-        if fit is not None:
-            self.log(f"stage 2: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
-        return transform
-
     def stage2(self, proxy) -> Path:
+        """Train the transform against ``proxy`` (updated on the way); returns ``best.pt``."""
         import torch
+
+        transform = self.make_transform().to(self.device)
+        self.proxy = proxy
+        self.gray_val = float(np.mean(self.val_labels[:, 1]))
+        self.train_label_tensor = torch.from_numpy(self.train_labels).float().to(self.device)
+        optimizers = {"t_opt": torch.optim.Adam(transform.parameters(), lr=self.cfg.lr * float(transform.lr_scale)),
+                      "p_opt": torch.optim.Adam(proxy.parameters(), lr=self.cfg.proxy_lr)}
+        return self.fit(transform, optimizers, {"proxy_state": proxy})
+
+    def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
+        if start_epoch:
+            return best
+        # The starting point (after the warm start) is a candidate too: a proxy that an
+        # adversarial transform fools can lead every epoch below it (measured: viso2
+        # MLP-E fell from 176 to 158 validation inliers over three epochs while the proxy
+        # said 242-253), and then the honest result is the start, not the last epoch.
+        val = self._transform_val(transform, self.proxy)
+        row = {"epoch": 0, "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
+               "val_gray_cross_inliers": self.gray_val, "weights": val.get("weights")}
+        history.append(row)
+        save_checkpoint(self.folder / "best.pt", transform, {**self._meta(0, row), "best": True}, self.proxy)
+        self.log(f"stage 2 start: val cross-pair inliers {val['actual']:.1f} (Gray {self.gray_val:.1f}), "
+                 f"proxy says {val['pred']:.1f}")
+        return val["actual"]
+
+    def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
         from tqdm.auto import tqdm
 
-        cfg = self.cfg
-        folder = self.folder
-        latest, best_path = folder / "latest.pt", folder / "best.pt"
-        transform = self.make_transform().to(self.device)
-        t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
-        p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
-        start_epoch, best, history = 0, -math.inf, []
-        st = self._resume(latest, {"transform_state": transform, "proxy_state": proxy}, {"t_opt": t_opt, "p_opt": p_opt})
-        if st is not None:
-            if st.get("finished"):
-                self.log(f"already trained: {best_path}")
-                return best_path
-            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
-            self.log(f"stage 2: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
-        gray_val = float(np.mean(self.val_labels[:, 1]))
-        if start_epoch == 0:
-            # The starting point (after the warm start) is a candidate too: a proxy that an
-            # adversarial transform fools can lead every epoch below it (measured: viso2
-            # MLP-E fell from 176 to 158 validation inliers over three epochs while the proxy
-            # said 242-253), and then the honest result is the start, not the last epoch.
-            val = self._transform_val(transform, proxy)
-            row = {"epoch": 0, "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
-                   "val_gray_cross_inliers": gray_val, "weights": val.get("weights")}
-            history.append(row)
-            best = val["actual"]
-            save_checkpoint(best_path, transform, {**self._meta(0, row), "best": True}, proxy)
-            self.log(f"stage 2 start: val cross-pair inliers {val['actual']:.1f} (Gray {gray_val:.1f}), "
-                     f"proxy says {val['pred']:.1f}")
-        lab = torch.from_numpy(self.train_labels).float().to(self.device)
-        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
-        for epoch in range(start_epoch, cfg.epochs):
-            t0 = time.time()
-            batches = _batches(len(self.train_set), cfg.batch_size, rng)
-            bar = tqdm(batches, desc=f"{cfg.transform} epoch {epoch + 1}/{cfg.epochs}", leave=False)
-            pending = None  # (idx, outputs, label future) of the previous step
-            gains, plosses = [], []
-            for idx in bar:
-                rgb1, rgb2 = self.train_set.rgb_batch(idx, self.device)
-                gain, o1, o2 = transform_step(transform, proxy, t_opt, rgb1, rgb2)
-                gains.append(gain)
-                fut = self.labeller.submit_outputs(o1, o2)
-                # The real labels of this step's outputs are counted by the worker pool
-                # while the next transform step runs; the proxy update lags one step.
-                if pending is not None:
-                    plosses.append(self.proxy_step(proxy, p_opt, lab, *pending[:3], pending[3].result()))
-                pending = (idx, o1, o2, fut)
-                bar.set_postfix(pred=f"{np.mean(gains[-10:]):.0f}")
+        cfg, proxy, lab = self.cfg, self.proxy, self.train_label_tensor
+        t_opt, p_opt = optimizers["t_opt"], optimizers["p_opt"]
+        bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng),
+                   desc=f"{cfg.transform} epoch {epoch + 1}/{cfg.epochs}", leave=False)
+        pending = None  # (idx, outputs, label future) of the previous step
+        gains, plosses = [], []
+        for idx in bar:
+            rgb1, rgb2 = self.train_set.rgb_batch(idx, self.device)
+            gain, o1, o2 = transform_step(transform, proxy, t_opt, rgb1, rgb2)
+            gains.append(gain)
+            fut = self.labeller.submit_outputs(o1, o2)
+            # The real labels of this step's outputs are counted by the worker pool
+            # while the next transform step runs; the proxy update lags one step.
             if pending is not None:
                 plosses.append(self.proxy_step(proxy, p_opt, lab, *pending[:3], pending[3].result()))
-            val = self._transform_val(transform, proxy)
-            row = {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
-                   "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
-                   "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"], "val_gray_cross_inliers": gray_val,
-                   "weights": val.get("weights"), "seconds": time.time() - t0}
-            history.append(row)
-            self.log(f"stage 2 epoch {epoch + 1}: val cross-pair inliers {val['actual']:.1f} (Gray {gray_val:.1f}), "
-                     f"proxy says {val['pred']:.1f}, proxy RMSE {row['proxy_rmse']:.1f}, {row['seconds']:.0f} s"
-                     + (f", weights {val['weights']}" if val.get("weights") else ""))
-            finished = epoch + 1 == cfg.epochs
-            meta = self._meta(epoch + 1, row)
-            if val["actual"] > best or not best_path.is_file():  # a resumed copy may lack best.pt
-                best = val["actual"]
-                save_checkpoint(best_path, transform, {**meta, "best": True}, proxy)
-            save_checkpoint(latest, transform, meta, proxy,
-                            state={"t_opt": t_opt.state_dict(), "p_opt": p_opt.state_dict(), "epoch": epoch + 1,
-                                   "best": best, "history": history, "finished": False})
-            atomic_write(folder / "history.json", json.dumps(history, indent=1))
-            if finished:
-                break
+            pending = (idx, o1, o2, fut)
+            bar.set_postfix(pred=f"{np.mean(gains[-10:]):.0f}")
+        if pending is not None:
+            plosses.append(self.proxy_step(proxy, p_opt, lab, *pending[:3], pending[3].result()))
+        val = self._transform_val(transform, proxy)
+        return {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
+                "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
+                "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
+                "val_gray_cross_inliers": self.gray_val, "weights": val.get("weights")}
+
+    def epoch_message(self, row: dict) -> str:
+        return (f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f} "
+                f"(Gray {row['val_gray_cross_inliers']:.1f}), proxy says {row['val_cross_pred']:.1f}, "
+                f"proxy RMSE {row['proxy_rmse']:.1f}")
+
+    def final_fidelity(self, best_path: Path) -> tuple[dict, dict]:
         best_t = load_trained_transform(best_path, str(self.device))
         best_proxy = load_proxy(best_path, str(self.device))
-        fid = self._held_fidelity(best_proxy, best_t, folder, f"proxy on {cfg.transform} outputs (held-out)")
+        fid = self._held_fidelity(best_proxy, best_t, self.folder, f"proxy on {self.cfg.transform} outputs (held-out)")
         gray_fid_file = self.proxy_dir / "fidelity.json"
-        gray_fid = json.loads(gray_fid_file.read_text()) if gray_fid_file.is_file() else {}
-        obj = load_checkpoint(best_path)
-        obj["meta"]["fidelity"] = fid
-        obj["meta"]["fidelity_gray"] = gray_fid
-        torch_save_atomic(obj, best_path)
-        obj = load_checkpoint(latest)
-        obj["state"]["finished"] = True
-        torch_save_atomic(obj, latest)
-        return best_path
-
-    def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
-        """The state of an earlier run in this folder: None to start afresh, ``{"finished":
-        True}`` when it completed; else ``modules`` (checkpoint key -> module) and
-        ``optimizers`` (state key -> optimiser) are restored from ``latest`` first."""
-        if not (self.cfg.resume and latest.is_file()):
-            return None
-        obj = load_checkpoint(latest)
-        st = obj.get("state", {})
-        if st.get("finished"):
-            return {"finished": True}
-        for key, module in modules.items():
-            module.load_state_dict(obj[key])
-        for key, opt in optimizers.items():
-            opt.load_state_dict(st[key])
-        return st
+        return fid, json.loads(gray_fid_file.read_text()) if gray_fid_file.is_file() else {}
 
     def proxy_step(self, proxy, p_opt, lab, idx, o1, o2, out_labels) -> float:
         """One proxy update on the triplets of Gray pairs ``idx`` and of the transform's
@@ -389,13 +462,6 @@ class Trainer:
                "pred": float(np.mean(np.concatenate(pred))) if pred else math.nan}
         out.update(transform.summary() or {})
         return out
-
-    def _meta(self, epoch: int, row: dict) -> dict:
-        cfg = self.cfg
-        return {"config": asdict(cfg), "seed": cfg.seed, "dataset": self.dataset_info, "matcher": cfg.matcher,
-                "matcher_conf": cfg.matcher_conf, "transform": cfg.transform, "preset": cfg.preset,
-                "epoch": epoch, "metrics": row, "image_size": list(self.image_size),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
 
 
 def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, PairSet] | None = None,
