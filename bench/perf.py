@@ -2,8 +2,9 @@
 
 What is measured (each part is a *section* of figures):
 
-* ``--matcher M`` (repeatable): median seconds per pair of ``bench run`` (one worker,
-  fresh run folder, so loading, transform, matching and the run store all count) and of
+* ``--matcher M`` (repeatable): median seconds per pair of ``bench run`` (in this process
+  on one core, ``workers=0``, fresh run folder, so loading, transform, matching and the
+  run store all count, a worker process's start does not) and of
   the bare calls on the same pairs (``cv2.imread`` + resize + gray + detect/describe +
   match + ``cv2.findFundamentalMat`` for the OpenCV front ends; ``cv2.imread`` + resize +
   the transform's uint8 path + the matcher call for others), and their ratio: the
@@ -249,7 +250,7 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
 
     def full():
         with tempfile.TemporaryDirectory() as out, contextlib.redirect_stdout(io.StringIO()):  # its tables
-            df = bench.run(name, args.transform, ds, workers=1, out=out, progress=False, verbose=False,
+            df = bench.run(name, args.transform, ds, workers=0, out=out, progress=False, verbose=False,
                            limit=len(pairs))
         inliers[:] = [int(x) for x in df.sort_values("pair_id")["inliers"]]
 
@@ -292,6 +293,7 @@ DERIVED: dict[str, Derive] = {"matcher": _matcher_derived, "training": perf_trai
 def side_by_side(args: argparse.Namespace) -> list[str]:
     """Probe runs of this checkout and ``args.baseline``, alternating, ``--repeat`` per side."""
     roots = {"this": ROOT, "baseline": checkout_root(args.baseline)}
+    run_probe(roots["baseline"], ["--json"])  # refused at once when the baseline cannot be compared
     argv = probe_argv(args)
     docs: dict[str, list[dict[str, Any]]] = {side: [] for side in roots}
     for r in range(max(1, args.repeat)):
@@ -307,7 +309,7 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
     import pandas as pd
 
     sides = {"this": ROOT, "baseline": checkout_root(args.baseline)}
-    run_probe(sides["baseline"], ["--json"])  # the baseline is recent enough to compare with
+    run_probe(sides["baseline"], ["--json"])  # refused at once when the baseline cannot be compared
     walls: dict[str, list[float]] = {side: [] for side in sides}
     tables: dict[str, pd.DataFrame] = {}
     with tempfile.TemporaryDirectory() as tmp:
