@@ -235,6 +235,9 @@ def test_workers_mean_what_they_mean_for_run(tmp_path, cache):
         trainer(-1)
     args = train_cli.configure_parser(argparse.ArgumentParser()).parse_args(["--matcher", "orb", "--transform", "mlp"])
     assert args.workers is None
+    args.workers, args.dataset = -1, str(tmp_path / "no-such-spec.toml")
+    with pytest.raises(ConfigError, match=r"^--workers -1"):  # before the (missing) dataset is read
+        train_cli.main(args)
 
 
 def test_perf_training_figures_time_the_trainers_public_steps(tmp_path, cache):

@@ -474,7 +474,10 @@ def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, Pair
     """
     import torch
 
+    from bench.executor import plan_workers
+
     cfg = cfg.resolved()
+    plan_workers(cfg.workers, 1)  # a bad --workers fails now, before any data is loaded
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
     seed_all(cfg.seed)
     if cfg.device in ("auto", "cpu") and not torch.cuda.is_available():
