@@ -197,9 +197,9 @@ def matcher_section(name: str, args: argparse.Namespace) -> tuple[Section, set[s
     single_thread()
     cls = matcher_class(name)
     section = Section(f"matcher:{name}", "matcher", f"{name}, transform {args.transform}")
-    if hasattr(cls, "warmup"):
+    if cls.provides("warmup"):
         section.figures.append(Figure("warmup", "first-call compile/load", cls.warmup(), "s"))
-    if hasattr(cls, "perf_suite"):
+    if cls.provides("perf_suite"):
         suite_figures(section, name, cls, max(5, args.repeat), args.warmups)
     run_figures(section, name, args)
     return section, {inspect.getfile(cls)}
@@ -217,11 +217,9 @@ def suite_figures(section: Section, name: str, cls, repeat: int, warmups: int) -
         section.figures.append(Figure(f"suite:{label}", label, 1e3 * _median_time(lambda a=a, b=b: m.match(a, b),
                                                                                      repeat), "ms"))
         section.checks[f"suite:{label} inliers/matches"] = [res.num_inliers, res.num_matches]
-        if hasattr(m, "profile_stages"):
-            for stage, seconds in m.profile_stages(a, b).items():
-                section.figures.append(Figure(f"stage:{label}:{stage}", f"  {label} stage {stage}", 1e3 * seconds,
-                                              "ms"))
-    reference = cls.perf_reference_ms() if hasattr(cls, "perf_reference_ms") else {}
+        for stage, seconds in m.profile_stages(a, b).items():  # {} when the matcher has no stages
+            section.figures.append(Figure(f"stage:{label}:{stage}", f"  {label} stage {stage}", 1e3 * seconds, "ms"))
+    reference = cls.perf_reference_ms()
     if reference:
         section.notes.append("reference implementation, measured elsewhere, not comparable: "
                              + ", ".join(f"{label} {ms:.1f} ms" for label, ms in reference.items()))
@@ -237,7 +235,7 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
     ds.prepare(pairs)
     matcher = bench.matcher(name)
     transform = bench.transform(args.transform).eval()
-    if hasattr(matcher, "bare_match") and args.transform == "gray":
+    if matcher.provides("bare_match") and args.transform == "gray":
         def bare():
             return [bare_opencv(matcher, p.image1, p.image2, ds.resize) for p in pairs]
         bare_label = "bare OpenCV calls"
@@ -260,11 +258,14 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
     section.figures.append(Figure("run", "bench run", 1e3 * _median_time(full, args.repeat) / len(pairs), "ms"))
     section.figures.append(Figure("bare", bare_label, 1e3 * _median_time(bare, args.repeat) / len(pairs), "ms"))
     section.checks["bench run inliers per pair"] = inliers
-    if hasattr(matcher, "match_batch"):
+    if matcher.provides("match_batch"):
         grays = [transform.apply_uint8(_bare_read(p.image1, ds.resize), _bare_read(p.image2, ds.resize))
                  for p in pairs]
         matcher.match_batch(grays)  # warm (kernels, allocator)
-        where = f"{getattr(matcher, 'device', 'cpu')}, batch_size {matcher.conf.get('batch_size', '?')}"
+        from bench.matching import DifferentiableMatcher
+
+        device = matcher.device if isinstance(matcher, DifferentiableMatcher) else "cpu"
+        where = f"{device}, batch_size {matcher.conf.get('batch_size', '?')}"
         section.figures.append(Figure("match_one", f"matching only, one pair per call ({where})",
                                       1e3 * _median_time(lambda: [matcher.match(*g) for g in grays], args.repeat)
                                       / len(grays), "ms"))
@@ -308,6 +309,8 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
     """``bench run`` of the whole test split, this checkout and ``args.baseline`` alternating."""
     import pandas as pd
 
+    from bench.report import read_pairs_csv
+
     sides = {"this": ROOT, "baseline": checkout_root(args.baseline)}
     run_probe(sides["baseline"], ["--json"])  # refused at once when the baseline cannot be compared
     walls: dict[str, list[float]] = {side: [] for side in sides}
@@ -326,7 +329,7 @@ def full_run_lines(name: str, args: argparse.Namespace) -> list[str]:
                 if done.returncode != 0:
                     raise SystemExit(f"error: bench run in {root} failed (exit status {done.returncode}):\n"
                                      f"{done.stderr[-2000:]}")
-                tables[side] = pd.read_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
+                tables[side] = read_pairs_csv(next(out.glob("*/pairs.csv"))).set_index("pair_id").sort_index()
     lines = [(f"full bench run, {args.transform}, {len(tables['this'])} pairs, {args.repeat} runs per side "
              f"alternating with baseline {describe_checkout(sides['baseline'])}:")]
     for side, wall in walls.items():
