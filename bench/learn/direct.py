@@ -33,7 +33,7 @@ import numpy as np
 from bench.config import ConfigError
 from bench.geometry import Geometry, geometry_from_poses
 from bench.learn.config import SURROGATE_CONF
-from bench.learn.trainer import TransformTrainer, _batches
+from bench.learn.loop import TransformTrainer, batches
 from bench.matching import DifferentiableMatcher
 from bench.plugins import build_matcher, differentiable_matcher_class
 
@@ -305,7 +305,7 @@ class DirectTrainer(TransformTrainer):
 
         cfg, opt = self.cfg, optimizers["t_opt"]
         gains = []
-        bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng),
+        bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng),
                    desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
         for idx in bar:
             transform.train()

@@ -14,16 +14,13 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from bench.config import ConfigError
 from bench.learn.checkpoint import (
     PROXY_FORMAT,
-    load_checkpoint,
     load_proxy,
     load_trained_transform,
     save_checkpoint,
@@ -33,6 +30,7 @@ from bench.learn.checkpoint import (
 from bench.learn.config import TrainConfig
 from bench.learn.fidelity import describe, fidelity_stats, save_fidelity, triplet_kinds
 from bench.learn.labels import Labeller
+from bench.learn.loop import TransformTrainer, batches
 from bench.learn.pairsets import PairSet, load_pairsets
 from bench.learn.paths import (
     dataset_id,
@@ -42,8 +40,7 @@ from bench.learn.paths import (
     resolve_matcher_conf,
     transform_dir,
 )
-from bench.plugins import build_transform, differentiable_matcher_class, learned_transform_class, resolve_device
-from bench.store import atomic_write
+from bench.plugins import differentiable_matcher_class, resolve_device
 
 
 def seed_all(seed: int) -> None:
@@ -55,12 +52,6 @@ def seed_all(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
-
-
-def _batches(n: int, batch_size: int, rng: np.random.Generator, shuffle: bool = True) -> list[np.ndarray]:
-    order = rng.permutation(n) if shuffle else np.arange(n)
-    # Drop a last batch of one: BatchNorm cannot train on a single pair.
-    return [b for b in (order[i : i + batch_size] for i in range(0, n, batch_size)) if len(b) > 1 or not shuffle]
 
 
 def _predict_triplets(proxy, g1, g2) -> np.ndarray:
@@ -88,134 +79,6 @@ def transform_step(transform, proxy, opt, rgb1, rgb2):
     loss.backward()
     opt.step()
     return float(pred.detach().mean()), o1.detach(), o2.detach()
-
-
-class TransformTrainer:
-    """What both objectives share: the pair sets, run folder and device, the transform
-    to train, and the loop over its epochs (:meth:`fit`: resume from ``latest.pt``, the
-    best epoch chosen on real validation inliers into ``best.pt``, ``history.json``, the
-    final fidelity). An objective (:class:`Trainer`, the paper's proxy;
-    :class:`bench.learn.direct.DirectTrainer`) provides one epoch of training and what
-    it reports (:meth:`begin`, :meth:`train_epoch`, :meth:`final_fidelity`, ...)."""
-
-    #: what the loop's log lines start with
-    stage = "training"
-    #: a module saved beside the transform in every checkpoint (the proxy objective's), or None
-    proxy: Any = None
-
-    def __init__(self, cfg: TrainConfig, train: PairSet, val: PairSet, heldout: PairSet,
-                 dataset_info: dict[str, Any], folder: Path, log=print) -> None:
-        self.cfg = cfg
-        if not len(train) or not len(val):
-            raise ConfigError(
-                f"training {cfg.transform} needs training and validation pairs, got {len(train)} and {len(val)}: "
-                "the best checkpoint is chosen on real validation inliers, and an empty validation set "
-                "would silently pick the first epoch")
-        self.train_set, self.val_set, self.held_set = train, val, heldout
-        self.dataset_info = dataset_info
-        self.folder = Path(folder)
-        self.log = log
-        self.device = resolve_device(cfg.device)
-        self.image_size = train.image_size
-
-    def close(self) -> None:
-        """Release what the objective holds (worker processes)."""
-
-    def make_transform(self):
-        """A new transform of ``cfg.transform``, warm-started (the loop's starting point)."""
-        cls = learned_transform_class(self.cfg.transform)
-        conf = dict(self.cfg.transform_conf)
-        if "image_size" in cls.default_conf and "image_size" not in conf:
-            conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
-        transform = build_transform(self.cfg.transform, conf, training=True)
-        fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
-        if fit is not None:
-            self.log(f"{self.stage}: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
-        return transform
-
-    # -- what an objective provides ---------------------------------------------------------
-    def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
-        """Before the first epoch (also of a resumed run): the best validation count so far."""
-        return best
-
-    def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
-        """Train ``transform`` one epoch and validate it: the history row (``epoch``,
-        ``val_cross_inliers``, ...; the loop adds ``seconds``)."""
-        raise NotImplementedError
-
-    def epoch_message(self, row: dict) -> str:
-        return f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f}"
-
-    def checkpoint_meta(self) -> dict:
-        """Fields the objective adds to every checkpoint's metadata."""
-        return {}
-
-    def final_fidelity(self, best_path: Path) -> tuple[dict, dict]:
-        """``(fidelity on the transform's outputs, on Gray)`` of the best checkpoint."""
-        return {}, {}
-
-    # -- the loop -------------------------------------------------------------------------
-    def fit(self, transform, optimizers: dict, modules: dict | None = None) -> Path:
-        """Train ``transform`` (with ``optimizers`` and other ``modules``, both restored on
-        resume by checkpoint key) for ``cfg.epochs``; returns the path of ``best.pt``."""
-        cfg, folder = self.cfg, self.folder
-        latest, best_path = folder / "latest.pt", folder / "best.pt"
-        start_epoch, best, history = 0, -math.inf, []
-        st = self._resume(latest, {"transform_state": transform, **(modules or {})}, optimizers)
-        if st is not None:
-            if st.get("finished"):
-                self.log(f"already trained: {best_path}")
-                return best_path
-            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
-            self.log(f"{self.stage}: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
-        best = self.begin(transform, start_epoch, history, best)
-        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
-        for epoch in range(start_epoch, cfg.epochs):
-            t0 = time.time()
-            row = self.train_epoch(transform, optimizers, rng, epoch)
-            row["seconds"] = time.time() - t0
-            history.append(row)
-            self.log(f"{self.stage} {self.epoch_message(row)}, {row['seconds']:.0f} s"
-                     + (f", weights {row['weights']}" if row.get("weights") else ""))
-            meta = {**self._meta(epoch + 1, row), **self.checkpoint_meta()}
-            if row["val_cross_inliers"] > best or not best_path.is_file():  # a resumed copy may lack best.pt
-                best = row["val_cross_inliers"]
-                save_checkpoint(best_path, transform, {**meta, "best": True}, self.proxy)
-            save_checkpoint(latest, transform, meta, self.proxy,
-                            state={**{k: o.state_dict() for k, o in optimizers.items()}, "epoch": epoch + 1,
-                                   "best": best, "history": history, "finished": False})
-            atomic_write(folder / "history.json", json.dumps(history, indent=1))
-        fid, fid_gray = self.final_fidelity(best_path)
-        obj = load_checkpoint(best_path)
-        obj["meta"].update(fidelity=fid, fidelity_gray=fid_gray)
-        torch_save_atomic(obj, best_path)
-        obj = load_checkpoint(latest)
-        obj["state"]["finished"] = True
-        torch_save_atomic(obj, latest)
-        return best_path
-
-    def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
-        """The state of an earlier run in this folder: None to start afresh, ``{"finished":
-        True}`` when it completed; else ``modules`` (checkpoint key -> module) and
-        ``optimizers`` (state key -> optimiser) are restored from ``latest`` first."""
-        if not (self.cfg.resume and latest.is_file()):
-            return None
-        obj = load_checkpoint(latest)
-        st = obj.get("state", {})
-        if st.get("finished"):
-            return {"finished": True}
-        for key, module in modules.items():
-            module.load_state_dict(obj[key])
-        for key, opt in optimizers.items():
-            opt.load_state_dict(st[key])
-        return st
-
-    def _meta(self, epoch: int, row: dict) -> dict:
-        cfg = self.cfg
-        return {"config": asdict(cfg), "seed": cfg.seed, "dataset": self.dataset_info, "matcher": cfg.matcher,
-                "matcher_conf": cfg.matcher_conf, "transform": cfg.transform, "preset": cfg.preset,
-                "epoch": epoch, "metrics": row, "image_size": list(self.image_size),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
 
 
 class Trainer(TransformTrainer):
@@ -281,7 +144,7 @@ class Trainer(TransformTrainer):
         best_state = state.get("best_state") if state else None
         for epoch in range(start_epoch, cfg.proxy_epochs):
             proxy.train()
-            bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng), desc=f"proxy epoch {epoch + 1}/{cfg.proxy_epochs}", leave=False)
+            bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng), desc=f"proxy epoch {epoch + 1}/{cfg.proxy_epochs}", leave=False)
             losses = []
             for idx in bar:
                 losses.append(self.pretrain_step(proxy, opt, lab, idx))
@@ -327,7 +190,7 @@ class Trainer(TransformTrainer):
     def _proxy_val(self, proxy, ps: PairSet, labels: np.ndarray, gray: bool) -> dict:
         proxy.eval()
         preds = []
-        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+        for idx in batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
             g1, g2 = ps.gray_batch(idx, self.device)
             preds.append(_predict_triplets(proxy, g1, g2))
         if not preds:
@@ -345,7 +208,7 @@ class Trainer(TransformTrainer):
         if transform is not None:
             transform.eval()
         preds, actual = [], []
-        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+        for idx in batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
             if transform is None:
                 g1, g2 = ps.gray_batch(idx, self.device)
             else:
@@ -394,7 +257,7 @@ class Trainer(TransformTrainer):
 
         cfg, proxy, lab = self.cfg, self.proxy, self.train_label_tensor
         t_opt, p_opt = optimizers["t_opt"], optimizers["p_opt"]
-        bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng),
+        bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng),
                    desc=f"{cfg.transform} epoch {epoch + 1}/{cfg.epochs}", leave=False)
         pending = None  # (idx, outputs, label future) of the previous step
         gains, plosses = [], []
@@ -453,7 +316,7 @@ class Trainer(TransformTrainer):
         transform.eval()
         proxy.eval()
         actual, pred = [], []
-        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+        for idx in batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
             with torch.no_grad():
                 o1, o2 = transform(*ps.rgb_batch(idx, self.device))
                 pred.append(proxy(o1, o2).cpu().numpy())

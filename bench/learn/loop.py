@@ -1,0 +1,162 @@
+"""The one training loop of a learned transform, whatever its objective.
+
+:class:`TransformTrainer` owns what both objectives share: the pair sets, the run
+folder and device, the transform to train, and :meth:`TransformTrainer.fit`, the loop
+over epochs (resume from ``latest.pt``, ``best.pt`` chosen on real validation inliers,
+``history.json``, the final fidelity). The objectives subclass it:
+:class:`bench.learn.trainer.Trainer` (the paper's proxy) and
+:class:`bench.learn.direct.DirectTrainer` (through a differentiable front end).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.config import ConfigError
+from bench.learn.checkpoint import load_checkpoint, save_checkpoint, torch_save_atomic
+from bench.learn.config import TrainConfig
+from bench.learn.pairsets import PairSet
+from bench.plugins import build_transform, learned_transform_class, resolve_device
+from bench.store import atomic_write
+
+
+def batches(n: int, batch_size: int, rng: np.random.Generator, shuffle: bool = True) -> list[np.ndarray]:
+    """Index batches of ``n`` items (shuffled by ``rng``)."""
+    order = rng.permutation(n) if shuffle else np.arange(n)
+    # Drop a last batch of one: BatchNorm cannot train on a single pair.
+    return [b for b in (order[i : i + batch_size] for i in range(0, n, batch_size)) if len(b) > 1 or not shuffle]
+
+
+class TransformTrainer:
+    """What both objectives share: the pair sets, run folder and device, the transform
+    to train, and the loop over its epochs (:meth:`fit`: resume from ``latest.pt``, the
+    best epoch chosen on real validation inliers into ``best.pt``, ``history.json``, the
+    final fidelity). An objective (:class:`Trainer`, the paper's proxy;
+    :class:`bench.learn.direct.DirectTrainer`) provides one epoch of training and what
+    it reports (:meth:`begin`, :meth:`train_epoch`, :meth:`final_fidelity`, ...)."""
+
+    #: what the loop's log lines start with
+    stage = "training"
+    #: a module saved beside the transform in every checkpoint (the proxy objective's), or None
+    proxy: Any = None
+
+    def __init__(self, cfg: TrainConfig, train: PairSet, val: PairSet, heldout: PairSet,
+                 dataset_info: dict[str, Any], folder: Path, log=print) -> None:
+        self.cfg = cfg
+        if not len(train) or not len(val):
+            raise ConfigError(
+                f"training {cfg.transform} needs training and validation pairs, got {len(train)} and {len(val)}: "
+                "the best checkpoint is chosen on real validation inliers, and an empty validation set "
+                "would silently pick the first epoch")
+        self.train_set, self.val_set, self.held_set = train, val, heldout
+        self.dataset_info = dataset_info
+        self.folder = Path(folder)
+        self.log = log
+        self.device = resolve_device(cfg.device)
+        self.image_size = train.image_size
+
+    def close(self) -> None:
+        """Release what the objective holds (worker processes)."""
+
+    def make_transform(self):
+        """A new transform of ``cfg.transform``, warm-started (the loop's starting point)."""
+        cls = learned_transform_class(self.cfg.transform)
+        conf = dict(self.cfg.transform_conf)
+        if "image_size" in cls.default_conf and "image_size" not in conf:
+            conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
+        transform = build_transform(self.cfg.transform, conf, training=True)
+        fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
+        if fit is not None:
+            self.log(f"{self.stage}: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
+        return transform
+
+    # -- what an objective provides ---------------------------------------------------------
+    def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
+        """Before the first epoch (also of a resumed run): the best validation count so far."""
+        return best
+
+    def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
+        """Train ``transform`` one epoch and validate it: the history row (``epoch``,
+        ``val_cross_inliers``, ...; the loop adds ``seconds``)."""
+        raise NotImplementedError
+
+    def epoch_message(self, row: dict) -> str:
+        return f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f}"
+
+    def checkpoint_meta(self) -> dict:
+        """Fields the objective adds to every checkpoint's metadata."""
+        return {}
+
+    def final_fidelity(self, best_path: Path) -> tuple[dict, dict]:
+        """``(fidelity on the transform's outputs, on Gray)`` of the best checkpoint."""
+        return {}, {}
+
+    # -- the loop -------------------------------------------------------------------------
+    def fit(self, transform, optimizers: dict, modules: dict | None = None) -> Path:
+        """Train ``transform`` (with ``optimizers`` and other ``modules``, both restored on
+        resume by checkpoint key) for ``cfg.epochs``; returns the path of ``best.pt``."""
+        cfg, folder = self.cfg, self.folder
+        latest, best_path = folder / "latest.pt", folder / "best.pt"
+        start_epoch, best, history = 0, -math.inf, []
+        st = self._resume(latest, {"transform_state": transform, **(modules or {})}, optimizers)
+        if st is not None:
+            if st.get("finished"):
+                self.log(f"already trained: {best_path}")
+                return best_path
+            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
+            self.log(f"{self.stage}: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
+        best = self.begin(transform, start_epoch, history, best)
+        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
+        for epoch in range(start_epoch, cfg.epochs):
+            t0 = time.time()
+            row = self.train_epoch(transform, optimizers, rng, epoch)
+            row["seconds"] = time.time() - t0
+            history.append(row)
+            self.log(f"{self.stage} {self.epoch_message(row)}, {row['seconds']:.0f} s"
+                     + (f", weights {row['weights']}" if row.get("weights") else ""))
+            meta = {**self._meta(epoch + 1, row), **self.checkpoint_meta()}
+            if row["val_cross_inliers"] > best or not best_path.is_file():  # a resumed copy may lack best.pt
+                best = row["val_cross_inliers"]
+                save_checkpoint(best_path, transform, {**meta, "best": True}, self.proxy)
+            save_checkpoint(latest, transform, meta, self.proxy,
+                            state={**{k: o.state_dict() for k, o in optimizers.items()}, "epoch": epoch + 1,
+                                   "best": best, "history": history, "finished": False})
+            atomic_write(folder / "history.json", json.dumps(history, indent=1))
+        fid, fid_gray = self.final_fidelity(best_path)
+        obj = load_checkpoint(best_path)
+        obj["meta"].update(fidelity=fid, fidelity_gray=fid_gray)
+        torch_save_atomic(obj, best_path)
+        obj = load_checkpoint(latest)
+        obj["state"]["finished"] = True
+        torch_save_atomic(obj, latest)
+        return best_path
+
+    def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
+        """The state of an earlier run in this folder: None to start afresh, ``{"finished":
+        True}`` when it completed; else ``modules`` (checkpoint key -> module) and
+        ``optimizers`` (state key -> optimiser) are restored from ``latest`` first."""
+        if not (self.cfg.resume and latest.is_file()):
+            return None
+        obj = load_checkpoint(latest)
+        st = obj.get("state", {})
+        if st.get("finished"):
+            return {"finished": True}
+        for key, module in modules.items():
+            module.load_state_dict(obj[key])
+        for key, opt in optimizers.items():
+            opt.load_state_dict(st[key])
+        return st
+
+    def _meta(self, epoch: int, row: dict) -> dict:
+        cfg = self.cfg
+        return {"config": asdict(cfg), "seed": cfg.seed, "dataset": self.dataset_info, "matcher": cfg.matcher,
+                "matcher_conf": cfg.matcher_conf, "transform": cfg.transform, "preset": cfg.preset,
+                "epoch": epoch, "metrics": row, "image_size": list(self.image_size),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
