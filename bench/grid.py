@@ -132,15 +132,11 @@ class GridSpec:
                 d["weights"] = c.weights
             return d
 
-        head = {k: v for k, v in {"datasets": self.datasets, "seeds": self.seeds, "split": self.split,
-                                  "limit": self.limit or 0, "query_offset": self.query_offset, "resize": self.resize,
-                                  "height": self.height, "plugins": self.plugins}.items() if v is not None}
-        # dump_toml writes scalars and tables; the component lists are arrays of tables.
-        text = f"# bench grid experiment {self.grid_hash}\n" + dump_toml(head)
-        for key, items, ww in (("matchers", self.matchers, False), ("transforms", self.transforms, True)):
-            for c in items:
-                text += f"\n[[{key}]]\n" + dump_toml(comp(c, ww)).replace("\n[conf", f"\n[{key}.conf")
-        return text
+        spec = {"datasets": self.datasets, "seeds": self.seeds, "split": self.split, "limit": self.limit or 0,
+                "query_offset": self.query_offset, "resize": self.resize, "height": self.height,
+                "plugins": self.plugins, "matchers": [comp(c, False) for c in self.matchers],
+                "transforms": [comp(c, True) for c in self.transforms]}
+        return f"# bench grid experiment {self.grid_hash}\n" + dump_toml(spec)
 
 
 def _component(entry: Any, where: str, allow_weights: bool) -> Component:
@@ -407,7 +403,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-root", help="folder that relative dataset roots resolve against")
     p.add_argument("--plugin", action="append", default=[], help="module path or .py file registering plugins")
     p.add_argument("--out", default=None, help="results folder (default results/)")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local processes (default: one per core; 0: in this process)")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

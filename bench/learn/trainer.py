@@ -14,16 +14,13 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from bench.config import ConfigError
 from bench.learn.checkpoint import (
     PROXY_FORMAT,
-    load_checkpoint,
     load_proxy,
     load_trained_transform,
     save_checkpoint,
@@ -33,6 +30,7 @@ from bench.learn.checkpoint import (
 from bench.learn.config import TrainConfig
 from bench.learn.fidelity import describe, fidelity_stats, save_fidelity, triplet_kinds
 from bench.learn.labels import Labeller
+from bench.learn.loop import TransformTrainer, batches
 from bench.learn.pairsets import PairSet, load_pairsets
 from bench.learn.paths import (
     dataset_id,
@@ -42,11 +40,11 @@ from bench.learn.paths import (
     resolve_matcher_conf,
     transform_dir,
 )
-from bench.plugins import build_transform, differentiable_matcher_class, learned_transform_class, resolve_device
-from bench.store import atomic_write
+from bench.plugins import differentiable_matcher_class, learned_transform_class, resolve_device
 
 
-def _seed_all(seed: int) -> None:
+def seed_all(seed: int) -> None:
+    """Seed Python's, numpy's and torch's generators (training is reproducible from ``cfg.seed``)."""
     import random
 
     import torch
@@ -54,12 +52,6 @@ def _seed_all(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
-
-
-def _batches(n: int, batch_size: int, rng: np.random.Generator, shuffle: bool = True) -> list[np.ndarray]:
-    order = rng.permutation(n) if shuffle else np.arange(n)
-    # Drop a last batch of one: BatchNorm cannot train on a single pair.
-    return [b for b in (order[i : i + batch_size] for i in range(0, n, batch_size)) if len(b) > 1 or not shuffle]
 
 
 def _predict_triplets(proxy, g1, g2) -> np.ndarray:
@@ -89,27 +81,23 @@ def transform_step(transform, proxy, opt, rgb1, rgb2):
     return float(pred.detach().mean()), o1.detach(), o2.detach()
 
 
-class Trainer:
-    """Runs both stages for one :class:`TrainConfig` on in-memory pair sets."""
+class Trainer(TransformTrainer):
+    """The paper's two stages for one :class:`TrainConfig` on in-memory pair sets: the
+    proxy objective, its labels counted by the real matcher on a worker pool."""
+
+    stage = "stage 2"
 
     def __init__(self, cfg: TrainConfig, train: PairSet, val: PairSet, heldout: PairSet,
-                 dataset_info: dict[str, Any], folder: Path, log=print) -> None:
-        self.cfg = cfg
-        if not len(train) or not len(val):
-            raise ConfigError(
-                f"training {cfg.transform} needs training and validation pairs, got {len(train)} and {len(val)}: "
-                "the best checkpoint is chosen on real validation inliers, and an empty validation set "
-                "would silently pick the first epoch")
-        self.train_set, self.val_set, self.held_set = train, val, heldout
-        self.dataset_info = dataset_info
-        self.folder = Path(folder)
-        self.log = log
-        self.device = resolve_device(cfg.device)
-        from bench.executor import default_workers
+                 dataset_info: dict[str, Any], folder: Path, log=print, labeller: Labeller | None = None) -> None:
+        super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
+        from bench.executor import plan_workers
 
-        self.workers = cfg.workers if cfg.workers > 0 else default_workers()
-        self.labeller = Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, self.workers if cfg.workers >= 0 else 0)
-        self.image_size = train.image_size
+        # --workers as for every command: None one per core, 0 in this process, N processes.
+        self.workers, notes = plan_workers(cfg.workers, len(train) + len(val) + len(heldout))
+        for note in notes:
+            log(note)
+        # ``labeller``: one the caller made (``bench perf --training`` counts without the label cache).
+        self.labeller = labeller or Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, self.workers)
 
     def close(self) -> None:
         self.labeller.close()
@@ -156,10 +144,10 @@ class Trainer:
         best_state = state.get("best_state") if state else None
         for epoch in range(start_epoch, cfg.proxy_epochs):
             proxy.train()
-            bar = tqdm(_batches(len(self.train_set), cfg.batch_size, rng), desc=f"proxy epoch {epoch + 1}/{cfg.proxy_epochs}", leave=False)
+            bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng), desc=f"proxy epoch {epoch + 1}/{cfg.proxy_epochs}", leave=False)
             losses = []
             for idx in bar:
-                losses.append(self._pretrain_step(proxy, opt, lab, idx))
+                losses.append(self.pretrain_step(proxy, opt, lab, idx))
                 bar.set_postfix(rmse=f"{math.sqrt(np.mean(losses[-20:])):.1f}")
             val = self._proxy_val(proxy, self.val_set, self.val_labels, gray=True)
             self.log(f"stage 1 epoch {epoch + 1}: train RMSE {math.sqrt(np.mean(losses)):.1f}, val RMSE {val['rmse']:.1f}, val r {val['pearson_r']:.3f}")
@@ -177,7 +165,7 @@ class Trainer:
                             "schedule": proxy_schedule(cfg)}, pfile)
         return proxy
 
-    def _pretrain_step(self, proxy, opt, lab, idx) -> float:
+    def pretrain_step(self, proxy, opt, lab, idx) -> float:
         """One stage-1 update (Eq. 3) on the Gray triplets of training pairs ``idx``;
         ``lab``: ``(N, 3)`` labels of the training set. Returns the loss in counts^2."""
         import torch
@@ -202,7 +190,7 @@ class Trainer:
     def _proxy_val(self, proxy, ps: PairSet, labels: np.ndarray, gray: bool) -> dict:
         proxy.eval()
         preds = []
-        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+        for idx in batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
             g1, g2 = ps.gray_batch(idx, self.device)
             preds.append(_predict_triplets(proxy, g1, g2))
         if not preds:
@@ -220,7 +208,7 @@ class Trainer:
         if transform is not None:
             transform.eval()
         preds, actual = [], []
-        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+        for idx in batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
             if transform is None:
                 g1, g2 = ps.gray_batch(idx, self.device)
             else:
@@ -236,126 +224,80 @@ class Trainer:
         return stats
 
     # -------------------------------------------------------------- stage 2
-    def _make_transform(self):
-        cls = learned_transform_class(self.cfg.transform)
-        conf = dict(self.cfg.transform_conf)
-        if "image_size" in cls.default_conf and "image_size" not in conf:
-            conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
-        transform = build_transform(self.cfg.transform, conf, training=True)
-        fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
-        if fit is not None:
-            self.log(f"stage 2: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
-        return transform
-
     def stage2(self, proxy) -> Path:
+        """Train the transform against ``proxy`` (updated on the way); returns ``best.pt``."""
         import torch
+
+        transform = self.make_transform().to(self.device)
+        self.proxy = proxy
+        self.gray_val = float(np.mean(self.val_labels[:, 1]))
+        self.train_label_tensor = torch.from_numpy(self.train_labels).float().to(self.device)
+        optimizers = {"t_opt": torch.optim.Adam(transform.parameters(), lr=self.cfg.lr * float(transform.lr_scale)),
+                      "p_opt": torch.optim.Adam(proxy.parameters(), lr=self.cfg.proxy_lr)}
+        return self.fit(transform, optimizers, {"proxy_state": proxy})
+
+    def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
+        if start_epoch:
+            return best
+        # The starting point (after the warm start) is a candidate too: a proxy that an
+        # adversarial transform fools can lead every epoch below it (measured: viso2
+        # MLP-E fell from 176 to 158 validation inliers over three epochs while the proxy
+        # said 242-253), and then the honest result is the start, not the last epoch.
+        val = self._transform_val(transform, self.proxy)
+        row = {"epoch": 0, "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
+               "val_gray_cross_inliers": self.gray_val, "weights": val.get("weights")}
+        history.append(row)
+        save_checkpoint(self.folder / "best.pt", transform, {**self._meta(0, row), "best": True}, self.proxy)
+        self.log(f"stage 2 start: val cross-pair inliers {val['actual']:.1f} (Gray {self.gray_val:.1f}), "
+                 f"proxy says {val['pred']:.1f}")
+        return val["actual"]
+
+    def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
         from tqdm.auto import tqdm
 
-        cfg = self.cfg
-        folder = self.folder
-        latest, best_path = folder / "latest.pt", folder / "best.pt"
-        transform = self._make_transform().to(self.device)
-        t_opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
-        p_opt = torch.optim.Adam(proxy.parameters(), lr=cfg.proxy_lr)
-        start_epoch, best, history = 0, -math.inf, []
-        st = self._resume(latest, {"transform_state": transform, "proxy_state": proxy}, {"t_opt": t_opt, "p_opt": p_opt})
-        if st is not None:
-            if st.get("finished"):
-                self.log(f"already trained: {best_path}")
-                return best_path
-            start_epoch, best, history = st["epoch"], st["best"], st.get("history", [])
-            self.log(f"stage 2: resuming {cfg.transform} at epoch {start_epoch + 1} from {latest}")
-        gray_val = float(np.mean(self.val_labels[:, 1]))
-        if start_epoch == 0:
-            # The starting point (after the warm start) is a candidate too: a proxy that an
-            # adversarial transform fools can lead every epoch below it (measured: viso2
-            # MLP-E fell from 176 to 158 validation inliers over three epochs while the proxy
-            # said 242-253), and then the honest result is the start, not the last epoch.
-            val = self._transform_val(transform, proxy)
-            row = {"epoch": 0, "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
-                   "val_gray_cross_inliers": gray_val, "weights": val.get("weights")}
-            history.append(row)
-            best = val["actual"]
-            save_checkpoint(best_path, transform, {**self._meta(0, row), "best": True}, proxy)
-            self.log(f"stage 2 start: val cross-pair inliers {val['actual']:.1f} (Gray {gray_val:.1f}), "
-                     f"proxy says {val['pred']:.1f}")
-        lab = torch.from_numpy(self.train_labels).float().to(self.device)
-        rng = np.random.default_rng(cfg.seed + 23 + start_epoch)
-        for epoch in range(start_epoch, cfg.epochs):
-            t0 = time.time()
-            batches = _batches(len(self.train_set), cfg.batch_size, rng)
-            bar = tqdm(batches, desc=f"{cfg.transform} epoch {epoch + 1}/{cfg.epochs}", leave=False)
-            pending = None  # (idx, outputs, label future) of the previous step
-            gains, plosses = [], []
-            for idx in bar:
-                rgb1, rgb2 = self.train_set.rgb_batch(idx, self.device)
-                gain, o1, o2 = transform_step(transform, proxy, t_opt, rgb1, rgb2)
-                gains.append(gain)
-                fut = self.labeller.submit_outputs(o1, o2)
-                # The real labels of this step's outputs are counted by the worker pool
-                # while the next transform step runs; the proxy update lags one step.
-                if pending is not None:
-                    plosses.append(self._proxy_step(proxy, p_opt, lab, *pending))
-                pending = (idx, o1, o2, fut)
-                bar.set_postfix(pred=f"{np.mean(gains[-10:]):.0f}")
+        cfg, proxy, lab = self.cfg, self.proxy, self.train_label_tensor
+        t_opt, p_opt = optimizers["t_opt"], optimizers["p_opt"]
+        bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng),
+                   desc=f"{cfg.transform} epoch {epoch + 1}/{cfg.epochs}", leave=False)
+        pending = None  # (idx, outputs, label future) of the previous step
+        gains, plosses = [], []
+        for idx in bar:
+            rgb1, rgb2 = self.train_set.rgb_batch(idx, self.device)
+            gain, o1, o2 = transform_step(transform, proxy, t_opt, rgb1, rgb2)
+            gains.append(gain)
+            fut = self.labeller.submit_outputs(o1, o2)
+            # The real labels of this step's outputs are counted by the worker pool
+            # while the next transform step runs; the proxy update lags one step.
             if pending is not None:
-                plosses.append(self._proxy_step(proxy, p_opt, lab, *pending))
-            val = self._transform_val(transform, proxy)
-            row = {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
-                   "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
-                   "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"], "val_gray_cross_inliers": gray_val,
-                   "weights": val.get("weights"), "seconds": time.time() - t0}
-            history.append(row)
-            self.log(f"stage 2 epoch {epoch + 1}: val cross-pair inliers {val['actual']:.1f} (Gray {gray_val:.1f}), "
-                     f"proxy says {val['pred']:.1f}, proxy RMSE {row['proxy_rmse']:.1f}, {row['seconds']:.0f} s"
-                     + (f", weights {val['weights']}" if val.get("weights") else ""))
-            finished = epoch + 1 == cfg.epochs
-            meta = self._meta(epoch + 1, row)
-            if val["actual"] > best or not best_path.is_file():  # a resumed copy may lack best.pt
-                best = val["actual"]
-                save_checkpoint(best_path, transform, {**meta, "best": True}, proxy)
-            save_checkpoint(latest, transform, meta, proxy,
-                            state={"t_opt": t_opt.state_dict(), "p_opt": p_opt.state_dict(), "epoch": epoch + 1,
-                                   "best": best, "history": history, "finished": False})
-            atomic_write(folder / "history.json", json.dumps(history, indent=1))
-            if finished:
-                break
+                plosses.append(self.proxy_step(proxy, p_opt, lab, *pending[:3], pending[3].result()))
+            pending = (idx, o1, o2, fut)
+            bar.set_postfix(pred=f"{np.mean(gains[-10:]):.0f}")
+        if pending is not None:
+            plosses.append(self.proxy_step(proxy, p_opt, lab, *pending[:3], pending[3].result()))
+        val = self._transform_val(transform, proxy)
+        return {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
+                "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
+                "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
+                "val_gray_cross_inliers": self.gray_val, "weights": val.get("weights")}
+
+    def epoch_message(self, row: dict) -> str:
+        return (f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f} "
+                f"(Gray {row['val_gray_cross_inliers']:.1f}), proxy says {row['val_cross_pred']:.1f}, "
+                f"proxy RMSE {row['proxy_rmse']:.1f}")
+
+    def final_fidelity(self, best_path: Path) -> tuple[dict, dict]:
         best_t = load_trained_transform(best_path, str(self.device))
         best_proxy = load_proxy(best_path, str(self.device))
-        fid = self._held_fidelity(best_proxy, best_t, folder, f"proxy on {cfg.transform} outputs (held-out)")
+        fid = self._held_fidelity(best_proxy, best_t, self.folder, f"proxy on {self.cfg.transform} outputs (held-out)")
         gray_fid_file = self.proxy_dir / "fidelity.json"
-        gray_fid = json.loads(gray_fid_file.read_text()) if gray_fid_file.is_file() else {}
-        obj = load_checkpoint(best_path)
-        obj["meta"]["fidelity"] = fid
-        obj["meta"]["fidelity_gray"] = gray_fid
-        torch_save_atomic(obj, best_path)
-        obj = load_checkpoint(latest)
-        obj["state"]["finished"] = True
-        torch_save_atomic(obj, latest)
-        return best_path
+        return fid, json.loads(gray_fid_file.read_text()) if gray_fid_file.is_file() else {}
 
-    def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
-        """The state of an earlier run in this folder: None to start afresh, ``{"finished":
-        True}`` when it completed; else ``modules`` (checkpoint key -> module) and
-        ``optimizers`` (state key -> optimiser) are restored from ``latest`` first."""
-        if not (self.cfg.resume and latest.is_file()):
-            return None
-        obj = load_checkpoint(latest)
-        st = obj.get("state", {})
-        if st.get("finished"):
-            return {"finished": True}
-        for key, module in modules.items():
-            module.load_state_dict(obj[key])
-        for key, opt in optimizers.items():
-            opt.load_state_dict(st[key])
-        return st
-
-    def _proxy_step(self, proxy, p_opt, lab, idx, o1, o2, fut) -> float:
+    def proxy_step(self, proxy, p_opt, lab, idx, o1, o2, out_labels) -> float:
         """One proxy update on the triplets of Gray pairs ``idx`` and of the transform's
-        outputs ``o1``, ``o2`` (their real labels: ``fut``), in one batch."""
+        outputs ``o1``, ``o2`` (their real labels: ``out_labels``, ``(B, 3)``), in one batch."""
         import torch
 
-        c_out = torch.from_numpy(fut.result()).float().to(self.device)
+        c_out = torch.from_numpy(out_labels).float().to(self.device)
         g1, g2 = self.train_set.gray_batch(idx, self.device)
         c_gray = lab[torch.as_tensor(idx, device=self.device)]
         proxy.train()
@@ -374,7 +316,7 @@ class Trainer:
         transform.eval()
         proxy.eval()
         actual, pred = [], []
-        for idx in _batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
+        for idx in batches(len(ps), max(2, self.cfg.batch_size), np.random.default_rng(0), shuffle=False):
             with torch.no_grad():
                 o1, o2 = transform(*ps.rgb_batch(idx, self.device))
                 pred.append(proxy(o1, o2).cpu().numpy())
@@ -383,13 +325,6 @@ class Trainer:
                "pred": float(np.mean(np.concatenate(pred))) if pred else math.nan}
         out.update(transform.summary() or {})
         return out
-
-    def _meta(self, epoch: int, row: dict) -> dict:
-        cfg = self.cfg
-        return {"config": asdict(cfg), "seed": cfg.seed, "dataset": self.dataset_info, "matcher": cfg.matcher,
-                "matcher_conf": cfg.matcher_conf, "transform": cfg.transform, "preset": cfg.preset,
-                "epoch": epoch, "metrics": row, "image_size": list(self.image_size),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
 
 
 def train(cfg: TrainConfig, dataset=None, pairsets: tuple[PairSet, PairSet, PairSet] | None = None,
@@ -416,10 +351,13 @@ def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet]
            eval_pairs, log) -> Path:
     import torch
 
+    from bench.executor import plan_workers
+
     cfg = cfg.resolved()
+    plan_workers(cfg.workers, 1)  # a bad --workers fails now, before any data is loaded
     learned_transform_class(cfg.transform)  # a fixed transform is refused before any data is rendered or loaded
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
-    _seed_all(cfg.seed)
+    seed_all(cfg.seed)
     if cfg.device in ("auto", "cpu") and not torch.cuda.is_available():
         # Every core for the network: the label workers' bursts (a few hundred ms of
         # matching per step) overlap the network step and cost less than idling a core
