@@ -919,9 +919,10 @@ class TestRunFolder:
         assert json.loads((Path(again.attrs["run_dir"]) / "provenance.json").read_text())["pairs_reused"] == 4
 
     def test_second_run_waits_for_the_first_then_reuses(self, faulty, tmp_path, capsys, monkeypatch):
-        import fcntl
         import threading
         import time
+
+        from filelock import FileLock
 
         from bench.store import RunStore
 
@@ -934,14 +935,14 @@ class TestRunFolder:
                 RunStore(run_dir.parent, run_dir.name, {}, "").lock(wait=False):
             pass
         held, waiting = threading.Event(), threading.Event()
-        real_flock = fcntl.flock
+        real_acquire = FileLock.acquire
 
-        def flock(fh, operation):
-            if operation == fcntl.LOCK_EX and threading.current_thread() is threading.main_thread():
-                waiting.set()  # the second run is about to block on the held lock
-            return real_flock(fh, operation)
+        def acquire(self, *args, **kwargs):
+            if kwargs.get("blocking", True) and threading.current_thread() is threading.main_thread():
+                waiting.set()  # the second run found the lock held and now waits for it
+            return real_acquire(self, *args, **kwargs)
 
-        monkeypatch.setattr(fcntl, "flock", flock)
+        monkeypatch.setattr(FileLock, "acquire", acquire)
 
         def hold():
             # Held until the second run waits for it (however long that run takes to get
