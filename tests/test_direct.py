@@ -169,11 +169,16 @@ class TestDirectTraining:
     def test_end_to_end(self, tmp_path):
         import json
 
+        from bench.datasets import cache_dir
         from bench.learn.checkpoint import checkpoint_meta, load_trained_transform
         from bench.learn.trainer import train
 
+        def label_files():  # the cache is the session's: other tests may have labelled before
+            return sorted((p, p.stat().st_mtime_ns) for p in (cache_dir() / "labels").rglob("*") if p.is_file())
+
         ds = bench.dataset("synth-tiny", resize="48x160")
         logs = []
+        labels_before = label_files()
         path = train(self._cfg(tmp_path), dataset=ds, log=logs.append)
         folder = path.parent
         assert "direct" in folder.name
@@ -189,10 +194,8 @@ class TestDirectTraining:
         hist = json.loads((folder / "history.json").read_text())
         assert [r["epoch"] for r in hist] == [1] and np.isfinite(hist[0]["train_soft_mean"])
         assert any(m.startswith("direct epoch 1: val cross-pair inliers") for m in logs)  # the shared loop's line
-        # the front end counts its own real inliers: no label pool, nothing in the label cache
-        from bench.datasets import cache_dir
-
-        assert not (cache_dir() / "labels").exists()
+        # the front end counts its own real inliers: no label pool, nothing added to the label cache
+        assert label_files() == labels_before
         t = load_trained_transform(path)
         assert t.name == "sumlog"
         # finished: the same config returns at once
