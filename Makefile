@@ -25,8 +25,11 @@ install-dev: $(VENV)/.installed-dev
 run: install
 	$(PY) -m bench run --matcher orb --transform gray
 
+# pytest-xdist: one test process per core (TEST_PROCESSES=1 runs them one at a time);
+# --dist loadfile keeps a module's tests, and its module fixtures, in one process.
+TEST_PROCESSES ?= auto
 test: install-dev
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_PROCESSES) --dist loadfile
 
 # ruff's rule set and the reasons for what is off: [tool.ruff] in pyproject.toml.
 lint: install-dev
