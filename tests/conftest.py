@@ -55,3 +55,23 @@ def textured_rgb(h: int = 192, w: int = 256, seed: int = 0) -> np.ndarray:
     img = (img - img.min()) / (np.ptp(img) + 1e-9)
     tint = np.array([1.0, 0.8, 0.6], np.float32)
     return (np.clip(img[..., None] * tint, 0, 1) * 255).astype(np.uint8)
+
+
+#: A ``--plugin`` file for tests of plugins outside the package: a toy matcher whose
+#: 'inliers' are the pixels brighter than ``threshold`` in both images.
+COUNT_BRIGHT_PLUGIN = '''
+import numpy as np
+from bench.matching import Matcher, MatchResult
+from bench.registry import register
+
+@register("matcher", "count-bright")
+class CountBright(Matcher):
+    """Counts pixels brighter than a threshold in both images as 'inliers'."""
+    description = "toy plugin"
+    default_conf = {"threshold": 128}
+
+    def _match(self, img1, img2):
+        n = int(min((img1 > self.conf["threshold"]).sum(), (img2 > self.conf["threshold"]).sum()))
+        pts = np.zeros((n, 2), np.float32)
+        return MatchResult.from_point_matches(pts, pts, np.ones(n, bool))
+'''

@@ -8,24 +8,8 @@ import cv2
 import numpy as np
 
 import bench
+from tests.conftest import COUNT_BRIGHT_PLUGIN as PLUGIN
 from tests.conftest import textured_rgb
-
-PLUGIN = '''
-import numpy as np
-from bench.matching import MatchResult, Matcher
-from bench.registry import register
-
-@register("matcher", "count-bright")
-class CountBright(Matcher):
-    """toy plugin: one point per pixel brighter than a threshold"""
-    description = "toy plugin"
-    default_conf = {"threshold": 128}
-
-    def _match(self, img1, img2):
-        n = int(min((img1 > self.conf["threshold"]).sum(), (img2 > self.conf["threshold"]).sum()))
-        pts = np.zeros((n, 2), np.float32)
-        return MatchResult.from_point_matches(pts, pts, np.ones(n, bool))
-'''
 
 
 def write_pairs_dataset(folder: Path, seed: int = 1) -> Path:

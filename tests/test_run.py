@@ -18,6 +18,7 @@ from bench.cli import main
 from bench.config import ConfigError
 from bench.images import ImageError
 from bench.store import PairFailures
+from tests.conftest import COUNT_BRIGHT_PLUGIN as PLUGIN
 from tests.conftest import textured_rgb
 
 FRAMES = 6
@@ -157,22 +158,6 @@ def test_table_two_from_a_run(routes_spec, tmp_path):
     assert dr.loc[("r1", "day-day"), (10, "gray")] == pytest.approx(2.0)
 
 
-PLUGIN = '''
-import numpy as np
-from bench.matching import Matcher, MatchResult
-from bench.registry import register
-
-@register("matcher", "count-bright")
-class CountBright(Matcher):
-    """Counts pixels brighter than a threshold in both images as 'inliers'."""
-    description = "toy plugin"
-    default_conf = {"threshold": 128}
-
-    def _match(self, img1, img2):
-        n = int(min((img1 > self.conf["threshold"]).sum(), (img2 > self.conf["threshold"]).sum()))
-        pts = np.zeros((n, 2), np.float32)
-        return MatchResult.from_point_matches(pts, pts, np.ones(n, bool))
-'''
 
 
 def test_plugin_file_runs_through_bench_run(routes_spec, tmp_path, capsys):

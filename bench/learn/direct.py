@@ -153,7 +153,7 @@ def pair_geometry(ds, pair, used_hw: tuple[int, int]) -> Geometry:
         n1, n2 = read_rgb(pair.image1).shape[:2], read_rgb(pair.image2).shape[:2]
         return Geometry("homography", scaled_homography(read_homography(Path(gt["file"])), n1, used_hw, n2, used_hw))
     raise ConfigError(
-        f"dataset {getattr(ds, 'name', '?')!r}, pair {pair.pair_id}: no ground-truth geometry for the direct objective "
+        f"dataset {ds.name!r}, pair {pair.pair_id}: no ground-truth geometry for the direct objective "
         "(needs camera poses and intrinsics of a routes dataset, or an identity/homography gt); "
         "train with --objective proxy instead")
 
