@@ -227,6 +227,7 @@ def train_cell(spec: GridSpec, cell: Cell) -> str:
 
 def run_cell(spec: GridSpec, cell: Cell, progress: bool, workers: int | None = None) -> dict:
     """Evaluate one cell (resuming its run folder); one row of ``cells.csv``."""
+    from bench.datasets import is_distractor
     from bench.evaluate import run
 
     t0 = time.perf_counter()
@@ -236,6 +237,8 @@ def run_cell(spec: GridSpec, cell: Cell, progress: bool, workers: int | None = N
     prov = json.loads((run_dir / "provenance.json").read_text())
     config = load_toml(run_dir / "config.toml")
     weights = config["transform"].get("weights")
+    wrong_place = (table["conditions"].map(is_distractor).astype(bool) if "conditions" in table
+                   else pd.Series(False, index=table.index))
     return {
         "dataset": config["dataset"]["name"], "dataset_spec": cell.dataset, "matcher": cell.matcher.label or cell.matcher.name,
         "transform": cell.transform.label or cell.transform.name, "seed": cell.seed, "run_id": table.attrs["run_id"],
@@ -243,8 +246,14 @@ def run_cell(spec: GridSpec, cell: Cell, progress: bool, workers: int | None = N
         "pairs": len(table), "pairs_evaluated": prov.get("pairs_evaluated"), "pairs_reused": prov.get("pairs_reused"),
         "eval_seconds": round(prov.get("wall_seconds", float("nan")), 3), "cell_seconds": round(time.perf_counter() - t0, 3),
         "median_pair_seconds": round(float(table["seconds"].median()), 5) if len(table) else float("nan"),
-        "mean_inliers": round(float(table["inliers"].mean()), 3) if len(table) else float("nan"),
+        # distractors (two different places) are chance level, not localisation: kept apart
+        "mean_inliers": _mean(table.loc[~wrong_place, "inliers"]),
+        "distractor_mean_inliers": _mean(table.loc[wrong_place, "inliers"]),
     }
+
+
+def _mean(values) -> float:
+    return round(float(values.mean()), 3) if len(values) else float("nan")
 
 
 def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[str, dict]:

@@ -240,6 +240,23 @@ def test_grid_report_shows_verified_and_pose_tables_where_the_dataset_has_geomet
     assert "Relative pose" in (folder / "report.tex").read_text()
 
 
+
+def test_cells_mean_inliers_leaves_distractors_out(tmp_path):
+    """robotcar-pairs holds true day-night pairs and wrong-place distractors: the cell's
+    mean is over the true pairs, the distractors' chance-level mean is its own column."""
+    out = tmp_path / "r"
+    assert main(["grid", "--matcher", "orb", "--transform", "gray", "--dataset", "robotcar-pairs", "--workers", "0",
+                 "--out", str(out), "--quiet", "--no-figures"]) == 0
+    (folder,) = out.glob("grid-*")
+    (cell,) = pd.read_csv(folder / "cells.csv").to_dict("records")
+    (run_dir,) = (tmp_path / "r").glob("robotcar-pairs-orb-gray-*")
+    pairs = pd.read_csv(run_dir / "pairs.csv")
+    wrong = pairs["conditions"] == "distractor"
+    assert wrong.any() and (~wrong).any()
+    assert cell["mean_inliers"] == pytest.approx(pairs.loc[~wrong, "inliers"].mean(), abs=1e-3)
+    assert cell["distractor_mean_inliers"] == pytest.approx(pairs.loc[wrong, "inliers"].mean(), abs=1e-3)
+    assert cell["mean_inliers"] != pytest.approx(pairs["inliers"].mean(), abs=1e-3)
+
 LEVEL_MATCHER = """
 import numpy as np
 from bench.matching import Matcher, MatchResult
