@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from typing import Any
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
@@ -146,27 +145,18 @@ def _direct_step_line(cfg, tr, geos, front_end, repeat: int) -> str:
     import numpy as np
     import torch
 
-    from bench.learn.direct import soft_counts
-    from bench.plugins import learned_transform_class
+    from bench.learn.direct import direct_step
+    from bench.learn.loop import new_transform
 
-    cls = learned_transform_class(cfg.transform)
-    conf: dict[str, Any] = dict(cfg.transform_conf)
-    if "image_size" in cls.default_conf and "image_size" not in conf:
-        conf["image_size"] = list(cfg.encoder_size or tr.image_size)
-    transform = cls(**conf)
-    transform.warm_start(cfg.seed)
+    transform, _fit = new_transform(cfg, tr.image_size)
     opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
     B = min(cfg.batch_size, len(tr))
     batches = [np.arange(i, i + B) for i in range(0, len(tr) - B + 1, B)]
 
     def steps():
         for idx in batches:
-            transform.train()
-            o1, o2 = transform(*tr.rgb_batch(idx, "cpu"))
-            counts = soft_counts(front_end, o1, o2, [geos[i] for i in idx], cfg.surrogate_conf)
-            opt.zero_grad()
-            (-counts.mean()).backward()
-            opt.step()
+            direct_step(transform, opt, front_end, tr.rgb_batch(idx, "cpu"), [geos[i] for i in idx],
+                        cfg.surrogate_conf)
 
     seconds = _median(steps, repeat)
     pairs = B * len(batches)

@@ -126,6 +126,20 @@ def feature_soft_counts(feats1, feats2, geometries: list[Geometry], conf: dict[s
 # ----------------------------------------------------------------------------- ground truth of pairs
 
 
+def direct_step(transform, optimizer, front_end, rgb: tuple, geometries: list[Geometry],
+                conf: dict[str, Any] | None = None):
+    """One step of the direct objective: the transform's outputs of the ``(rgb1, rgb2)``
+    batch (each ``(B, 3, H, W)``) through ``front_end``'s soft inlier count, whose batch
+    mean the optimizer raises. Returns the ``(B,)`` soft counts, detached."""
+    transform.train()
+    o1, o2 = transform(*rgb)
+    counts = soft_counts(front_end, o1, o2, geometries, conf)
+    optimizer.zero_grad()
+    (-counts.mean()).backward()  # Adam's steps do not depend on the loss scale
+    optimizer.step()
+    return counts.detach()
+
+
 def pair_geometry(ds, pair, used_hw: tuple[int, int]) -> Geometry:
     """Ground truth of a :class:`~bench.datasets.Pair` in the pixels of images resized to ``used_hw``.
 
@@ -308,13 +322,9 @@ class DirectTrainer(TransformTrainer):
         bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng),
                    desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
         for idx in bar:
-            transform.train()
-            o1, o2 = transform(*self.train_set.rgb_batch(idx, self.device))
-            counts = soft_counts(self.front_end, o1, o2, self.geo["train"][idx], cfg.surrogate_conf)
-            opt.zero_grad()
-            (-counts.mean()).backward()  # Adam's steps do not depend on the loss scale
-            opt.step()
-            gains.append(float(counts.detach().mean()))
+            counts = direct_step(transform, opt, self.front_end, self.train_set.rgb_batch(idx, self.device),
+                                 self.geo["train"][idx], cfg.surrogate_conf)
+            gains.append(float(counts.mean()))
             bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
         transform.eval()
         val = self._val(transform)

@@ -34,6 +34,18 @@ def batches(n: int, batch_size: int, rng: np.random.Generator, shuffle: bool = T
     return [b for b in (order[i : i + batch_size] for i in range(0, n, batch_size)) if len(b) > 1 or not shuffle]
 
 
+def new_transform(cfg: TrainConfig, image_size: tuple[int, int]):
+    """A new, warm-started transform of ``cfg.transform`` in train mode, and the warm
+    start's fit (its MSE to luma, or None). An encoder without its own ``image_size``
+    option sees ``cfg.encoder_size``, else the training images' ``(H, W)``."""
+    cls = learned_transform_class(cfg.transform)
+    conf = dict(cfg.transform_conf)
+    if "image_size" in cls.default_conf and "image_size" not in conf:
+        conf["image_size"] = list(cfg.encoder_size or image_size)
+    transform = build_transform(cfg.transform, conf, training=True)
+    return transform, transform.warm_start(cfg.seed)
+
+
 class TransformTrainer:
     """What both objectives share: the pair sets, run folder and device, the transform
     to train, and the loop over its epochs (:meth:`fit`: resume from ``latest.pt``, the
@@ -67,12 +79,7 @@ class TransformTrainer:
 
     def make_transform(self):
         """A new transform of ``cfg.transform``, warm-started (the loop's starting point)."""
-        cls = learned_transform_class(self.cfg.transform)
-        conf = dict(self.cfg.transform_conf)
-        if "image_size" in cls.default_conf and "image_size" not in conf:
-            conf["image_size"] = list(self.cfg.encoder_size or self.image_size)
-        transform = build_transform(self.cfg.transform, conf, training=True)
-        fit = transform.warm_start(self.cfg.seed)  # a resumed run overwrites this with its state
+        transform, fit = new_transform(self.cfg, self.image_size)  # a resumed run overwrites it with its state
         if fit is not None:
             self.log(f"{self.stage}: {self.cfg.transform} warm start on luma, MSE {fit:.2e}")
         return transform
