@@ -56,7 +56,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -70,6 +70,7 @@ from bench.perf_probe import (
     Section,
     checkout_root,
     describe_checkout,
+    median_seconds,
     report_lines,
     run_probe,
 )
@@ -156,15 +157,6 @@ def _stdout_to_stderr() -> Iterator[Any]:
 
 
 # ------------------------------------------------------------------------ matcher figures
-def _median_time(fn: Callable[[], Any], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def _bare_read(path: str, resize, code=None):
     """cv2.imread + cv2.resize: the decoding a harness-free script does (RGB, or ``code``)."""
     import cv2
@@ -223,7 +215,7 @@ def suite_figures(section: Section, name: str, cls, repeat: int, warmups: int) -
         for _ in range(warmups):
             res = m.match(a, b)
         res = m.match(a, b)
-        section.figures.append(Figure(f"suite:{label}", label, 1e3 * _median_time(lambda a=a, b=b: m.match(a, b),
+        section.figures.append(Figure(f"suite:{label}", label, 1e3 * median_seconds(lambda a=a, b=b: m.match(a, b),
                                                                                      repeat), "ms"))
         section.checks[f"suite:{label} inliers/matches"] = [res.num_inliers, res.num_matches]
         for stage, seconds in m.profile_stages(a, b).items():  # {} when the matcher has no stages
@@ -264,8 +256,8 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
     bare()  # warm caches (files, OpenCV, torch)
     full()
     section.title += f"; dataset {ds.name}, {len(pairs)} pairs, resize {ds.resize.describe()}, one core"
-    section.figures.append(Figure("run", "bench run", 1e3 * _median_time(full, args.repeat) / len(pairs), "ms"))
-    section.figures.append(Figure("bare", bare_label, 1e3 * _median_time(bare, args.repeat) / len(pairs), "ms"))
+    section.figures.append(Figure("run", "bench run", 1e3 * median_seconds(full, args.repeat) / len(pairs), "ms"))
+    section.figures.append(Figure("bare", bare_label, 1e3 * median_seconds(bare, args.repeat) / len(pairs), "ms"))
     section.checks["bench run inliers per pair"] = inliers
     if matcher.provides("match_batch"):
         grays = [transform.apply_uint8(_bare_read(p.image1, ds.resize), _bare_read(p.image2, ds.resize))
@@ -276,10 +268,10 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
         device = matcher.device if isinstance(matcher, DifferentiableMatcher) else "cpu"
         where = f"{device}, batch_size {matcher.conf.get('batch_size', '?')}"
         section.figures.append(Figure("match_one", f"matching only, one pair per call ({where})",
-                                      1e3 * _median_time(lambda: [matcher.match(*g) for g in grays], args.repeat)
+                                      1e3 * median_seconds(lambda: [matcher.match(*g) for g in grays], args.repeat)
                                       / len(grays), "ms"))
         section.figures.append(Figure("match_batch", "matching only, match_batch",
-                                      1e3 * _median_time(lambda: matcher.match_batch(grays), args.repeat)
+                                      1e3 * median_seconds(lambda: matcher.match_batch(grays), args.repeat)
                                       / len(grays), "ms"))
     if matcher.splits():
         section.notes.append("bench run detects each image once per run; the bare calls detect both images of "

@@ -24,8 +24,9 @@ other work, 1 thread is often faster than 2 (threads wait for each other).
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
+
+from bench.perf_probe import median_seconds
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
@@ -35,15 +36,6 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=None, help="--differentiable: torch threads (default: torch's)")
     p.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE",
                    help="--differentiable: option of the front ends timed (e.g. max_features=1000)")
-
-
-def _median(fn, repeat: int) -> float:
-    times = []
-    for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def stage_seconds(module, run) -> dict[str, float]:
@@ -125,8 +117,8 @@ def differentiable_lines(args: argparse.Namespace) -> list[str]:
                 soft_counts(m, x[:1], x[1:], [geo], conf).sum().backward()
 
         forward()  # warm (allocator, first-call setup)
-        t_fwd = _median(forward, args.repeat) / len(idx)
-        t_bwd = _median(forward_backward, args.repeat) / len(idx)
+        t_fwd = median_seconds(forward, args.repeat) / len(idx)
+        t_bwd = median_seconds(forward_backward, args.repeat) / len(idx)
         stages = stage_seconds(m.module, forward)
         shown = "".join(f", {k}={v}" for k, v in options.items())
         lines.append(f"== {name}{shown} (differentiable), {len(idx)} training pairs of {ds.name} at "
@@ -158,7 +150,7 @@ def _direct_step_line(cfg, tr, geos, front_end, repeat: int) -> str:
             direct_step(transform, opt, front_end, tr.rgb_batch(idx, "cpu"), [geos[i] for i in idx],
                         cfg.surrogate_conf)
 
-    seconds = _median(steps, repeat)
+    seconds = median_seconds(steps, repeat)
     pairs = B * len(batches)
     return (f"direct step ({cfg.transform}, batch {B}, {pairs} pairs): {pairs / seconds:6.2f} pairs/s "
             f"({seconds / pairs:.3f} s per pair)")

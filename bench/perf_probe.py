@@ -15,6 +15,7 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,16 @@ UNITS = {"ms": False, "s": False, "pairs/s": True}
 #: ``params``, by section kind.
 Derive = Callable[[dict[str, dict[str, float]], dict[str, Any]], list[str]]
 
+
+def median_seconds(fn: Callable[[], Any], repeat: int) -> float:
+    """Median wall seconds of ``fn()`` over ``repeat`` calls (at least one): the one timer
+    of every ``bench perf`` figure that times a call."""
+    times = []
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 @dataclass
 class Figure:
