@@ -105,6 +105,24 @@ class LearnedTransform(Transform):
     #: multiplies the configured transform learning rate (``bench train --lr``)
     lr_scale: ClassVar[float] = 1.0
 
+    def __init__(self, **conf: Any) -> None:
+        super().__init__(**conf)
+        #: the final local-contrast stage when ``local_contrast`` is on (its parameters
+        #: train with the transform's), else None
+        self.local_stage = LocalContrast() if self.conf.get("local_contrast") else None
+
+    def output(self, y1: torch.Tensor, y2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The pair's unbounded responses ``(B, 1, H, W)`` x 2 to gray in [0, 1]: the
+        ``rescale`` option's pair mapping, then the local-contrast stage if on."""
+        o1, o2 = rescale_pair(y1, y2, self.conf["rescale"])
+        if self.local_stage is None:
+            return o1, o2
+        return self.local_stage(o1), self.local_stage(o2)
+
+    def stage_summary(self) -> dict[str, Any]:
+        """:meth:`summary` values of the local-contrast stage (empty without one)."""
+        return {"local_contrast": self.local_stage.summary()} if self.local_stage is not None else {}
+
     def warm_start(self, seed: int = 0) -> float | None:
         return None
 
@@ -113,7 +131,7 @@ class LearnedTransform(Transform):
         return dict(conf)
 
     def summary(self) -> dict[str, Any] | None:
-        return None
+        return self.stage_summary() or None
 
 
 def check_rgb_batch(x: torch.Tensor, who: str) -> None:
@@ -195,6 +213,66 @@ def rescale_pair(y1: torch.Tensor, y2: torch.Tensor, mode: str) -> tuple[torch.T
     if mode == "eq6":
         return pair_rescale(y1, y2)
     raise ValueError(f"rescale must be one of {RESCALE_MODES}, got {mode!r}")
+
+
+#: The learned transforms' option of a final local-contrast stage (:class:`LocalContrast`).
+LOCAL_CONTRAST_CONF: dict[str, Any] = {"local_contrast": False}
+
+
+def local_mean(x: torch.Tensor, cell: int) -> torch.Tensor:
+    """A smooth local mean of ``(B, C, H, W)``: means over ``cell`` x ``cell`` tiles,
+    bilinearly interpolated back to every pixel (as CLAHE interpolates its tiles'
+    mappings). About a Gaussian of sigma ``cell / 2``, at the cost of a pooling: a
+    separable Gaussian of that width cost seconds per training batch on a CPU."""
+    half = max(1, cell // 2)
+    # overlapping tiles (stride half a tile), then a 3x3 smoothing of the tile grid: the
+    # interpolated mean has no kinks at tile edges, which FAST-based front ends saw as corners
+    tiles = torch.nn.functional.avg_pool2d(x, cell, stride=half, padding=half, ceil_mode=True, count_include_pad=False)
+    tiles = torch.nn.functional.avg_pool2d(
+        torch.nn.functional.pad(tiles, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
+    return torch.nn.functional.interpolate(tiles, size=x.shape[-2:], mode="bilinear", align_corners=False)
+
+
+class LocalContrast(nn.Module):
+    """A learned, differentiable local-contrast stage: the spatially adaptive step that a
+    per-pixel transform lacks and CLAHE has.
+
+    Each pixel is standardised against its neighbourhood at a few scales,
+    ``z_k = (y - mu_k) / (sd_k + eps)`` with the local mean and standard deviation of
+    :func:`local_mean` over ``cell_k``-pixel tiles, the scales mixed with learned softmax
+    weights, and squashed: ``out = sigmoid(gain * sum_k a_k z_k)``. ``eps`` (learned,
+    > 0) plays CLAHE's clip limit: it caps how far a flat, noisy neighbourhood is
+    amplified. It starts at equal scale weights, gain 1 and eps 0.01, a setting chosen
+    on the synthetic training routes' validation pairs (with Gray before it, it
+    out-matched CLAHE for viso2 and ORB there). Cells are in pixels of the images given.
+
+    Shapes: ``(B, 1, H, W)`` in [0, 1] -> ``(B, 1, H, W)`` in (0, 1).
+    """
+
+    def __init__(self, cells: tuple[int, ...] = (8, 16, 32), gain: float = 1.0, eps: float = 0.01) -> None:
+        super().__init__()
+        self.cells = tuple(int(c) for c in cells)
+        self.scale_logits = nn.Parameter(torch.zeros(len(self.cells)))
+        self.log_gain = nn.Parameter(torch.tensor(float(np.log(gain))))
+        self.log_eps = nn.Parameter(torch.tensor(float(np.log(eps))))
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        mix = torch.softmax(self.scale_logits, 0)
+        eps = self.log_eps.exp()
+        z = torch.zeros_like(y)
+        moments = torch.cat([y, y * y], 1)
+        for a, cell in zip(mix, self.cells):
+            mu, mu2 = local_mean(moments, cell).chunk(2, 1)
+            sd = (mu2 - mu * mu).clamp_min(0).add(1e-12).sqrt()
+            z = z + a * (y - mu) / (sd + eps)
+        return torch.sigmoid(self.log_gain.exp() * z)
+
+    def summary(self) -> dict[str, Any]:
+        """The stage's learned values, for the training log."""
+        mix = torch.softmax(self.scale_logits.detach(), 0)
+        return {"scales": {f"{c}px": round(float(a), 3) for c, a in zip(self.cells, mix)},
+                "gain": round(float(self.log_gain.detach().exp()), 3),
+                "eps": round(float(self.log_eps.detach().exp()), 4)}
 
 
 def srgb_to_linear(x: torch.Tensor) -> torch.Tensor:

@@ -13,9 +13,9 @@ import torch
 
 from bench.nn import ENCODER_CONF, PixelMLP, l1_normalize, make_encoder, to_signed
 from bench.registry import register
-from bench.transform_base import DEFAULT_RESCALE, RESCALE_MODES, LearnedTransform, check_rgb_batch, rescale_pair
+from bench.transform_base import DEFAULT_RESCALE, LOCAL_CONTRAST_CONF, RESCALE_MODES, LearnedTransform, check_rgb_batch
 
-MLP_CONF = {"channels": 16, "layers": 5, "image_size": [192, 640], "rescale": DEFAULT_RESCALE}
+MLP_CONF = {"channels": 16, "layers": 5, "image_size": [192, 640], "rescale": DEFAULT_RESCALE, **LOCAL_CONTRAST_CONF}
 
 
 @register("transform", "mlp")
@@ -72,7 +72,7 @@ class MLP(LearnedTransform):
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         ctx = self.context(rgb1, rgb2)
-        return rescale_pair(self._pixels(rgb1, ctx), self._pixels(rgb2, ctx), self.conf["rescale"])
+        return self.output(self._pixels(rgb1, ctx), self._pixels(rgb2, ctx))
 
 
 @register("transform", "mlp-e")

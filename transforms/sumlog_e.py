@@ -11,7 +11,7 @@ import torch
 
 from bench.nn import ENCODER_CONF, l1_normalize, make_encoder, to_signed
 from bench.registry import register
-from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
+from bench.transform_base import LOCAL_CONTRAST_CONF, LearnedTransform, check_rgb_batch
 from transforms.sumlog import LOG_CHOICES, LOG_CONF, log_options, sumlog_response
 
 
@@ -26,7 +26,7 @@ class SumLogE(LearnedTransform):
     description = "log-RGB weights predicted per pair by a siamese encoder (Eq. 5-6), pair-rescaled"
     pairwise = True
     conf_choices = LOG_CHOICES
-    default_conf = {**ENCODER_CONF, **LOG_CONF}
+    default_conf = {**ENCODER_CONF, **LOG_CONF, **LOCAL_CONTRAST_CONF}
 
     def __init__(self, **conf):
         super().__init__(**conf)
@@ -41,4 +41,4 @@ class SumLogE(LearnedTransform):
         check_rgb_batch(rgb2, self.name)
         w = self.weights(rgb1, rgb2)
         opts = log_options(self.conf)
-        return rescale_pair(sumlog_response(rgb1, w, **opts), sumlog_response(rgb2, w, **opts), self.conf["rescale"])
+        return self.output(sumlog_response(rgb1, w, **opts), sumlog_response(rgb2, w, **opts))

@@ -13,7 +13,7 @@ from torch import nn
 
 from bench.nn import l1_normalize
 from bench.registry import register
-from bench.transform_base import LearnedTransform, check_rgb_batch, rescale_pair
+from bench.transform_base import LOCAL_CONTRAST_CONF, LearnedTransform, check_rgb_batch
 from transforms.sumlog import LOG_CHOICES, LOG_CONF, log_options, sumlog_response
 
 
@@ -33,7 +33,7 @@ class SumLog(LearnedTransform):
     conf_choices = LOG_CHOICES
     # Starting from the luma weights begins training at "log of Gray", a sensible
     # image, instead of a random (possibly near-constant) mixture.
-    default_conf = {"init_weights": [0.299, 0.587, 0.114], "image_size": [192, 640], **LOG_CONF}
+    default_conf = {"init_weights": [0.299, 0.587, 0.114], "image_size": [192, 640], **LOG_CONF, **LOCAL_CONTRAST_CONF}
 
     def __init__(self, **conf):
         super().__init__(**conf)
@@ -47,11 +47,11 @@ class SumLog(LearnedTransform):
         return l1_normalize(self.raw_weights.view(1, 3)).expand(batch, 3)
 
     def summary(self) -> dict:
-        return {"weights": [round(float(x), 4) for x in self.weights(1)[0]]}
+        return {"weights": [round(float(x), 4) for x in self.weights(1)[0]], **self.stage_summary()}
 
     def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         check_rgb_batch(rgb1, self.name)
         check_rgb_batch(rgb2, self.name)
         w = self.weights(rgb1.shape[0])
         opts = log_options(self.conf)
-        return rescale_pair(sumlog_response(rgb1, w, **opts), sumlog_response(rgb2, w, **opts), self.conf["rescale"])
+        return self.output(sumlog_response(rgb1, w, **opts), sumlog_response(rgb2, w, **opts))

@@ -20,7 +20,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--dataset", default="synth", help="dataset name or spec path (default: synth)")
     parser.add_argument("--data-root", default=None, help="root for relative dataset paths")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="quick",
-                        help="quick: ~10 min on 2 CPU cores; paper: Adam lr 1e-4, batch 8, 10 epochs, all pairs")
+                        help="quick: ~10 min on 2 CPU cores; cpu: the teacher route's, twice quick's pairs and "
+                             "epochs; paper: Adam lr 1e-4, batch 8, 10 epochs, all pairs")
     parser.add_argument("--epochs", type=int, default=None, help="transform epochs (stage 2)")
     parser.add_argument("--proxy-epochs", type=int, default=None, help="proxy pre-training epochs (stage 1)")
     parser.add_argument("--batch-size", type=int, default=None, help="pairs per training step (preset default)")
@@ -37,6 +38,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--objective", choices=OBJECTIVES, default="proxy",
                         help="proxy: the paper's (any front end); direct: through a differentiable front end's "
                              "smooth inlier surrogate against ground-truth geometry (kornia-*)")
+    parser.add_argument("--teacher", default=None,
+                        help="with --objective direct: train through this differentiable front end's surrogate "
+                             "(e.g. kornia-dense-sift) and choose the best epoch on --matcher's real validation "
+                             "inliers (default: through --matcher itself)")
+    parser.add_argument("--teacher-opt", action="append", default=[], metavar="KEY=VALUE", help="teacher option")
     parser.add_argument("--surrogate-opt", action="append", default=[], metavar="KEY=VALUE",
                         help="option of the direct surrogate (temperature, score_half, sigma_px)")
     parser.add_argument("--surrogate-grid", action="append", default=[], metavar="KEY=V1,V2,...",
@@ -65,7 +71,8 @@ def main(args: argparse.Namespace) -> int:
         max_val_pairs=args.max_val_pairs, max_fidelity_pairs=args.max_fidelity_pairs,
         cross_weight=args.cross_weight,
         out=args.out, resume=not args.no_resume, objective=args.objective,
-        surrogate_conf=_surrogate_conf(args.surrogate_opt),
+        surrogate_conf=_surrogate_conf(args.surrogate_opt), teacher=args.teacher,
+        teacher_conf=parse_options(args.teacher_opt, "--teacher-opt"),
     )
     if args.surrogate_grid:
         return _tune(cfg, args.surrogate_grid)

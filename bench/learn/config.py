@@ -5,6 +5,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+#: ``cpu`` is the teacher route's schedule (``--objective direct --teacher
+#: kornia-dense-sift``): twice quick's pairs and epochs, which the fast differentiable
+#: front end affords on 2 CPU cores (about 10 minutes per transform); with the proxy
+#: objective it is quick's proxy with a longer stage 2.
 #: ``quick`` fits about 10 minutes per transform on 2 CPU cores on the default
 #: synthetic dataset (pairs subsampled, fewer epochs, higher lr); ``paper`` is the
 #: paper's schedule (Adam, lr 1e-4, batch 8, 10 epochs) on every training pair.
@@ -28,6 +32,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "epochs": 3, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,
         "max_train_pairs": 192, "max_val_pairs": 32, "max_fidelity_pairs": 96,
+        "encoder_size": [48, 160], "cross_weight": 3.0, "proxy_size": [96, 320],
+    },
+    "cpu": {
+        "epochs": 6, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,
+        "max_train_pairs": 384, "max_val_pairs": 48, "max_fidelity_pairs": 96,
         "encoder_size": [48, 160], "cross_weight": 3.0, "proxy_size": [96, 320],
     },
     "paper": {
@@ -79,6 +88,12 @@ class TrainConfig:
     #: end's smooth inlier surrogate, bench.learn.direct); surrogate_conf: its options.
     objective: str = "proxy"
     surrogate_conf: dict[str, Any] = field(default_factory=dict)
+    #: with objective "direct": the differentiable front end whose surrogate the transform
+    #: is trained through, when it is not ``matcher`` itself (the teacher route: e.g.
+    #: kornia-dense-sift teaching a transform for viso2, whose real validation inliers
+    #: choose the best epoch); None trains through ``matcher``.
+    teacher: str | None = None
+    teacher_conf: dict[str, Any] = field(default_factory=dict)
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` schedule field filled from the preset."""
@@ -86,6 +101,8 @@ class TrainConfig:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)}")
         if self.objective not in OBJECTIVES:
             raise ValueError(f"unknown objective {self.objective!r}; choose one of {OBJECTIVES}")
+        if self.teacher is not None and self.objective != "direct":
+            raise ValueError(f"--teacher {self.teacher} trains through the teacher's surrogate: add --objective direct")
         d = asdict(self)
         for k, v in PRESETS[self.preset].items():
             if d.get(k) is None:

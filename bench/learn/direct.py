@@ -188,19 +188,28 @@ class _Geometries:
 
 
 class DirectTrainer(TransformTrainer):
-    """Trains a learned transform by gradient ascent on :func:`soft_counts` of the real
-    (differentiable) front end, with no proxy and no label pool (its real counts come
-    from the front end's own ``verify`` here). The loop is the proxy objective's
-    (:meth:`TransformTrainer.fit`); the best epoch is chosen on real validation inliers.
+    """Trains a learned transform by gradient ascent on :func:`soft_counts` of a
+    differentiable front end, with no proxy and no label pool. The loop is the proxy
+    objective's (:meth:`TransformTrainer.fit`); the best epoch is chosen on real
+    validation inliers.
+
+    Without a teacher the front end is ``cfg.matcher`` itself and its real counts come
+    from its own ``verify``. With ``cfg.teacher`` (the teacher route) the surrogate is the
+    teacher's, while every real count, the best-epoch choice and the fidelity are the
+    *target* ``cfg.matcher``'s, run on the 8-bit outputs as an evaluation would: so the
+    reported fidelity says how well the teacher's surrogate ranks the target's inliers.
     """
 
     stage = "direct"
 
     def __init__(self, cfg, ds, train, val, heldout, dataset_info, folder, log=print) -> None:
         super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
-        differentiable_matcher_class(cfg.matcher)
+        teacher = cfg.teacher or cfg.matcher
+        differentiable_matcher_class(teacher)
         self.front_end: DifferentiableMatcher = build_matcher(  # type: ignore[assignment]  # checked just above
-            cfg.matcher, cfg.seed, cfg.matcher_conf, device=str(self.device))
+            teacher, cfg.seed, cfg.teacher_conf if cfg.teacher else cfg.matcher_conf, device=str(self.device))
+        self.target = build_matcher(cfg.matcher, cfg.seed, cfg.matcher_conf) if cfg.teacher else None
+        self.surrogate_of = f"{teacher} surrogate" + (f", {cfg.matcher} inliers" if cfg.teacher else "")
         self.geo = {name: _Geometries(ds, ps) for name, ps in (("train", train), ("val", val), ("held", heldout))}
 
     # -- real counts and surrogate counts ----------------------------------------------------
@@ -214,12 +223,21 @@ class DirectTrainer(TransformTrainer):
             feats = self.front_end.features(torch.cat([g1, g2]))
         return feats[: len(g1)], feats[len(g1):]
 
-    def _counts(self, f1, f2, geometries) -> tuple[np.ndarray, np.ndarray]:
-        """``(B,)`` real inlier counts (the front end's verification of these features) and
-        ``(B,)`` surrogate counts."""
+    def _real(self, f1, f2, g1, g2) -> np.ndarray:
+        """``(B,)`` real inlier counts of the gray batches ``g1``, ``g2`` (8-bit valued,
+        ``(B, 1, H, W)``) whose features are ``f1``, ``f2``: the target matcher's on the
+        uint8 images when there is a teacher, else the front end's verification."""
+        if self.target is not None:
+            from bench.transform_base import to_uint8
+
+            return np.array([self.target.match(a, b).num_inliers for a, b in zip(to_uint8(g1), to_uint8(g2))])
+        return np.array([self.front_end.verify(a, b).num_inliers for a, b in zip(f1, f2)])
+
+    def _counts(self, f1, f2, g1, g2, geometries) -> tuple[np.ndarray, np.ndarray]:
+        """``(B,)`` real inlier counts (:meth:`_real`) and ``(B,)`` surrogate counts."""
         import torch
 
-        real = np.array([self.front_end.verify(a, b).num_inliers for a, b in zip(f1, f2)])
+        real = self._real(f1, f2, g1, g2)
         with torch.no_grad():
             soft = feature_soft_counts(f1, f2, geometries, self.cfg.surrogate_conf).cpu().numpy()
         return real, soft
@@ -238,7 +256,8 @@ class DirectTrainer(TransformTrainer):
         """Mean real and surrogate cross-pair counts on the validation pairs."""
         real, soft = [], []
         for idx in self._chunks(len(self.val_set)):
-            r, s = self._counts(*self._features(*self._outputs(transform, self.val_set, idx)), self.geo["val"][idx])
+            g = self._outputs(transform, self.val_set, idx)
+            r, s = self._counts(*self._features(*g), *g, self.geo["val"][idx])
             real.append(r)
             soft.append(s)
         return {"actual": float(np.mean(np.concatenate(real))), "pred": float(np.mean(np.concatenate(soft)))}
@@ -255,9 +274,11 @@ class DirectTrainer(TransformTrainer):
         ps, geo = (self.held_set, self.geo["held"]) if len(self.held_set) else (self.val_set, self.geo["val"])
         pred, actual = [], []
         for idx in self._chunks(len(ps)):
-            f1, f2 = self._features(*self._outputs(transform, ps, idx))
+            g1, g2 = self._outputs(transform, ps, idx)
+            f1, f2 = self._features(g1, g2)
             same = [Geometry.identity()] * len(idx)
-            cols = [self._counts(a, b, gs) for a, b, gs in ((f1, f1, same), (f1, f2, geo[idx]), (f2, f2, same))]
+            cols = [self._counts(*args) for args in ((f1, f1, g1, g1, same), (f1, f2, g1, g2, geo[idx]),
+                                                     (f2, f2, g2, g2, same))]
             actual.append(np.stack([c[0] for c in cols], 1))
             pred.append(np.stack([c[1] for c in cols], 1))
         stats = save_fidelity(self.folder, np.concatenate(pred), np.concatenate(actual).astype(float),
@@ -276,11 +297,11 @@ class DirectTrainer(TransformTrainer):
         ps, geo = self.val_set, self.geo["val"]
         feats, real = [], []
         for idx in self._chunks(len(ps)):
-            f1, f2 = self._features(*self._outputs(None, ps, idx))
+            g1, g2 = self._outputs(None, ps, idx)
+            f1, f2 = self._features(g1, g2)
             same = [Geometry.identity()] * len(idx)
             feats.append((f1, f2, same, geo[idx]))
-            real.append(np.stack([[self.front_end.verify(a, b).num_inliers for a, b in zip(x, y)]
-                                  for x, y in ((f1, f1), (f1, f2), (f2, f2))], 1))
+            real.append(np.stack([self._real(*args) for args in ((f1, f1, g1, g1), (f1, f2, g1, g2), (f2, f2, g2, g2))], 1))
         actual = np.concatenate(real).astype(float)
         kinds = triplet_kinds(ps.cross)
         rows = []
@@ -307,9 +328,20 @@ class DirectTrainer(TransformTrainer):
 
     def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
         self.gray = self._val(None)
-        self.log(f"direct: Gray on validation: real cross-pair inliers {self.gray['actual']:.1f}, "
-                 f"surrogate {self.gray['pred']:.1f}")
-        return best
+        self.log(f"direct: Gray on validation: real cross-pair inliers {self.gray['actual']:.1f} ({self.cfg.matcher}), "
+                 f"surrogate {self.gray['pred']:.1f} ({self.surrogate_of})")
+        if start_epoch:
+            return best
+        import torch
+
+        transform.eval()
+        val = self._val(transform)
+        with torch.no_grad():
+            summary = transform.summary() or {}
+        self.log(f"direct start: val cross-pair inliers {val['actual']:.1f}, surrogate {val['pred']:.1f}")
+        return self.start_candidate(transform, {
+            "epoch": 0, "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
+            "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights")}, history)
 
     def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
         import math
@@ -332,22 +364,25 @@ class DirectTrainer(TransformTrainer):
             summary = transform.summary() or {}
         return {"epoch": epoch + 1, "train_soft_mean": float(np.mean(gains)) if gains else math.nan,
                 "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
-                "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights")}
+                "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights"),
+                "local_contrast": summary.get("local_contrast")}
 
     def epoch_message(self, row: dict) -> str:
+        stage = f", local contrast {row['local_contrast']}" if row.get("local_contrast") else ""
         return (f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f} "
-                f"(Gray {row['val_gray_cross_inliers']:.1f}), surrogate {row['val_cross_soft']:.1f}")
+                f"(Gray {row['val_gray_cross_inliers']:.1f}), surrogate {row['val_cross_soft']:.1f}{stage}")
 
     def checkpoint_meta(self) -> dict:
-        return {"objective": "direct", "surrogate_conf": dict(self.cfg.surrogate_conf)}
+        return {"objective": "direct", "surrogate_conf": dict(self.cfg.surrogate_conf),
+                "teacher": self.cfg.teacher, "teacher_conf": dict(self.cfg.teacher_conf)}
 
     def final_fidelity(self, best_path: Path) -> tuple[dict, dict]:
         from bench.learn.checkpoint import load_trained_transform
 
         cfg = self.cfg
         best_t = load_trained_transform(best_path, str(self.device))
-        fid_gray = self.fidelity(None, "fidelity_gray", f"direct surrogate ({cfg.matcher}) on Gray pairs (held-out)")
-        fid = self.fidelity(best_t, "fidelity", f"direct surrogate ({cfg.matcher}) on {cfg.transform} outputs (held-out)")
+        fid_gray = self.fidelity(None, "fidelity_gray", f"direct ({self.surrogate_of}) on Gray pairs (held-out)")
+        fid = self.fidelity(best_t, "fidelity", f"direct ({self.surrogate_of}) on {cfg.transform} outputs (held-out)")
         return fid, fid_gray
 
 
@@ -359,7 +394,9 @@ def tune_surrogate(cfg, grid: list[dict[str, Any]], dataset=None, log=print) -> 
 
     cfg = cfg.resolved()
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
-    differentiable_matcher_class(cfg.matcher)
+    differentiable_matcher_class(cfg.teacher or cfg.matcher)
+    if cfg.teacher is not None:
+        cfg.teacher_conf = resolve_matcher_conf(cfg.teacher, cfg.teacher_conf, cfg.seed)
     ds, tr, va, he = load_pairsets(cfg, dataset)
     trainer = DirectTrainer(cfg, ds, tr, va, he, {"name": ds.name, "id": "tuning"}, Path("."), log)
     try:

@@ -105,6 +105,16 @@ class TransformTrainer:
         """``(fidelity on the transform's outputs, on Gray)`` of the best checkpoint."""
         return {}, {}
 
+    def start_candidate(self, transform, row: dict, history: list[dict]) -> float:
+        """Make the starting point (after the warm start, validated as ``row``, epoch 0)
+        a candidate for ``best.pt``, as every objective should: an objective that misleads
+        the transform can lead every epoch below its start, and then the honest result is
+        the start. Returns its validation count, the best so far."""
+        history.append(row)
+        save_checkpoint(self.folder / "best.pt", transform, {**self._meta(0, row), **self.checkpoint_meta(),
+                                                             "best": True}, self.proxy)
+        return float(row["val_cross_inliers"])
+
     # -- the loop -------------------------------------------------------------------------
     def fit(self, transform, optimizers: dict, modules: dict | None = None) -> Path:
         """Train ``transform`` (with ``optimizers`` and other ``modules``, both restored on

@@ -82,5 +82,8 @@ def transform_dir(cfg, mdir: Path) -> Path:
         key.pop("proxy")
         key.update(objective=objective, surrogate={**SURROGATE_CONF, **cfg.surrogate_conf},
                    pairs=[cfg.max_train_pairs, cfg.max_val_pairs])
+        if cfg.teacher is not None:
+            key.update(teacher=cfg.teacher, teacher_conf=cfg.teacher_conf)
+            objective = f"{objective}-{cfg.teacher}"
         return mdir / f"{cfg.transform}-{objective}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"
     return mdir / f"{cfg.transform}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"

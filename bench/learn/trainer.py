@@ -23,7 +23,6 @@ from bench.learn.checkpoint import (
     PROXY_FORMAT,
     load_proxy,
     load_trained_transform,
-    save_checkpoint,
     torch_load_safely,
     torch_save_atomic,
 )
@@ -246,11 +245,9 @@ class Trainer(TransformTrainer):
         val = self._transform_val(transform, self.proxy)
         row = {"epoch": 0, "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
                "val_gray_cross_inliers": self.gray_val, "weights": val.get("weights")}
-        history.append(row)
-        save_checkpoint(self.folder / "best.pt", transform, {**self._meta(0, row), "best": True}, self.proxy)
         self.log(f"stage 2 start: val cross-pair inliers {val['actual']:.1f} (Gray {self.gray_val:.1f}), "
                  f"proxy says {val['pred']:.1f}")
-        return val["actual"]
+        return self.start_candidate(transform, row, history)
 
     def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
         from tqdm.auto import tqdm
@@ -367,7 +364,9 @@ def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet]
 
         torch.set_num_threads(default_workers())
     if cfg.objective == "direct":
-        differentiable_matcher_class(cfg.matcher)  # before any data is loaded
+        differentiable_matcher_class(cfg.teacher or cfg.matcher)  # before any data is loaded
+        if cfg.teacher is not None:
+            cfg.teacher_conf = resolve_matcher_conf(cfg.teacher, cfg.teacher_conf, cfg.seed)
     ds = None
     if pairsets is None:
         ds, tr, va, he = load_pairsets(cfg, dataset, eval_pairs)
@@ -380,7 +379,8 @@ def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet]
     if cfg.objective == "direct":
         from bench.learn.direct import train_direct
 
-        log(f"training {cfg.transform} directly through {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
+        through = f"{cfg.teacher} (teacher; best epoch on {cfg.matcher}'s real inliers)" if cfg.teacher else cfg.matcher
+        log(f"training {cfg.transform} directly through {through} on {dataset_info['name']} ({cfg.preset} preset): "
             f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs, {cfg.epochs} epochs, batch {cfg.batch_size}, "
             f"device {resolve_device(cfg.device)}")
         t0 = time.time()
