@@ -6,9 +6,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 #: ``cpu`` is the teacher route's schedule (``--objective direct --teacher
-#: kornia-dense-sift``): twice quick's pairs and epochs, which the fast differentiable
-#: front end affords on 2 CPU cores (about 10 minutes per transform); with the proxy
-#: objective it is quick's proxy with a longer stage 2.
+#: kornia-dense-sift``): twice quick's pairs and one more epoch, which the fast
+#: differentiable front end affords on 2 CPU cores (about 10 minutes per transform); with
+#: the proxy objective it is quick's proxy with a longer stage 2.
 #: ``quick`` fits about 10 minutes per transform on 2 CPU cores on the default
 #: synthetic dataset (pairs subsampled, fewer epochs, higher lr); ``paper`` is the
 #: paper's schedule (Adam, lr 1e-4, batch 8, 10 epochs) on every training pair.
@@ -35,7 +35,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "encoder_size": [48, 160], "cross_weight": 3.0, "proxy_size": [96, 320],
     },
     "cpu": {
-        "epochs": 6, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,
+        "epochs": 4, "proxy_epochs": 6, "batch_size": 8, "lr": 1e-3, "proxy_lr": 1e-3,
         "max_train_pairs": 384, "max_val_pairs": 48, "max_fidelity_pairs": 96,
         "encoder_size": [48, 160], "cross_weight": 3.0, "proxy_size": [96, 320],
     },

@@ -1,0 +1,156 @@
+"""The teacher route (``bench train --objective direct --teacher``) and the learned
+transforms' local-contrast stage (``-T local_contrast=true``)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import bench
+from bench.plugins import build_transform
+from bench.transform_base import LocalContrast, local_mean, rescale_pair
+
+
+class TestLocalContrast:
+    def test_shape_and_range(self):
+        y = torch.rand(3, 1, 40, 56)
+        out = LocalContrast()(y)
+        out = out.detach()
+        assert out.shape == y.shape and float(out.min()) > 0 and float(out.max()) < 1
+
+    def test_flat_image_maps_to_half(self):
+        # no local structure: z = 0 everywhere, sigmoid(0)
+        out = LocalContrast()(torch.full((1, 1, 24, 40), 0.3))
+        assert torch.allclose(out, torch.full_like(out, 0.5), atol=1e-4)
+
+    @torch.no_grad()
+    def test_known_answer_is_invariant_to_global_gain_and_offset(self):
+        # standardised against its neighbourhood: a*y + b gives the same output (up to eps)
+        y = torch.rand(1, 1, 32, 48, generator=torch.Generator().manual_seed(0))
+        stage = LocalContrast(eps=1e-6)
+        assert torch.allclose(stage(y), stage(0.25 * y + 0.5), atol=1e-3)
+        # a darker copy of a scene (night) comes out as contrasted as the day: what CLAHE does
+        day, night = stage(y), stage(0.05 * y)
+        assert float((night - day).abs().max()) < 2e-3
+
+    def test_eps_caps_the_gain_on_faint_noise(self):
+        noise = 0.5 + 1e-3 * torch.randn(1, 1, 32, 48, generator=torch.Generator().manual_seed(1))
+        strong = LocalContrast(eps=1e-6)(noise)
+        capped = LocalContrast(eps=0.05)(noise)
+        assert float(strong.std()) > 0.15 and float(capped.std()) < 0.01
+
+    def test_local_mean_of_a_constant_and_of_a_ramp(self):
+        assert torch.allclose(local_mean(torch.full((2, 2, 20, 30), 0.7), 8), torch.full((2, 2, 20, 30), 0.7))
+        ramp = torch.linspace(0, 1, 64).view(1, 1, 1, 64).expand(1, 1, 16, 64)
+        # away from the borders a linear ramp's local mean is the ramp itself
+        assert torch.allclose(local_mean(ramp, 8)[..., 16:-16], ramp[..., 16:-16], atol=0.02)
+
+    def test_empty_and_one_pixel_inputs(self):
+        assert LocalContrast()(torch.rand(0, 1, 8, 8)).shape == (0, 1, 8, 8)
+        assert LocalContrast()(torch.rand(1, 1, 1, 1)).shape == (1, 1, 1, 1)
+
+    def test_gradcheck_double(self):
+        stage = LocalContrast(cells=(2, 4)).double()
+        y = torch.rand(1, 1, 6, 7, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(stage, (y,), eps=1e-6, atol=1e-4)
+
+
+def rgb_pair(h=48, w=64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(2, 3, h, w, generator=g), torch.rand(2, 3, h, w, generator=g) * 0.2
+
+
+class TestLearnedTransformsWithTheStage:
+    @pytest.mark.parametrize("name", ["sumlog", "sumlog-e", "mlp", "mlp-e"])
+    def test_off_by_default_and_trained_with_the_transform_when_on(self, name):
+        conf = {"image_size": [48, 64]} if name != "sumlog" else {}
+        plain = build_transform(name, conf, training=True)
+        assert plain.local_stage is None
+        torch.manual_seed(0)
+        with_stage = build_transform(name, {**conf, "local_contrast": True}, training=True)
+        assert isinstance(with_stage.local_stage, LocalContrast)
+        rgb1, rgb2 = rgb_pair()
+        o1, o2 = with_stage(rgb1, rgb2)
+        assert o1.shape == (2, 1, 48, 64) and float(o1.min()) >= 0 and float(o2.max()) <= 1
+        (o1.mean() + o2.std()).backward()
+        stage_grads = [p.grad for p in with_stage.local_stage.parameters()]
+        assert all(g is not None and torch.isfinite(g).all() for g in stage_grads)
+        assert any(float(g.abs().sum()) > 0 for g in stage_grads)
+        assert "local_contrast" in (with_stage.summary() or {})
+
+    def test_the_stage_follows_the_pair_rescaling(self):
+        t = build_transform("sumlog", {"local_contrast": True})
+        rgb1, rgb2 = rgb_pair()
+        from transforms.sumlog import log_options, sumlog_response
+
+        w = t.weights(2)
+        y1, y2 = (sumlog_response(x, w, **log_options(t.conf)) for x in (rgb1, rgb2))
+        r1, r2 = rescale_pair(y1, y2, t.conf["rescale"])
+        with torch.no_grad():
+            o1, o2 = t(rgb1, rgb2)
+            assert torch.allclose(o1, t.local_stage(r1)) and torch.allclose(o2, t.local_stage(r2))
+
+
+class TestTeacherRoute:
+    def test_a_teacher_needs_the_direct_objective(self):
+        from bench.learn.config import TrainConfig
+
+        with pytest.raises(ValueError, match="--teacher kornia-dense-sift .*--objective direct"):
+            TrainConfig(transform="sumlog", matcher="orb", teacher="kornia-dense-sift").resolved()
+
+    def test_a_non_differentiable_teacher_is_refused(self, tmp_path):
+        from bench.config import ConfigError
+        from bench.learn.config import TrainConfig
+        from bench.learn.trainer import train
+
+        cfg = TrainConfig(transform="sumlog", matcher="viso2", teacher="orb", objective="direct", dataset="synth-tiny",
+                          out=str(tmp_path))
+        with pytest.raises(ConfigError, match="'orb' is not differentiable"):
+            train(cfg, log=lambda m: None)
+
+    def test_cli_passes_the_teacher(self):
+        import argparse
+
+        from bench.learn.cli import configure_parser
+
+        args = configure_parser(argparse.ArgumentParser()).parse_args(
+            ["--matcher", "viso2", "--transform", "sumlog-e", "--objective", "direct", "--teacher",
+             "kornia-dense-sift", "--teacher-opt", "max_features=300", "--preset", "cpu"])
+        assert (args.teacher, args.teacher_opt, args.preset) == ("kornia-dense-sift", ["max_features=300"], "cpu")
+
+    @pytest.mark.slow
+    def test_end_to_end_the_target_chooses_the_epoch(self, tmp_path):
+        from bench.learn.checkpoint import checkpoint_meta, load_trained_transform
+        from bench.learn.config import TrainConfig
+        from bench.learn.pairsets import load_pairsets
+        from bench.learn.trainer import train
+        from bench.transform_base import to_uint8
+
+        cfg = TrainConfig(transform="sumlog", matcher="orb", teacher="kornia-dense-sift",
+                          teacher_conf={"max_features": 150, "device": "cpu"}, objective="direct",
+                          dataset="synth-tiny", epochs=1, batch_size=2, lr=1e-2, max_train_pairs=2, max_val_pairs=3,
+                          max_fidelity_pairs=2, workers=0, out=str(tmp_path / "models"),
+                          transform_conf={"local_contrast": True})
+        ds = bench.dataset("synth-tiny", resize="48x160")
+        logs: list[str] = []
+        path = train(cfg, dataset=ds, log=logs.append)
+        assert "direct-kornia-dense-sift" in path.parent.name
+        meta = checkpoint_meta(path)
+        assert meta["matcher"] == "orb" and meta["teacher"] == "kornia-dense-sift" and meta["objective"] == "direct"
+        hist = json.loads((path.parent / "history.json").read_text())
+        assert [r["epoch"] for r in hist] == [0, 1]  # the start is a candidate
+        assert any("teacher; best epoch on orb's real inliers" in m for m in logs)
+        # best.pt's validation count is ORB's real count of its 8-bit outputs, recomputed here
+        _, _, val, _ = load_pairsets(cfg.resolved(), ds)
+        t = load_trained_transform(path)
+        orb = bench.matcher("orb", seed=0)
+        with torch.no_grad():
+            o1, o2 = t(*val.rgb_batch(np.arange(len(val)), "cpu"))
+        counts = [orb.match(a, b).num_inliers for a, b in zip(to_uint8(o1), to_uint8(o2))]
+        best_row = max(hist, key=lambda r: r["val_cross_inliers"])
+        assert best_row["epoch"] == meta["epoch"]
+        assert best_row["val_cross_inliers"] == pytest.approx(np.mean(counts))
+        assert meta["fidelity"]["n"] == 6 and meta["fidelity_gray"]["n"] == 6
