@@ -45,11 +45,11 @@ _STATE: dict[str, Any] = {}
 
 
 def _init(job: dict, paths: list[tuple[str, str]]) -> None:
-    from bench import evaluate
+    from bench.pair_worker import init_worker, load_image, worker_matcher
 
-    evaluate.init_worker(job)
-    _STATE["matcher"] = evaluate._STATE["matcher"]
-    _STATE["images"] = [(evaluate._load(a)[0], evaluate._load(b)[0]) for a, b in paths]
+    init_worker(job)
+    _STATE["matcher"] = worker_matcher()
+    _STATE["images"] = [(load_image(a)[0], load_image(b)[0]) for a, b in paths]
 
 
 def _score(weights: tuple[float, float, float]) -> list[int]:
@@ -68,8 +68,9 @@ def search(matcher: str, dataset: str | None = None, *, split: str = "train", ma
     Returns ``{"weights", "mean_inliers", "gray_mean_inliers", "pairs", "grid_size", ...}``;
     same-condition pairs are left out (there is no appearance gap to close).
     """
-    from bench.evaluate import evaluate_pair, init_worker, resolve
+    from bench.evaluate import resolve
     from bench.executor import parallel_map
+    from bench.pair_worker import evaluate_pair, init_worker
 
     _, ds, pairs, job = resolve(matcher, "gray", dataset, split=split, matcher_conf=matcher_conf, seed=seed,
                                 data_root=data_root)

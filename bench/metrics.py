@@ -4,6 +4,7 @@ reckoning (Table II), plus ground-truth checks for pairs that have ground truth.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -17,6 +18,9 @@ from bench.geometry import (
     pose_metrics,
     transfer_errors,
 )
+
+if TYPE_CHECKING:
+    from bench.datasets import Pair
 
 DEFAULT_THRESHOLDS = (10, 20, 30)
 #: An inlier of a pairs dataset agrees with its ground truth when its error (transfer distance
@@ -329,3 +333,44 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
         "gt_error_px": float(err.mean()) if len(err) else nan,
         "gt_median_error_px": float(np.median(err)) if len(err) else nan,
     }
+
+
+def check_ground_truth(pairs: list[Pair]) -> None:
+    """Read every pair's ground-truth file before any matching, so a missing or
+    malformed one fails the run once, naming it, instead of failing each pair; and check
+    that correspondences lie inside the images they are for (a file written for
+    another scale would otherwise score every inlier as wrong)."""
+    from PIL import Image
+
+    from bench.images import exif_orientation
+
+    checked: set[tuple[str, str, str]] = set()
+    for pair in pairs:
+        gt = pair.gt or {}
+        if not gt.get("file") or (gt["file"], pair.image1, pair.image2) in checked:
+            continue
+        checked.add((gt["file"], pair.image1, pair.image2))
+        path = Path(gt["file"])
+        if gt.get("type") == "homography":
+            read_homography(path)
+            continue
+        if gt.get("type") != "correspondences":
+            continue
+        points = read_correspondences(path)
+        for which, image, cols in ((1, pair.image1, slice(0, 2)), (2, pair.image2, slice(2, 4))):
+            try:
+                with Image.open(image) as im:
+                    w, h = im.size  # the header only
+            except Exception:  # noqa: BLE001, S112 - unreadable here: the pair's own evaluation reports it
+                continue
+            if exif_orientation(image) >= 5:  # stored sideways: read_rgb turns it upright
+                w, h = h, w
+            xy = points[:, cols]
+            outside = (xy[:, 0] < -1) | (xy[:, 0] > w + 1) | (xy[:, 1] < -1) | (xy[:, 1] > h + 1)
+            if outside.any():
+                i = int(np.flatnonzero(outside)[0])
+                raise ConfigError(
+                    f"{path}: {int(outside.sum())} of {len(points)} points of image {which} lie outside it ({image} "
+                    f"is {w}x{h}; first: row {i + 1}, ({xy[i, 0]:g}, {xy[i, 1]:g})); correspondences are pixels of "
+                    "the images as stored: is the file for another scale?")
+        correspondence_fundamental(path)

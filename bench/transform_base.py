@@ -71,7 +71,7 @@ class Transform(nn.Module):
     def apply_float(self, img1: np.ndarray, img2: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`forward` without gradients on two ``(H, W, 3)`` uint8 RGB images: its
         ``(1, 1, H, W)`` outputs before :func:`to_uint8`, which the harness checks
-        (``bench.evaluate.check_transform_output``) since the conversion would clip a NaN
+        (``bench.validation.check_transform_output``) since the conversion would clip a NaN
         or an out-of-range value away silently."""
         device = next(self.parameters(), torch.empty(0)).device
         with torch.no_grad():

@@ -202,7 +202,7 @@ outputs = st.builds(_output,
 def test_transform_outputs_pass_only_when_usable(a, b, kind):
     import torch
 
-    from bench.evaluate import TransformOutputError, check_transform_output
+    from bench.validation import TransformOutputError, check_transform_output
 
     convert = {"tensor": torch.from_numpy, "array": lambda x: x, "uint8": _as_uint8}[kind]
     rgb = np.zeros((4, 5, 3), np.uint8)

@@ -15,9 +15,9 @@ import pytest
 import bench
 from bench.cli import main
 from bench.config import ConfigError
-from bench.evaluate import MatchResultError, check_match_result
 from bench.matching import MatchResult
 from bench.store import PairFailures
+from bench.validation import MatchResultError, check_match_result
 from tests.conftest import textured_rgb
 
 FAULTY = '''
@@ -333,7 +333,7 @@ class TestTransformOutput:
     def test_valid_outputs_pass_unchanged(self):
         import torch
 
-        from bench.evaluate import TransformOutputError, check_transform_output
+        from bench.validation import TransformOutputError, check_transform_output
 
         rgb = np.zeros((4, 5, 3), np.uint8)
         pair = (torch.rand(1, 1, 4, 5), torch.ones(1, 1, 4, 5) + 5e-5)  # float32 rounding above 1 is tolerated
@@ -496,7 +496,7 @@ class TestRunIdentity:
         assert run() != first
 
     def test_editing_a_module_of_a_plugin_package_gives_a_new_run(self, tmp_path, monkeypatch):
-        from bench.evaluate import code_identity
+        from bench.identity import code_identity
 
         pkg = tmp_path / "pkgroot" / "mymatchers"
         pkg.mkdir(parents=True)
@@ -512,7 +512,7 @@ class TestRunIdentity:
         assert before["code_sha1"] != after["code_sha1"]
 
     def test_built_in_identity_covers_the_shared_glue(self):
-        from bench.evaluate import plugin_code_files
+        from bench.identity import plugin_code_files
         from bench.registry import get
 
         names = {f.relative_to(Path(__file__).resolve().parents[1]).as_posix() for f in plugin_code_files(get("matcher", "orb"))}
@@ -539,25 +539,25 @@ class TestDataIdentity:
     def test_digest_cache_is_used_until_the_file_changes(self, tmp_path):
         import hashlib
 
-        from bench import datasets
+        from bench.datasets import cache
 
         f = tmp_path / "img.bin"
         f.write_bytes(b"abc")
-        assert datasets.file_digests([f]) == {str(f): hashlib.sha1(b"abc").hexdigest()}
-        cache = json.loads((datasets.cache_dir() / datasets.DIGEST_CACHE).read_text())
-        assert cache[str(f.resolve())][:2] == [3, f.stat().st_mtime_ns]
-        datasets._digests[str(f.resolve())][4] = "cached"  # unchanged file: the cache answers
-        assert datasets.file_digests([f]) == {str(f): "cached"}
+        assert cache.file_digests([f]) == {str(f): hashlib.sha1(b"abc").hexdigest()}
+        stored = json.loads((cache.cache_dir() / cache.DIGEST_CACHE).read_text())
+        assert stored[str(f.resolve())][:2] == [3, f.stat().st_mtime_ns]
+        cache._digests[str(f.resolve())][4] = "cached"  # unchanged file: the cache answers
+        assert cache.file_digests([f]) == {str(f): "cached"}
         st = f.stat()
         f.write_bytes(b"xyz")
         os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))  # same size and mtime; ctime moved
-        assert datasets.file_digests([f]) == {str(f): hashlib.sha1(b"xyz").hexdigest()}
+        assert cache.file_digests([f]) == {str(f): hashlib.sha1(b"xyz").hexdigest()}
 
     def test_installed_package_is_identified_by_name_and_version(self, monkeypatch):
-        import bench.evaluate as ev
+        from bench import identity
 
-        monkeypatch.setattr(ev, "_distributions", lambda: {"matchers": ["matchbench", "numpy"]})
-        ident = ev.code_identity("matcher", "orb")
+        monkeypatch.setattr(identity, "_distributions", lambda: {"matchers": ["matchbench", "numpy"]})
+        ident = identity.code_identity("matcher", "orb")
         assert ident == {"module": "matchers.orb", "package": "numpy", "version": np.__version__}
 
     @pytest.mark.parametrize("name", ["../../escape", "/abs/path", "a/../../b", ".hidden"])

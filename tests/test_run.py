@@ -110,10 +110,10 @@ def test_results_do_not_depend_on_worker_count(routes_spec, tmp_path):
 
 
 def test_interrupted_run_resumes_and_leaves_no_summary(routes_spec, tmp_path, monkeypatch):
-    import bench.evaluate as ev
+    import bench.pair_worker as worker
 
     calls = {"n": 0}
-    real = ev.evaluate_pair
+    real = worker.evaluate_pair
 
     def flaky(pair):
         calls["n"] += 1
@@ -122,12 +122,12 @@ def test_interrupted_run_resumes_and_leaves_no_summary(routes_spec, tmp_path, mo
             time.sleep(5)
         return real(pair)
 
-    monkeypatch.setattr(ev, "evaluate_pair", flaky)
+    monkeypatch.setattr(worker, "evaluate_pair", flaky)
     with pytest.raises(KeyboardInterrupt):
         bench.run("orb", "gray", str(routes_spec), workers=0, out=tmp_path, progress=False)
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir() and p.name.startswith("tiny")]
     assert not any((run_dir / f).exists() for f in ("summary.csv", "summary.md", "summary.tex", "pairs.csv"))
-    monkeypatch.setattr(ev, "evaluate_pair", real)
+    monkeypatch.setattr(worker, "evaluate_pair", real)
     bench.run("orb", "gray", str(routes_spec), workers=0, out=tmp_path, progress=False)
     prov = json.loads((run_dir / "provenance.json").read_text())
     assert prov["pairs_reused"] == 3 and prov["pairs_evaluated"] == 2 * (FRAMES - 1) - 3
