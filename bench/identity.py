@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from bench.images import ImageError
 
 
 @functools.lru_cache(maxsize=1)
-def _distributions() -> dict:
+def _distributions() -> Mapping[str, list[str]]:
     from importlib.metadata import packages_distributions
 
     return packages_distributions()
@@ -142,7 +143,7 @@ def _portable_gt(ds: Dataset, gt: dict | None) -> Any:
     return _plain({k: ds.portable_path(v) if k == "file" and v else v for k, v in gt.items()})
 
 
-def _plain(obj):
+def _plain(obj: Any) -> Any:
     """``obj`` with arrays as lists, for hashing (``str`` of a big array elides values)."""
     if isinstance(obj, dict):
         return {k: _plain(v) for k, v in obj.items()}
