@@ -154,7 +154,8 @@ def load_checkpoint(path) -> dict:
 TRANSFORM_FIELDS = ("transform", "transform_conf", "transform_state", "meta")
 #: Metadata a run reads from a checkpoint (its label, its identity): the type each must have.
 META_FIELDS: dict[str, type] = {"matcher": str, "dataset": dict, "config": dict, "preset": str, "epoch": int,
-                                "objective": str, "teacher": str, "fidelity": dict, "fidelity_gray": dict}
+                                "objective": str, "teacher": str, "fidelity": dict, "fidelity_gray": dict,
+                                "git": dict}
 
 
 def _check_fields(path: Path, obj: dict, required: tuple[str, ...]) -> None:

@@ -24,7 +24,7 @@ from bench.learn.checkpoint import load_checkpoint, save_checkpoint, torch_save_
 from bench.learn.config import TrainConfig
 from bench.learn.pairsets import PairSet
 from bench.plugins import build_transform, learned_transform_class, resolve_device
-from bench.store import atomic_write
+from bench.store import atomic_write, git_state
 
 
 def batches(n: int, batch_size: int, rng: np.random.Generator, shuffle: bool = True) -> list[np.ndarray]:
@@ -73,6 +73,7 @@ class TransformTrainer:
         self.log = log
         self.device = resolve_device(cfg.device)
         self.image_size = train.image_size
+        self.git = git_state()  # the commit a checkpoint was trained at, in its metadata
 
     def close(self) -> None:
         """Release what the objective holds (worker processes)."""
@@ -176,4 +177,4 @@ class TransformTrainer:
         return {"config": asdict(cfg), "seed": cfg.seed, "dataset": self.dataset_info, "matcher": cfg.matcher,
                 "matcher_conf": cfg.matcher_conf, "transform": cfg.transform, "preset": cfg.preset,
                 "epoch": epoch, "metrics": row, "image_size": list(self.image_size),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "git": self.git}
