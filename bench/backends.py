@@ -1,4 +1,4 @@
-"""Which backend evaluates the pairs (``--executor local|ray``): built from the command
+"""Which backend evaluates the pairs and counts training labels (``--executor local|ray``): built from the command
 line, made active for a block with :func:`bench.executor.use`, closed after it.
 
 The choice lives here, above both backends, so that the local pool
@@ -33,10 +33,11 @@ def make_executor(kind: str = "local", workers: int | None = None, address: str 
 
 
 def add_executor_options(p) -> None:
-    """``--executor`` and ``--ray-address`` of the commands that evaluate pairs."""
+    """``--executor`` and ``--ray-address`` of the commands that evaluate pairs or count
+    training labels (``bench run``, ``bench grid``, ``bench train``)."""
     p.add_argument("--executor", choices=EXECUTORS, default="local",
-                   help="where pairs are evaluated: local process pool (default) or a Ray cluster "
-                        "(pip install 'matchbench[ray]'); only this process writes the run store")
+                   help="where pairs are evaluated and training labels counted: local process pool (default) or a "
+                        "Ray cluster (pip install 'matchbench[ray]'); only this process writes the run store")
     p.add_argument("--ray-address", default=None, metavar="auto|ray://HOST:PORT",
                    help="Ray cluster to join (default: start a local Ray instance); the dataset's images must be "
                         "readable at the same path on every node (see docs/scaling.md)")

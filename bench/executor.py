@@ -1,6 +1,8 @@
 """The executor interface: map a function over items on a local process pool or Ray.
 
-Evaluation and the headroom grid go through :func:`parallel_imap`. Which backend
+Evaluation and the headroom grid go through :func:`parallel_imap`; the training labels
+map one batch per step on workers kept between maps, :func:`start_workers` (a
+:class:`WorkerSet`), which is the same pool and the same backend choice. Which backend
 runs it is chosen by the caller with :func:`use` (``bench run --executor ray``, built by
 :mod:`bench.backends`): the local process pool below (:class:`LocalExecutor`, the
 default), or :class:`bench.ray_executor.RayExecutor`. A backend only maps; the driver consumes
@@ -310,30 +312,115 @@ def parallel_imap(
         # In process only when asked for (workers 0, for debuggers): one worker is a worker,
         # so that a crash in native code (a segfault, os._exit) cannot take this process down.
         if workers <= 0 or not items:
-            if initializer is not None:
-                initializer(*initargs)
             # One item at a time: each result is stored as it comes, so an interruption
             # loses nothing finished.
-            with _noting_user_interrupts():
-                for unit in units:
-                    for i in unit:
-                        yield fn(items[i])
-                        bar.update()
-            return
-        stream = _pool_stream(fn, items, units, min(workers, len(units)), initializer, initargs, on_crash, timeout)
-        ready: dict[int, Any] = {}
-        next_out = 0
-        for idx, result in stream:
-            bar.update()
-            if not ordered:
+            for result in InProcessWorkers(initializer, initargs).imap(fn, [items[i] for unit in units for i in unit]):
                 yield result
-                continue
-            ready[idx] = result
-            while next_out in ready:
-                yield ready.pop(next_out)
-                next_out += 1
+                bar.update()
+            return
+        pool = LocalWorkers(min(workers, len(units)), initializer, initargs)
+        try:
+            for result in pool.imap(fn, items, ordered=ordered, on_crash=on_crash, timeout=timeout, units=units):
+                bar.update()
+                yield result
+        finally:
+            pool.close()
     finally:
         bar.close()
+
+
+def _in_order(stream: Iterable[tuple[int, Any]]) -> Iterator[Any]:
+    """The results of ``(index, result)`` pairs that arrive in any order, in index order."""
+    ready: dict[int, Any] = {}
+    next_out = 0
+    for idx, result in stream:
+        ready[idx] = result
+        while next_out in ready:
+            yield ready.pop(next_out)
+            next_out += 1
+
+
+# ----------------------------------------------------------------------------- worker sets
+
+
+class WorkerSet(Protocol):
+    """Workers that ran ``initializer(*initargs)`` once and then map any number of times
+    (the training labels map one batch per step on the same workers). Made by
+    :func:`start_workers` (or an :class:`Executor`'s ``start``); ``close`` stops them."""
+
+    #: how many workers (0: items run in this process, in the caller's thread)
+    size: int
+
+    def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], *, ordered: bool = True,
+             on_crash: Callable[[Any, str], Any] | None = None, timeout: float | None = None) -> Iterator[Any]:
+        """``fn(item)`` for each item, as :func:`parallel_imap` describes ``ordered``,
+        ``on_crash`` and ``timeout`` (a backend that cannot isolate crashes or time items
+        out ignores the last two; an item's failure then raises)."""
+
+    def close(self) -> None: ...
+
+
+class InProcessWorkers:
+    """``workers=0``: the initializer and every item run in this process (debuggers, tests)."""
+
+    size = 0
+
+    def __init__(self, initializer: Callable | None = None, initargs: tuple = ()) -> None:
+        if initializer is not None:
+            initializer(*initargs)
+
+    def imap(self, fn, items, *, ordered=True, on_crash=None, timeout=None) -> Iterator[Any]:
+        with _noting_user_interrupts():
+            for item in items:
+                yield fn(item)
+
+    def close(self) -> None:
+        pass
+
+
+class LocalWorkers:
+    """``size`` spawned processes of the crash-isolating pool (see the module notes),
+    started by the first :meth:`imap` and kept for the next ones; a pool that breaks
+    (a worker died, an item timed out) is replaced."""
+
+    def __init__(self, size: int, initializer: Callable | None = None, initargs: tuple = ()) -> None:
+        self.size = int(size)
+        self.initializer = initializer
+        self.initargs = initargs
+        self._kept: list[_Pool] = []  # the pool between two maps
+
+    def imap(self, fn, items, *, ordered=True, on_crash=None, timeout=None,
+             units: list[list[int]] | None = None) -> Iterator[Any]:
+        """``units``: indices of items to run back to back in one worker (default: each alone)."""
+        items = list(items)
+        units = [[i] for i in range(len(items))] if units is None else units
+        stream = _pool_stream(fn, items, units, self.size, self.initializer, self.initargs, on_crash, timeout,
+                              self._kept)
+        if ordered:
+            yield from _in_order(stream)
+        else:
+            for _, result in stream:
+                yield result
+
+    def close(self) -> None:
+        while self._kept:
+            for _ in self._kept.pop().close():  # nothing is in flight between maps
+                pass
+
+
+def start_workers(workers: int | None, initializer: Callable | None = None, initargs: tuple = ()) -> WorkerSet:
+    """Workers for many maps on the active backend (:func:`use`), with ``--workers``
+    meaning what it means for :func:`parallel_imap`: None one per core, 0 in this
+    process, N processes (another backend: at most N of its workers, None or 0 all)."""
+    backend = active()
+    if backend is not None and not isinstance(backend, LocalExecutor):
+        return backend.start(initializer, initargs, workers)
+    if backend is not None and workers is None:
+        workers = backend.workers
+    workers = default_workers() if workers is None else int(workers)
+    if workers <= 0:
+        return InProcessWorkers(initializer, initargs)
+    return LocalWorkers(workers, initializer, initargs)
 
 
 def _run_unit(fn: Callable[[Any], Any], unit: list[tuple[int, Any]]) -> int:
@@ -369,7 +456,8 @@ def _receive(conn, inbox: queue.Queue) -> None:
     inbox.put(None)
 
 
-def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, timeout) -> Iterator[tuple[int, Any]]:
+def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, timeout,
+                 kept: list[_Pool] | None = None) -> Iterator[tuple[int, Any]]:
     """``(index, result)`` of every item as it finishes, units run on a process pool.
 
     A worker that dies breaks the pool; it is replaced with a fresh one. What each unit
@@ -377,22 +465,30 @@ def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, tim
     units whose running item may have killed the worker are rerun alone, so that the
     culprit (the item running when a lone worker dies) gets ``on_crash`` and every
     other item its result.
+
+    ``kept``: a pool left there by the previous map is used, and the pool that finishes
+    this map is left there for the next one (a :class:`LocalWorkers`).
     """
     ctx = mp.get_context("spawn")
     todo: deque[list[int]] = deque(list(u) for u in units)
     suspects: deque[list[int]] = deque()  # may hold the item that killed a worker: run alone
     while todo or suspects:
         alone = bool(suspects)
-        pool = _Pool(ctx, 1 if alone else workers, initializer, initargs)
+        pool = kept.pop() if kept and not alone else _Pool(ctx, 1 if alone else workers, initializer, initargs)
         queue_ = suspects if alone else todo
         try:
             while (pool.inflight or queue_) and not pool.broken:
-                while len(pool.inflight) < (1 if alone else 2 * workers) and queue_:
-                    pool.submit(fn, queue_.popleft(), items)
+                while len(pool.inflight) < (1 if alone else 2 * workers) and queue_ and not pool.broken:
+                    unit = queue_.popleft()
+                    if not pool.submit(fn, unit, items):
+                        queue_.appendleft(unit)  # a kept pool whose worker died between two maps
                 yield from pool.poll(timeout)
         except BaseException:
             yield from pool.close()  # what arrived before the interruption is handed over
             raise
+        if kept is not None and not alone and not pool.broken:
+            kept.append(pool)
+            continue
         codes = yield from pool.close()
         if not pool.broken:
             continue
@@ -443,9 +539,16 @@ class _Pool:
         self.seen: dict[int, Any] = {}  # the worker processes by pid
         self.broken = False
 
-    def submit(self, fn, unit: list[int], items) -> None:
-        self.inflight[self.executor.submit(_run_unit, fn, [(i, items[i]) for i in unit])] = list(unit)
+    def submit(self, fn, unit: list[int], items) -> bool:
+        """Send ``unit`` to a worker; False when the pool is already broken."""
+        try:
+            future = self.executor.submit(_run_unit, fn, [(i, items[i]) for i in unit])
+        except BrokenProcessPool:
+            self.broken = True
+            return False
+        self.inflight[future] = list(unit)
         self.seen.update(getattr(self.executor, "_processes", None) or {})
+        return True
 
     def poll(self, timeout: float | None) -> Iterator[tuple[int, Any]]:
         """Results that arrived; finished units are checked (their exception raised)."""
@@ -521,6 +624,10 @@ class Executor(Protocol):
              workers: int | None = None) -> Iterator[Any]:
         """``workers``: at most this many workers for this call (None: the backend's own)."""
 
+    def start(self, initializer: Callable | None = None, initargs: tuple = (),
+              workers: int | None = None) -> WorkerSet:
+        """Workers kept for many maps (:func:`start_workers` on this backend)."""
+
     def close(self) -> None: ...
 
 
@@ -535,6 +642,10 @@ class LocalExecutor:
     def imap(self, fn, items, initializer=None, initargs=(), desc=None, progress=True, workers=None):
         with use(self):
             yield from parallel_imap(fn, items, workers or self.workers, initializer, initargs, desc, progress)
+
+    def start(self, initializer=None, initargs=(), workers=None) -> WorkerSet:
+        with use(self):
+            return start_workers(workers, initializer, initargs)
 
     def close(self) -> None:
         pass

@@ -194,54 +194,88 @@ class RayExecutor:
         """Items per task for ``n_items`` over ``n_actors``."""
         return max(self.min_batch, math.ceil(n_items / max(1, n_actors * BATCHES_PER_ACTOR)))
 
+    def start(self, initializer: Callable | None = None, initargs: tuple = (),
+              workers: int | None = None) -> RayWorkers:
+        """Actors kept for many maps (the training labels): ``workers`` of them (None or 0:
+        the executor's ``workers``, else one per CPU of the cluster)."""
+        return RayWorkers(self, initializer, initargs, workers or self.workers or self.cluster_cpus())
+
     def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
              initargs: tuple = (), desc: str | None = None, progress: bool = True,
              workers: int | None = None) -> Iterator[Any]:
         """Yield ``fn(item)`` for each item, in order, on at most ``workers`` actors
-        (None: the executor's ``workers``, else every CPU of the cluster)."""
+        (None: the executor's ``workers``, else every CPU of the cluster), started for
+        this call and stopped after it."""
         from tqdm.auto import tqdm
 
         items = list(items)
         if not items:
             return
-        ray = self._connect()
         n_actors = min(workers or self.workers or self.cluster_cpus(), len(items))
-        size = self.batch_size(len(items), n_actors)
-        batches = [items[i:i + size] for i in range(0, len(items), size)]
-        n_actors = min(n_actors, len(batches))
+        n_actors = min(n_actors, math.ceil(len(items) / self.batch_size(len(items), n_actors)))
+        actors = RayWorkers(self, initializer, initargs, n_actors)
+        bar = tqdm(total=len(items), desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+        try:
+            for result in actors.imap(fn, items):
+                bar.update()
+                yield result
+        finally:
+            bar.close()
+            actors.close()
+
+
+class RayWorkers:
+    """``size`` actors of one :class:`RayExecutor`, each initialised once, mapping any
+    number of times (a :class:`bench.executor.WorkerSet`). A map sends its items in
+    batches (:meth:`RayExecutor.batch_size`), two in flight per actor, and yields the
+    results in item order. An item that raises re-raises on the driver; Ray has no
+    per-item crash isolation or timeout here (``on_crash``, ``timeout`` are the local pool's)."""
+
+    def __init__(self, executor: RayExecutor, initializer: Callable | None, initargs: tuple, size: int) -> None:
+        self._ray = ray = executor._connect()
+        self.size = max(1, int(size))
+        self._batch_size = executor.batch_size
         actor_cls = ray.remote(num_cpus=1)(_Worker)
         # Initializer and its arguments go to the object store once, not once per actor.
-        init_ref = ray.put((self.plugin_files, initializer, initargs))
+        init_ref = ray.put((executor.plugin_files, initializer, initargs))
+        self.actors = [actor_cls.remote(init_ref) for _ in range(self.size)]
+
+    def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], *, ordered: bool = True,
+             on_crash: Callable[[Any, str], Any] | None = None, timeout: float | None = None) -> Iterator[Any]:
+        items = list(items)
+        if not items:
+            return
+        ray = self._ray
+        size = self._batch_size(len(items), len(self.actors))
+        batches = [items[i:i + size] for i in range(0, len(items), size)]
         fn_ref = ray.put(fn)
-        actors = [actor_cls.remote(init_ref) for _ in range(n_actors)]
-        bar = tqdm(total=len(items), desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
         pending: dict[Any, tuple[int, Any]] = {}  # ref -> (batch index, actor)
         done: dict[int, list] = {}
         queue = deque(range(len(batches)))
         next_out = 0
-        try:
-            def submit(actor) -> None:
-                if queue:
-                    b = queue.popleft()
-                    pending[actor.run.remote(fn_ref, batches[b])] = (b, actor)
 
-            for actor in actors:  # two in flight each: the next batch is queued while one runs
-                submit(actor)
-                submit(actor)
-            while next_out < len(batches):
-                ready, _ = ray.wait(list(pending), num_returns=1)
-                ref = ready[0]
-                b, actor = pending.pop(ref)
-                done[b] = ray.get(ref)  # re-raises the worker's exception here
-                bar.update(len(done[b]))
-                submit(actor)
-                while next_out in done:
-                    yield from done.pop(next_out)
-                    next_out += 1
-        finally:
-            bar.close()
-            for actor in actors:  # also drops batches still queued on them
-                ray.kill(actor)
+        def submit(actor) -> None:
+            if queue:
+                b = queue.popleft()
+                pending[actor.run.remote(fn_ref, batches[b])] = (b, actor)
+
+        for actor in self.actors:  # two in flight each: the next batch is queued while one runs
+            submit(actor)
+            submit(actor)
+        while next_out < len(batches):
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            ref = ready[0]
+            b, actor = pending.pop(ref)
+            done[b] = ray.get(ref)  # re-raises the worker's exception here
+            submit(actor)
+            while next_out in done:
+                yield from done.pop(next_out)
+                next_out += 1
+
+    def close(self) -> None:
+        for actor in self.actors:  # also drops batches still queued on them
+            self._ray.kill(actor)
+        self.actors = []
 
 
 # ----------------------------------------------------------------------------- measurement

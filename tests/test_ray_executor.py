@@ -104,6 +104,42 @@ class TestRayExecutor:
         assert len(df) == 10 and (df.loc[df["conditions"] == "day-day", "inliers"] > 0).all()
 
 
+class TestLabelsOnRay:
+    """Training labels go through the executor interface too (issue 21): the same counts
+    in this process, on the local pool and on Ray actors."""
+
+    def test_labels_identical_in_process_on_the_local_pool_and_on_ray(self, ray_local):
+        import numpy as np
+
+        from bench.learn.labels import LabelComputer
+        from bench.learn.pairsets import PairSet
+        from bench.ray_executor import RayWorkers
+        from tests._learned_fixtures import rgb_pairs
+
+        g = PairSet(rgb_pairs(5)).gray
+        counts = {}
+        for where, executor, workers in (("here", None, 0), ("local", None, 2), ("ray", ray_local, 2)):
+            with use(executor), LabelComputer("test-orb-tiny", {"features": 150}, 0, workers=workers) as labels:
+                counts[where] = labels.submit_triplets(g).result(), labels.count(g)
+                if where == "ray":
+                    assert isinstance(labels._ensure(), RayWorkers)  # counted by Ray actors, not a local pool
+        assert counts["here"][0].shape == (5, 3) and (counts["here"][0][:, 0] > counts["here"][0][:, 1]).all()
+        for where in ("local", "ray"):
+            np.testing.assert_array_equal(counts[where][0], counts["here"][0])
+            np.testing.assert_array_equal(counts[where][1], counts["here"][0][:, 1])
+
+    def test_cli_train_counts_its_labels_on_the_executor_it_is_given(self, ray_local, monkeypatch):
+        from bench.learn import cli as train_cli
+        from bench.ray_executor import RayExecutor
+
+        seen = {}
+        monkeypatch.setattr(train_cli, "train", lambda cfg: seen.setdefault("executor", active()) and 0)
+        monkeypatch.setattr(train_cli, "checkpoint_meta", lambda path: {})
+        assert main(["train", "--matcher", "orb", "--transform", "sumlog", "--executor", "ray", "--workers", "2"]) == 0
+        assert isinstance(seen["executor"], RayExecutor) and seen["executor"].workers == 2
+        assert active() is None
+
+
 def test_make_executor_choices():
     assert isinstance(make_executor("local", 3), LocalExecutor)
     with pytest.raises(ValueError, match="unknown executor 'spark'"):

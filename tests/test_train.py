@@ -67,6 +67,35 @@ class TestLabelCache:
         np.testing.assert_array_equal(par, loc.submit_triplets(g).result())
         np.testing.assert_array_equal(par[:, 1], loc.count(g))
 
+    @pytest.mark.parametrize("workers", [0, 1])
+    def test_a_label_worker_that_dies_is_named_by_its_pair(self, cache, tmp_path, workers):
+        # The labels run on evaluation's crash-isolating pool: the worker that dies is
+        # replaced, and the error names the pair, as a crashed evaluation pair's record does.
+        from bench import registry
+        from bench.executor import WorkerDied
+        from tests.test_robustness import FAULTY
+
+        plugin = tmp_path / "faulty_labels.py"
+        plugin.write_text(FAULTY.replace('"faulty"', '"faulty-labels"'))
+        registry.load_plugin(str(plugin))
+        g = [(np.full((48, 64), 40, np.uint8), np.full((48, 64), 40, np.uint8)) for _ in range(3)]
+        g[1][1][0, 0] = 255  # the faulty matcher misbehaves on a marked second image
+        names = ["route0/q3", "route0/q4", "route1/q0"]
+        if workers == 0:  # in this process the plugin's own error stops the count, as in a run with --workers 0
+            with labels_mod.LabelComputer("faulty-labels", {"fault": "raise"}, 0, workers=0) as pool, \
+                    pytest.raises(RuntimeError, match="plugin bug on this pair"):
+                pool.count_triplets_cached(g, names=names)
+            return
+        with labels_mod.LabelComputer("faulty-labels", {"fault": "kill"}, 0, workers=workers) as pool:
+            with pytest.raises(WorkerDied) as err:
+                pool.count_triplets_cached(g, names=names)
+            message = str(err.value)
+            assert message.startswith("training labels (faulty-labels): pair route0/q4: WorkerDied: the worker "
+                                      "process died (signal SIGKILL)")
+            assert "route0/q3" not in message and "route1/q0" not in message
+            # the pool was replaced: the next count runs on it
+            np.testing.assert_array_equal(pool.count_triplets_cached([g[0], g[2]]), [[32, 32, 32]] * 2)
+
     def test_empty(self, cache):
         c = labels_mod.LabelComputer("test-orb-tiny", {}, 0, workers=0)
         assert c.count([]).shape == (0,)

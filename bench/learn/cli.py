@@ -47,6 +47,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, sampling and the matcher")
     parser.add_argument("--workers", type=int, default=None,
                         help="label worker processes (default: one per core; 0: in this process)")
+    from bench.backends import add_executor_options
+
+    add_executor_options(parser)
     parser.add_argument("--out", default=None, help="models folder (default ${BENCH_CACHE:-~/.cache/matchbench}/models)")
     parser.add_argument("--no-resume", action="store_true", help="start over instead of resuming a partial run")
     return parser
@@ -69,7 +72,10 @@ def main(args: argparse.Namespace) -> int:
     )
     if args.surrogate_grid:
         return _tune(cfg, args.surrogate_grid)
-    path = train(cfg)
+    from bench.backends import executor_from_args
+
+    with executor_from_args(args):  # the label workers run there
+        path = train(cfg)
     meta = checkpoint_meta(path)
     fid = meta.get("fidelity", {})
     fid_gray = meta.get("fidelity_gray", {})

@@ -9,8 +9,12 @@ training of another transform for the same matcher, reuses them. Files are
 written to a temporary name and renamed, so concurrent runs and interrupted runs
 never leave a half-written label.
 
+The workers are evaluation's (:func:`bench.executor.start_workers`): the local
+crash-isolating pool, or Ray actors under ``--executor ray``; a worker that dies while
+counting a pair is replaced and the pair is named in the error.
+
 Labels of a transform's outputs change every step and are not cached; they are
-computed on the same worker pool, asynchronously (:meth:`LabelComputer.submit_triplets`),
+computed on the same workers, asynchronously (:meth:`LabelComputer.submit_triplets`),
 so the training loop can run the next network step meanwhile. :class:`Labeller`
 is what the trainer uses: the paper's three labels per pair, (I1, I1), (I1, I2),
 (I2, I2), counted in one worker from one detection per image
@@ -19,21 +23,27 @@ is what the trainer uses: the paper's three labels per pair, (I1, I1), (I1, I2),
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.config import stable_hash
 from bench.datasets import cache_dir
+from bench.executor import WorkerDied
 from bench.plugins import build_matcher
 from bench.store import atomic_write
 
+if TYPE_CHECKING:
+    from bench.executor import WorkerSet
+
 GrayPair = tuple[np.ndarray, np.ndarray]
+NamedPair = tuple[str, np.ndarray, np.ndarray]  # (name for error messages, image 1, image 2)
 
 
 def image_digest(img: np.ndarray) -> str:
@@ -83,23 +93,34 @@ class LabelCache:
 
 # ----------------------------------------------------------------- worker side
 
-_WORKER_MATCHER = None
+#: The matchers built in this process by :func:`_init_worker`, by :func:`_matcher_key`:
+#: a pool worker holds one; the caller's process (``workers=0``) one per label computer.
+_WORKER_MATCHERS: dict[str, Any] = {}
 
 
-def _init_worker(name: str, conf: dict[str, Any], seed: int, plugin: str | None) -> None:
-    global _WORKER_MATCHER
+def _matcher_key(name: str, conf: dict[str, Any], seed: int) -> str:
+    return stable_hash({"matcher": name, "conf": conf, "seed": int(seed)}, 16)
+
+
+def _init_worker(key: str, name: str, conf: dict[str, Any], seed: int, plugin: str | None) -> None:
     from bench import registry
 
     if plugin:
         registry.load_plugin(plugin)
-    _WORKER_MATCHER = build_matcher(name, seed, conf)
+    _WORKER_MATCHERS[key] = build_matcher(name, seed, conf)
 
 
-def _count_chunk(pairs: Sequence[GrayPair]) -> list[int]:
-    return [int(_WORKER_MATCHER.match(a, b).num_inliers) for a, b in pairs]
+def _count_item(key: str, item: NamedPair) -> int:
+    _, a, b = item
+    return int(_WORKER_MATCHERS[key].match(a, b).num_inliers)
 
 
-def count_triplets(matcher, pairs: Sequence[GrayPair]) -> list[tuple[int, int, int]]:
+def _count_triplet_item(key: str, item: NamedPair) -> tuple[int, ...]:
+    _, a, b = item
+    return count_triplets(_WORKER_MATCHERS[key], [(a, b)])[0]
+
+
+def count_triplets(matcher, pairs: Sequence[GrayPair]) -> list[tuple[int, ...]]:
     """Counts of (I1, I1), (I1, I2), (I2, I2) for each pair, each image detected once.
 
     A matcher with the per-image step (:meth:`~bench.matching.Matcher.splits`) extracts
@@ -116,23 +137,35 @@ def count_triplets(matcher, pairs: Sequence[GrayPair]) -> list[tuple[int, int, i
     return out
 
 
-def _count_triplet_chunk(pairs: Sequence[GrayPair]) -> list[tuple[int, int, int]]:
-    return count_triplets(_WORKER_MATCHER, pairs)
-
-
 class _DoneFuture(Future):
     def __init__(self, value):
         super().__init__()
         self.set_result(value)
 
 
+class _Crashed:
+    """What a map yields for a pair whose worker died (``on_crash``): its name and why."""
+
+    def __init__(self, name: str, message: str) -> None:
+        self.name = name
+        self.message = message
+
+
 class LabelComputer:
-    """Counts inliers with the real matcher over a persistent process pool.
+    """Counts inliers with the real matcher on the workers of the executor interface.
+
+    The workers are those of evaluation (:func:`bench.executor.start_workers`): the
+    crash-isolating local pool, or Ray actors when ``--executor ray`` is active
+    (:func:`bench.executor.use`) when the first label is asked for. They are started
+    once and kept for every later count. A worker that dies while counting a pair is
+    replaced, the other pairs are counted, and :class:`~bench.executor.WorkerDied`
+    names the pair that killed it.
 
     Args:
         matcher_name, matcher_conf, seed: what to build in each worker.
-        workers: processes; 0 computes in this process (tests, debugging).
-        cache: a :class:`LabelCache` for :meth:`count_cached`; None disables it.
+        workers: as ``--workers`` everywhere: None one per core, 0 in this process
+            (tests, debugging), N that many processes.
+        cache: a :class:`LabelCache` for :meth:`count_triplets_cached`; None disables it.
 
     Use as a context manager, or call :meth:`close`.
     """
@@ -142,44 +175,43 @@ class LabelComputer:
         matcher_name: str,
         matcher_conf: dict[str, Any] | None = None,
         seed: int = 0,
-        workers: int = 0,
+        workers: int | None = 0,
         cache: LabelCache | None = None,
     ) -> None:
         self.matcher_name = matcher_name
         self.matcher_conf = dict(matcher_conf or {})
         self.seed = int(seed)
-        self.workers = int(workers)
+        self.workers = workers
         self.cache = cache
-        self._pool: ProcessPoolExecutor | None = None
-        self._local = None
+        self._key = _matcher_key(matcher_name, self.matcher_conf, self.seed)
+        self._pool: WorkerSet | None = None
+        # One thread drives the pool's maps, so a step's labels are counted while the
+        # trainer runs the next network step; maps run one after another, in order.
+        self._driver: ThreadPoolExecutor | None = None
         self.computed = 0
 
     # -- pool management ------------------------------------------------------
-    def _ensure(self) -> None:
-        if self.workers <= 0:
-            if self._local is None:
-                self._local = build_matcher(self.matcher_name, self.seed, self.matcher_conf)
-            return
+    def _ensure(self) -> WorkerSet:
         if self._pool is None:
-            import multiprocessing as mp
-
             from bench import registry
-            from bench.executor import init_worker_process
+            from bench.executor import start_workers
             from bench.plugins import matcher_class
 
-            # spawn, not fork: a fork taken after torch/OpenCV started their thread
-            # pools deadlocks the child. Runtime-registered matchers (--plugin, tests)
-            # are re-imported in the worker from the module that registered them.
+            # Runtime-registered matchers (--plugin, tests) are re-imported in a worker
+            # from the module that registered them.
             plugin = registry.plugin_source(matcher_class(self.matcher_name))
-            self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=mp.get_context("spawn"), initializer=init_worker_process,
-                initargs=(_init_worker, (self.matcher_name, self.matcher_conf, self.seed, plugin)),
-            )
+            self._pool = start_workers(self.workers, _init_worker,
+                                       (self._key, self.matcher_name, self.matcher_conf, self.seed, plugin))
+        return self._pool
 
     def close(self) -> None:
+        if self._driver is not None:
+            self._driver.shutdown(wait=True, cancel_futures=True)  # the map running now finishes
+            self._driver = None
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool.close()
             self._pool = None
+        _WORKER_MATCHERS.pop(self._key, None)
 
     def __enter__(self) -> LabelComputer:  # noqa: PYI034 (typing.Self needs Python 3.11)
         return self
@@ -188,62 +220,59 @@ class LabelComputer:
         self.close()
 
     # -- counting -------------------------------------------------------------
-    def submit(self, pairs: Sequence[GrayPair]) -> Future:
-        """Start counting ``pairs`` (uncached); the future's result is an ``int64`` array."""
-        self._ensure()
-        pairs = list(pairs)
+    @property
+    def size(self) -> int:
+        """Workers counting labels (0: this process)."""
+        return self._ensure().size
+
+    def submit(self, pairs: Sequence[GrayPair], names: Sequence[str] | None = None) -> Future:
+        """Start counting ``pairs`` (uncached); the future's result is an ``(N,)`` int64 array.
+        ``names``: one per pair, for the error when a worker dies on one (default: its index)."""
         self.computed += len(pairs)
-        if self._pool is None:
-            return _DoneFuture(np.array([self._local.match(a, b).num_inliers for a, b in pairs], np.int64))
-        return self._gather([self._pool.submit(_count_chunk, part) for part in self._parts(pairs)],
-                            lambda counts: np.array(counts, np.int64))
+        return self._map(_count_item, pairs, names, lambda counts: np.array(counts, np.int64))
 
-    def count(self, pairs: Sequence[GrayPair]) -> np.ndarray:
+    def count(self, pairs: Sequence[GrayPair], names: Sequence[str] | None = None) -> np.ndarray:
         """Counts for ``pairs`` now, uncached: ``(N,)`` int64."""
-        return self.submit(pairs).result()
+        return self.submit(pairs, names).result()
 
-    def submit_triplets(self, pairs: Sequence[GrayPair]) -> Future:
+    def submit_triplets(self, pairs: Sequence[GrayPair], names: Sequence[str] | None = None) -> Future:
         """Start counting the triplets of ``pairs`` (:func:`count_triplets`, uncached);
         the future's result is ``(N, 3)`` int64. A pair's three matches run in one
         worker, so its two images are sent and detected once."""
-        self._ensure()
-        pairs = list(pairs)
         self.computed += 3 * len(pairs)
-        if self._pool is None:
-            return _DoneFuture(np.array(count_triplets(self._local, pairs), np.int64).reshape(-1, 3))
-        return self._gather([self._pool.submit(_count_triplet_chunk, part) for part in self._parts(pairs)],
-                            lambda rows: np.array(rows, np.int64).reshape(-1, 3))
+        return self._map(_count_triplet_item, pairs, names, lambda rows: np.array(rows, np.int64).reshape(-1, 3))
 
-    def _parts(self, items: list) -> list[list]:
-        """``items`` in one contiguous chunk per worker."""
-        size = max(1, -(-len(items) // max(1, self.workers)))
-        return [items[i : i + size] for i in range(0, len(items), size)]
+    def _map(self, fn, pairs: Sequence[GrayPair], names: Sequence[str] | None, build) -> Future:
+        pool = self._ensure()
+        pairs = list(pairs)
+        names = [f"#{i}" for i in range(len(pairs))] if names is None else [str(n) for n in names]
+        if len(names) != len(pairs):
+            raise ValueError(f"{len(names)} names for {len(pairs)} pairs")
+        items = [(n, a, b) for n, (a, b) in zip(names, pairs)]
 
-    def _gather(self, parts: list[Future], build) -> Future:
-        """One future of ``build(concatenated part results)``, failing when a part fails."""
-        out: Future = Future()
-        remaining = [len(parts)]
+        def run():
+            results = list(pool.imap(functools.partial(fn, self._key), items,
+                                     on_crash=lambda item, message: _Crashed(item[0], message)))
+            crashed = [r for r in results if isinstance(r, _Crashed)]
+            if crashed:
+                raise WorkerDied(f"training labels ({self.matcher_name}): " + "; ".join(
+                    f"pair {c.name}: {c.message}" for c in crashed))
+            return build(results)
 
-        def done(_):
-            remaining[0] -= 1
-            if remaining[0] == 0 and not out.done():
-                try:
-                    out.set_result(build([c for p in parts for c in p.result()]))
-                except BaseException as exc:  # noqa: BLE001 - a worker failed: surface it to the caller
-                    out.set_exception(exc)
+        if pool.size == 0:
+            return _DoneFuture(run())
+        if self._driver is None:
+            self._driver = ThreadPoolExecutor(1, thread_name_prefix="labels")
+        return self._driver.submit(run)
 
-        if not parts:
-            out.set_result(build([]))
-        for p in parts:
-            p.add_done_callback(done)
-        return out
-
-    def count_triplets_cached(self, pairs: Sequence[GrayPair], progress: str | None = None) -> np.ndarray:
+    def count_triplets_cached(self, pairs: Sequence[GrayPair], progress: str | None = None,
+                              names: Sequence[str] | None = None) -> np.ndarray:
         """``(N, 3)`` triplet counts of ``pairs`` through the on-disk cache (one entry per
         ordered image pair); a pair with any of its three missing is counted whole, in
-        chunks that bound memory and are saved as they land."""
+        chunks that bound memory and are saved as they land. ``names`` as for :meth:`submit`."""
+        names = [f"#{i}" for i in range(len(pairs))] if names is None else list(names)
         if self.cache is None:
-            return self.submit_triplets(pairs).result()
+            return self.submit_triplets(pairs, names).result()
         digests = [(image_digest(a), image_digest(b)) for a, b in pairs]
         keys = [((d1, d1), (d1, d2), (d2, d2)) for d1, d2 in digests]
         out = np.full((len(pairs), 3), -1, np.int64)
@@ -254,7 +283,7 @@ class LabelComputer:
                 todo.append(i)
             else:
                 out[i] = got
-        chunk = max(8, 4 * max(1, self.workers))
+        chunk = max(8, 4 * max(1, self.size if todo else 1))
         bar = None
         if progress and todo:
             from tqdm.auto import tqdm
@@ -262,7 +291,7 @@ class LabelComputer:
             bar = tqdm(total=len(todo), desc=progress, unit="pair", leave=False)
         for s in range(0, len(todo), chunk):
             idx = todo[s : s + chunk]
-            counts = self.submit_triplets([pairs[i] for i in idx]).result()
+            counts = self.submit_triplets([pairs[i] for i in idx], [names[i] for i in idx]).result()
             for i, c in zip(idx, counts):
                 out[i] = c
                 for k, v in zip(keys[i], c):
@@ -288,11 +317,13 @@ class Labeller:
         self.computer.close()
 
     def triplets_cached(self, ps, desc: str | None) -> np.ndarray:
-        """``(N, 3)`` counts of (I1, I1), (I1, I2), (I2, I2) on the Gray pairs of ``ps``."""
-        return self.computer.count_triplets_cached(ps.gray, progress=desc)
+        """``(N, 3)`` counts of (I1, I1), (I1, I2), (I2, I2) on the Gray pairs of ``ps``
+        (a pair whose worker dies is named by its id in ``ps``)."""
+        return self.computer.count_triplets_cached(ps.gray, progress=desc, names=[f"{i} (Gray)" for i in ps.ids])
 
-    def submit_outputs(self, out1, out2):
-        """Start labelling transform outputs ``(B, 1, H, W)``; result ``(B, 3)`` counts."""
+    def submit_outputs(self, out1, out2, names: Sequence[str] | None = None):
+        """Start labelling transform outputs ``(B, 1, H, W)``; result ``(B, 3)`` counts.
+        ``names``: the pairs the outputs are of, for the error when a worker dies on one."""
         from bench.transform_base import to_uint8
 
-        return self.computer.submit_triplets(list(zip(to_uint8(out1), to_uint8(out2))))
+        return self.computer.submit_triplets(list(zip(to_uint8(out1), to_uint8(out2))), names)
