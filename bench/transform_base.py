@@ -224,6 +224,28 @@ def pair_rescale(
     return out1, out2
 
 
+def uint8_levels(gray: torch.Tensor) -> torch.Tensor:
+    """The one 8-bit quantisation of a gray image in [0, 1] (the rule of :func:`to_uint8`
+    and :func:`quantize_uint8`).
+
+    Args:
+        gray: a float tensor of any shape, values in [0, 1] (outside: clipped).
+
+    Returns:
+        a float tensor of the same shape and device holding the integer level
+        ``floor(x * 255 + 0.5)`` in 0..255: rounded to nearest with halves up, as Pillow
+        rounds (0.5 gives 128, not numpy's half-to-even 127 or 128 by parity). No gradient.
+    """
+    return torch.clamp(gray.detach(), 0.0, 1.0).mul(255.0).add(0.5).floor()
+
+
+def quantize_uint8(gray: torch.Tensor) -> torch.Tensor:
+    """``gray`` as a front end sees it, kept as floats: ``uint8_levels(gray) / 255``, same
+    shape, device and dtype, no gradient (what the trainer scores a proxy or a surrogate
+    on: exactly the bytes :func:`to_uint8` hands the matcher, divided by 255)."""
+    return uint8_levels(gray) / 255.0
+
+
 def to_uint8(gray: torch.Tensor) -> np.ndarray:
     """The one conversion from transform output to a front end's input.
 
@@ -231,16 +253,15 @@ def to_uint8(gray: torch.Tensor) -> np.ndarray:
         gray: ``(B, 1, H, W)``, ``(1, H, W)`` or ``(H, W)`` in [0, 1].
 
     Returns:
-        ``(B, H, W)`` or ``(H, W)`` uint8, rounded to nearest (``x * 255 + 0.5``
-        truncated, as Pillow rounds), values outside [0, 1] clipped.
+        ``(B, H, W)`` or ``(H, W)`` uint8: :func:`uint8_levels` (rounded to nearest,
+        halves up, as Pillow rounds; values outside [0, 1] clipped).
     """
-    g = gray.detach()
+    g = gray
     if g.ndim == 4:
         g = g[:, 0]
     elif g.ndim == 3:
         g = g[0]
-    g = torch.clamp(g, 0.0, 1.0).mul(255.0).add(0.5).floor().to(torch.uint8)
-    return g.cpu().numpy()
+    return uint8_levels(g).to(torch.uint8).cpu().numpy()
 
 
 def from_uint8_rgb(img: np.ndarray) -> torch.Tensor:

@@ -10,9 +10,11 @@ from bench.transform_base import (
     noise_sigma,
     pair_rescale,
     pair_stretch,
+    quantize_uint8,
     rescale_pair,
     safe_log,
     to_uint8,
+    uint8_levels,
 )
 from transforms.sumlog import sumlog_response, theory_weights
 
@@ -190,6 +192,24 @@ class TestSumLog:
 def test_to_uint8_rounds_and_clips():
     x = torch.tensor([-0.5, 0.0, 0.5 / 255, 0.499 / 255, 1.0, 2.0]).view(1, 1, 1, 6)
     np.testing.assert_array_equal(to_uint8(x)[0, 0], [0, 0, 1, 0, 255, 255])
+
+
+def test_one_quantisation_halves_up_for_the_matcher_and_the_trainer():
+    # 0.5 * 255 = 127.5 exactly: halves go up (Pillow), not to even (numpy's 128 here,
+    # but 1.5 / 255 -> 2 and 2.5 / 255 -> 2 under half-to-even; 2 and 3 here).
+    x = torch.tensor([0.5, 1.5 / 255, 2.5 / 255, 0.3, 254.5 / 255, 1.5, -1.0])
+    levels = uint8_levels(x)
+    assert levels.tolist() == [128.0, 2.0, 3.0, 77.0, 255.0, 255.0, 0.0]
+    assert to_uint8(x.view(1, 7)).tolist() == [[128, 2, 3, 77, 255, 255, 0]]
+    assert (quantize_uint8(x) * 255).round().tolist() == levels.tolist()
+    # What the trainer scores (quantize_uint8) is exactly the matcher's bytes over 255, as
+    # the proxy and the surrogate read Gray pairs (uint8 / 255); the trainer's and the
+    # direct objective's own copy of the rule, floor(clamp(x) * 255 + 0.5) / 255, agreed.
+    g = torch.rand(2, 1, 9, 11, generator=torch.Generator().manual_seed(3)) * 1.2 - 0.1
+    as_bytes = torch.from_numpy(to_uint8(g)).float().div_(255.0)[:, None]
+    assert torch.equal(quantize_uint8(g), as_bytes)
+    assert torch.equal(quantize_uint8(g), torch.floor(g.clamp(0, 1) * 255 + 0.5) / 255)
+    assert not quantize_uint8(g.requires_grad_()).requires_grad
 
 
 @pytest.mark.parametrize("name", ["clahe", "equalize"])

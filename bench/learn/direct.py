@@ -227,12 +227,14 @@ class DirectTrainer(TransformTrainer):
     def _outputs(self, transform, ps, idx):
         import torch
 
+        from bench.transform_base import quantize_uint8
+
         if transform is None:
             return ps.gray_batch(idx, self.device)
         with torch.no_grad():
             o1, o2 = transform(*ps.rgb_batch(idx, self.device))
         # the front end sees 8-bit images; score the surrogate on the same
-        return tuple(torch.floor(o.clamp(0, 1) * 255 + 0.5) / 255 for o in (o1, o2))
+        return quantize_uint8(o1), quantize_uint8(o2)
 
     def _val(self, transform) -> dict:
         """Mean real and surrogate cross-pair counts on the validation pairs."""

@@ -62,6 +62,11 @@ def _predict_triplets(proxy, g1, g2) -> np.ndarray:
         return proxy.triplets(g1, g2).cpu().numpy()
 
 
+def _output_names(ps: PairSet, idx) -> list[str]:
+    """Names of the transform outputs of pairs ``idx`` of ``ps``, for a label error."""
+    return [f"{ps.ids[i]} (transform output)" for i in idx]
+
+
 def transform_step(transform, proxy, opt, rgb1, rgb2):
     """One step of Eq. 7: raise the proxy's predicted count of the transform's outputs.
 
@@ -215,9 +220,11 @@ class Trainer(TransformTrainer):
                 with torch.no_grad():
                     g1, g2 = transform(*ps.rgb_batch(idx, self.device))
                 # The matcher sees 8-bit images; so does the proxy, for a fair comparison.
-                g1, g2 = (torch.floor(g.clamp(0, 1) * 255 + 0.5) / 255 for g in (g1, g2))
+                from bench.transform_base import quantize_uint8
+
+                g1, g2 = quantize_uint8(g1), quantize_uint8(g2)
             preds.append(_predict_triplets(proxy, g1, g2))
-            actual.append(self.labeller.submit_outputs(g1, g2).result())
+            actual.append(self.labeller.submit_outputs(g1, g2, _output_names(ps, idx)).result())
         stats = save_fidelity(folder, np.concatenate(preds), np.concatenate(actual).astype(float),
                               triplet_kinds(ps.cross), title)
         self.log(f"proxy fidelity ({title}, {len(ps)} pairs): {describe(stats)} -> {folder / 'fidelity.png'}")
@@ -265,7 +272,7 @@ class Trainer(TransformTrainer):
             rgb1, rgb2 = self.train_set.rgb_batch(idx, self.device)
             gain, o1, o2 = transform_step(transform, proxy, t_opt, rgb1, rgb2)
             gains.append(gain)
-            fut = self.labeller.submit_outputs(o1, o2)
+            fut = self.labeller.submit_outputs(o1, o2, _output_names(self.train_set, idx))
             # The real labels of this step's outputs are counted by the worker pool
             # while the next transform step runs; the proxy update lags one step.
             if pending is not None:
@@ -320,7 +327,7 @@ class Trainer(TransformTrainer):
             with torch.no_grad():
                 o1, o2 = transform(*ps.rgb_batch(idx, self.device))
                 pred.append(proxy(o1, o2).cpu().numpy())
-            actual.append(self.labeller.submit_outputs(o1, o2).result()[:, 1])
+            actual.append(self.labeller.submit_outputs(o1, o2, _output_names(ps, idx)).result()[:, 1])
         out = {"actual": float(np.mean(np.concatenate(actual))) if actual else math.nan,
                "pred": float(np.mean(np.concatenate(pred))) if pred else math.nan}
         out.update(transform.summary() or {})
