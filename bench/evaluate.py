@@ -302,12 +302,14 @@ def resolve(
     weights_id = None
     if weights:
         from bench.learn.checkpoint import checkpoint_digest, checkpoint_meta
+        from bench.learn.config import preset_departures
 
         meta = checkpoint_meta(weights)
         weights_id = {"path": str(weights), "sha1": checkpoint_digest(weights),
                       "trained_for": meta.get("matcher"), "trained_on": (meta.get("dataset") or {}).get("name"),
                       "preset": meta.get("preset"), "epoch": meta.get("epoch"),
-                      "objective": meta.get("objective") or (meta.get("config") or {}).get("objective", "proxy")}
+                      "objective": meta.get("objective") or (meta.get("config") or {}).get("objective", "proxy"),
+                      "departures": preset_departures(meta.get("config") or {})}
     config = {
         "dataset": ds.describe(), "split": split,
         "protocol": {"condition_pairs": sorted({p.conditions for p in pairs}), "query_offset": query_offset,
@@ -636,7 +638,8 @@ def run_identity(config: dict, ds: Dataset) -> dict:
     ident = {**config, "dataset": {**ds.identity(), "fingerprint": config["dataset"]["fingerprint"]}}
     weights = config["transform"].get("weights")
     if weights:
-        ident["transform"] = {**config["transform"], "weights": {k: v for k, v in weights.items() if k != "path"}}
+        # departures (from the preset) are read from the checkpoint, whose digest is hashed
+        ident["transform"] = {**config["transform"], "weights": {k: v for k, v in weights.items() if k not in ("path", "departures")}}
     ident["plugins"] = [Path(p).name if p.endswith(".py") or os.sep in p else p for p in config.get("plugins", [])]
     return ident
 

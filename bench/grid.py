@@ -354,15 +354,6 @@ def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log
 # ----------------------------------------------------------------------------- report
 
 
-def cell_labels(cells: pd.DataFrame) -> list[str]:
-    """Column names: the transform, prefixed by the matcher when the cells mix matchers,
-    suffixed by the seed when they mix seeds."""
-    many_m = cells["matcher"].nunique() > 1
-    many_s = cells["seed"].nunique() > 1
-    return [(f"{m}/" if many_m else "") + str(t) + (f" s{s}" if many_s else "")
-            for m, t, s in zip(cells["matcher"], cells["transform"], cells["seed"])]
-
-
 def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAULT_THRESHOLDS) -> str:
     """The tables of a grid report: ``bench table``'s Tables I and II of ``runs``
     (:func:`bench.report.tables`), and where the dataset has camera poses and
@@ -376,14 +367,17 @@ def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAU
 
 def write_report(folder: Path, cells: pd.DataFrame) -> None:
     """``report.md`` and ``report.tex`` of a grid folder from its ``cells.csv`` rows."""
-    from bench.report import load_run
+    from bench.report import column_labels, load_run
 
     md = [f"# Grid {folder.name}\n", (f"{len(cells)} cells; run folders and timings in `cells.csv`, "
           "figures in `figures/`.\n")]
     tex = [f"% bench grid {folder.name}: {len(cells)} cells"]
     # One section per dataset and front end: a row compares transforms for one front end.
     for (dataset, matcher), sub in cells.groupby(["dataset", "matcher"], sort=False):
-        runs = [(label, load_run(d)[2]) for label, d in zip(cell_labels(sub), sub["run_dir"])]
+        loaded = [load_run(d) for d in sub["run_dir"]]
+        # the grid's own label of a transform (one plugin twice, with other options) names its column
+        labels = column_labels([config for _, config, _ in loaded], list(sub["transform"]))
+        runs = [(label, pairs) for label, (_, _, pairs) in zip(labels, loaded)]
         md += [f"## {dataset}, {matcher}\n", grid_tables(runs, "md")]
         tex += [f"% {dataset}, {matcher}",
                 grid_tables(runs, "tex").replace("\\caption{", f"\\caption{{{_tex(dataset)}, {_tex(matcher)}: ")]

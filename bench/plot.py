@@ -21,13 +21,14 @@ Every dataset:
 
 * ``outputs-<dataset>``: RGB and every transform's output for a map and a query image
   of sample pairs (the paper's Fig. 5);
-* ``proxy-<dataset>-<matcher>-<transform>``: proxy estimate vs actual inliers, copied
+* ``proxy-<dataset>-<matcher>-<transform>[-direct]``: proxy estimate vs actual inliers, copied
   from the training folder of the run's checkpoint (drawn there by ``bench train``).
 
 PNG (200 dpi) and PDF in one style (:func:`figure_style`, :func:`save_figure`, also
 used for the proxy scatter ``bench train`` draws); sized for a paper column (3.5 in) or
 the page width (7.16 in), 8 pt text. Each transform keeps its colour in every figure
-(:func:`transform_colour`). ``bench plot RUN`` writes into ``RUN/figures`` (a grid
+(:func:`transform_colour`); legends and rows are named as the tables name columns
+(:func:`bench.report.column_labels`). ``bench plot RUN`` writes into ``RUN/figures`` (a grid
 folder: ``GRID/figures``; several runs: ``results/figures/runs-<hash>``), so one
 run's figures never replace another's.
 """
@@ -58,12 +59,13 @@ TRANSFORM_COLOURS = {
 _FALLBACK = ["#117733", "#999933", "#DDCC77", "#CC6677", "#44AA99", "#332288", "#661100", "#6699CC"]
 
 
-def transform_colour(name: str) -> str:
-    """The colour of a transform in every figure (``name@matcher`` uses ``name``'s)."""
-    base = name.split("@")[0].split(" (")[0]
-    if base in TRANSFORM_COLOURS:
-        return TRANSFORM_COLOURS[base]
-    return _FALLBACK[zlib.crc32(base.encode()) % len(_FALLBACK)]
+def transform_colour(name: str, objective: str | None = None) -> str:
+    """The colour of transform ``name`` (its registry name) in every figure; a transform
+    trained with another objective than the paper's proxy (``direct``) has its own."""
+    key = name if objective in (None, "", "proxy") else f"{name}[{objective}]"
+    if key in TRANSFORM_COLOURS:
+        return TRANSFORM_COLOURS[key]
+    return _FALLBACK[zlib.crc32(key.encode()) % len(_FALLBACK)]
 
 
 @dataclass
@@ -73,7 +75,8 @@ class RunInfo:
     run_dir: Path
     config: dict
     pairs: pd.DataFrame
-    label: str  # transform column name (report.run_label), seed-suffixed when seeds mix
+    label: str  # column name: bench.report.column_labels among the runs of its figure
+    name: str | None = None  # a grid's label of the transform (cells.csv), else None: its registry name
 
     @property
     def dataset(self) -> str:
@@ -88,31 +91,42 @@ class RunInfo:
         return self.config["transform"]["name"]
 
     @property
+    def colour(self) -> str:
+        """:func:`transform_colour` of this run's transform and training objective (the
+        same for every front end it was trained for or is evaluated with, and every seed)."""
+        weights = self.config["transform"].get("weights")
+        return transform_colour(self.transform, weights.get("objective") if isinstance(weights, dict) else None)
+
+    @property
     def checkpoint(self) -> Path | None:
         w = self.config["transform"].get("weights")
         return Path(w["path"]) if isinstance(w, dict) and w.get("path") else None
 
 
 def load_runs(paths: list[str | Path]) -> list[RunInfo]:
-    """Run folders from run folders and grid folders (``cells.csv``), in the order given."""
-    from bench.report import load_grid, load_run
+    """Run folders from run folders and grid folders (``cells.csv``), in the order given.
+    Labels are :func:`bench.report.column_labels` of the runs of each figure (one dataset
+    and front end), with a grid's own transform labels."""
+    from bench.report import column_labels, load_grid, load_run
 
-    dirs: list[Path] = []
+    dirs: list[tuple[Path, str | None]] = []
     for p in map(Path, paths):
         if (p / "cells.csv").is_file():
-            dirs += [Path(d) for d in load_grid(p)["run_dir"]]
+            cells = load_grid(p)
+            dirs += [(Path(d), str(t)) for d, t in zip(cells["run_dir"], cells["transform"])]
         else:
-            dirs.append(p)
-    runs = []
-    for d in dirs:
+            dirs.append((p, None))
+    runs, names = [], []
+    for d, name in dirs:
         label, config, pairs = load_run(d)
-        runs.append(RunInfo(d, config, pairs, label))
-    seeds = {}
-    for r in runs:
-        seeds.setdefault((r.dataset, r.matcher, r.label), set()).add(r.config.get("seed", 0))
-    for r in runs:
-        if len(seeds[(r.dataset, r.matcher, r.label)]) > 1:
-            r.label = f"{r.label} s{r.config.get('seed', 0)}"
+        runs.append(RunInfo(d, config, pairs, label, name))
+        names.append(name)
+    figures: dict[tuple[str, str], list[int]] = {}
+    for i, r in enumerate(runs):
+        figures.setdefault((r.dataset, r.matcher), []).append(i)
+    for idx in figures.values():
+        for i, label in zip(idx, column_labels([runs[i].config for i in idx], [names[i] for i in idx])):
+            runs[i].label = label
     return runs
 
 
@@ -142,12 +156,12 @@ def _safe(s: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(s))
 
 
-def _legend(fig, labels: list[str], title: str, ncol: int | None = None) -> None:
+def _legend(fig, runs: list[RunInfo], title: str, ncol: int | None = None) -> None:
     """One legend above the panels (the figure uses constrained layout)."""
     from matplotlib.patches import Patch
 
-    handles = [Patch(facecolor=transform_colour(lab), edgecolor="black", linewidth=0.5, label=lab) for lab in labels]
-    fig.legend(handles=handles, loc="outside upper center", ncol=ncol or min(len(labels), 5), frameon=False,
+    handles = [Patch(facecolor=r.colour, edgecolor="black", linewidth=0.5, label=r.label) for r in runs]
+    fig.legend(handles=handles, loc="outside upper center", ncol=ncol or min(len(runs), 5), frameon=False,
                handlelength=1.2, columnspacing=1.0, title=title, title_fontsize=7)
 
 
@@ -179,7 +193,7 @@ def box_plots(runs: list[RunInfo], out: Path) -> list[Path]:
                                 medianprops={"color": "black", "linewidth": 0.8},
                                 boxprops={"linewidth": 0.5}, whiskerprops={"linewidth": 0.5}, capprops={"linewidth": 0.5})
                 for patch in bp["boxes"]:
-                    patch.set_facecolor(transform_colour(r.label))
+                    patch.set_facecolor(r.colour)
             ax.set_title(f"{seq}", loc="left", pad=2)
             ax.set_ylabel("inliers")
             ax.set_ylim(bottom=0)
@@ -187,7 +201,7 @@ def box_plots(runs: list[RunInfo], out: Path) -> list[Path]:
         axes[-1, 0].set_xticks(np.arange(len(conds)))
         axes[-1, 0].set_xticklabels([c.replace("-", "\n") if len(conds) > 3 else c for c in conds])
         axes[-1, 0].set_xlabel("map / query condition")
-        _legend(fig, [r.label for r in group], f"inliers per condition pair: {dataset}, {matcher}")
+        _legend(fig, group, f"inliers per condition pair: {dataset}, {matcher}")
         written += save_figure(fig, out, f"box-{_safe(dataset)}-{_safe(matcher)}")
         plt.close(fig)
     return written
@@ -225,7 +239,7 @@ def pair_bars(runs: list[RunInfo], out: Path, floor: float = DEFAULT_THRESHOLDS[
         top = 1.0
         for k, r in enumerate(group):
             table = values[r.label]
-            colour = transform_colour(r.label)
+            colour = r.colour
             for pid in ids:
                 if pid not in table.index:
                     continue
@@ -263,7 +277,7 @@ def pair_bars(runs: list[RunInfo], out: Path, floor: float = DEFAULT_THRESHOLDS[
         for r in group:
             own = values[r.label]
             mean = own.loc[[p for p in true if p in own.index], "inliers"].astype(float).mean()
-            handles.append(Patch(facecolor=transform_colour(r.label), edgecolor="black", linewidth=0.5,
+            handles.append(Patch(facecolor=r.colour, edgecolor="black", linewidth=0.5,
                                  label=f"{r.label}: mean {mean:.1f}"))
         conds = sorted({conditions[p] for p in true})
         fig.legend(handles=handles, loc="outside upper center", ncol=min(n, 3), frameon=False, handlelength=1.2,
@@ -329,7 +343,7 @@ def route_plots(runs: list[RunInfo], out: Path, thresholds=DEFAULT_THRESHOLDS) -
                         continue
                     x, xlabel = _along(sub)
                     y = sub["inliers"].to_numpy(float)
-                    colour = transform_colour(r.label)
+                    colour = r.colour
                     ax.plot(x, y, color=colour, linewidth=0.9, marker="." if len(x) < 40 else None, markersize=3)
                     y0 = -(k + 1) * bar_h * 1.3
                     # one bar per transform under the axis: where it is on dead reckoning
@@ -353,7 +367,7 @@ def route_plots(runs: list[RunInfo], out: Path, thresholds=DEFAULT_THRESHOLDS) -
                 ax.set_ylabel("inliers")
             for ax in axes.ravel()[len(conds):]:
                 ax.set_visible(False)
-            _legend(fig, [r.label for r in have],
+            _legend(fig, have,
                     f"inliers along {seq} ({dataset}, {matcher}); dashed: {'/'.join(map(str, thresholds))} inliers; "
                     "bars: dead reckoning below them (darker = lower)")
             written += save_figure(fig, out, f"route-{_safe(dataset)}-{_safe(matcher)}-{_safe(seq)}")
@@ -383,6 +397,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
     from bench.datasets import load_dataset
     from bench.images import ResizePolicy, read_rgb, resize_rgb
     from bench.learn.checkpoint import load_transform
+    from bench.report import run_label, unique_labels
 
     plt = figure_style()
     written = []
@@ -407,8 +422,9 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
         distinct: dict[tuple, RunInfo] = {}
         for r in group:  # one row per distinct transform; a checkpoint trained per matcher is its own row
             distinct.setdefault((r.transform, repr(r.config["transform"].get("conf")), str(r.checkpoint)), r)
-        labels = [r.label for r in distinct.values()]
-        transforms = {(r.label if labels.count(r.label) == 1 else f"{r.label} ({r.matcher})"): r for r in distinct.values()}
+        # A row is a transform's output, whatever front end or seed scored it: its run_label.
+        labels = unique_labels([run_label(r.config, r.name) for r in distinct.values()])
+        transforms = dict(zip(labels, distinct.values()))
         models = {}
         for name, r in transforms.items():
             try:
@@ -440,7 +456,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
                     ax.set_yticks([])
                     for s in ax.spines.values():
                         s.set_visible(name != "RGB")
-                        s.set_color(transform_colour(name))
+                        s.set_color(transforms[name].colour if name in transforms else "black")
                         s.set_linewidth(1.5)
                     if row == 0:
                         ax.set_title(f"{p.conditions.split('-')[k] if '-' in p.conditions else ''} "
@@ -460,12 +476,21 @@ def proxy_figures(runs: list[RunInfo], out: Path) -> list[Path]:
     """The training folder's proxy scatters of each run with a checkpoint, copied."""
     written = []
     seen = set()
+    stems: dict[str, int] = {}
     for r in runs:
         ckpt = r.checkpoint
         if ckpt is None or ckpt in seen:
             continue
         seen.add(ckpt)
-        stem = f"proxy-{_safe(r.dataset)}-{_safe(r.matcher)}-{_safe(r.label)}"
+        # named by the transform (and a non-proxy objective), not by its long label;
+        # a second checkpoint of the same is numbered
+        weights = r.config["transform"].get("weights") or {}
+        objective = weights.get("objective") if isinstance(weights, dict) else None
+        stem = f"proxy-{_safe(r.dataset)}-{_safe(r.matcher)}-{_safe(r.name or r.transform)}" + (
+            f"-{_safe(objective)}" if objective not in (None, "", "proxy") else "")
+        stems[stem] = stems.get(stem, 0) + 1
+        if stems[stem] > 1:
+            stem += f"-{stems[stem]}"
         src = ckpt.parent / "fidelity.png"
         if not src.is_file():
             print(f"[plot] {stem}: no {src} (trained elsewhere?); skipped", file=sys.stderr)

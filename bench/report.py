@@ -18,12 +18,17 @@ value, or all equal as shown).
 
 Rendered as markdown, booktabs LaTeX (captions numbered by LaTeX itself), or CSV: one
 long table of numbers (:func:`tables_csv`) that reads back with pandas.
+
+A column's name comes from one place, :func:`column_labels` (each run's
+:func:`run_label`), for the tables here and for the figures of :mod:`bench.plot`: a
+learned column says what trained it (objective, preset, front end, dataset).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
@@ -118,36 +123,63 @@ def _pairs_note(run_dir: str, config: dict, pairs: pd.DataFrame) -> str:
     return f"{run_dir} ({len(pairs)} pairs" + (f", --limit {limit}" if isinstance(limit, int) else "") + ")"
 
 
-def run_label(config: dict) -> str:
-    """The transform's name, and what trained it where that is not the obvious:
-    ``name[direct]`` when it was trained through the front end's surrogate rather than
-    the paper's proxy, ``name@matcher`` when its weights were trained for another front
-    end than the one this run evaluates, ``name@matcher/dataset`` when trained on another
-    dataset than the one evaluated (a transfer result, not the usual one)."""
-    name = config["transform"]["name"]
+def run_label(config: dict, name: str | None = None) -> str:
+    """The one name of a run's column in every table and figure (:func:`column_labels`
+    adds what tells runs side by side apart).
+
+    ``name`` (default: the transform's registry name; a grid's ``label``), and for a
+    learned transform what trained the weights it ran with, always in full:
+    ``name[objective,preset]@matcher/dataset``, e.g. ``sumlog-e[proxy,quick]@orb/synth``
+    (the paper's proxy objective, the quick preset, trained for ORB on synth) or
+    ``sumlog-e[direct,quick:epochs=1,batch_size=4]@kornia-sift/synth`` (the preset's
+    schedule fields the training changed, :func:`bench.learn.config.preset_departures`).
+    A part the run's config does not record (weights of an older version) is left out;
+    the rest (transform options, the checkpoint's digest) is in the run's ``config.toml``.
+    """
+    name = str(name or config["transform"]["name"])
     weights = config["transform"].get("weights")
     if not isinstance(weights, dict):  # missing: no weights (TOML has no None)
         return name
-    if weights.get("objective") not in (None, "", "proxy"):
-        name += f"[{weights['objective']}]"
+    how = [str(weights[k]) for k in ("objective", "preset") if weights.get(k)]
+    departures = weights.get("departures") or {}
+    if departures and weights.get("preset"):
+        how[-1] += ":" + ",".join(f"{k}={_option_text(v)}" for k, v in departures.items())
+    if how:
+        name += f"[{','.join(how)}]"
     trained_for, trained_on = weights.get("trained_for"), weights.get("trained_on")
-    other_data = bool(trained_on) and trained_on != config.get("dataset", {}).get("name")
-    if trained_for and (other_data or trained_for != config["matcher"]["name"]):
-        name += f"@{trained_for}"
-    if other_data:
-        name += f"/{trained_on}"
+    if trained_for or trained_on:
+        name += f"@{trained_for or '?'}" + (f"/{trained_on}" if trained_on else "")
     return name
 
 
-def _labels(configs: list[dict]) -> list[str]:
-    """Transform names, prefixed by the matcher when runs mix matchers."""
-    matchers = {c["matcher"]["name"] for c in configs}
-    out = [run_label(c) if len(matchers) == 1 else f"{c['matcher']['name']}/{run_label(c)}" for c in configs]
+def column_labels(configs: list[dict], names: Sequence[str | None] | None = None) -> list[str]:
+    """Column names of runs shown side by side (``bench table``, run summaries, grid
+    reports, the results page, every figure): :func:`run_label` of each (``names``: a
+    grid's labels in place of the transform names), prefixed ``matcher/`` when the runs
+    mix matchers, suffixed `` s<seed>`` when they mix seeds, and numbered `` (2)``,
+    `` (3)`` where two would still read the same (the same transform with other options)."""
+    names = list(names) if names is not None else [None] * len(configs)
+    many_matchers = len({c["matcher"]["name"] for c in configs}) > 1
+    many_seeds = len({c.get("seed", 0) for c in configs}) > 1
+    out = [(f"{c['matcher']['name']}/" if many_matchers else "") + run_label(c, n)
+           + (f" s{c.get('seed', 0)}" if many_seeds else "") for c, n in zip(configs, names)]
+    return unique_labels(out)
+
+
+def _option_text(value) -> str:
+    """An option's value in a label: ``48x160`` for a size, ``0.001`` for a float, else as written."""
+    if isinstance(value, (list, tuple)):
+        return "x".join(map(str, value))
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def unique_labels(labels: Sequence[str]) -> list[str]:
+    """``labels`` with a repeated one numbered `` (2)``, `` (3)``, ... in order."""
     seen: dict[str, int] = {}
-    for i, lab in enumerate(out):  # same label twice (e.g. two confs): number them
+    out = []
+    for lab in labels:
         seen[lab] = seen.get(lab, 0) + 1
-        if seen[lab] > 1:
-            out[i] = f"{lab} ({seen[lab]})"
+        out.append(lab if seen[lab] == 1 else f"{lab} ({seen[lab]})")
     return out
 
 
@@ -481,7 +513,7 @@ def main(args: argparse.Namespace) -> int:
     loaded = [load_run(r) for r in args.runs]
     for line in different_pairs_warnings(loaded, args.runs):
         print(f"warning: {line}", file=sys.stderr)
-    labels = _labels([cfg for _, cfg, _ in loaded])
+    labels = column_labels([cfg for _, cfg, _ in loaded])
     metrics = METRICS if args.metrics.strip() == "all" else tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds),
                   args.inlier_floor, metrics)

@@ -67,7 +67,7 @@ def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
 
 def build_table(table: dict, results: Path, workers: int | None, run_missing: bool) -> str:
     from bench.evaluate import run
-    from bench.report import load_run, tables
+    from bench.report import column_labels, load_run, tables
 
     dirs: list[Path] = []
     for transform in table["transforms"]:
@@ -83,7 +83,7 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
                                   "run without --no-run to create it")
             dirs.append(found[-1])
     loaded = [load_run(d) for d in dirs]
-    runs = [(label, pairs) for label, _, pairs in loaded]
+    runs = [(label, pairs) for label, (_, _, pairs) in zip(column_labels([c for _, c, _ in loaded]), loaded)]
     commits, reused, total = [], 0, 0
     for d in dirs:
         prov = json.loads((d / "provenance.json").read_text())

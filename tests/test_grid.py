@@ -163,7 +163,9 @@ class TestRunGrid:
         for d in cells["run_dir"]:
             assert (Path(d) / "summary.csv").is_file()
         md = (folder / "report.md").read_text()
-        assert "| Test sequence | pairs | gray | clahe | sumlog |" in md and "| r1 / day-day | 5 |" in md
+        # the learned column says what trained it, as bench table's does
+        assert "| Test sequence | pairs | gray | clahe | sumlog[proxy,quick]@orb/tiny |" in md
+        assert "| r1 / day-day | 5 |" in md
         gray = pd.read_csv(Path(cells.loc[0, "run_dir"]) / "pairs.csv")
         dd = gray.loc[gray["conditions"] == "day-day", "inliers"]
         assert f"{dd.mean():.0f} ({dd.std(ddof=0):.0f})" in md

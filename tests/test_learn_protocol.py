@@ -3,6 +3,7 @@ never sees an evaluation image, and a run says what trained its transform."""
 
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import torch
 
@@ -64,8 +65,35 @@ class TestCheckpointsAreAuthoritative:
         assert ra.attrs["run_dir"] != rb.attrs["run_dir"]
         label, config, _ = load_run(ra.attrs["run_dir"])
         assert config["transform"]["weights"]["sha1"] == C.checkpoint_digest(a)
-        assert label == "sumlog@orb/elsewhere"  # trained elsewhere for another matcher: the label says so
+        # what trained it, as far as the checkpoint says (no preset recorded in this one)
+        assert label == "sumlog[proxy]@orb/elsewhere"
         assert ra["inliers"].tolist() != rb["inliers"].tolist()
+
+    def test_a_learned_column_says_what_ran_in_every_table_and_figure(self, tmp_path, capsys):
+        from bench.cli import main
+        from bench.grid import write_report
+        from bench.plot import load_runs
+
+        spec = write_routes(tmp_path / "d")
+        ckpt = C.save_checkpoint(tmp_path / "q.pt", bench.transform("sumlog", init_weights=[0.2, 0.5, 0.3]),
+                                 {"matcher": "orb", "dataset": {"name": "synth"}, "preset": "quick",
+                                  "objective": "direct", "config": {"preset": "quick", "epochs": 2, "lr": 1e-3,
+                                                                    "max_fidelity_pairs": 8}})
+        kw = {"out": tmp_path / "r", "workers": 0, "progress": False, "verbose": False}
+        learned = bench.run("test-orb-tiny", "sumlog", str(spec), weights=str(ckpt), **kw).attrs["run_dir"]
+        gray = bench.run("test-orb-tiny", "gray", str(spec), **kw).attrs["run_dir"]
+        # objective, preset and what the training changed of it (epochs; lr is the preset's, and
+        # max_fidelity_pairs only sizes a report), the front end and the dataset it was trained for
+        want = "sumlog[direct,quick:epochs=2]@orb/synth"
+        capsys.readouterr()
+        assert main(["table", learned, gray]) == 0
+        assert f"| {want} | gray |" in capsys.readouterr().out
+        assert f"transform {want}, dataset" in (Path(learned) / "summary.md").read_text()
+        assert [r.label for r in load_runs([learned, gray])] == [want, "gray"]
+        cells = pd.DataFrame({"dataset": ["d"] * 2, "matcher": ["test-orb-tiny"] * 2, "transform": ["mine", "gray"],
+                              "seed": [0, 0], "run_dir": [learned, gray]})
+        write_report(tmp_path, cells)  # a grid's own label names the transform
+        assert "| mine[direct,quick:epochs=2]@orb/synth | gray |" in (tmp_path / "report.md").read_text()
 
     def test_no_train_refuses_when_none_exists(self, tmp_path):
         spec = write_routes(tmp_path / "d")
@@ -119,7 +147,8 @@ def test_headline_path_trains_then_finds(tmp_path, tiny_preset):
     df = bench.run("test-orb-tiny", "sumlog", str(spec), **kw)
     label, config, _ = load_run(df.attrs["run_dir"])
     w = config["transform"]["weights"]
-    assert w["trained_for"] == "test-orb-tiny" and w["trained_on"] == "tiny" and label == "sumlog"
+    assert w["trained_for"] == "test-orb-tiny" and w["trained_on"] == "tiny" and w["departures"] == {}
+    assert label == "sumlog[proxy,quick]@test-orb-tiny/tiny"  # the (shrunk) quick preset as it stands
     assert Path(w["path"]).name == "best.pt" and Path(w["path"]).is_file()
     again = bench.run("test-orb-tiny", "sumlog", str(spec), no_train=True, **kw)
     assert again.attrs["run_dir"] == df.attrs["run_dir"]

@@ -33,8 +33,11 @@ class TestColours:
     def test_fixed_and_distinct(self):
         assert len(set(TRANSFORM_COLOURS.values())) == len(TRANSFORM_COLOURS)
         assert transform_colour("mlp-e") == TRANSFORM_COLOURS["mlp-e"]
-        # a transform trained for another front end, or numbered, keeps its colour
-        assert transform_colour("mlp-e@viso2") == transform_colour("mlp-e (2)") == TRANSFORM_COLOURS["mlp-e"]
+        # by registry name, whatever the column label says (trainer, preset, seed, number);
+        # trained through the direct objective, its own colour
+        assert transform_colour("mlp-e", "proxy") == transform_colour("mlp-e") == TRANSFORM_COLOURS["mlp-e"]
+        assert transform_colour("sumlog-e", "direct") == transform_colour("sumlog-e", "direct")
+        assert transform_colour("sumlog-e", "direct") != TRANSFORM_COLOURS["sumlog-e"]
 
     def test_unknown_names_get_a_stable_colour(self):
         assert transform_colour("my-transform") == transform_colour("my-transform")

@@ -345,17 +345,33 @@ def test_changed_ground_truth_gets_a_new_run(tmp_path):
     assert run_id(identity) != first
 
 
-def test_labels_say_which_matcher_trained_a_transform():
-    from bench.report import _labels, run_label
+def test_labels_say_what_trained_a_transform():
+    from bench.report import column_labels, run_label
 
-    own = {"matcher": {"name": "orb"}, "transform": {"name": "mlp-e", "weights": {"trained_for": "orb"}}}
-    transfer = {"matcher": {"name": "orb"}, "transform": {"name": "mlp-e", "weights": {"trained_for": "viso2"}}}
-    fixed = {"matcher": {"name": "sift"}, "transform": {"name": "gray", "weights": None}}
-    assert run_label(own) == "mlp-e" and run_label(transfer) == "mlp-e@viso2" and run_label(fixed) == "gray"
-    assert _labels([own, transfer]) == ["mlp-e", "mlp-e@viso2"]
-    assert _labels([transfer, fixed]) == ["orb/mlp-e@viso2", "sift/gray"]
-    direct = {"matcher": {"name": "sift"},
-              "transform": {"name": "sumlog-e", "weights": {"trained_for": "kornia-sift", "objective": "direct"}}}
-    proxy = {"matcher": {"name": "kornia-sift"},
-             "transform": {"name": "sumlog-e", "weights": {"trained_for": "kornia-sift", "objective": "proxy"}}}
-    assert run_label(direct) == "sumlog-e[direct]@kornia-sift" and run_label(proxy) == "sumlog-e"
+    def learned(matcher, name, objective="proxy", preset="quick", trained_for="orb", trained_on="synth", seed=0):
+        return {"matcher": {"name": matcher}, "seed": seed, "dataset": {"name": "synth"},
+                "transform": {"name": name, "weights": {"trained_for": trained_for, "trained_on": trained_on,
+                                                        "preset": preset, "objective": objective, "epoch": 2}}}
+
+    own = learned("orb", "mlp-e")
+    transfer = learned("orb", "mlp-e", trained_for="viso2")
+    direct = learned("sift", "sumlog-e", "direct", trained_for="kornia-sift")
+    fixed = {"matcher": {"name": "sift"}, "transform": {"name": "gray"}}  # no weights: TOML has no None
+    # every learned column in full, even trained for the front end and data it is scored on
+    assert run_label(own) == "mlp-e[proxy,quick]@orb/synth"
+    assert run_label(transfer) == "mlp-e[proxy,quick]@viso2/synth"
+    assert run_label(direct) == "sumlog-e[direct,quick]@kornia-sift/synth"
+    assert run_label(fixed) == "gray"
+    assert run_label(own, "mine") == "mine[proxy,quick]@orb/synth"  # a grid's label for the transform
+    # a training that changed the preset's schedule lists what it changed
+    cut = learned("sift", "sumlog-e", "direct", trained_for="kornia-sift")
+    cut["transform"]["weights"]["departures"] = {"epochs": 1, "batch_size": 4, "encoder_size": [24, 32], "lr": 0.0005}
+    assert run_label(cut) == "sumlog-e[direct,quick:epochs=1,batch_size=4,encoder_size=24x32,lr=0.0005]@kornia-sift/synth"
+    # weights of an older version recorded less: what is known is shown
+    old = {"matcher": {"name": "orb"}, "transform": {"name": "mlp-e", "weights": {"trained_for": "viso2"}}}
+    assert run_label(old) == "mlp-e@viso2"
+    assert column_labels([own, transfer]) == ["mlp-e[proxy,quick]@orb/synth", "mlp-e[proxy,quick]@viso2/synth"]
+    assert column_labels([transfer, fixed]) == ["orb/mlp-e[proxy,quick]@viso2/synth", "sift/gray"]
+    assert column_labels([own, learned("orb", "mlp-e", seed=1)]) == ["mlp-e[proxy,quick]@orb/synth s0",
+                                                                       "mlp-e[proxy,quick]@orb/synth s1"]
+    assert column_labels([fixed, fixed, fixed]) == ["gray", "gray (2)", "gray (3)"]

@@ -37,6 +37,20 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
+#: The preset fields that shape the trained weights (``max_fidelity_pairs`` only sizes
+#: the fidelity report): what a table's label lists where a training departed from its preset.
+SCHEDULE_FIELDS: tuple[str, ...] = tuple(k for k in PRESETS["quick"] if k != "max_fidelity_pairs")
+
+
+def preset_departures(config: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`SCHEDULE_FIELDS` of a resolved training config (a checkpoint's
+    ``config``) that differ from its preset, e.g. ``{"epochs": 2, "max_train_pairs": 96}``
+    for ``--epochs 2 --max-pairs 96`` on the quick preset; ``{}`` for an unknown preset."""
+    preset = PRESETS.get(str(config.get("preset")))
+    if preset is None:
+        return {}
+    return {k: config[k] for k in SCHEDULE_FIELDS if config.get(k) is not None and config[k] != preset[k]}
+
 
 OBJECTIVES = ("proxy", "direct")
 

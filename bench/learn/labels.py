@@ -94,7 +94,8 @@ class LabelCache:
 # ----------------------------------------------------------------- worker side
 
 #: The matchers built in this process by :func:`_init_worker`, by :func:`_matcher_key`:
-#: a pool worker holds one; the caller's process (``workers=0``) one per label computer.
+#: a pool worker holds one; the caller's process (``workers=0``) one per matcher
+#: configuration it counted labels for (label computers of one configuration share it).
 _WORKER_MATCHERS: dict[str, Any] = {}
 
 
@@ -211,7 +212,6 @@ class LabelComputer:
         if self._pool is not None:
             self._pool.close()
             self._pool = None
-        _WORKER_MATCHERS.pop(self._key, None)
 
     def __enter__(self) -> LabelComputer:  # noqa: PYI034 (typing.Self needs Python 3.11)
         return self
