@@ -80,12 +80,14 @@ def resolve(
     weights_id = None
     if weights:
         from bench.learn.checkpoint import checkpoint_digest, checkpoint_meta
+        from bench.learn.config import preset_departures
 
         meta = checkpoint_meta(weights)
         weights_id = {"path": str(weights), "sha1": checkpoint_digest(weights),
                       "trained_for": meta.get("matcher"), "trained_on": (meta.get("dataset") or {}).get("name"),
                       "preset": meta.get("preset"), "epoch": meta.get("epoch"),
-                      "objective": meta.get("objective") or (meta.get("config") or {}).get("objective", "proxy")}
+                      "objective": meta.get("objective") or (meta.get("config") or {}).get("objective", "proxy"),
+                      "departures": preset_departures(meta.get("config") or {}), "teacher": meta.get("teacher")}
     config = {
         "dataset": ds.describe(), "split": split,
         "protocol": {"condition_pairs": sorted({p.conditions for p in pairs}), "query_offset": query_offset,

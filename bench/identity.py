@@ -131,7 +131,9 @@ def run_identity(config: dict, ds: Dataset) -> dict:
     ident = {**config, "dataset": {**ds.identity(), "fingerprint": config["dataset"]["fingerprint"]}}
     weights = config["transform"].get("weights")
     if weights:
-        ident["transform"] = {**config["transform"], "weights": {k: v for k, v in weights.items() if k != "path"}}
+        # departures (from the preset) are read from the checkpoint, whose digest is hashed
+        ident["transform"] = {**config["transform"],
+                              "weights": {k: v for k, v in weights.items() if k not in ("path", "departures")}}
     ident["plugins"] = [Path(p).name if p.endswith(".py") or os.sep in p else p for p in config.get("plugins", [])]
     return ident
 
