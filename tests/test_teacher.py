@@ -154,3 +154,17 @@ class TestTeacherRoute:
         assert best_row["epoch"] == meta["epoch"]
         assert best_row["val_cross_inliers"] == pytest.approx(np.mean(counts))
         assert meta["fidelity"]["n"] == 6 and meta["fidelity_gray"]["n"] == 6
+
+
+def test_the_column_label_names_the_teacher_and_the_stage():
+    from bench.report import run_label
+
+    config = {"matcher": {"name": "viso2"}, "seed": 0, "dataset": {"name": "synth"},
+              "transform": {"name": "sumlog-e", "conf": {"local_contrast": True},
+                            "weights": {"trained_for": "viso2", "trained_on": "synth", "preset": "cpu",
+                                        "objective": "direct", "teacher": "kornia-dense-sift", "epoch": 3}}}
+    assert run_label(config) == "sumlog-e+lc[kornia-dense-sift teacher,cpu]@viso2/synth"
+    config["transform"]["conf"]["local_contrast"] = False
+    del config["transform"]["weights"]["teacher"]
+    assert run_label(config) == "sumlog-e[direct,cpu]@viso2/synth"
+    assert run_label(config, "mine") == "mine[direct,cpu]@viso2/synth"  # a grid's label stands as written
