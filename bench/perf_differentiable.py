@@ -141,7 +141,7 @@ def _direct_step_line(cfg, tr, geos, front_end, repeat: int) -> str:
     from bench.learn.loop import new_transform
 
     transform, _fit = new_transform(cfg, tr.image_size)
-    opt = torch.optim.Adam(transform.parameters(), lr=cfg.lr * float(transform.lr_scale))
+    opt = torch.optim.Adam(transform.param_groups(cfg.lr))
     B = min(cfg.batch_size, len(tr))
     batches = [np.arange(i, i + B) for i in range(0, len(tr) - B + 1, B)]
 

@@ -104,7 +104,7 @@ def _stage2_optimisers(probe: TrainingProbe):
     import torch
 
     cfg = probe.trainer.cfg
-    return (torch.optim.Adam(probe.transform.parameters(), lr=cfg.lr * float(probe.transform.lr_scale)),
+    return (torch.optim.Adam(probe.transform.param_groups(cfg.lr)),
             torch.optim.Adam(probe.proxy.parameters(), lr=cfg.proxy_lr))
 
 

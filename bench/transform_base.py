@@ -119,6 +119,17 @@ class LearnedTransform(Transform):
             return o1, o2
         return self.local_stage(o1), self.local_stage(o2)
 
+    def param_groups(self, lr: float) -> list[dict[str, Any]]:
+        """The optimiser's parameter groups for a configured learning rate ``lr``: the
+        transform's own parameters at ``lr * lr_scale``, the local-contrast stage's three
+        scalars (when on) at ``lr * LocalContrast.lr_scale``."""
+        stage = list(self.local_stage.parameters()) if self.local_stage is not None else []
+        own = [p for p in self.parameters() if all(p is not q for q in stage)]
+        groups = [{"params": own, "lr": lr * float(self.lr_scale)}]
+        if stage:
+            groups.append({"params": stage, "lr": lr * LocalContrast.lr_scale})
+        return groups
+
     def stage_summary(self) -> dict[str, Any]:
         """:meth:`summary` values of the local-contrast stage (empty without one)."""
         return {"local_contrast": self.local_stage.summary()} if self.local_stage is not None else {}
@@ -128,7 +139,10 @@ class LearnedTransform(Transform):
 
     @classmethod
     def training_key(cls, conf: dict[str, Any]) -> dict[str, Any]:
-        return dict(conf)
+        key = dict(conf)
+        if conf.get("local_contrast"):  # the stage trains at its own rate
+            key["local_contrast_lr_scale"] = LocalContrast.lr_scale
+        return key
 
     def summary(self) -> dict[str, Any] | None:
         return self.stage_summary() or None
@@ -248,6 +262,11 @@ class LocalContrast(nn.Module):
 
     Shapes: ``(B, 1, H, W)`` in [0, 1] -> ``(B, 1, H, W)`` in (0, 1).
     """
+
+    #: multiplies the configured learning rate for the stage's three scalars (as SumLog's
+    #: ``lr_scale``): at a network's rate they barely moved in an epoch (measured on the
+    #: teacher route for viso2: scale weights 0.333 -> 0.318-0.342, gain 1.047, eps 0.0096)
+    lr_scale: ClassVar[float] = 20.0
 
     def __init__(self, cells: tuple[int, ...] = (8, 16, 32), gain: float = 1.0, eps: float = 0.01) -> None:
         super().__init__()

@@ -323,7 +323,7 @@ class DirectTrainer(TransformTrainer):
         import torch
 
         transform = self.make_transform().to(self.device)
-        opt = torch.optim.Adam(transform.parameters(), lr=self.cfg.lr * float(transform.lr_scale))
+        opt = torch.optim.Adam(transform.param_groups(self.cfg.lr))
         return self.fit(transform, {"t_opt": opt})
 
     def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:

@@ -231,7 +231,7 @@ class Trainer(TransformTrainer):
         self.proxy = proxy
         self.gray_val = float(np.mean(self.val_labels[:, 1]))
         self.train_label_tensor = torch.from_numpy(self.train_labels).float().to(self.device)
-        optimizers = {"t_opt": torch.optim.Adam(transform.parameters(), lr=self.cfg.lr * float(transform.lr_scale)),
+        optimizers = {"t_opt": torch.optim.Adam(transform.param_groups(self.cfg.lr)),
                       "p_opt": torch.optim.Adam(proxy.parameters(), lr=self.cfg.proxy_lr)}
         return self.fit(transform, optimizers, {"proxy_state": proxy})
 
