@@ -81,6 +81,18 @@ class TestLearnedTransformsWithTheStage:
         assert any(float(g.abs().sum()) > 0 for g in stage_grads)
         assert "local_contrast" in (with_stage.summary() or {})
 
+    def test_the_stage_trains_at_its_own_rate(self):
+        t = build_transform("mlp", {"local_contrast": True}, training=True)
+        own, stage = t.param_groups(1e-3)
+        assert own["lr"] == pytest.approx(1e-3 * t.lr_scale) and stage["lr"] == pytest.approx(1e-3 * LocalContrast.lr_scale)
+        assert {id(p) for p in stage["params"]} == {id(p) for p in t.local_stage.parameters()}
+        assert len(own["params"]) + len(stage["params"]) == len(list(t.parameters()))
+        assert [len(g["params"]) for g in build_transform("mlp", {}, training=True).param_groups(1e-3)] == [
+            len(list(build_transform("mlp", {}).parameters()))]
+        # the stage's rate is part of what identifies a trained checkpoint; off, the key is the options
+        assert t.training_key({"local_contrast": True})["local_contrast_lr_scale"] == LocalContrast.lr_scale
+        assert t.training_key({"channels": 8}) == {"channels": 8}
+
     def test_the_stage_follows_the_pair_rescaling(self):
         t = build_transform("sumlog", {"local_contrast": True})
         rgb1, rgb2 = rgb_pair()
