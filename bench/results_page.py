@@ -17,12 +17,14 @@ import platform
 import shlex
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from bench.config import ConfigError, load_toml
+from bench.config import ConfigError, load_toml, merge_conf
+from bench.learn.config import TrainConfig
 from bench.store import atomic_write, git_state
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,10 +33,129 @@ DEFAULT_OUTPUT = ROOT / "docs" / "results.md"
 TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper"}
 
 
+#: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
+#: each a ``bench train`` option: ``name`` the transform, the rest as ``--objective``,
+#: ``--teacher``, ``--preset``, ``--transform-opt``, ``--teacher-opt``, ``--surrogate-opt``.
+RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str,
+                                  "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How a learned column of the page is trained: the ``bench train`` options that
+    ``docs/results.toml`` gives it (a bare learned name: the defaults, as ``bench run``
+    trains it). Options hold the given keys only: a transform's folder is keyed by them."""
+
+    name: str
+    objective: str = "proxy"
+    teacher: str | None = None
+    preset: str = "quick"
+    transform_opt: dict[str, Any] = field(default_factory=dict)
+    teacher_opt: dict[str, Any] = field(default_factory=dict)
+    surrogate_opt: dict[str, Any] = field(default_factory=dict)
+
+
+def _option_value(value: Any) -> str:
+    """A recipe option as ``KEY=VALUE`` writes it (:func:`bench.config.parse_value` reads it back)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return ",".join(_option_value(v) for v in value)
+    return str(value)
+
+
+def _options(opts: dict[str, Any]) -> str:
+    return " ".join(f"{k}={_option_value(v)}" for k, v in sorted(opts.items()))
+
+
+def learned_label(recipe: Recipe, trained_on: str | None = None) -> str:
+    """A learned column's label, saying what ran: the transform and its options (``+lc``:
+    the local-contrast stage), the objective and its teacher, the preset, and the training
+    dataset when it is not the evaluated one, e.g. ``sumlog-e+lc (direct via
+    kornia-dense-sift max_features=1000, cpu)``."""
+    opts = dict(recipe.transform_opt)
+    name = recipe.name + ("+lc" if opts.get("local_contrast") is True else "")
+    if opts.get("local_contrast") is True:
+        del opts["local_contrast"]
+    if opts:
+        name += f"[{_options(opts)}]"
+    trainer = recipe.objective
+    if recipe.teacher:
+        trainer += f" via {recipe.teacher}" + (f" {_options(recipe.teacher_opt)}" if recipe.teacher_opt else "")
+    if recipe.surrogate_opt:
+        trainer += f" surrogate {_options(recipe.surrogate_opt)}"
+    parts = [trainer, recipe.preset] + ([f"trained on {trained_on}"] if trained_on else [])
+    return f"{name} ({', '.join(parts)})"
+
+
+def _checked_options(given: Any, default: dict, ranges: dict, choices: dict, where: str) -> dict[str, Any]:
+    """``given`` coerced by :func:`bench.config.merge_conf` (unknown keys refused), given keys only."""
+    if not isinstance(given, dict):
+        raise ConfigError(f"{where}: expected an inline table of options, e.g. {{ key = value }}; got {given!r}")
+    merged = merge_conf(default, given, where, ranges, choices)
+    return {k: merged[k] for k in given}
+
+
+def _recipe(entry: Any, where: str) -> str | Recipe:
+    """A ``transforms`` entry: a fixed transform's name, else the learned column's :class:`Recipe`."""
+    from bench.learn.config import OBJECTIVES, PRESETS, SURROGATE_CONF
+    from bench.plugins import differentiable_matcher_class, learned_transform_class, transform_class
+
+    if isinstance(entry, str):
+        try:
+            trainable = transform_class(entry).trainable
+        except (ConfigError, KeyError, LookupError) as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+        return Recipe(entry) if trainable else entry
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: expected a transform name or an inline table {{ name = ..., ... }}; got {entry!r}")
+    unknown = set(entry) - set(RECIPE_FIELDS)
+    if unknown:
+        raise ConfigError(f"{where}: unknown fields {sorted(unknown)}; allowed: {sorted(RECIPE_FIELDS)}")
+    if "name" not in entry:
+        raise ConfigError(f"{where}: field 'name' is missing (the learned transform, e.g. name = \"sumlog-e\")")
+    for key, kind in RECIPE_FIELDS.items():
+        if key in entry and not isinstance(entry[key], kind):
+            raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a"
+                              f"{'string' if kind is str else 'n inline table'}")
+    try:
+        cls = learned_transform_class(entry["name"])
+    except (ConfigError, KeyError, LookupError) as exc:
+        raise ConfigError(f"{where}: field 'name': {exc}") from None
+    objective, preset = entry.get("objective", "proxy"), entry.get("preset", "quick")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"{where}: field 'objective' is {objective!r}; expected one of {', '.join(OBJECTIVES)}")
+    if preset not in PRESETS:
+        raise ConfigError(f"{where}: field 'preset' is {preset!r}; expected one of {', '.join(sorted(PRESETS))}")
+    teacher = entry.get("teacher")
+    if objective != "direct" and ("teacher" in entry or "teacher_opt" in entry or "surrogate_opt" in entry):
+        raise ConfigError(f"{where}: fields 'teacher', 'teacher_opt' and 'surrogate_opt' are options of the direct "
+                          "objective; add objective = \"direct\"")
+    if "teacher_opt" in entry and teacher is None:
+        raise ConfigError(f"{where}: field 'teacher_opt' without a 'teacher'")
+    teacher_opt: dict[str, Any] = {}
+    if teacher is not None:
+        try:
+            tcls = differentiable_matcher_class(teacher)
+        except (ConfigError, KeyError, LookupError) as exc:
+            raise ConfigError(f"{where}: field 'teacher': {exc}") from None
+        teacher_opt = _checked_options(entry.get("teacher_opt", {}), tcls.default_conf, tcls.conf_ranges,
+                                       tcls.conf_choices, f"{where}: field 'teacher_opt'")
+    return Recipe(
+        name=entry["name"], objective=objective, teacher=teacher, preset=preset, teacher_opt=teacher_opt,
+        transform_opt=_checked_options(entry.get("transform_opt", {}), cls.default_conf, cls.conf_ranges,
+                                       cls.conf_choices, f"{where}: field 'transform_opt'"),
+        surrogate_opt=_checked_options(entry.get("surrogate_opt", {}), SURROGATE_CONF, {}, {},
+                                       f"{where}: field 'surrogate_opt'"),
+    )
+
+
 def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
+    """The ``[[table]]`` entries, each with ``columns``: its ``transforms`` parsed (:func:`_recipe`)."""
     tables = config.get("table")
     if not isinstance(tables, list) or not tables:
         raise ConfigError(f"{path}: no [[table]] entries; each needs heading, dataset, matcher, transforms")
+    out = []
     for i, t in enumerate(tables):
         unknown = set(t) - TABLE_FIELDS
         if unknown:
@@ -42,15 +163,148 @@ def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
         for key in ("heading", "dataset", "matcher", "transforms"):
             if key not in t:
                 raise ConfigError(f"{path}: table[{i}] is missing '{key}'")
-        if "gray" not in t["transforms"]:
+        if not isinstance(t["transforms"], list) or not t["transforms"]:
+            raise ConfigError(f"{path}: table[{i}] field 'transforms': expected a list of transform names or recipes")
+        columns = [_recipe(e, f"{path}: table[{i}] transforms[{j}]") for j, e in enumerate(t["transforms"])]
+        if "gray" not in columns:
             raise ConfigError(f"{path}: table[{i}] must include 'gray' (the ratios are to Gray)")
-    return tables
+        out.append({**t, "columns": columns})
+    return out
 
 
-def run_command(table: dict, transform: str) -> str:
+def _command_options(flag: str, opts: dict[str, Any]) -> str:
+    return "".join(f" {flag} {shlex.quote(f'{k}={_option_value(v)}')}" for k, v in sorted(opts.items()))
+
+
+def run_command(table: dict, transform: str, transform_opt: dict[str, Any] | None = None,
+                weights: Path | None = None) -> str:
     """The ``bench run`` command line that produces one column of ``table``."""
-    return (f"python -m bench run --dataset {shlex.quote(table['dataset'])} --matcher {shlex.quote(table['matcher'])} "
-            f"--transform {shlex.quote(transform)}")
+    cmd = (f"python -m bench run --dataset {shlex.quote(table['dataset'])} --matcher {shlex.quote(table['matcher'])} "
+           f"--transform {shlex.quote(transform)}" + _command_options("--transform-opt", transform_opt or {}))
+    return cmd + (f" --weights {_shell_path(weights)}" if weights is not None else "")
+
+
+def train_command(recipe: Recipe, matcher: str, dataset: str) -> str:
+    """The ``bench train`` command line that trains ``recipe``'s checkpoint for ``matcher`` on ``dataset``."""
+    cmd = (f"python -m bench train --dataset {shlex.quote(dataset)} --matcher {shlex.quote(matcher)} "
+           f"--transform {shlex.quote(recipe.name)}")
+    if recipe.objective != "proxy":
+        cmd += f" --objective {recipe.objective}"
+    if recipe.teacher:
+        cmd += f" --teacher {shlex.quote(recipe.teacher)}" + _command_options("--teacher-opt", recipe.teacher_opt)
+    cmd += _command_options("--surrogate-opt", recipe.surrogate_opt)
+    if recipe.preset != "quick":
+        cmd += f" --preset {recipe.preset}"
+    return cmd + _command_options("--transform-opt", recipe.transform_opt)
+
+
+def _shell_path(path: Path) -> str:
+    """``path`` for a command line: under the cache as ``"${BENCH_CACHE:-$HOME/.cache/matchbench}/..."``
+    (where ``bench train`` puts it on any machine), else quoted as it is."""
+    from bench.datasets import cache_dir
+
+    try:
+        rel = Path(path).resolve().relative_to(cache_dir().resolve())
+    except ValueError:
+        return shlex.quote(str(path))
+    return f'"${{BENCH_CACHE:-$HOME/.cache/matchbench}}/{rel.as_posix()}"'
+
+
+@dataclass
+class Trained:
+    """A learned column's checkpoint and how it was trained, for the page."""
+
+    recipe: Recipe
+    best: Path
+    train_dataset: str  # as `bench train --dataset` takes it
+    train_split: str
+    label: str
+    seconds_now: float  # spent training it during this build (0 when reused)
+    reused: bool
+
+
+def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_split: str,
+                 workers: int | None) -> TrainConfig:
+    """The :class:`TrainConfig` of ``recipe`` for ``matcher`` on ``train_ds``'s ``train_split``."""
+    return TrainConfig(transform=recipe.name, matcher=matcher, transform_conf=dict(recipe.transform_opt),
+                       dataset=str(train_ds.spec_path), train_split=train_split, test_split=test_split,
+                       preset=recipe.preset, objective=recipe.objective, teacher=recipe.teacher,
+                       teacher_conf=dict(recipe.teacher_opt), surrogate_conf=dict(recipe.surrogate_opt),
+                       workers=workers)
+
+
+def checkpoint_path(cfg: TrainConfig, train_ds) -> Path:
+    """Where :func:`bench.learn.trainer.train` puts ``cfg``'s ``best.pt`` (the file may not
+    exist): :func:`bench.learn.find.expected_checkpoint` with the direct objective's fields,
+    which it does not take. :func:`learned_column` checks that training returns this path."""
+    from bench.learn.paths import dataset_id, model_dir, resolve_matcher_conf, transform_dir
+
+    cfg = cfg.resolved()
+    cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
+    if cfg.teacher is not None:
+        cfg.teacher_conf = resolve_matcher_conf(cfg.teacher, cfg.teacher_conf, cfg.seed)
+    return transform_dir(cfg, model_dir(cfg, dataset_id(train_ds))) / "best.pt"
+
+
+def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_missing: bool) -> Trained:
+    """Train ``recipe`` for the table's matcher (or reuse its finished checkpoint) on the
+    training split that ``bench run`` would choose for ``ds``'s test split
+    (:func:`bench.learn.find.training_dataset`); without ``run_missing`` only a finished
+    checkpoint is accepted."""
+    from bench.learn.find import is_finished, training_dataset
+    from bench.learn.trainer import train
+
+    def log(message: str) -> None:
+        print(message, file=sys.stderr)
+
+    train_ds, train_split, test_split = training_dataset(ds, None, "test", log)
+    cfg = train_config(recipe, table["matcher"], train_ds, train_split, test_split, workers)
+    expected = checkpoint_path(cfg, train_ds)
+    reused = is_finished(expected)
+    command = train_command(recipe, table["matcher"], table["dataset"] if train_ds is ds else train_ds.name)
+    seconds = 0.0
+    if not reused and not run_missing:
+        raise ConfigError(f"no finished checkpoint for the column {learned_label(recipe)} ({expected}); train it with "
+                          f"`{command}`, or run without --no-run")
+    if run_missing:
+        t0 = time.monotonic()
+        best = train(cfg, dataset=train_ds, eval_pairs=ds.pairs("test"), log=log)
+        seconds = 0.0 if reused else time.monotonic() - t0
+        if Path(best).resolve() != expected.resolve():
+            raise RuntimeError(f"training returned {best}, not {expected}: bench.results_page.checkpoint_path no longer "
+                               "agrees with bench.learn.paths; make them agree")
+    trained_on = train_ds.name if train_ds.name != ds.name else None
+    return Trained(recipe, expected, table["dataset"] if train_ds is ds else train_ds.name, train_split,
+                   learned_label(recipe, trained_on), seconds, reused)
+
+
+def training_record(trained: Trained, matcher: str) -> str:
+    """One line of the page on how a learned column's checkpoint was made."""
+    from bench.learn.checkpoint import checkpoint_meta
+
+    r = trained.recipe
+    meta = checkpoint_meta(trained.best)
+    git = meta.get("git") or {}
+    commit = (f"`{git['commit'][:12]}`{' (uncommitted changes)' if git.get('dirty') else ''}"
+              if git.get("commit") else "not recorded (the checkpoint predates meta.git)")
+    history = trained.best.parent / "history.json"
+    rows = json.loads(history.read_text()) if history.is_file() else []
+    epochs = [row for row in rows if "seconds" in row]
+    took = (f"{sum(row['seconds'] for row in epochs) / 60:.1f} min over {len(epochs)} epochs (history.json)"
+            if epochs else "not recorded (no history.json epochs)")
+    if r.objective == "proxy":
+        took += ", besides the stage-1 proxy it shares with other transforms"
+    how = f"objective {r.objective}"
+    if r.teacher:
+        how += (f" through teacher {r.teacher}" + (f" ({_options(r.teacher_opt)})" if r.teacher_opt else "")
+                + f", best epoch on {matcher}'s real validation inliers")
+    if r.surrogate_opt:
+        how += f", surrogate {_options(r.surrogate_opt)}"
+    opts = f", transform options {_options(r.transform_opt)}" if r.transform_opt else ""
+    when = "reused: trained before this build" if trained.reused else f"trained in this build ({trained.seconds_now / 60:.1f} min)"
+    return (f"- `{trained.label}`: {r.name}{opts}, {how}, preset {r.preset}, seed {meta.get('seed', '?')}; trained on "
+            f"`{trained.train_dataset}` split `{trained.train_split}` (epoch {meta.get('epoch', '?')} chosen) at commit "
+            f"{commit}; training took {took}; {when}.")
 
 
 def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
@@ -65,25 +319,53 @@ def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
     return render(cells, cells.map(lambda _: False), "md", "Mean inliers relative to Gray (same pairs, same matcher)")
 
 
-def build_table(table: dict, results: Path, workers: int | None, run_missing: bool) -> str:
+def _newest_run(results: Path, ds_name: str, table: dict, transform: str, weights: Path | None) -> Path | None:
+    """The newest finished run folder of one column (of ``weights``, for a learned one)."""
+    found = sorted(results.glob(f"{ds_name}-{table['matcher']}-{transform}-*"), key=lambda p: p.stat().st_mtime)
+    if weights is not None:
+        def of_weights(d: Path) -> bool:
+            if not (d / "config.toml").is_file():
+                return False
+            held = (load_toml(d / "config.toml").get("transform", {}).get("weights") or {}).get("path")
+            return bool(held) and Path(held).resolve() == weights.resolve()
+
+        found = [d for d in found if of_weights(d)]
+    return found[-1] if found else None
+
+
+def build_table(table: dict, results: Path, workers: int | None, run_missing: bool) -> tuple[str, float]:
+    """The page's section for one table, and the seconds spent training for it."""
+    from bench.datasets import load_dataset
     from bench.evaluate import run
     from bench.report import load_run, tables
 
+    ds = load_dataset(table["dataset"])
     dirs: list[Path] = []
-    for transform in table["transforms"]:
+    labels: list[str | None] = []
+    trained: list[Trained] = []
+    commands: list[str] = []
+    for column in table["columns"]:
+        learned = learned_column(column, table, ds, workers, run_missing) if isinstance(column, Recipe) else None
+        name = column.name if isinstance(column, Recipe) else column
+        opts = column.transform_opt if isinstance(column, Recipe) else {}
+        weights = learned.best if learned else None
+        if learned:
+            trained.append(learned)
+            commands.append(train_command(column, table["matcher"], learned.train_dataset))
+        commands.append(run_command(table, name, opts, weights))
         if run_missing:
-            df = run(table["matcher"], transform, table["dataset"], out=results, workers=workers, progress=False,
-                     no_train=False)
+            df = run(table["matcher"], name, ds, out=results, workers=workers, progress=False, no_train=True,
+                     weights=str(weights) if weights else None, transform_conf=dict(opts))
             dirs.append(Path(df.attrs["run_dir"]))
         else:
-            found = sorted(results.glob(f"{table['dataset']}-{table['matcher']}-{transform}-*"),
-                           key=lambda p: p.stat().st_mtime)
-            if not found:
-                raise ConfigError(f"no run folder for {run_command(table, transform)} under {results}; "
+            found = _newest_run(results, ds.name, table, name, weights)
+            if found is None:
+                raise ConfigError(f"no run folder for {run_command(table, name, opts, weights)} under {results}; "
                                   "run without --no-run to create it")
-            dirs.append(found[-1])
+            dirs.append(found)
+        labels.append(learned.label if learned else None)
     loaded = [load_run(d) for d in dirs]
-    runs = [(label, pairs) for label, _, pairs in loaded]
+    runs = [(label or run_label, pairs) for label, (run_label, _, pairs) in zip(labels, loaded)]
     commits, reused, total = [], 0, 0
     for d in dirs:
         prov = json.loads((d / "provenance.json").read_text())
@@ -91,28 +373,35 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
         commits.append(f"{git.get('commit', 'unknown')[:12]}{' (dirty)' if git.get('dirty') else ''}")
         reused += int(prov.get("pairs_reused", 0))
         total += int(prov.get("pairs_reused", 0)) + int(prov.get("pairs_evaluated", 0))
-    cmd_runs = "\n".join(run_command(table, t) for t in table["transforms"])
     cmd_table = "python -m bench table " + " ".join(shlex.quote(str(d.relative_to(results.parent)) if d.is_relative_to(results.parent) else str(d)) for d in dirs)
     parts = [f"## {table['heading']}\n"]
     if table.get("text"):
         parts.append(table["text"].strip() + "\n")
     parts.append(tables(runs, "md"))
     parts.append(ratios_to_gray(runs))
+    if trained:
+        parts.append("How the learned columns were trained (the evaluation pairs and protocol are the other "
+                     "columns'):\n\n" + "\n".join(training_record(t, table["matcher"]) for t in trained) + "\n")
     if table.get("paper"):
         parts.append("The paper's figures for comparison (Clement et al., RA-L 2020):\n\n" + table["paper"].strip() + "\n")
     # A run folder is keyed by its config, not by the code: pairs reused from an earlier
     # run were computed by whatever commit wrote them, so say how many there are.
     reuse = f"; {reused} of {total} pairs reused from earlier runs of the same configs" if reused else ""
     parts.append("Produced by (runs at commit " + ", ".join(sorted(set(commits))) + reuse + "):\n\n```bash\n"
-                 + cmd_runs + "\n" + cmd_table + "\n```\n")
-    return "\n".join(parts)
+                 + "\n".join(commands) + "\n" + cmd_table + "\n```\n")
+    return "\n".join(parts), sum(t.seconds_now for t in trained)
 
 
 def build_page(config_path: Path, results: Path, workers: int | None, run_missing: bool) -> str:
+    t0 = time.monotonic()
     config = load_toml(config_path)
     tables = _tables(config, config_path)
     git = git_state()
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    built = [build_table(t, results, workers, run_missing) for t in tables]
+    body = [text for text, _ in built]
+    training = sum(seconds for _, seconds in built)
+    took = time.monotonic() - t0
     head = [
         "# Results",
         "",
@@ -123,10 +412,13 @@ def build_page(config_path: Path, results: Path, workers: int | None, run_missin
          f"on {platform.machine()} ({platform.python_implementation()} {platform.python_version()}) by "
          "`make results`."),
         "",
+        (f"This page took {took / 60:.1f} min to generate, of which {training / 60:.1f} min training"
+         + (" (--no-run: existing run folders and checkpoints read, nothing run)." if not run_missing else
+            " (finished runs and checkpoints are reused, so a rebuild takes less than a first build).")),
+        "",
     ]
     if config.get("intro"):
         head += [config["intro"].strip(), ""]
-    body = [build_table(t, results, workers, run_missing) for t in tables]
     tail = [config["outro"].strip() + "\n"] if config.get("outro") else []
     return "\n".join(head) + "\n" + "\n".join(body) + ("\n" + "\n".join(tail) if tail else "")
 
