@@ -87,7 +87,7 @@ RECIPE = ('{ name = "sumlog-e", objective = "direct", teacher = "kornia-dense-si
 LABEL = "sumlog-e+lc (direct via kornia-dense-sift max_features=300, cpu)"
 
 
-def tiny_spec(folder: Path, size: str = "48x160") -> Path:
+def tiny_spec(folder: Path, size: str = "96x320") -> Path:
     """synth-tiny at ``size``: the same renders, small enough to train and match in seconds."""
     spec = folder / "synth-tiny-small.toml"
     spec.write_text(SYNTH_TINY_SPEC.read_text().replace('resize = "192x640"', f'resize = "{size}"'))
@@ -188,6 +188,19 @@ class TestLearnedColumns:
         (run_dir,) = (learned_page["root"] / "results").glob("synth-tiny-orb-sumlog-e-*")
         _, config, _ = load_run(run_dir)
         assert config["transform"]["weights"]["path"] == str(best) and config["transform"]["conf"]["local_contrast"]
+
+    def test_the_learned_columns_cells_are_its_runs_means(self, learned_page):
+        means = {}
+        for t in ("gray", "sumlog-e"):
+            (run_dir,) = (learned_page["root"] / "results").glob(f"synth-tiny-orb-{t}-*")
+            means[t] = pd.read_csv(run_dir / "pairs.csv").groupby("conditions")["inliers"].mean()
+        assert means["gray"]["clone-overcast"] > 15  # numbers a wrong column would not reproduce
+        text = learned_page["first"]
+        row = next(ln for ln in text.splitlines() if ln.startswith("| route1 / clone-overcast | 3 |"))
+        assert row.split("|")[4].strip().strip("*").split(" ")[0] == f"{means['sumlog-e']['clone-overcast']:.0f}"
+        ratio = next(ln for ln in text.splitlines() if ln.startswith("| route1 / clone-overcast |") and ln.endswith("x |"))
+        want = means["sumlog-e"]["clone-overcast"] / means["gray"]["clone-overcast"]
+        assert ratio.split("|")[2].strip() == f"{want:.2f}x"
 
     def test_the_page_labels_the_column_with_what_ran_and_records_its_training(self, learned_page):
         text = learned_page["first"]
@@ -300,7 +313,7 @@ def test_a_recipe_trains_for_real_and_the_page_reports_it(tmp_path, bench_cache,
     tiny = {**learn_config.PRESETS["cpu"], "epochs": 1, "batch_size": 2, "lr": 1e-2, "max_train_pairs": 2,
             "max_val_pairs": 3, "max_fidelity_pairs": 2}
     monkeypatch.setitem(learn_config.PRESETS, "cpu", tiny)
-    spec = tiny_spec(tmp_path)
+    spec = tiny_spec(tmp_path, "48x160")
     column = ('{ name = "sumlog", objective = "direct", teacher = "kornia-dense-sift", '
               'teacher_opt = { max_features = 150, device = "cpu" }, preset = "cpu" }')
     (tmp_path / "results.toml").write_text(learned_config(spec, column))
