@@ -6,7 +6,14 @@ table this module runs the missing runs through :func:`bench.evaluate.run` (fini
 run folders are reused by the run store), merges them with :func:`bench.report.tables`
 (the Tables I and II of ``bench table``), adds each transform's mean inliers as a ratio
 to Gray's (a table of the same module), and writes the page with the
-commit, the commands and the machine that produced every table.
+commit, the commands and the machine that produced every table, and how long it took.
+
+A learned column is a :class:`Recipe` (the ``bench train`` options that make its
+checkpoint): it is trained by :func:`bench.learn.trainer.train` on the training split
+``bench run`` would choose (:func:`bench.learn.find.training_dataset`), which returns
+at once when that checkpoint is finished, then evaluated with those weights; the page
+says what trained it (:func:`training_record`) under a label saying what ran
+(:func:`learned_label`).
 """
 
 from __future__ import annotations
@@ -429,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="page to write (default docs/results.md)")
     p.add_argument("--results", type=Path, default=ROOT / "results", help="run folders (default results/)")
     p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--no-run", action="store_true", help="only read existing run folders (newest per column)")
+    p.add_argument("--no-run", action="store_true",
+                   help="only read existing run folders (newest per column) and finished checkpoints; train nothing")
     args = p.parse_args(argv)
     try:
         text = build_page(args.config, args.results.resolve(), args.workers, not args.no_run)

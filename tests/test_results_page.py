@@ -281,6 +281,19 @@ class TestLearnedColumns:
         assert "besides the stage-1 proxy" in record  # a proxy-objective column's time leaves out stage 1
 
 
+def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, capsys, synth_tiny):
+    spec = tiny_spec(tmp_path)
+    config = tmp_path / "results.toml"
+    config.write_text(learned_config(spec).replace(f'["gray", {RECIPE}]', f'[{RECIPE}, "gray"]'))
+    rc = results_page.main(["--config", str(config), "--output", str(tmp_path / "p.md"), "--results", str(tmp_path),
+                            "--no-run"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"no finished checkpoint for the column {LABEL}" in err, err
+    assert (f"train it with `python -m bench train --dataset {spec} --matcher orb --transform sumlog-e --objective "
+            "direct --teacher kornia-dense-sift") in err
+    assert not (tmp_path / "p.md").exists()
+
+
 @pytest.mark.parametrize(("column", "error"), [
     ('{ name = "sumlog-e", epochs = 1 }', "transforms[1]: unknown fields ['epochs']"),
     ('{ objective = "direct" }', "transforms[1]: field 'name' is missing"),
