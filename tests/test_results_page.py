@@ -158,8 +158,8 @@ def learned_page(tmp_path_factory, bench_cache, synth_tiny):
         assert results_page.main([*args, "--output", str(root / "first.md")]) == 0
         first_runs = list(runs)
         assert results_page.main([*args, "--output", str(root / "second.md")]) == 0
-        yield {"root": root, "spec": spec, "args": args, "fake": fake, "runs": first_runs,
-               "first": (root / "first.md").read_text(), "second": (root / "second.md").read_text()}
+    return {"root": root, "spec": spec, "args": args, "fake": fake, "runs": first_runs,
+            "first": (root / "first.md").read_text(), "second": (root / "second.md").read_text()}
 
 
 class TestLearnedColumns:
@@ -284,13 +284,14 @@ class TestLearnedColumns:
 def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, capsys, synth_tiny):
     spec = tiny_spec(tmp_path)
     config = tmp_path / "results.toml"
-    config.write_text(learned_config(spec).replace(f'["gray", {RECIPE}]', f'[{RECIPE}, "gray"]'))
+    recipe = RECIPE.replace("max_features = 300", "max_features = 301")  # a checkpoint no other test makes
+    config.write_text(learned_config(spec).replace(f'["gray", {RECIPE}]', f'[{recipe}, "gray"]'))
     rc = results_page.main(["--config", str(config), "--output", str(tmp_path / "p.md"), "--results", str(tmp_path),
                             "--no-run"])
     err = capsys.readouterr().err
-    assert rc == 2 and f"no finished checkpoint for the column {LABEL}" in err, err
+    assert rc == 2 and f"no finished checkpoint for the column {LABEL.replace('300', '301')}" in err, err
     assert (f"train it with `python -m bench train --dataset {spec} --matcher orb --transform sumlog-e --objective "
-            "direct --teacher kornia-dense-sift") in err
+            "direct --teacher kornia-dense-sift --teacher-opt max_features=301") in err
     assert not (tmp_path / "p.md").exists()
 
 
