@@ -175,6 +175,10 @@ def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
         columns = [_recipe(e, f"{path}: table[{i}] transforms[{j}]") for j, e in enumerate(t["transforms"])]
         if "gray" not in columns:
             raise ConfigError(f"{path}: table[{i}] must include 'gray' (the ratios are to Gray)")
+        labels = [learned_label(c) if isinstance(c, Recipe) else c for c in columns]
+        twice = sorted({lab for lab in labels if labels.count(lab) > 1})
+        if twice:
+            raise ConfigError(f"{path}: table[{i}] lists {', '.join(twice)} more than once; each column once")
         out.append({**t, "columns": columns})
     return out
 
@@ -265,14 +269,14 @@ def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_mis
         print(message, file=sys.stderr)
 
     train_ds, train_split, test_split = training_dataset(ds, None, "test", log)
+    dataset_arg = table["dataset"] if train_ds is ds else train_ds.name  # as `bench train --dataset` takes it
     cfg = train_config(recipe, table["matcher"], train_ds, train_split, test_split, workers)
     expected = checkpoint_path(cfg, train_ds)
     reused = is_finished(expected)
-    command = train_command(recipe, table["matcher"], table["dataset"] if train_ds is ds else train_ds.name)
     seconds = 0.0
     if not reused and not run_missing:
         raise ConfigError(f"no finished checkpoint for the column {learned_label(recipe)} ({expected}); train it with "
-                          f"`{command}`, or run without --no-run")
+                          f"`{train_command(recipe, table['matcher'], dataset_arg)}`, or run without --no-run")
     if run_missing:
         t0 = time.monotonic()
         best = train(cfg, dataset=train_ds, eval_pairs=ds.pairs("test"), log=log)
@@ -281,8 +285,7 @@ def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_mis
             raise RuntimeError(f"training returned {best}, not {expected}: bench.results_page.checkpoint_path no longer "
                                "agrees with bench.learn.paths; make them agree")
     trained_on = train_ds.name if train_ds.name != ds.name else None
-    return Trained(recipe, expected, table["dataset"] if train_ds is ds else train_ds.name, train_split,
-                   learned_label(recipe, trained_on), seconds, reused)
+    return Trained(recipe, expected, dataset_arg, train_split, learned_label(recipe, trained_on), seconds, reused)
 
 
 def training_record(trained: Trained, matcher: str) -> str:
@@ -308,9 +311,12 @@ def training_record(trained: Trained, matcher: str) -> str:
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
     opts = f", transform options {_options(r.transform_opt)}" if r.transform_opt else ""
+    epoch = meta.get("epoch")
+    chosen = ("best epoch 0: the warm start, no epoch beat it on validation" if epoch == 0
+              else f"best epoch {epoch if epoch is not None else 'not recorded'}")
     when = "reused: trained before this build" if trained.reused else f"trained in this build ({trained.seconds_now / 60:.1f} min)"
     return (f"- `{trained.label}`: {r.name}{opts}, {how}, preset {r.preset}, seed {meta.get('seed', '?')}; trained on "
-            f"`{trained.train_dataset}` split `{trained.train_split}` (epoch {meta.get('epoch', '?')} chosen) at commit "
+            f"`{trained.train_dataset}` split `{trained.train_split}` ({chosen}) at commit "
             f"{commit}; training took {took}; {when}.")
 
 

@@ -211,7 +211,7 @@ class TestLearnedColumns:
         assert "best epoch on orb's real validation inliers" in record and "preset cpu" in record
         assert "transform options local_contrast=true" in record
         assert f"trained on `{learned_page['spec']}` split `train`" in record
-        assert "at commit `0123456789ab`" in record
+        assert "at commit `0123456789ab`" in record and "(best epoch 2)" in record
         assert "2.0 min over 2 epochs (history.json)" in record  # 30 s + 90 s; epoch 0 is the start
         assert "trained in this build" in record
         assert re.search(r"This page took \d+\.\d min to generate, of which \d+\.\d min training", text)
@@ -274,10 +274,12 @@ class TestLearnedColumns:
         copy.parent.mkdir()
         obj = load_checkpoint(best)
         obj["meta"].pop("git")
+        obj["meta"]["epoch"] = 0
         torch_save_atomic(obj, copy)
         record = training_record(Trained(Recipe("sumlog-e"), copy, "synth", "train", "sumlog-e (proxy, quick)", 0.0,
                                          True), "orb")
         assert "at commit not recorded" in record and "not recorded (no history.json epochs)" in record
+        assert "best epoch 0: the warm start, no epoch beat it" in record
         assert "besides the stage-1 proxy" in record  # a proxy-objective column's time leaves out stage 1
 
 
@@ -308,13 +310,14 @@ def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, ca
      "field 'teacher_opt' option 'max_features': expected int"),
     ('{ name = "sumlog-e", transform_opt = 3 }', "field 'transform_opt' is 3; expected an inline table"),
     ('"no-such-transform"', "transforms[1]: "),
+    ('{ name = "sumlog-e", preset = "quick" }, "sumlog-e"', "lists sumlog-e (proxy, quick) more than once"),
 ])
 def test_bad_recipes_are_refused_naming_the_file_table_and_field(tmp_path, capsys, column, error):
     config = tmp_path / "results.toml"
     config.write_text(learned_config(Path("synth-tiny"), column))
     rc = results_page.main(["--config", str(config), "--output", str(tmp_path / "p.md"), "--results", str(tmp_path)])
     err = capsys.readouterr().err
-    assert rc == 2 and f"{config}: table[0] " in err and error in err, err
+    assert rc == 2 and f"{config}: table[0]" in err and error in err, err
     assert not (tmp_path / "p.md").exists()
 
 
