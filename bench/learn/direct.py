@@ -392,13 +392,10 @@ def tune_surrogate(cfg, grid: list[dict[str, Any]], dataset=None, log=print) -> 
     """:meth:`DirectTrainer.surrogate_grid` for ``cfg`` (its dataset's validation pairs);
     ``bench train --objective direct --surrogate-grid KEY=V1,V2,...``."""
     from bench.learn.pairsets import load_pairsets
-    from bench.learn.paths import resolve_matcher_conf
+    from bench.learn.paths import resolved_training_config
 
-    cfg = cfg.resolved()
-    cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
     differentiable_matcher_class(cfg.teacher or cfg.matcher)
-    if cfg.teacher is not None:
-        cfg.teacher_conf = resolve_matcher_conf(cfg.teacher, cfg.teacher_conf, cfg.seed)
+    cfg = resolved_training_config(cfg)
     ds, tr, va, he = load_pairsets(cfg, dataset)
     trainer = DirectTrainer(cfg, ds, tr, va, he, {"name": ds.name, "id": "tuning"}, Path("."), log)
     try:

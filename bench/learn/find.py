@@ -10,7 +10,7 @@ from bench.config import ConfigError
 from bench.learn.checkpoint import checkpoint_transform, load_checkpoint
 from bench.learn.config import TrainConfig
 from bench.learn.pairsets import assert_disjoint, training_split_pairs
-from bench.learn.paths import dataset_id, model_dir, resolve_matcher_conf, transform_dir
+from bench.learn.paths import best_checkpoint, dataset_id
 from bench.learn.trainer import train
 
 #: Where a transform evaluated on a dataset without a ``train`` split is trained.
@@ -47,9 +47,8 @@ def expected_checkpoint(transform_name: str, matcher_name: str, matcher_conf: di
     """Where :func:`~bench.learn.trainer.train` puts ``best.pt`` for this combination
     (``dataset``: the training dataset; the file may not exist)."""
     cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=matcher_conf or {},
-                      transform_conf=transform_conf or {}, preset=preset, seed=seed, train_split=train_split).resolved()
-    cfg.matcher_conf = resolve_matcher_conf(matcher_name, cfg.matcher_conf, seed)
-    return transform_dir(cfg, model_dir(cfg, dataset_id(_dataset(dataset)))) / "best.pt"
+                      transform_conf=transform_conf or {}, preset=preset, seed=seed, train_split=train_split)
+    return best_checkpoint(cfg, dataset_id(_dataset(dataset)))
 
 
 def is_finished(best: Path) -> bool:

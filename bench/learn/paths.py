@@ -37,6 +37,24 @@ def resolve_matcher_conf(name: str, conf: dict[str, Any] | None, seed: int = 0) 
     return dict(build_matcher(name, seed, conf).conf)
 
 
+def resolved_training_config(cfg):
+    """``cfg`` as training runs it: the preset's schedule filled in
+    (:meth:`~bench.learn.config.TrainConfig.resolved`) and the matcher's and teacher's
+    full confs (defaults merged), which key its folder."""
+    cfg = cfg.resolved()
+    cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
+    if cfg.teacher is not None:
+        cfg.teacher_conf = resolve_matcher_conf(cfg.teacher, cfg.teacher_conf, cfg.seed)
+    return cfg
+
+
+def best_checkpoint(cfg, ds_id: str) -> Path:
+    """Where training ``cfg`` on the dataset ``ds_id`` (:func:`dataset_id`) puts its
+    ``best.pt`` (the file may not exist yet)."""
+    cfg = resolved_training_config(cfg)
+    return transform_dir(cfg, model_dir(cfg, ds_id)) / "best.pt"
+
+
 def dataset_id(ds) -> str:
     """``<name>-<hash>`` of a dataset's identity (:meth:`bench.datasets.Dataset.identity`:
     where the spec and data lie excluded, so moving them keeps the checkpoints)."""

@@ -36,7 +36,7 @@ from bench.learn.paths import (
     model_dir,
     proxy_dir,
     proxy_schedule,
-    resolve_matcher_conf,
+    resolved_training_config,
     transform_dir,
 )
 from bench.plugins import differentiable_matcher_class, learned_transform_class, resolve_device
@@ -360,7 +360,9 @@ def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet]
     cfg = cfg.resolved()
     plan_workers(cfg.workers, 1)  # a bad --workers fails now, before any data is loaded
     learned_transform_class(cfg.transform)  # a fixed transform is refused before any data is rendered or loaded
-    cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
+    if cfg.objective == "direct":
+        differentiable_matcher_class(cfg.teacher or cfg.matcher)  # before any data is loaded
+    cfg = resolved_training_config(cfg)
     seed_all(cfg.seed)
     if cfg.device in ("auto", "cpu") and not torch.cuda.is_available():
         # Every core for the network: the label workers' bursts (a few hundred ms of
@@ -370,10 +372,6 @@ def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet]
         from bench.executor import default_workers
 
         torch.set_num_threads(default_workers())
-    if cfg.objective == "direct":
-        differentiable_matcher_class(cfg.teacher or cfg.matcher)  # before any data is loaded
-        if cfg.teacher is not None:
-            cfg.teacher_conf = resolve_matcher_conf(cfg.teacher, cfg.teacher_conf, cfg.seed)
     ds = None
     if pairsets is None:
         ds, tr, va, he = load_pairsets(cfg, dataset, eval_pairs)
