@@ -1,4 +1,9 @@
 import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +19,67 @@ ROOT = Path(__file__).resolve().parents[1]
 torch.set_num_threads(1)
 
 
-#: The conditions of the ``synth-tiny`` spec (datasets_spec/synth-tiny.toml).
+#: The routes and conditions of the ``synth-tiny`` spec (datasets_spec/synth-tiny.toml).
+SYNTH_TINY_ROUTES = ["route0", "route1"]
 SYNTH_TINY_CONDITIONS = ["clone", "morning", "sunset", "overcast", "night"]
+
+#: The folder the background warm-ups of an xdist session share with its test processes.
+SHARED_ENV = "MATCHBENCH_TEST_SHARED"
+_WARMERS = pytest.StashKey[list]()
+
+
+def pytest_configure(config):
+    """Under pytest-xdist, the controlling process starts ``tests/_warm.py`` twice in the
+    background (the ``synth-tiny`` render; viso2's numba compile) while the test
+    processes start and collect, so neither is done once per test process."""
+    if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
+        return
+    shared = Path(tempfile.mkdtemp(prefix="matchbench-tests-"))
+    os.environ[SHARED_ENV] = str(shared)  # the test processes inherit it
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    config.stash[_WARMERS] = [
+        subprocess.Popen([sys.executable, "-m", "tests._warm", what, str(shared)], cwd=ROOT, env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for what in ("synth", "viso2")]
+
+
+def pytest_unconfigure(config):
+    for proc in config.stash.get(_WARMERS, []):
+        proc.kill()
+        proc.wait()
+    shared = os.environ.pop(SHARED_ENV, None)
+    if shared and not hasattr(config, "workerinput"):
+        shutil.rmtree(shared, ignore_errors=True)
+
+
+def _shared_synth_tiny() -> Path | None:
+    """The background render of ``synth-tiny`` (:func:`pytest_configure`), waited for (up
+    to 5 minutes), or None (not under xdist, or it failed): then a test renders it."""
+    shared = os.environ.get(SHARED_ENV)
+    if not shared:
+        return None
+    done = Path(shared) / "synth.done"
+    deadline = time.monotonic() + 300
+    while not done.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    try:
+        return Path(shared) / "synth-tiny" if done.read_text() == "ok" else None
+    except OSError:
+        return None
+
+
+def _adopt_synth_tiny(cache: Path) -> None:
+    """Copies the session's shared ``synth-tiny`` render to where the spec renders it in
+    ``cache``, once per test process. Waiting for it costs little: it renders while the
+    test processes collect, and tests of every process use it."""
+    root = cache / "synth" / "tiny"
+    if root.exists():
+        return
+    rendered = _shared_synth_tiny()
+    if rendered is not None:
+        partial = root.with_name("tiny.copying")
+        shutil.copytree(rendered, partial, dirs_exist_ok=True)
+        partial.rename(root)
 
 
 @pytest.fixture(scope="session")
@@ -29,6 +93,7 @@ def _isolated_cache(bench_cache, tmp_path_factory, monkeypatch):
     """Each test session renders and caches under a temporary BENCH_CACHE, never ~/.cache."""
     if "BENCH_CACHE" not in os.environ or not os.environ["BENCH_CACHE"].startswith(str(tmp_path_factory.getbasetemp())):
         monkeypatch.setenv("BENCH_CACHE", str(bench_cache))
+    _adopt_synth_tiny(bench_cache)
 
 
 @pytest.fixture(scope="session")
@@ -38,8 +103,9 @@ def synth_tiny(bench_cache) -> Path:
     tests that run on it share one render (a render costs seconds)."""
     from bench.synth import ensure
 
+    _adopt_synth_tiny(bench_cache)
     root = bench_cache / "synth" / "tiny"
-    ensure(root, ["route0", "route1"], SYNTH_TINY_CONDITIONS, None, preset="tiny")
+    ensure(root, SYNTH_TINY_ROUTES, SYNTH_TINY_CONDITIONS, None, preset="tiny")
     return root
 
 

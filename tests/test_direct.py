@@ -153,13 +153,19 @@ class TestThroughTheFrontEnd:
             soft_counts(bench.matcher("orb"), g, g, [Geometry.identity()])
 
 
+#: kornia-dense-sift small enough for 48x160 images (its descriptor border is 3 cells): the
+#: fast differentiable front end, so training end to end costs seconds, not half a minute
+#: as through kornia-sift (whose features()/verify() the tests above go through).
+DENSE_SIFT_SMALL = {"max_features": 150, "cell_size": 3.0, "device": "cpu"}
+
+
 class TestDirectTraining:
     """``bench train --objective direct`` end to end on the tiny synthetic routes at 48x160."""
 
     def _cfg(self, tmp_path, **kw):
         from bench.learn.config import TrainConfig
 
-        base = {"transform": "sumlog", "matcher": "kornia-sift", "matcher_conf": {"max_features": 150, "device": "cpu"},
+        base = {"transform": "sumlog", "matcher": "kornia-dense-sift", "matcher_conf": DENSE_SIFT_SMALL,
                 "dataset": "synth-tiny", "objective": "direct", "epochs": 1, "batch_size": 2, "lr": 1e-2,
                 "max_train_pairs": 2, "max_val_pairs": 2, "max_fidelity_pairs": 2, "workers": 0,
                 "out": str(tmp_path / "models")}
@@ -186,7 +192,7 @@ class TestDirectTraining:
                   "fidelity_gray.png"):
             assert (folder / f).is_file(), f
         meta = checkpoint_meta(path)
-        assert meta["objective"] == "direct" and meta["matcher"] == "kornia-sift"
+        assert meta["objective"] == "direct" and meta["matcher"] == "kornia-dense-sift"
         for key in ("fidelity", "fidelity_gray"):
             fid = meta[key]
             assert fid["n"] == 6 and set(fid["by_kind"]) <= {"self", "same-condition", "cross-condition"}

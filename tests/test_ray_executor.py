@@ -116,16 +116,18 @@ def test_make_executor_choices():
 def test_grid_cells_side_by_side_on_ray_match_a_local_grid(ray_local, routes_spec, tmp_path):
     from bench.grid import load_spec, run_grid
 
-    def grid(out, executor):
+    def grid(out, executor, workers):
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "clahe", "equalize"],
-                                "datasets": [str(routes_spec)], "out": str(out), "workers": 2})
+                                "datasets": [str(routes_spec)], "out": str(out), "workers": workers})
         logs = []
         with use(executor):
             folder = run_grid(spec, progress=False, figures=False, log=logs.append)
         return pd.read_csv(folder / "cells.csv"), logs, folder
 
-    local, _, lf = grid(tmp_path / "local", None)
-    remote, logs, rf = grid(tmp_path / "ray", ray_local)
+    # The local grid in this process (workers 0): results do not depend on the worker count
+    # (tests/test_run.py), and three local pools would start six worker processes here.
+    local, _, lf = grid(tmp_path / "local", None, 0)
+    remote, logs, rf = grid(tmp_path / "ray", ray_local, 2)
     assert any("side by side on Ray (2 at a time, 1 CPUs each)" in m for m in logs)
     assert local["run_id"].tolist() == remote["run_id"].tolist()
     for a, b in zip(local["run_dir"], remote["run_dir"]):
