@@ -70,12 +70,16 @@ from bench.perf_probe import (
     Section,
     checkout_root,
     describe_checkout,
-    median_seconds,
     report_lines,
     run_probe,
+    timed_calls,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
+
+#: Timed calls of each figure in one probe run of a side-by-side comparison (``--repeat``
+#: there counts the probe runs per side).
+CALLS_PER_PROBE = 5
 
 
 # ------------------------------------------------------------------------ options
@@ -107,7 +111,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
 def probe_argv(args: argparse.Namespace) -> list[str]:
     """The options of ``bench perf --json`` that measure what ``args`` asks for, for one
     probe run of a side-by-side comparison (its medians are taken over the runs)."""
-    argv = ["--json", "--transform", args.transform, "--warmups", str(args.warmups), "--repeat", "1"]
+    argv = ["--json", "--transform", args.transform, "--warmups", str(args.warmups), "--repeat", str(CALLS_PER_PROBE)]
     for name in args.matcher:
         argv += ["--matcher", name]
     for opt, value in (("--dataset", args.dataset), ("--pairs", args.pairs)):
@@ -215,8 +219,8 @@ def suite_figures(section: Section, name: str, cls, repeat: int, warmups: int) -
         for _ in range(warmups):
             res = m.match(a, b)
         res = m.match(a, b)
-        section.figures.append(Figure(f"suite:{label}", label, 1e3 * median_seconds(lambda a=a, b=b: m.match(a, b),
-                                                                                     repeat), "ms"))
+        calls = timed_calls({"match": lambda a=a, b=b: m.match(a, b)}, repeat)["match"]
+        section.figures.append(Figure.of_samples(f"suite:{label}", label, [1e3 * t for t in calls.wall], "ms"))
         section.checks[f"suite:{label} inliers/matches"] = [res.num_inliers, res.num_matches]
         for stage, seconds in m.profile_stages(a, b).items():  # {} when the matcher has no stages
             section.figures.append(Figure(f"stage:{label}:{stage}", f"  {label} stage {stage}", 1e3 * seconds, "ms"))
@@ -256,8 +260,13 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
     bare()  # warm caches (files, OpenCV, torch)
     full()
     section.title += f"; dataset {ds.name}, {len(pairs)} pairs, resize {ds.resize.describe()}, one core"
-    section.figures.append(Figure("run", "bench run", 1e3 * median_seconds(full, args.repeat) / len(pairs), "ms"))
-    section.figures.append(Figure("bare", bare_label, 1e3 * median_seconds(bare, args.repeat) / len(pairs), "ms"))
+    # Interleaved: a burst of load from elsewhere slows both figures, not one of them.
+    calls = timed_calls({"run": full, "bare": bare}, args.repeat)
+    per_pair = lambda seconds: [1e3 * t / len(pairs) for t in seconds]
+    section.figures += [Figure.of_samples("run", "bench run", per_pair(calls["run"].wall), "ms"),
+                        Figure.of_samples("bare", bare_label, per_pair(calls["bare"].wall), "ms"),
+                        Figure.of_samples("run_cpu", "bench run, CPU time", per_pair(calls["run"].cpu), "ms"),
+                        Figure.of_samples("bare_cpu", f"{bare_label}, CPU time", per_pair(calls["bare"].cpu), "ms")]
     section.checks["bench run inliers per pair"] = inliers
     if matcher.provides("match_batch"):
         grays = [transform.apply_uint8(_bare_read(p.image1, ds.resize), _bare_read(p.image2, ds.resize))
@@ -267,12 +276,13 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
 
         device = matcher.device if isinstance(matcher, DifferentiableMatcher) else "cpu"
         where = f"{device}, batch_size {matcher.conf.get('batch_size', '?')}"
-        section.figures.append(Figure("match_one", f"matching only, one pair per call ({where})",
-                                      1e3 * median_seconds(lambda: [matcher.match(*g) for g in grays], args.repeat)
-                                      / len(grays), "ms"))
-        section.figures.append(Figure("match_batch", "matching only, match_batch",
-                                      1e3 * median_seconds(lambda: matcher.match_batch(grays), args.repeat)
-                                      / len(grays), "ms"))
+        calls = timed_calls({"one": lambda: [matcher.match(*g) for g in grays],
+                             "batch": lambda: matcher.match_batch(grays)}, args.repeat)
+        section.figures += [
+            Figure.of_samples("match_one", f"matching only, one pair per call ({where})",
+                              [1e3 * t / len(grays) for t in calls["one"].wall], "ms"),
+            Figure.of_samples("match_batch", "matching only, match_batch",
+                              [1e3 * t / len(grays) for t in calls["batch"].wall], "ms")]
     if matcher.splits():
         section.notes.append("bench run detects each image once per run; the bare calls detect both images of "
                              "every pair")
@@ -293,10 +303,15 @@ DERIVED: dict[str, Derive] = {"matcher": _matcher_derived, "training": perf_trai
 
 # ------------------------------------------------------------------------ reports
 def side_by_side(args: argparse.Namespace) -> list[str]:
-    """Probe runs of this checkout and ``args.baseline``, alternating, ``--repeat`` per side."""
+    """Probe runs of this checkout and ``args.baseline``: one discarded run per side, then
+    ``--repeat`` per side alternating A B B A ... (so a drift of load cancels)."""
     roots = {"this": ROOT, "baseline": checkout_root(args.baseline)}
     run_probe(roots["baseline"], ["--json"])  # refused at once when the baseline cannot be compared
     argv = probe_argv(args)
+    for side in ("baseline", "this"):
+        # Discarded: a checkout's first run compiles (numba's disk cache, bytecode) and
+        # hashes its files into the digest cache; the timed runs then start alike.
+        run_probe(roots[side], argv)
     docs: dict[str, list[dict[str, Any]]] = {side: [] for side in roots}
     for r in range(max(1, args.repeat)):
         for side in (list(roots) if r % 2 == 0 else list(roots)[::-1]):

@@ -15,8 +15,16 @@ def _doc(sections):
 
 
 def _section(figures, checks=None, notes=(), key="matcher:m"):
+    """``figures``: ``(key, value, unit)``, or ``(key, [samples], unit)`` (the value is their median)."""
+    import statistics
+
+    def figure(k, v, u):
+        samples = v if isinstance(v, list) else []
+        return {"key": k, "label": k, "value": statistics.median(samples) if samples else v, "unit": u,
+                "samples": samples}
+
     return {"key": key, "kind": "matcher", "title": "m", "checks": checks or {}, "notes": list(notes), "params": {},
-            "figures": [{"key": k, "label": k, "value": v, "unit": u} for k, v, u in figures]}
+            "figures": [figure(*f) for f in figures]}
 
 
 def _fake_checkout(root, main_body: str):
@@ -60,7 +68,56 @@ class TestProbe:
             checkout_root(str(tmp_path))
 
 
+class TestTimer:
+    def test_calls_alternate_and_cpu_time_is_separate_from_waiting(self):
+        import time
+
+        from bench.perf_probe import timed_calls
+
+        order = []
+
+        def sleep():  # waits: wall time without CPU time
+            order.append("sleep")
+            time.sleep(0.05)
+
+        def spin():  # works: CPU time close to its wall time
+            order.append("spin")
+            t0 = time.process_time()
+            while time.process_time() - t0 < 0.05:
+                pass
+
+        out = timed_calls({"sleep": sleep, "spin": spin}, 3)
+        assert order == ["sleep", "spin"] * 3
+        assert len(out["sleep"].wall) == len(out["spin"].cpu) == 3
+        assert min(out["sleep"].wall) >= 0.05 and max(out["sleep"].cpu) < 0.02
+        assert min(out["spin"].cpu) >= 0.05
+
+
 class TestSideBySide:
+    def test_each_side_warms_up_once_then_runs_alternate(self, monkeypatch, tmp_path):
+        """One discarded probe per side (first-run compiles and caches), then A B B A ...: the
+        sides start from the same cache state and a drift of load cancels."""
+        import argparse
+
+        from bench import perf
+
+        calls = []
+
+        def fake_probe(root, argv):
+            calls.append(("this" if root == perf.ROOT else "baseline", argv == ["--json"]))
+            return _doc([_section([("run", [10.0, 11.0], "ms")])])
+
+        base = _fake_checkout(tmp_path / "base", "")
+        monkeypatch.setattr(perf, "run_probe", fake_probe)
+        args = argparse.Namespace(baseline=str(base), matcher=["orb"], transform="gray", warmups=3, dataset=None,
+                                  pairs=None, training=False, repeat=4)
+        lines = perf.side_by_side(args)
+        assert calls == [("baseline", True), ("baseline", False), ("this", False),
+                         ("this", False), ("baseline", False), ("baseline", False), ("this", False),
+                         ("this", False), ("baseline", False), ("baseline", False), ("this", False)]
+        assert any("4 runs per side, alternating" in ln for ln in lines)
+
+
     def test_medians_speed_ups_and_checks(self):
         from bench.perf import DERIVED
         from bench.perf_probe import report_lines
@@ -70,12 +127,32 @@ class TestSideBySide:
         base = [_doc([_section([("suite:a", t, "ms"), ("rate", r, "pairs/s"), ("gone", 1.0, "s")], {"counts": [5, 8]})])
                 for t, r in ((22.0, 2.0), (20.0, 2.5), (24.0, 3.0))]
         lines = report_lines({"this": this, "baseline": base}, DERIVED)
-        row = {ln.split()[0]: ln.split() for ln in lines if ln.startswith("  ") and len(ln.split()) == 5}
-        # ms: speed-up = baseline / this (22 / 11); pairs/s: this / baseline (5 / 2.5)
-        assert row["suite:a"] == ["suite:a", "ms", "11.00", "22.00", "2.00x"]
-        assert row["rate"] == ["rate", "pairs/s", "5.00", "2.50", "2.00x"]
+        row = {ln.split()[0]: ln.split() for ln in lines if ln.startswith("  ") and len(ln.split()) == 6}
+        # ms: speed-up = baseline / this (22 / 11); pairs/s: this / baseline (5 / 2.5); the range is
+        # that of run i against run i: 22/10, 20/12, 24/11 and 4/2, 6/2.5, 5/3
+        assert row["suite:a"] == ["suite:a", "ms", "11.00", "22.00", "2.00x", "1.67-2.20x"]
+        assert row["rate"] == ["rate", "pairs/s", "5.00", "2.50", "2.00x", "1.67-2.40x"]
         assert "  counts of both checkouts: DIFFER" in lines
-        assert "median of 3 runs per side, alternating" in lines[0]
+        assert "3 runs per side, alternating" in lines[0]
+        assert any("A range that includes 1.00x is noise" in ln for ln in lines)
+
+    def test_figures_are_medians_of_every_sample_of_a_side(self):
+        """Samples of all runs of a side are pooled: the median of 2 runs of 3 calls each is the
+        median of 6 values, not the median of the 2 runs' medians."""
+        from bench.perf_probe import report_lines
+
+        this = [_doc([_section([("run", [10.0, 11.0, 30.0], "ms")])]),
+                _doc([_section([("run", [12.0, 13.0, 31.0], "ms")])])]
+        base = [_doc([_section([("run", [10.0, 11.0, 12.0], "ms")])]),
+                _doc([_section([("run", [10.0, 11.0, 12.0], "ms")])])]
+        lines = report_lines({"this": this, "baseline": base}, {})
+        (row,) = [ln.split() for ln in lines if ln.split()[:1] == ["run"]]
+        # this: median of 10 11 12 13 30 31 = 12.5 (of the runs' medians 11 and 13: 12); baseline 11;
+        # runs paired in order: 11/11 and 11/13
+        assert row == ["run", "ms", "12.50", "11.00", "0.88x", "0.85-1.00x"]
+        single = report_lines({"this": this}, {})
+        (row,) = [ln.split() for ln in single if ln.split()[:1] == ["run"]]
+        assert row == ["run", "ms", "12.50", "10.75-30.25"]  # interquartile range of the 6 samples
 
     def test_a_figure_one_side_lacks_is_shown_as_missing(self):
         from bench.perf_probe import report_lines
