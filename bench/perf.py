@@ -23,10 +23,13 @@ document instead of text (format :data:`PROBE_FORMAT`, layout version
 
 **Side by side.** ``--baseline DIR`` (the root of another checkout, e.g.
 ``git worktree add --detach ../base main``) runs ``python -m bench perf --json ...`` with the same
-options in this checkout and in DIR, each in its own process and with its own code,
-alternating, ``--repeat`` runs per side; every figure is the median of its runs, so the
-speed-up this/baseline is measured under the same load. What both checkouts must agree
-on (inlier counts, labels) is compared too. The baseline must print the same
+options in this checkout and in DIR, each in its own process and with its own code:
+one discarded run per side, then ``--repeat`` runs per side alternating A B B A ..., each
+timing every figure over :data:`CALLS_PER_PROBE` interleaved calls (wall and CPU time).
+Every figure is the median of all its side's calls, printed with the speed-up
+this/baseline and the range of the speed-ups of runs made next to each other (a range
+that includes 1.00x is noise; :mod:`bench.perf_probe` says why). What both checkouts must
+agree on (inlier counts, labels) is compared too. The baseline must print the same
 :data:`PROBE_VERSION`; older checkouts are refused with the reason (CHANGELOG.md says
 from which version on a baseline can be compared).
 

@@ -15,9 +15,9 @@ interleaved (:func:`timed_calls`: a burst of load hits all of them), keeps them 
 work done, which other processes' load barely moves). The caller (``bench perf
 --baseline``) runs one discarded probe per side first (first-run compiles, bytecode and
 the file-digest cache of a new checkout), then alternates the sides A B B A ...; a
-figure is the median of all samples of its side, and the speed-up comes with the range
-of the speed-ups of runs made next to each other (:func:`report_lines`), so a reader
-sees when a difference is noise.
+figure is the median of all samples of its side; the speed-up is the median of the
+speed-ups of runs made next to each other, printed with their range
+(:func:`report_lines`), so a reader sees when a difference is noise.
 """
 
 from __future__ import annotations
@@ -179,16 +179,18 @@ def _spread(values: list[float]) -> str:
 
 
 #: How to read the speed-up columns of a side-by-side report.
-RANGE_NOTE = ("speed-up: times faster this is than the baseline, from the medians of all calls; range: the lowest "
-              "and highest speed-up of two runs made next to each other. A range that includes 1.00x is noise.")
+RANGE_NOTE = ("speed-up: times faster this is than the baseline, the median over pairs of runs made next to each "
+              "other (run i of each side); range: the lowest and highest of them. A range that includes 1.00x is "
+              "noise.")
 
 
 def report_lines(docs: dict[str, list[dict[str, Any]]], derived: dict[str, Derive]) -> list[str]:
     """The text report of probe documents: ``{side: [document per run]}``. One side: each
     figure's median over all its measurements (``samples`` of every run) and their spread
-    (interquartile range; the range of fewer than 4). Two sides: each side's median, the
-    speed-up this/baseline of the medians, and the range of the speed-ups of runs paired
-    in order (run i of each side, made next to each other under the same load)."""
+    (interquartile range; the range of fewer than 4). Two sides: each side's median and the
+    speed-ups this/baseline of the runs paired in order (run i of each side, made next to
+    each other under the same load): their median is the speed-up, their lowest and
+    highest its range (one run per side: the ratio of the medians)."""
     sides = list(docs)
     runs = {side: [[Section.from_dict(s) for s in d["sections"]] for d in ds] for side, ds in docs.items()}
     lines: list[str] = []
@@ -212,11 +214,12 @@ def report_lines(docs: dict[str, list[dict[str, Any]]], derived: dict[str, Deriv
             if len(sides) == 1:
                 row += f"{_spread([m for g in per_run[sides[0]][f.key] for m in g.measurements()]):>16s}"
             elif this and other:
-                row += f"{_speed_up(this, other, f.unit):9.2f}x"
                 paired = [_speed_up(a.value, b.value, f.unit)
                           for a, b in zip(per_run[sides[0]][f.key], per_run[sides[-1]].get(f.key, [])) if a.value and b.value]
-                if len(paired) > 1:
-                    row += f"{min(paired):8.2f}-{max(paired):.2f}x"
+                if len(paired) > 1:  # runs next to each other saw the same load: their ratios drift least
+                    row += f"{statistics.median(paired):9.2f}x{min(paired):8.2f}-{max(paired):.2f}x"
+                else:
+                    row += f"{_speed_up(this, other, f.unit):9.2f}x"
             lines.append(row)
         if len(sides) > 1:
             lines.append(f"  ({RANGE_NOTE})")

@@ -128,9 +128,9 @@ class TestSideBySide:
                 for t, r in ((22.0, 2.0), (20.0, 2.5), (24.0, 3.0))]
         lines = report_lines({"this": this, "baseline": base}, DERIVED)
         row = {ln.split()[0]: ln.split() for ln in lines if ln.startswith("  ") and len(ln.split()) == 6}
-        # ms: speed-up = baseline / this (22 / 11); pairs/s: this / baseline (5 / 2.5); the range is
-        # that of run i against run i: 22/10, 20/12, 24/11 and 4/2, 6/2.5, 5/3
-        assert row["suite:a"] == ["suite:a", "ms", "11.00", "22.00", "2.00x", "1.67-2.20x"]
+        # medians 11 vs 22 and 5 vs 2.5; speed-ups of run i against run i: ms baseline / this (22/10,
+        # 20/12, 24/11), pairs/s this / baseline (4/2, 6/2.5, 5/3); their median and range
+        assert row["suite:a"] == ["suite:a", "ms", "11.00", "22.00", "2.18x", "1.67-2.20x"]
         assert row["rate"] == ["rate", "pairs/s", "5.00", "2.50", "2.00x", "1.67-2.40x"]
         assert "  counts of both checkouts: DIFFER" in lines
         assert "3 runs per side, alternating" in lines[0]
@@ -148,8 +148,8 @@ class TestSideBySide:
         lines = report_lines({"this": this, "baseline": base}, {})
         (row,) = [ln.split() for ln in lines if ln.split()[:1] == ["run"]]
         # this: median of 10 11 12 13 30 31 = 12.5 (of the runs' medians 11 and 13: 12); baseline 11;
-        # runs paired in order: 11/11 and 11/13
-        assert row == ["run", "ms", "12.50", "11.00", "0.88x", "0.85-1.00x"]
+        # runs paired in order: 11/11 and 11/13, median 0.92
+        assert row == ["run", "ms", "12.50", "11.00", "0.92x", "0.85-1.00x"]
         single = report_lines({"this": this}, {})
         (row,) = [ln.split() for ln in single if ln.split()[:1] == ["run"]]
         assert row == ["run", "ms", "12.50", "10.75-30.25"]  # interquartile range of the 6 samples
