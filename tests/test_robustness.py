@@ -279,7 +279,8 @@ class TestOneBadPair:
 class TestPluginExitsAndInterrupts:
     """A plugin's sys.exit() or KeyboardInterrupt fails its pair; a real Ctrl-C stops the run."""
 
-    @pytest.mark.parametrize("workers", [0, 2])
+    # 0: in this process; 1: in a worker process (one is enough; each costs a torch import)
+    @pytest.mark.parametrize("workers", [0, 1])
     @pytest.mark.parametrize("fault, message", [("exit", "SystemExit: 3"),
                                                 ("interrupt", "KeyboardInterrupt: plugin's own")])
     def test_recorded_as_a_failed_pair(self, faulty, tmp_path, fault, message, workers):
