@@ -52,15 +52,16 @@ def pytest_unconfigure(config):
         shutil.rmtree(shared, ignore_errors=True)
 
 
-def _shared_synth_tiny() -> Path | None:
-    """The background render of ``synth-tiny`` (:func:`pytest_configure`), waited for (up
-    to 5 minutes), or None (not under xdist, or it failed): then a test renders it."""
+def _shared_synth_tiny(wait: bool) -> Path | None:
+    """The background render of ``synth-tiny`` (:func:`pytest_configure`) when finished
+    (waiting up to 5 minutes for it with ``wait``), else None (not under xdist, not yet,
+    or it failed): then a test renders it itself, as without xdist."""
     shared = os.environ.get(SHARED_ENV)
     if not shared:
         return None
     done = Path(shared) / "synth.done"
     deadline = time.monotonic() + 300
-    while not done.exists() and time.monotonic() < deadline:
+    while wait and not done.exists() and time.monotonic() < deadline:
         time.sleep(0.1)
     try:
         return Path(shared) / "synth-tiny" if done.read_text() == "ok" else None
@@ -68,14 +69,15 @@ def _shared_synth_tiny() -> Path | None:
         return None
 
 
-def _adopt_synth_tiny(cache: Path) -> None:
+def _adopt_synth_tiny(cache: Path, wait: bool = False) -> None:
     """Copies the session's shared ``synth-tiny`` render to where the spec renders it in
-    ``cache``, once per test process. Waiting for it costs little: it renders while the
-    test processes collect, and tests of every process use it."""
+    ``cache``, once per test process: tests that use it ask for the ``synth_tiny``
+    fixture, which waits for it (a fresh clone compiles the renderer's kernels first);
+    any other test takes it when it is there."""
     root = cache / "synth" / "tiny"
     if root.exists():
         return
-    rendered = _shared_synth_tiny()
+    rendered = _shared_synth_tiny(wait)
     if rendered is not None:
         partial = root.with_name("tiny.copying")
         shutil.copytree(rendered, partial, dirs_exist_ok=True)
@@ -100,10 +102,12 @@ def _isolated_cache(bench_cache, tmp_path_factory, monkeypatch):
 def synth_tiny(bench_cache) -> Path:
     """The ``synth-tiny`` dataset folder, every route, condition and frame rendered once per
     session, where ``bench.dataset("synth-tiny")`` renders it: tests that read its files and
-    tests that run on it share one render (a render costs seconds)."""
+    tests that run on it share one render (a render costs seconds). A test that uses
+    ``synth-tiny`` asks for it (``@pytest.mark.usefixtures("synth_tiny")`` where it needs
+    only the data in place)."""
     from bench.synth import ensure
 
-    _adopt_synth_tiny(bench_cache)
+    _adopt_synth_tiny(bench_cache, wait=True)
     root = bench_cache / "synth" / "tiny"
     ensure(root, SYNTH_TINY_ROUTES, SYNTH_TINY_CONDITIONS, None, preset="tiny")
     return root

@@ -171,6 +171,7 @@ class TestDirectTraining:
                 "out": str(tmp_path / "models")}
         return TrainConfig(**{**base, **kw})
 
+    @pytest.mark.usefixtures("synth_tiny")
     @pytest.mark.slow
     def test_end_to_end(self, tmp_path):
         import json
@@ -209,6 +210,7 @@ class TestDirectTraining:
         assert train(self._cfg(tmp_path), dataset=ds, log=logs.append) == path
         assert any("already trained" in m for m in logs)
 
+    @pytest.mark.usefixtures("synth_tiny")
     @pytest.mark.slow
     def test_surrogate_grid_scores_the_validation_pairs(self, tmp_path):
         from bench.learn.direct import tune_surrogate

@@ -189,6 +189,7 @@ class TestRouteDatasets:
     """Each routes dataset hands over camera-to-world poses; a run on one with poses and
     intrinsics records verified inliers and pose errors per pair."""
 
+    @pytest.mark.usefixtures("synth_tiny")
     def test_synth_pairs_carry_pose_ground_truth(self):
         import bench
 
@@ -201,6 +202,7 @@ class TestRouteDatasets:
         np.testing.assert_allclose(p.gt["T_wc2"], ds.poses(p.sequence, p.query_condition)[p.query_index])
         assert "verified inliers" in ds.ground_truth_note()
 
+    @pytest.mark.usefixtures("synth_tiny")
     def test_rendered_synth_frames_agree_with_their_poses(self, tmp_path, monkeypatch):
         """ORB on rendered clone-clone frames: the matches lie on the epipolar lines of the
         poses as read (camera-to-world), and not on those of displaced poses."""
@@ -284,6 +286,7 @@ class TestRouteDatasets:
 
 
 class TestTables:
+    @pytest.mark.usefixtures("synth_tiny")
     def test_table_metrics_on_a_route_run_and_a_pairs_run(self, tmp_path, capsys):
         import bench
         from bench.cli import main

@@ -226,6 +226,7 @@ class TestRunGrid:
         assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.usefixtures("synth_tiny")
 def test_grid_report_shows_verified_and_pose_tables_where_the_dataset_has_geometry(tmp_path, routes_spec, capsys):
     out = tmp_path / "r"
     assert main(["grid", "--matcher", "orb", "--transform", "gray", "--transform", "clahe", "--dataset", "synth-tiny",

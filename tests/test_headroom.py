@@ -17,6 +17,7 @@ def test_grid_is_l1_normalised_without_duplicates():
         headroom.weight_grid(0)
 
 
+@pytest.mark.usefixtures("synth_tiny")
 @pytest.mark.slow
 def test_search_best_weights_reproduce_through_bench_run(tmp_path):
     import bench

@@ -199,6 +199,7 @@ class TestTrainingEstimate:
         slower = estimate_seconds({**fig, "step2": 0.5}, sizes, "quick")
         assert slower["stage2"] - est["stage2"] == pytest.approx(p["epochs"] * 100)
 
+    @pytest.mark.usefixtures("synth_tiny")
     def test_split_sizes_follow_the_preset_caps(self):
         import bench
         from bench.perf_train import split_sizes

@@ -49,6 +49,7 @@ def test_stage_seconds_attributes_time_to_each_module_and_the_rest():
     assert not module.slow._forward_hooks and not module.slow._forward_pre_hooks
 
 
+@pytest.mark.usefixtures("synth_tiny")
 @pytest.mark.slow  # renders the tiny synthetic routes first
 def test_report_on_the_tiny_routes():
     from bench.perf_differentiable import differentiable_lines
