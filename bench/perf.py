@@ -26,9 +26,9 @@ document instead of text (format :data:`PROBE_FORMAT`, layout version
 options in this checkout and in DIR, each in its own process and with its own code:
 one discarded run per side, then ``--repeat`` runs per side alternating A B B A ..., each
 timing every figure over :data:`CALLS_PER_PROBE` interleaved calls (wall and CPU time).
-Every figure is the median of all its side's calls, printed with the speed-up
-this/baseline and the range of the speed-ups of runs made next to each other (a range
-that includes 1.00x is noise; :mod:`bench.perf_probe` says why). What both checkouts must
+Every figure is the median of all its side's calls; the speed-up this/baseline is the
+median of the speed-ups of runs made next to each other, printed with their range (a
+range that includes 1.00x is noise; :mod:`bench.perf_probe` says why). What both checkouts must
 agree on (inlier counts, labels) is compared too. The baseline must print the same
 :data:`PROBE_VERSION`; older checkouts are refused with the reason (CHANGELOG.md says
 from which version on a baseline can be compared).
@@ -113,7 +113,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
 
 def probe_argv(args: argparse.Namespace) -> list[str]:
     """The options of ``bench perf --json`` that measure what ``args`` asks for, for one
-    probe run of a side-by-side comparison (its medians are taken over the runs)."""
+    probe run of a side-by-side comparison: :data:`CALLS_PER_PROBE` timed calls a figure."""
     argv = ["--json", "--transform", args.transform, "--warmups", str(args.warmups), "--repeat", str(CALLS_PER_PROBE)]
     for name in args.matcher:
         argv += ["--matcher", name]
