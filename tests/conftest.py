@@ -1,4 +1,9 @@
 import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +19,69 @@ ROOT = Path(__file__).resolve().parents[1]
 torch.set_num_threads(1)
 
 
-#: The conditions of the ``synth-tiny`` spec (datasets_spec/synth-tiny.toml).
+#: The routes and conditions of the ``synth-tiny`` spec (datasets_spec/synth-tiny.toml).
+SYNTH_TINY_ROUTES = ["route0", "route1"]
 SYNTH_TINY_CONDITIONS = ["clone", "morning", "sunset", "overcast", "night"]
+
+#: The folder the background warm-ups of an xdist session share with its test processes.
+SHARED_ENV = "MATCHBENCH_TEST_SHARED"
+_WARMERS = pytest.StashKey[list]()
+
+
+def pytest_configure(config):
+    """Under pytest-xdist, the controlling process starts ``tests/_warm.py`` twice in the
+    background (the ``synth-tiny`` render; viso2's numba compile) while the test
+    processes start and collect, so neither is done once per test process."""
+    if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
+        return
+    shared = Path(tempfile.mkdtemp(prefix="matchbench-tests-"))
+    os.environ[SHARED_ENV] = str(shared)  # the test processes inherit it
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    config.stash[_WARMERS] = [
+        subprocess.Popen([sys.executable, "-m", "tests._warm", what, str(shared)], cwd=ROOT, env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for what in ("synth", "viso2")]
+
+
+def pytest_unconfigure(config):
+    for proc in config.stash.get(_WARMERS, []):
+        proc.kill()
+        proc.wait()
+    shared = os.environ.pop(SHARED_ENV, None)
+    if shared and not hasattr(config, "workerinput"):
+        shutil.rmtree(shared, ignore_errors=True)
+
+
+def _shared_synth_tiny(wait: bool) -> Path | None:
+    """The background render of ``synth-tiny`` (:func:`pytest_configure`) when finished
+    (waiting up to 5 minutes for it with ``wait``), else None (not under xdist, not yet,
+    or it failed): then a test renders it itself, as without xdist."""
+    shared = os.environ.get(SHARED_ENV)
+    if not shared:
+        return None
+    done = Path(shared) / "synth.done"
+    deadline = time.monotonic() + 300
+    while wait and not done.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    try:
+        return Path(shared) / "synth-tiny" if done.read_text() == "ok" else None
+    except OSError:
+        return None
+
+
+def _adopt_synth_tiny(cache: Path, wait: bool = False) -> None:
+    """Copies the session's shared ``synth-tiny`` render to where the spec renders it in
+    ``cache``, once per test process: tests that use it ask for the ``synth_tiny``
+    fixture, which waits for it (a fresh clone compiles the renderer's kernels first);
+    any other test takes it when it is there."""
+    root = cache / "synth" / "tiny"
+    if root.exists():
+        return
+    rendered = _shared_synth_tiny(wait)
+    if rendered is not None:
+        partial = root.with_name("tiny.copying")
+        shutil.copytree(rendered, partial, dirs_exist_ok=True)
+        partial.rename(root)
 
 
 @pytest.fixture(scope="session")
@@ -29,17 +95,21 @@ def _isolated_cache(bench_cache, tmp_path_factory, monkeypatch):
     """Each test session renders and caches under a temporary BENCH_CACHE, never ~/.cache."""
     if "BENCH_CACHE" not in os.environ or not os.environ["BENCH_CACHE"].startswith(str(tmp_path_factory.getbasetemp())):
         monkeypatch.setenv("BENCH_CACHE", str(bench_cache))
+    _adopt_synth_tiny(bench_cache)
 
 
 @pytest.fixture(scope="session")
 def synth_tiny(bench_cache) -> Path:
     """The ``synth-tiny`` dataset folder, every route, condition and frame rendered once per
     session, where ``bench.dataset("synth-tiny")`` renders it: tests that read its files and
-    tests that run on it share one render (a render costs seconds)."""
+    tests that run on it share one render (a render costs seconds). A test that uses
+    ``synth-tiny`` asks for it (``@pytest.mark.usefixtures("synth_tiny")`` where it needs
+    only the data in place)."""
     from bench.synth import ensure
 
+    _adopt_synth_tiny(bench_cache, wait=True)
     root = bench_cache / "synth" / "tiny"
-    ensure(root, ["route0", "route1"], SYNTH_TINY_CONDITIONS, None, preset="tiny")
+    ensure(root, SYNTH_TINY_ROUTES, SYNTH_TINY_CONDITIONS, None, preset="tiny")
     return root
 
 
