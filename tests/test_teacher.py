@@ -113,6 +113,7 @@ class TestTeacherRoute:
         with pytest.raises(ValueError, match="--teacher kornia-dense-sift .*--objective direct"):
             TrainConfig(transform="sumlog", matcher="orb", teacher="kornia-dense-sift").resolved()
 
+    @pytest.mark.usefixtures("synth_tiny")
     def test_a_non_differentiable_teacher_is_refused(self, tmp_path):
         from bench.config import ConfigError
         from bench.learn.config import TrainConfig
@@ -134,6 +135,7 @@ class TestTeacherRoute:
         assert (args.teacher, args.teacher_opt, args.preset) == ("kornia-dense-sift", ["max_features=300"], "cpu")
 
     @pytest.mark.slow
+    @pytest.mark.usefixtures("synth_tiny")
     def test_end_to_end_the_target_chooses_the_epoch(self, tmp_path):
         from bench.learn.checkpoint import checkpoint_meta, load_trained_transform
         from bench.learn.config import TrainConfig
