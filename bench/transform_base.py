@@ -121,13 +121,15 @@ class LearnedTransform(Transform):
 
     def param_groups(self, lr: float) -> list[dict[str, Any]]:
         """The optimiser's parameter groups for a configured learning rate ``lr``: the
-        transform's own parameters at ``lr * lr_scale``, the local-contrast stage's three
-        scalars (when on) at ``lr * LocalContrast.lr_scale``."""
+        transform's own parameters at ``lr * lr_scale``, and the local-contrast stage's
+        three scalars (when on) at ``lr * local_contrast_lr``, or none when that is 0 (the
+        stage then stays at its start; gradients still pass through it)."""
         stage = list(self.local_stage.parameters()) if self.local_stage is not None else []
         own = [p for p in self.parameters() if all(p is not q for q in stage)]
         groups = [{"params": own, "lr": lr * float(self.lr_scale)}]
-        if stage:
-            groups.append({"params": stage, "lr": lr * LocalContrast.lr_scale})
+        stage_lr = float(self.conf.get("local_contrast_lr", 0.0))
+        if stage and stage_lr > 0:
+            groups.append({"params": stage, "lr": lr * stage_lr})
         return groups
 
     def stage_summary(self) -> dict[str, Any]:
@@ -140,8 +142,8 @@ class LearnedTransform(Transform):
     @classmethod
     def training_key(cls, conf: dict[str, Any]) -> dict[str, Any]:
         key = dict(conf)
-        if conf.get("local_contrast"):  # the stage trains at its own rate
-            key["local_contrast_lr_scale"] = LocalContrast.lr_scale
+        if conf.get("local_contrast"):  # whether and how fast the stage trains, also when left at its default
+            key.setdefault("local_contrast_lr", LOCAL_CONTRAST_CONF["local_contrast_lr"])
         return key
 
     def summary(self) -> dict[str, Any] | None:
@@ -230,7 +232,12 @@ def rescale_pair(y1: torch.Tensor, y2: torch.Tensor, mode: str) -> tuple[torch.T
 
 
 #: The learned transforms' option of a final local-contrast stage (:class:`LocalContrast`).
-LOCAL_CONTRAST_CONF: dict[str, Any] = {"local_contrast": False}
+#: ``local_contrast_lr`` multiplies the configured learning rate for the stage's three
+#: scalars; 0 (the default) keeps them at their start while the transform before the
+#: stage trains through it. Trained through kornia-dense-sift for viso2 at 20x, the stage
+#: drifted to a gain the teacher's surrogate rewards and viso2 does not (validation:
+#: gain 1 -> 3.95, viso2 inliers 253.8 -> 225.1 over three epochs, surrogate 232 -> 252).
+LOCAL_CONTRAST_CONF: dict[str, Any] = {"local_contrast": False, "local_contrast_lr": 0.0}
 
 
 def local_mean(x: torch.Tensor, cell: int) -> torch.Tensor:
@@ -262,11 +269,6 @@ class LocalContrast(nn.Module):
 
     Shapes: ``(B, 1, H, W)`` in [0, 1] -> ``(B, 1, H, W)`` in (0, 1).
     """
-
-    #: multiplies the configured learning rate for the stage's three scalars (as SumLog's
-    #: ``lr_scale``): at a network's rate they barely moved in an epoch (measured on the
-    #: teacher route for viso2: scale weights 0.333 -> 0.318-0.342, gain 1.047, eps 0.0096)
-    lr_scale: ClassVar[float] = 20.0
 
     def __init__(self, cells: tuple[int, ...] = (8, 16, 32), gain: float = 1.0, eps: float = 0.01) -> None:
         super().__init__()
