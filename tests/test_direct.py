@@ -199,7 +199,7 @@ class TestDirectTraining:
             assert fid["n"] == 6 and set(fid["by_kind"]) <= {"self", "same-condition", "cross-condition"}
             assert "pearson_r" in fid and json.loads((folder / f"{key}.json").read_text())["n"] == 6
         hist = json.loads((folder / "history.json").read_text())
-        assert [r["epoch"] for r in hist] == [1] and np.isfinite(hist[0]["train_soft_mean"])
+        assert [r["epoch"] for r in hist] == [0, 1] and np.isfinite(hist[1]["train_soft_mean"])  # the start is a candidate
         assert any(m.startswith("direct epoch 1: val cross-pair inliers") for m in logs)  # the shared loop's line
         # the front end counts its own real inliers: no label pool, nothing added to the label cache
         assert label_files() == labels_before
