@@ -81,16 +81,18 @@ class TestLearnedTransformsWithTheStage:
         assert any(float(g.abs().sum()) > 0 for g in stage_grads)
         assert "local_contrast" in (with_stage.summary() or {})
 
-    def test_the_stage_trains_at_its_own_rate(self):
-        t = build_transform("mlp", {"local_contrast": True}, training=True)
+    def test_the_stage_trains_only_when_given_a_rate(self):
+        frozen = build_transform("mlp", {"local_contrast": True}, training=True)
+        (own,) = frozen.param_groups(1e-3)  # default: the stage stays at its start
+        assert own["lr"] == pytest.approx(1e-3 * frozen.lr_scale)
+        assert len(own["params"]) == len(list(frozen.parameters())) - 3
+        t = build_transform("mlp", {"local_contrast": True, "local_contrast_lr": 20.0}, training=True)
         own, stage = t.param_groups(1e-3)
-        assert own["lr"] == pytest.approx(1e-3 * t.lr_scale) and stage["lr"] == pytest.approx(1e-3 * LocalContrast.lr_scale)
+        assert stage["lr"] == pytest.approx(1e-3 * 20.0)
         assert {id(p) for p in stage["params"]} == {id(p) for p in t.local_stage.parameters()}
         assert len(own["params"]) + len(stage["params"]) == len(list(t.parameters()))
-        assert [len(g["params"]) for g in build_transform("mlp", {}, training=True).param_groups(1e-3)] == [
-            len(list(build_transform("mlp", {}).parameters()))]
-        # the stage's rate is part of what identifies a trained checkpoint; off, the key is the options
-        assert t.training_key({"local_contrast": True})["local_contrast_lr_scale"] == LocalContrast.lr_scale
+        # whether and how fast the stage trains is part of what identifies a checkpoint
+        assert t.training_key({"local_contrast": True}) == {"local_contrast": True, "local_contrast_lr": 0.0}
         assert t.training_key({"channels": 8}) == {"channels": 8}
 
     def test_the_stage_follows_the_pair_rescaling(self):
