@@ -246,8 +246,9 @@ def local_mean(x: torch.Tensor, cell: int) -> torch.Tensor:
     mappings). About a Gaussian of sigma ``cell / 2``, at the cost of a pooling: a
     separable Gaussian of that width cost seconds per training batch on a CPU."""
     half = max(1, cell // 2)
-    # overlapping tiles (stride half a tile), then a 3x3 smoothing of the tile grid: the
-    # interpolated mean has no kinks at tile edges, which FAST-based front ends saw as corners
+    # overlapping tiles (stride half a tile), then a 3x3 smoothing of the tile grid: with
+    # disjoint tiles the interpolated mean kinks at tile edges, and ORB lost inliers to it
+    # (validation pairs: 80.8 against 93.6)
     tiles = torch.nn.functional.avg_pool2d(x, cell, stride=half, padding=half, ceil_mode=True, count_include_pad=False)
     tiles = torch.nn.functional.avg_pool2d(
         torch.nn.functional.pad(tiles, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
@@ -255,8 +256,9 @@ def local_mean(x: torch.Tensor, cell: int) -> torch.Tensor:
 
 
 class LocalContrast(nn.Module):
-    """A learned, differentiable local-contrast stage: the spatially adaptive step that a
-    per-pixel transform lacks and CLAHE has.
+    """A differentiable local-contrast stage with three trainable scalars: the spatially
+    adaptive step that a per-pixel transform lacks and CLAHE has (a learned transform
+    trains them only with ``local_contrast_lr`` > 0).
 
     Each pixel is standardised against its neighbourhood at a few scales,
     ``z_k = (y - mu_k) / (sd_k + eps)`` with the local mean and standard deviation of
@@ -264,8 +266,9 @@ class LocalContrast(nn.Module):
     weights, and squashed: ``out = sigmoid(gain * sum_k a_k z_k)``. ``eps`` (learned,
     > 0) plays CLAHE's clip limit: it caps how far a flat, noisy neighbourhood is
     amplified. It starts at equal scale weights, gain 1 and eps 0.01, a setting chosen
-    on the synthetic training routes' validation pairs (with Gray before it, it
-    out-matched CLAHE for viso2 and ORB there). Cells are in pixels of the images given.
+    on 60 cross-condition validation pairs of the synthetic training routes: with Gray
+    before it, viso2 got 137 mean inliers there (CLAHE 112) and ORB 94 (CLAHE 94).
+    Cells are in pixels of the images given.
 
     Shapes: ``(B, 1, H, W)`` in [0, 1] -> ``(B, 1, H, W)`` in (0, 1).
     """

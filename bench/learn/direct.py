@@ -334,21 +334,27 @@ class DirectTrainer(TransformTrainer):
                  f"surrogate {self.gray['pred']:.1f} ({self.surrogate_of})")
         if start_epoch:
             return best
+        row = self._validation_row(transform, 0)
+        self.log(f"direct start: val cross-pair inliers {row['val_cross_inliers']:.1f}, "
+                 f"surrogate {row['val_cross_soft']:.1f}")
+        return self.start_candidate(transform, row, history)
+
+    def _validation_row(self, transform, epoch: int) -> dict:
+        """The history row of ``transform`` after ``epoch`` epochs (0: the start): real and
+        surrogate validation counts, Gray's, and the transform's :meth:`summary` values."""
         import torch
 
         transform.eval()
         val = self._val(transform)
         with torch.no_grad():
             summary = transform.summary() or {}
-        self.log(f"direct start: val cross-pair inliers {val['actual']:.1f}, surrogate {val['pred']:.1f}")
-        return self.start_candidate(transform, {
-            "epoch": 0, "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
-            "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights")}, history)
+        return {"epoch": epoch, "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
+                "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights"),
+                "local_contrast": summary.get("local_contrast")}
 
     def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
         import math
 
-        import torch
         from tqdm.auto import tqdm
 
         cfg, opt = self.cfg, optimizers["t_opt"]
@@ -360,14 +366,8 @@ class DirectTrainer(TransformTrainer):
                                  self.geo["train"][idx], cfg.surrogate_conf)
             gains.append(float(counts.mean()))
             bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
-        transform.eval()
-        val = self._val(transform)
-        with torch.no_grad():
-            summary = transform.summary() or {}
-        return {"epoch": epoch + 1, "train_soft_mean": float(np.mean(gains)) if gains else math.nan,
-                "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
-                "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights"),
-                "local_contrast": summary.get("local_contrast")}
+        return {**self._validation_row(transform, epoch + 1),
+                "train_soft_mean": float(np.mean(gains)) if gains else math.nan}
 
     def epoch_message(self, row: dict) -> str:
         stage = f", local contrast {row['local_contrast']}" if row.get("local_contrast") else ""
