@@ -7,10 +7,15 @@ runs it is chosen by the caller with :func:`use` (``bench run --executor ray``, 
 :mod:`bench.backends`): the local process pool below (:class:`LocalExecutor`, the
 default), or :class:`bench.ray_executor.RayExecutor`. A backend only maps; the driver consumes
 the results (in input order, or as they finish with ``ordered=False``, which the
-evaluation uses) and is the only process that writes the run store. Workers are started with
-``spawn`` (safe with torch and OpenMP threads in the parent), run single-threaded
-OpenCV and torch so N workers use N cores, and call an initializer once to build
-their heavy state (matcher, transform, dataset) instead of receiving it per item.
+evaluation uses) and is the only process that writes the run store. Workers are forked
+from a ``forkserver`` that imported torch, OpenCV and the pair worker once (see
+:mod:`bench.worker_preload`): the server is a fresh single-threaded process, so forking
+it is as safe with torch and OpenMP as ``spawn``, but a new worker costs a fork instead
+of a torch import (a pool replaced after a crash, many pools in one process, many cores).
+They get the parent's working directory, ``sys.path`` and environment as of their
+start, as with ``spawn``, run single-threaded OpenCV and torch so N workers use N cores,
+and call an initializer once to build their heavy state (matcher, transform, dataset)
+instead of receiving it per item.
 
 Robustness of the local pool:
 
@@ -50,7 +55,6 @@ from typing import Any, Protocol
 
 from bench.config import ConfigError
 
-PARENT_POLL_SECONDS = 0.5
 INIT_FAILED_EXIT = 70  # exit status of a worker whose initializer raised
 MAIN_REIMPORT_EXIT = 71  # exit status of a worker whose re-imported main script started a run (no main guard)
 
@@ -165,13 +169,19 @@ def _noting_user_interrupts():
         _USER_INTERRUPTS = 0
 
 
-def _exit_with_parent(parent: int) -> None:
-    """Exit this worker as soon as ``parent`` is gone (it may have been SIGKILLed)."""
+def _exit_with_parent() -> None:
+    """Exit this worker as soon as the process that started it is gone (it may have been
+    SIGKILLed). Its sentinel is a pipe that only the parent holds open; the forkserver,
+    this process's parent in the operating system's sense, is not the one watched."""
+    from multiprocessing.connection import wait as wait_ready
+
+    parent = mp.parent_process()
+    if parent is None:  # pragma: no cover - always set in a multiprocessing child
+        return
+
     def watch() -> None:
-        while True:
-            if os.getppid() != parent:
-                os._exit(1)
-            threading.Event().wait(PARENT_POLL_SECONDS)
+        wait_ready([parent.sentinel])
+        os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
@@ -208,14 +218,18 @@ def check_not_in_worker(what: str) -> None:
                           f"pairs and cannot start its own run: call {what} from the main process")
 
 
-def init_worker_process(initializer: Callable | None, initargs: tuple, parent: int | None = None,
-                        results: tuple[Any, Any] | None = None) -> None:
-    # The parent turns Ctrl-C / SIGTERM into an orderly shutdown and terminates us.
+def init_worker_process(initializer: Callable | None, initargs: tuple, results: tuple[Any, Any],
+                        environment: dict[str, str]) -> None:
+    """First call in a pool worker: the parent's environment (the forkserver's is that of
+    the parent when the server started), the results pipe, no Ctrl-C (the parent turns
+    Ctrl-C / SIGTERM into an orderly shutdown and terminates us), an exit when the parent
+    dies, one thread, then the job's ``initializer``."""
     global _RESULTS
+    os.environ.clear()
+    os.environ.update(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _RESULTS = results
-    if parent is not None:
-        _exit_with_parent(parent)
+    _exit_with_parent()
     single_thread()
     if initializer is not None:
         try:
@@ -423,6 +437,14 @@ def start_workers(workers: int | None, initializer: Callable | None = None, init
     return LocalWorkers(workers, initializer, initargs)
 
 
+def worker_context() -> Any:
+    """The multiprocessing context of the local pool: a forkserver that preloads
+    :mod:`bench.worker_preload` (set before the server starts; later calls are no-ops)."""
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["bench.worker_preload"])
+    return ctx
+
+
 def _run_unit(fn: Callable[[Any], Any], unit: list[tuple[int, Any]]) -> int:
     """In a pool worker: ``fn`` on each ``(index, item)`` of a unit in turn, announcing
     each start (with this process's id, for the timeout) and sending each result back
@@ -469,7 +491,7 @@ def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, tim
     ``kept``: a pool left there by the previous map is used, and the pool that finishes
     this map is left there for the next one (a :class:`LocalWorkers`).
     """
-    ctx = mp.get_context("spawn")
+    ctx = worker_context()
     todo: deque[list[int]] = deque(list(u) for u in units)
     suspects: deque[list[int]] = deque()  # may hold the item that killed a worker: run alone
     while todo or suspects:
@@ -528,7 +550,8 @@ class _Pool:
     def __init__(self, ctx, workers: int, initializer, initargs) -> None:
         reader, self.writer = ctx.Pipe(duplex=False)
         self.executor = ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker_process,
-                                            initargs=(initializer, initargs, os.getpid(), (self.writer, ctx.Lock())))
+                                            initargs=(initializer, initargs, (self.writer, ctx.Lock()),
+                                                      dict(os.environ)))
         self.inbox: queue.Queue = queue.Queue()
         self.receiver = threading.Thread(target=_receive, args=(reader, self.inbox), name="pool-results", daemon=True)
         self.receiver.start()

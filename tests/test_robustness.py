@@ -828,6 +828,35 @@ class TestWorkers:
         assert json.loads((Path(df.attrs["run_dir"]) / "provenance.json").read_text())["workers"] == 1
 
 
+def worker_view(_):
+    return os.environ.get("BENCH_TEST_MARK"), os.getcwd()
+
+
+class TestWorkerStart:
+    """Workers fork from one long-lived forkserver, yet each pool's workers see the parent
+    as it is when that pool starts, as spawned processes would."""
+
+    def test_environment_and_directory_are_the_parents_at_each_pool_start(self, tmp_path, monkeypatch):
+        from bench.executor import parallel_imap
+
+        monkeypatch.setenv("BENCH_TEST_MARK", "first")
+        start_dir = os.getcwd()
+        first = set(parallel_imap(worker_view, range(2), workers=2, progress=False))
+        monkeypatch.setenv("BENCH_TEST_MARK", "second")  # the server started with "first"
+        monkeypatch.chdir(tmp_path)
+        second = set(parallel_imap(worker_view, range(2), workers=2, progress=False))
+        assert first == {("first", start_dir)}
+        assert second == {("second", str(tmp_path))}
+
+    def test_a_removed_variable_is_gone_in_the_next_pool(self, monkeypatch):
+        from bench.executor import parallel_imap
+
+        monkeypatch.setenv("BENCH_TEST_MARK", "set")
+        assert {v[0] for v in parallel_imap(worker_view, range(2), workers=1, progress=False)} == {"set"}
+        monkeypatch.delenv("BENCH_TEST_MARK")
+        assert {v[0] for v in parallel_imap(worker_view, range(2), workers=1, progress=False)} == {None}
+
+
 WATCHED = '''
 import os, sys, time
 sys.path.insert(0, {root!r})
