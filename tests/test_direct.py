@@ -76,6 +76,29 @@ class TestSoftInlierCount:
                                  {"temperature": 0.001, "score_half": 0.005})
         assert float(weak) == pytest.approx(float(count) / 6, rel=1e-3)
 
+    def test_relative_scores_ignore_a_global_gain_absolute_ones_do_not(self):
+        xy, scores, desc = tiny_features(n=20, d=16)
+        conf = {"temperature": 0.001, "score_half": 0.005}
+        rel = {**conf, "score_half": 0.5, "score_relative": True}
+        counts = {k: [float(soft_inlier_count(xy, scores * gain, desc, xy, scores * gain, desc, Geometry.identity(), c))
+                      for gain in (1.0, 10.0)] for k, c in (("absolute", conf), ("relative", rel))}
+        assert counts["absolute"][1] > 1.3 * counts["absolute"][0]  # a brighter image "gains" matches
+        assert counts["relative"][1] == pytest.approx(counts["relative"][0], rel=1e-6)
+        # known answer: responses equal to their image's mean weigh 1 / (1 + 0.5) each
+        flat = torch.full_like(scores, 0.02)
+        both = soft_inlier_count(xy, flat, desc, xy, flat, desc, Geometry.identity(), rel)
+        ones = soft_inlier_count(xy, flat * 500, desc, xy, flat * 500, desc, Geometry.identity(), conf)
+        assert float(both) == pytest.approx(float(ones) / 1.5**2, rel=1e-3)
+
+    def test_gradcheck_relative_scores(self):
+        xy1, s1, d1 = tiny_features(5, 8, seed=0)
+        xy2, s2, d2 = tiny_features(6, 8, seed=1)
+        xy2[:4] = xy1[:4] + 0.3
+        conf = {"temperature": 0.1, "sigma_px": 1.0, "score_half": 0.7, "score_relative": True}
+        inputs = tuple(t.clone().requires_grad_() for t in (s1, d1, s2, d2))
+        fn = lambda a, b, c, d: soft_inlier_count(xy1, a, b, xy2, c, d, Geometry("homography", np.eye(3)), conf)
+        assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-5)
+
     def test_empty_input_is_zero_and_differentiable(self):
         xy, scores, desc = tiny_features()
         desc = desc.requires_grad_()

@@ -279,7 +279,7 @@ class TestOneBadPair:
 class TestPluginExitsAndInterrupts:
     """A plugin's sys.exit() or KeyboardInterrupt fails its pair; a real Ctrl-C stops the run."""
 
-    # 0: in this process; 1: in a worker process (one is enough; each costs a torch import)
+    # 0: in this process; 1: in a worker process
     @pytest.mark.parametrize("workers", [0, 1])
     @pytest.mark.parametrize("fault, message", [("exit", "SystemExit: 3"),
                                                 ("interrupt", "KeyboardInterrupt: plugin's own")])

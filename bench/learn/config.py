@@ -25,6 +25,9 @@ from typing import Any
 SURROGATE_CONF: dict[str, Any] = {
     "temperature": 0.01,  # dual-softmax temperature on cosine similarity (RootSIFT cosines crowd near 1)
     "score_half": 0.005,  # detection response at which a keypoint counts half
+    # responses divided by their image's mean (score_half is then a fraction of it): a
+    # global contrast gain, which scales every response, no longer raises the count
+    "score_relative": False,
     "sigma_px": 1.0,  # width of the geometric kernel, pixels (the RANSAC threshold's scale)
 }
 

@@ -10,7 +10,9 @@ step function of the image. The surrogate keeps its three parts and makes each s
   rows and columns sum to at most 1, so the count cannot exceed ``min(N1, N2)``.
 * **detection**: each match is weighted by ``w1_i w2_j`` with ``w = s / (s + s_half)``
   of the detection response ``s``: a keypoint near the detector's noise floor counts
-  less, as it would be the first to disappear from the real front end.
+  less, as it would be the first to disappear from the real front end. A response grows
+  with the image's contrast, so this weight also rewards a plain gain;
+  ``score_relative=true`` divides each image's responses by their mean first.
 * **verification**: instead of a RANSAC estimate, the ground-truth geometry scores
   each candidate with ``exp(-e_ij^2 / (2 sigma^2))``, ``e_ij`` the Sampson distance of
   ``(x1_i, x2_j)`` to the true fundamental matrix (pixels), or the transfer error under
@@ -86,11 +88,26 @@ def soft_inlier_count(xy1, scores1, desc1, xy2, scores2, desc2, geometry: Geomet
     sim = F.normalize(desc1, dim=1) @ F.normalize(desc2, dim=1).T
     logits = sim / float(c["temperature"])
     P = torch.softmax(logits, dim=1) * torch.softmax(logits, dim=0)
-    w1 = scores1.abs() / (scores1.abs() + float(c["score_half"]))
-    w2 = scores2.abs() / (scores2.abs() + float(c["score_half"]))
+    w1, w2 = (detection_weights(s, float(c["score_half"]), bool(c["score_relative"])) for s in (scores1, scores2))
     err = pairwise_errors(xy1.detach().to(sim.dtype), xy2.detach().to(sim.dtype), geometry)
     g = torch.exp(-0.5 * (err / float(c["sigma_px"])) ** 2)
     return (P * g * w1[:, None] * w2[None, :]).sum()
+
+
+def detection_weights(scores, score_half: float, relative: bool = False):
+    """``(N,)`` weights ``s / (s + s_half)`` in [0, 1) of one image's detection responses.
+
+    Args:
+        scores: ``(N,)`` responses (their sign is ignored).
+        score_half: the response at which a keypoint counts half; with ``relative``, a
+            fraction of the image's mean response, which the weights are then
+            differentiated through too, so scaling every response (a global contrast
+            gain of the transform) leaves them unchanged.
+    """
+    s = scores.abs()
+    if relative:
+        s = s / s.mean().clamp_min(1e-12)
+    return s / (s + score_half)
 
 
 def soft_counts(matcher, gray1, gray2, geometries: list[Geometry], conf: dict[str, Any] | None = None):
