@@ -87,7 +87,7 @@ class TestSoftInlierCount:
         # known answer: responses equal to their image's mean weigh 1 / (1 + 0.5) each
         flat = torch.full_like(scores, 0.02)
         both = soft_inlier_count(xy, flat, desc, xy, flat, desc, Geometry.identity(), rel)
-        ones = soft_inlier_count(xy, flat * 500, desc, xy, flat * 500, desc, Geometry.identity(), conf)
+        ones = soft_inlier_count(xy, flat * 1e6, desc, xy, flat * 1e6, desc, Geometry.identity(), conf)
         assert float(both) == pytest.approx(float(ones) / 1.5**2, rel=1e-3)
 
     def test_gradcheck_relative_scores(self):
