@@ -237,6 +237,9 @@ def rescale_pair(y1: torch.Tensor, y2: torch.Tensor, mode: str) -> tuple[torch.T
 #: stage trains through it. Trained through kornia-dense-sift for viso2 at 20x, the stage
 #: drifted to a gain the teacher's surrogate rewards and viso2 does not (validation:
 #: gain 1 -> 3.95, viso2 inliers 253.8 -> 225.1 over three epochs, surrogate 232 -> 252).
+#: With the surrogate's responses relative to their image's mean (``score_relative``) the
+#: gain drifted less (1 -> 1.9) but the weight moved to the 32 px scale, and viso2 still
+#: fell (253.8 -> 239.9 after one epoch, 227.8 after four; surrogate flat at 134-135).
 LOCAL_CONTRAST_CONF: dict[str, Any] = {"local_contrast": False, "local_contrast_lr": 0.0}
 
 
