@@ -439,7 +439,10 @@ def start_workers(workers: int | None, initializer: Callable | None = None, init
 
 def worker_context() -> Any:
     """The multiprocessing context of the local pool: a forkserver that preloads
-    :mod:`bench.worker_preload` (set before the server starts; later calls are no-ops)."""
+    :mod:`bench.worker_preload` (set before the server starts; later calls are no-ops),
+    or ``spawn`` where the platform has no forkserver (Windows)."""
+    if "forkserver" not in mp.get_all_start_methods():  # pragma: no cover - Linux and macOS have one
+        return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(["bench.worker_preload"])
     return ctx

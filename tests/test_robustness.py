@@ -842,7 +842,7 @@ class TestWorkerStart:
         monkeypatch.setenv("BENCH_TEST_MARK", "first")
         start_dir = os.getcwd()
         first = set(parallel_imap(worker_view, range(2), workers=2, progress=False))
-        monkeypatch.setenv("BENCH_TEST_MARK", "second")  # the server started with "first"
+        monkeypatch.setenv("BENCH_TEST_MARK", "second")  # the forkserver started before: without either
         monkeypatch.chdir(tmp_path)
         second = set(parallel_imap(worker_view, range(2), workers=2, progress=False))
         assert first == {("first", start_dir)}
