@@ -124,6 +124,13 @@ def probe_argv(args: argparse.Namespace) -> list[str]:
         argv += ["--training", "--train-transform", args.train_transform, "--rounds", str(args.rounds)]
         for preset in args.preset:
             argv += ["--preset", preset]
+        if args.objective != "proxy":  # a baseline from before --objective still runs the proxy probe
+            argv += ["--objective", args.objective]
+        if args.teacher:
+            argv += ["--teacher", args.teacher]
+        for flag, items in (("--teacher-opt", args.teacher_opt), ("--train-transform-opt", args.train_transform_opt)):
+            for item in items:
+                argv += [flag, item]
     return argv
 
 
@@ -301,7 +308,8 @@ def _matcher_derived(medians: dict[str, dict[str, float]], params: dict[str, Any
 
 
 #: Lines computed from a section's median figures, per side, by section kind.
-DERIVED: dict[str, Derive] = {"matcher": _matcher_derived, "training": perf_train.derived_lines}
+DERIVED: dict[str, Derive] = {"matcher": _matcher_derived, "training": perf_train.derived_lines,
+                              "training-direct": perf_train.direct_derived_lines}
 
 
 # ------------------------------------------------------------------------ reports

@@ -15,6 +15,13 @@ steps (:class:`bench.learn.trainer.Trainer`). From them it estimates the whole t
 time of the preset on the dataset's full training split (the formula is printed;
 validation and fidelity passes are counted as label work).
 
+``--objective direct`` times the direct objective instead (no proxy, no label pool):
+the direct step (the transform, the front end's surrogate and its backward pass, Adam;
+with ``--teacher T`` through T's surrogate), the real validation counts that choose the
+best epoch (the target ``--matcher`` on the 8-bit outputs, plus the surrogate), the
+fidelity triplets, and the warm start; from them the whole training of one transform
+(:func:`estimate_direct_seconds`). Those figures are :data:`DIRECT_FIGURES`.
+
 Each figure is a function of a :class:`TrainingProbe` in :data:`FIGURES`; with
 ``--baseline DIR`` the figures of both checkouts come from their ``bench perf --json``
 (:mod:`bench.perf`).
@@ -156,6 +163,106 @@ FIGURES: list[tuple[str, str, Callable[[TrainingProbe], float]]] = [
 ]
 
 
+@dataclass
+class DirectProbe:
+    """What the direct objective's figures time: a :class:`~bench.learn.direct.DirectTrainer`
+    whose training, validation and fidelity pairs are all the probe pairs, a fresh
+    warm-started transform with its optimiser, and the batches."""
+
+    trainer: Any
+    transform: Any
+    opt: Any
+    batches: list[np.ndarray]
+    rounds: int
+    warm_start_seconds: float
+
+    @property
+    def pairs_per_pass(self) -> int:
+        return len(self.batches) * len(self.batches[0])
+
+
+def direct_step_rate(probe: DirectProbe) -> float:
+    """Pairs per second of the direct trainer's step (:meth:`DirectTrainer.step`)."""
+    probe.trainer.step(probe.transform, probe.opt, probe.batches[0])  # allocator, first-call dispatch
+    t0 = time.perf_counter()
+    for _ in range(probe.rounds):
+        for idx in probe.batches:
+            probe.trainer.step(probe.transform, probe.opt, idx)
+    return probe.rounds * probe.pairs_per_pass / (time.perf_counter() - t0)
+
+
+def direct_validation_rate(probe: DirectProbe) -> float:
+    """Pairs per second of the validation that chooses the best epoch
+    (:meth:`DirectTrainer.validation_counts`: the target's real counts and the surrogate)."""
+    n = len(probe.trainer.val_set)
+    t0 = time.perf_counter()
+    for _ in range(probe.rounds):
+        probe.trainer.validation_counts(probe.transform)
+    return probe.rounds * n / (time.perf_counter() - t0)
+
+
+def direct_fidelity_rate(probe: DirectProbe) -> float:
+    """Pairs per second of one fidelity report (three real and surrogate counts per pair,
+    the report's files written to the probe's temporary folder)."""
+    n = len(probe.trainer.held_set)
+    t0 = time.perf_counter()
+    probe.trainer.fidelity(probe.transform, "fidelity_probe", "perf probe")
+    return n / (time.perf_counter() - t0)
+
+
+#: ``(key, label, function)`` of every figure of ``--objective direct`` (pairs/s).
+DIRECT_FIGURES: list[tuple[str, str, Callable[[DirectProbe], float]]] = [
+    ("direct_step", "direct step (transform, surrogate, backward, Adam)", direct_step_rate),
+    ("direct_val", "validation counts (real, on 8-bit outputs, + surrogate)", direct_validation_rate),
+    ("direct_fidelity", "fidelity triplets (3 real + 3 surrogate counts per pair)", direct_fidelity_rate),
+]
+
+
+def direct_training_section(args: argparse.Namespace, ds, matcher: str, preset: str, pairs) -> Section:
+    """Every figure of :data:`DIRECT_FIGURES` for one target matcher and preset on ``pairs``."""
+    import torch
+
+    from bench.config import parse_options
+    from bench.executor import default_workers
+    from bench.learn.config import TrainConfig
+    from bench.learn.direct import DirectTrainer
+    from bench.learn.paths import resolved_training_config
+    from bench.learn.trainer import seed_all
+
+    workers = default_workers()
+    torch.set_num_threads(workers)
+    cfg = resolved_training_config(TrainConfig(
+        transform=args.train_transform, matcher=matcher, preset=preset, workers=workers, resume=False, device="cpu",
+        objective="direct", teacher=args.teacher, teacher_conf=parse_options(args.teacher_opt, "--teacher-opt"),
+        transform_conf=parse_options(args.train_transform_opt, "--train-transform-opt")))
+    seed_all(cfg.seed)
+    through = f" through teacher {cfg.teacher}" if cfg.teacher else ""
+    opts = "".join(f", {k}={v}" for k, v in sorted(cfg.transform_conf.items()))
+    section = Section(f"training-direct:{matcher}:{preset}:{cfg.teacher or matcher}", "training-direct",
+                      f"direct training: {args.train_transform}{opts} for {matcher}{through}, {preset} preset, "
+                      f"{len(pairs)} training pairs of {ds.name} ({pairs.image_size[1]}x{pairs.image_size[0]}), "
+                      f"{torch.get_num_threads()} torch threads",
+                      params={"preset": preset, "sizes": split_sizes(ds, preset)})
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = DirectTrainer(cfg, ds, pairs, pairs, pairs, {"name": "perf", "id": "perf"}, Path(tmp),
+                                log=lambda *a: None)
+        try:
+            t0 = time.perf_counter()
+            transform = trainer.make_transform().to(trainer.device)
+            warm = time.perf_counter() - t0
+            B = min(cfg.batch_size, len(pairs))
+            probe = DirectProbe(trainer, transform, torch.optim.Adam(transform.param_groups(cfg.lr)),
+                                [np.arange(i, i + B) for i in range(0, len(pairs) - B + 1, B)],
+                                max(1, args.rounds), warm)
+            section.checks["Gray validation counts"] = trainer.validation_counts(None)["actual"]
+            for key, label, measure in DIRECT_FIGURES:
+                section.figures.append(Figure(key, label, measure(probe), "pairs/s"))
+            section.figures.append(Figure("warm_start", "warm start (fit to luma, once)", warm, "s"))
+        finally:
+            trainer.close()
+    return section
+
+
 def training_section(args: argparse.Namespace, ds, matcher: str, preset: str, pairs) -> Section:
     """Every figure of :data:`FIGURES` for one matcher and preset on the probe ``pairs``."""
     import torch
@@ -169,8 +276,11 @@ def training_section(args: argparse.Namespace, ds, matcher: str, preset: str, pa
 
     workers = default_workers()
     torch.set_num_threads(workers)
+    from bench.config import parse_options
+
     cfg = TrainConfig(transform=args.train_transform, matcher=matcher, preset=preset, workers=workers,
-                      resume=False, device="cpu").resolved()
+                      resume=False, device="cpu",
+                      transform_conf=parse_options(args.train_transform_opt, "--train-transform-opt")).resolved()
     cfg.matcher_conf = resolve_matcher_conf(cfg.matcher, cfg.matcher_conf, cfg.seed)
     seed_all(cfg.seed)
     labeller = Labeller(cfg.matcher, cfg.matcher_conf, cfg.seed, workers, use_cache=False)
@@ -196,18 +306,23 @@ def training_section(args: argparse.Namespace, ds, matcher: str, preset: str, pa
 def training_sections(args: argparse.Namespace) -> list[Section]:
     """The sections of ``bench perf --training``: each ``--matcher`` and ``--preset``, on
     the first ``--pairs`` training pairs of the quick preset's sample of ``--dataset``."""
+    from bench.config import ConfigError
     from bench.datasets import load_dataset
     from bench.learn.config import TrainConfig
     from bench.learn.pairsets import load_pairsets
 
+    direct = args.objective == "direct"
+    if not direct and (args.teacher or args.teacher_opt):
+        raise ConfigError("--teacher and --teacher-opt time the direct objective; add --objective direct")
     ds = load_dataset(args.dataset or "synth")
     sections = []
     for matcher in args.matcher or ["viso2"]:
         cfg = TrainConfig(transform=args.train_transform, matcher=matcher, dataset=str(ds.spec_path),
                           max_train_pairs=args.pairs or 32, max_val_pairs=2, max_fidelity_pairs=2).resolved()
         _ds, pairs, _va, _he = load_pairsets(cfg, ds)
-        for preset in args.preset or ["quick", "paper"]:
-            sections.append(training_section(args, ds, matcher, preset, pairs))
+        for preset in args.preset or (["cpu"] if direct else ["quick", "paper"]):
+            section = direct_training_section if direct else training_section
+            sections.append(section(args, ds, matcher, preset, pairs))
     return sections
 
 
@@ -225,6 +340,38 @@ def derived_lines(medians: dict[str, dict[str, float]], params: dict[str, Any]) 
     lines.append("  estimate: stage 1 = (train+val)/labels + proxy_epochs*train/net1; stage 2 = epochs*(train/step2 "
                  "+ val/labels_outputs) + val/labels_outputs + 2*fidelity/labels_outputs")
     return lines
+
+
+def direct_derived_lines(medians: dict[str, dict[str, float]], params: dict[str, Any]) -> list[str]:
+    """The whole-training estimate of one transform by the direct objective, per side."""
+    preset, sizes = params["preset"], params["sizes"]
+    lines = [(f"  estimated {preset} training of one transform ({sizes['train']} train / {sizes['val']} val / "
+              f"{sizes['held']} fidelity pairs):")]
+    for side, fig in medians.items():
+        est = estimate_direct_seconds(fig, sizes, preset)
+        lines.append(f"    {side:8s} steps {_fmt_time(est['steps'])}, validation {_fmt_time(est['validation'])}, "
+                     f"fidelity {_fmt_time(est['fidelity'])}, total {_fmt_time(est['total'])}")
+    lines.append("  estimate: warm_start + epochs*train/direct_step + (epochs+2)*val/direct_val "
+                 "+ 2*fidelity/direct_fidelity (validation: Gray, the start and every epoch; fidelity: on Gray "
+                 "and on the best epoch's outputs)")
+    return lines
+
+
+def estimate_direct_seconds(fig: dict[str, float], sizes: dict[str, int], preset: str) -> dict[str, float]:
+    """Whole training of one transform by the direct objective from measured rates (pairs/s):
+
+    steps = epochs * train / direct_step; validation = (epochs + 2) * val / direct_val
+    (Gray, the start and each epoch); fidelity = 2 * held / direct_fidelity (Gray and the
+    best epoch's outputs); total = warm_start (s) + the three.
+    """
+    from bench.learn.config import PRESETS
+
+    epochs = PRESETS[preset]["epochs"]
+    steps = epochs * sizes["train"] / fig["direct_step"]
+    validation = (epochs + 2) * sizes["val"] / fig["direct_val"]
+    fidelity = 2 * sizes["held"] / fig["direct_fidelity"]
+    return {"steps": steps, "validation": validation, "fidelity": fidelity,
+            "total": fig.get("warm_start", 0.0) + steps + validation + fidelity}
 
 
 def split_sizes(ds, preset: str, seed: int = 0) -> dict[str, int]:
@@ -279,8 +426,20 @@ def _largest_cost(fig: dict[str, float], sizes: dict[str, int], preset: str) -> 
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--training", action="store_true",
                    help="throughput of the training stages (labels and network steps), per --preset")
-    p.add_argument("--preset", action="append", default=[], choices=["quick", "paper"],
-                   help="--training: preset(s) to time (default both)")
+    from bench.learn.config import OBJECTIVES, PRESETS
+
+    p.add_argument("--preset", action="append", default=[], choices=sorted(PRESETS),
+                   help="--training: preset(s) to time (default quick and paper; --objective direct: cpu)")
     p.add_argument("--train-transform", default="mlp-e", help="--training: the learned transform (default mlp-e)")
+    p.add_argument("--train-transform-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="--training: option of the learned transform (e.g. local_contrast=true)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="proxy",
+                   help="--training: the objective timed (default proxy: labels, stage 1 and stage 2; direct: the "
+                        "direct step, the real validation counts and the fidelity, as bench train --objective direct)")
+    p.add_argument("--teacher", default=None,
+                   help="--training --objective direct: the differentiable front end trained through (as bench train "
+                        "--teacher); the real counts are --matcher's")
+    p.add_argument("--teacher-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="--training: option of the --teacher (e.g. max_features=1000)")
     p.add_argument("--rounds", type=int, default=1, help="--training: epochs over the probe pairs per figure")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 from conftest import ROOT
 
@@ -198,6 +199,54 @@ class TestTrainingEstimate:
         assert est["total"] == pytest.approx(est["stage1"] + est["stage2"])
         slower = estimate_seconds({**fig, "step2": 0.5}, sizes, "quick")
         assert slower["stage2"] - est["stage2"] == pytest.approx(p["epochs"] * 100)
+
+    def test_direct_known_answer(self):
+        from bench.learn.config import PRESETS
+        from bench.perf_train import estimate_direct_seconds
+
+        fig = {"direct_step": 2.0, "direct_val": 4.0, "direct_fidelity": 1.0, "warm_start": 5.0}
+        sizes = {"train": 100, "val": 8, "held": 10}
+        est = estimate_direct_seconds(fig, sizes, "cpu")
+        assert PRESETS["cpu"]["epochs"] == 4
+        assert est["steps"] == pytest.approx(4 * 100 / 2)  # 200
+        assert est["validation"] == pytest.approx((4 + 2) * 8 / 4)  # Gray, the start and 4 epochs: 12
+        assert est["fidelity"] == pytest.approx(2 * 10 / 1)  # on Gray and on the best outputs: 20
+        assert est["total"] == pytest.approx(5 + 200 + 12 + 20)
+
+    @pytest.mark.usefixtures("synth_tiny")
+    def test_direct_figures_through_a_teacher_on_the_tiny_routes(self):
+        """``--training --objective direct --teacher``: every figure of DIRECT_FIGURES is
+        measured through the trainer's own steps, the real counts are the target's, and
+        the estimate is printed."""
+        import argparse
+
+        from bench import perf, perf_train
+
+        args = argparse.Namespace(dataset="synth-tiny", matcher=["orb"], pairs=2, preset=[], rounds=1,
+                                  train_transform="sumlog", train_transform_opt=["local_contrast=true"],
+                                  objective="direct", teacher="kornia-dense-sift", teacher_opt=["max_features=300"])
+        (section,) = perf_train.training_sections(args)
+        assert section.key == "training-direct:orb:cpu:kornia-dense-sift"
+        assert "sumlog, local_contrast=True for orb through teacher kornia-dense-sift, cpu preset" in section.title
+        rates = {f.key: f.value for f in section.figures}
+        assert set(rates) == {"direct_step", "direct_val", "direct_fidelity", "warm_start"}
+        assert all(np.isfinite(v) and v > 0 for k, v in rates.items() if k != "warm_start"), rates
+        assert section.checks["Gray validation counts"] > 0  # ORB's real inliers, not the teacher's surrogate
+        doc = {"sections": [dataclasses.asdict(section)]}
+        text = "\n".join(perf.report_lines({"this": [doc]}, perf.DERIVED))
+        assert "estimated cpu training of one transform" in text and "total" in text
+
+    def test_a_teacher_without_the_direct_objective_is_refused(self):
+        import argparse
+
+        from bench.config import ConfigError
+        from bench.perf_train import training_sections
+
+        args = argparse.Namespace(dataset="synth-tiny", matcher=["orb"], pairs=2, preset=[], rounds=1,
+                                  train_transform="sumlog", train_transform_opt=[], objective="proxy",
+                                  teacher="kornia-dense-sift", teacher_opt=[])
+        with pytest.raises(ConfigError, match="add --objective direct"):
+            training_sections(args)
 
     @pytest.mark.usefixtures("synth_tiny")
     def test_split_sizes_follow_the_preset_caps(self):

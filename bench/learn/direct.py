@@ -271,8 +271,9 @@ class DirectTrainer(TransformTrainer):
         # the front end sees 8-bit images; score the surrogate on the same
         return quantize_uint8(o1), quantize_uint8(o2)
 
-    def _val(self, transform) -> dict:
-        """Mean real and surrogate cross-pair counts on the validation pairs."""
+    def validation_counts(self, transform) -> dict:
+        """Mean real and surrogate cross-pair counts on the validation pairs
+        (``transform`` ``None``: Gray), as each epoch and the start are chosen by."""
         real, soft = [], []
         for idx in self._chunks(len(self.val_set)):
             g = self._outputs(transform, self.val_set, idx)
@@ -346,7 +347,7 @@ class DirectTrainer(TransformTrainer):
         return self.fit(transform, {"t_opt": opt})
 
     def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
-        self.gray = self._val(None)
+        self.gray = self.validation_counts(None)
         self.log(f"direct: Gray on validation: real cross-pair inliers {self.gray['actual']:.1f} ({self.cfg.matcher}), "
                  f"surrogate {self.gray['pred']:.1f} ({self.surrogate_of})")
         if start_epoch:
@@ -362,7 +363,7 @@ class DirectTrainer(TransformTrainer):
         import torch
 
         transform.eval()
-        val = self._val(transform)
+        val = self.validation_counts(transform)
         with torch.no_grad():
             summary = transform.summary() or {}
         return {"epoch": epoch, "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
@@ -379,12 +380,16 @@ class DirectTrainer(TransformTrainer):
         bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng),
                    desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
         for idx in bar:
-            counts = direct_step(transform, opt, self.front_end, self.train_set.rgb_batch(idx, self.device),
-                                 self.geo["train"][idx], cfg.surrogate_conf)
-            gains.append(float(counts.mean()))
+            gains.append(float(self.step(transform, opt, idx).mean()))
             bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
         return {**self._validation_row(transform, epoch + 1),
                 "train_soft_mean": float(np.mean(gains)) if gains else math.nan}
+
+    def step(self, transform, opt, idx: np.ndarray):
+        """One step of gradient ascent on the training pairs ``idx``: the surrogate counts
+        ``(B,)`` before the step (:func:`direct_step`)."""
+        return direct_step(transform, opt, self.front_end, self.train_set.rgb_batch(idx, self.device),
+                           self.geo["train"][idx], self.cfg.surrogate_conf)
 
     def epoch_message(self, row: dict) -> str:
         stage = f", local contrast {row['local_contrast']}" if row.get("local_contrast") else ""
