@@ -269,6 +269,11 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
             if epochs else "not recorded (no history.json epochs)")
     if r.objective == "proxy":
         took += ", besides the stage-1 proxy it shares with other transforms"
+    reused = sorted(row["epoch"] for row in epochs if row.get("teacher_weights") == "reused")
+    if reused:
+        took += (f"; the weights of epochs {', '.join(map(str, reused))} are the teacher's trajectory, trained for "
+                 "another target (through a teacher the weights do not depend on the target): here they were "
+                 "only validated")
     how = f"objective {r.objective}"
     if r.teacher:
         how += (f" through teacher {r.teacher}" + (f" ({_options(r.teacher_opt)})" if r.teacher_opt else "")

@@ -283,6 +283,26 @@ class TestLearnedColumns:
         assert "best epoch 0: the warm start, no epoch beat it" in record
         assert "besides the stage-1 proxy" in record  # a proxy-objective column's time leaves out stage 1
 
+    def test_a_column_with_the_teachers_weights_says_they_were_only_validated(self, learned_page):
+        from bench.learn.checkpoint import load_checkpoint, torch_save_atomic
+        from bench.learn.paths import best_checkpoint, dataset_id
+        from bench.results_page import Recipe, Trained, training_record
+
+        call = learned_page["fake"].calls[0]
+        copy = learned_page["root"] / "taught" / "best.pt"
+        copy.parent.mkdir()
+        torch_save_atomic(load_checkpoint(best_checkpoint(call["cfg"], dataset_id(call["dataset"]))), copy)
+        rows = [{"epoch": 0}, {"epoch": 1, "seconds": 6.0, "teacher_weights": "reused"},
+                {"epoch": 2, "seconds": 6.0, "teacher_weights": "reused"}]
+        (copy.parent / "history.json").write_text(json.dumps(rows))
+        recipe = Recipe("sumlog-e", objective="direct", teacher="kornia-dense-sift")
+        record = training_record(Trained(recipe, copy, "synth", "train", 0.0, True), "orb", "label")
+        assert "training took 0.2 min over 2 epochs" in record
+        assert "the weights of epochs 1, 2 are the teacher's trajectory, trained for another target" in record
+        (copy.parent / "history.json").write_text(json.dumps([{**r, "teacher_weights": "trained"} for r in rows]))
+        assert "teacher's trajectory" not in training_record(Trained(recipe, copy, "synth", "train", 0.0, True),
+                                                             "orb", "label")
+
 
 def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, capsys, synth_tiny):
     spec = tiny_spec(tmp_path)

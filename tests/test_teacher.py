@@ -4,6 +4,7 @@ transforms' local-contrast stage (``-T local_contrast=true``)."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,6 +171,73 @@ class TestTeacherRoute:
         assert best_row["epoch"] == meta["epoch"]
         assert best_row["val_cross_inliers"] == pytest.approx(np.mean(counts))
         assert meta["fidelity"]["n"] == 6 and meta["fidelity_gray"]["n"] == 6
+
+
+    @pytest.mark.slow
+    @pytest.mark.usefixtures("synth_tiny")
+    def test_every_target_reuses_the_teachers_weights_and_chooses_its_own_epoch(self, tmp_path):
+        """Through a teacher the weights do not depend on the target: a second target
+        reuses each epoch's weights (the same as training them afresh gives) and chooses
+        its best epoch on its own real inliers."""
+        from bench.learn.checkpoint import checkpoint_meta, load_checkpoint, load_trained_transform
+        from bench.learn.config import TrainConfig
+        from bench.learn.pairsets import load_pairsets
+        from bench.learn.paths import dataset_id, resolved_training_config, trajectory_dir
+        from bench.learn.trainer import train
+        from bench.transform_base import to_uint8
+
+        ds = bench.dataset("synth-tiny", resize="48x160")
+
+        def cfg(matcher, out, **kw):
+            return TrainConfig(transform="sumlog", matcher=matcher, teacher="kornia-dense-sift",
+                               teacher_conf={"max_features": 150, "device": "cpu"}, objective="direct",
+                               dataset="synth-tiny", epochs=2, batch_size=2, lr=1e-2, max_train_pairs=4,
+                               max_val_pairs=3, max_fidelity_pairs=2, workers=0, out=str(tmp_path / out),
+                               transform_conf={"local_contrast": True}, **kw)
+
+        orb_logs: list[str] = []
+        orb_path = train(cfg("orb", "models"), dataset=ds, log=orb_logs.append)
+        shared = trajectory_dir(resolved_training_config(cfg("orb", "models")), dataset_id(ds))
+        assert sorted(p.name for p in shared.glob("epoch-*.pt")) == ["epoch-1.pt", "epoch-2.pt"]
+        assert not any("reused from" in m for m in orb_logs)
+
+        sift_logs: list[str] = []
+        sift_path = train(cfg("sift", "models"), dataset=ds, log=sift_logs.append)
+        assert sift_path.parent.parent.name.startswith("sift-")  # the target's own folder
+        assert sum("the teacher's weights reused from" in m for m in sift_logs) == 2
+        hist = json.loads((sift_path.parent / "history.json").read_text())
+        assert [r.get("teacher_weights") for r in hist] == [None, "reused", "reused"]
+
+        fresh_path = train(cfg("sift", "fresh", resume=False), dataset=ds, log=lambda m: None)
+        final = {name: load_checkpoint(p.parent / "latest.pt")["transform_state"]
+                 for name, p in (("orb", orb_path), ("sift", sift_path), ("fresh", fresh_path))}
+        for key, value in final["fresh"].items():
+            torch.testing.assert_close(final["sift"][key], value)
+            torch.testing.assert_close(final["orb"][key], value)
+
+        # the epoch the SIFT run chose is SIFT's: its validation count is SIFT's real count
+        meta = checkpoint_meta(sift_path)
+        best_row = max(hist, key=lambda r: r["val_cross_inliers"])
+        assert best_row["epoch"] == meta["epoch"]
+        _, _, val, _ = load_pairsets(cfg("sift", "models").resolved(), ds)
+        t = load_trained_transform(sift_path)
+        sift = bench.matcher("sift", seed=0)
+        with torch.no_grad():
+            o1, o2 = t(*val.rgb_batch(np.arange(len(val)), "cpu"))
+        counts = [sift.match(a, b).num_inliers for a, b in zip(to_uint8(o1), to_uint8(o2))]
+        assert best_row["val_cross_inliers"] == pytest.approx(np.mean(counts))
+
+    def test_no_trajectory_is_shared_without_a_teacher(self):
+        from bench.learn.config import TrainConfig
+        from bench.learn.paths import trajectory_dir
+
+        own = TrainConfig(transform="sumlog", matcher="kornia-dense-sift", objective="direct").resolved()
+        assert trajectory_dir(own, "synth-abc") is None
+        proxy = TrainConfig(transform="sumlog", matcher="orb").resolved()
+        assert trajectory_dir(proxy, "synth-abc") is None
+        taught = TrainConfig(transform="sumlog", matcher="orb", teacher="kornia-dense-sift", objective="direct",
+                             out="/m").resolved()
+        assert trajectory_dir(taught, "synth-abc").parent == Path("/m/synth-abc/teacher-trajectories")
 
 
 def test_the_column_label_names_the_teacher_and_the_stage():

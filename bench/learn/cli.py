@@ -57,7 +57,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
 
     add_executor_options(parser)
     parser.add_argument("--out", default=None, help="models folder (default ${BENCH_CACHE:-~/.cache/matchbench}/models)")
-    parser.add_argument("--no-resume", action="store_true", help="start over instead of resuming a partial run")
+    parser.add_argument("--no-resume", action="store_true", help="start over instead of resuming a partial run or reusing a teacher's trajectory")
     return parser
 
 

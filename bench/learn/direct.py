@@ -34,6 +34,7 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.geometry import Geometry, geometry_from_poses
+from bench.learn.checkpoint import load_checkpoint, save_checkpoint
 from bench.learn.config import SURROGATE_CONF
 from bench.learn.loop import TransformTrainer, batches
 from bench.matching import DifferentiableMatcher
@@ -219,8 +220,11 @@ class DirectTrainer(TransformTrainer):
 
     stage = "direct"
 
-    def __init__(self, cfg, ds, train, val, heldout, dataset_info, folder, log=print) -> None:
+    def __init__(self, cfg, ds, train, val, heldout, dataset_info, folder, log=print,
+                 trajectory: Path | None = None) -> None:
         super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
+        #: ``epoch-<k>.pt`` of a teacher's trajectory, shared by every target (bench.learn.paths.trajectory_dir)
+        self.trajectory = Path(trajectory) if trajectory is not None and cfg.teacher is not None else None
         teacher = cfg.teacher or cfg.matcher
         differentiable_matcher_class(teacher)
         self.front_end: DifferentiableMatcher = build_matcher(  # type: ignore[assignment]  # checked just above
@@ -376,14 +380,31 @@ class DirectTrainer(TransformTrainer):
         from tqdm.auto import tqdm
 
         cfg, opt = self.cfg, optimizers["t_opt"]
-        gains = []
-        bar = tqdm(batches(len(self.train_set), cfg.batch_size, rng),
-                   desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
-        for idx in bar:
-            gains.append(float(self.step(transform, opt, idx).mean()))
-            bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
-        return {**self._validation_row(transform, epoch + 1),
-                "train_soft_mean": float(np.mean(gains)) if gains else math.nan}
+        order = batches(len(self.train_set), cfg.batch_size, rng)  # drawn even when reused: later epochs see the same rng
+        shared = self.trajectory / f"epoch-{epoch + 1}.pt" if self.trajectory is not None else None
+        reused = shared is not None and cfg.resume and shared.is_file()
+        if reused:
+            obj = load_checkpoint(shared)
+            transform.load_state_dict(obj["transform_state"])
+            opt.load_state_dict(obj["state"]["t_opt"])
+            self.log(f"direct epoch {epoch + 1}: the teacher's weights reused from {shared} (trained for "
+                     f"{obj['meta'].get('trained_for', '?')}; the weights through a teacher do not depend on the target)")
+            train_soft = float(obj["state"]["train_soft_mean"])
+        else:
+            gains = []
+            bar = tqdm(order, desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
+            for idx in bar:
+                gains.append(float(self.step(transform, opt, idx).mean()))
+                bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
+            train_soft = float(np.mean(gains)) if gains else math.nan
+            if shared is not None:
+                save_checkpoint(shared, transform, {"epoch": epoch + 1, "trained_for": cfg.matcher, "git": self.git,
+                                                    **self.checkpoint_meta()},
+                                state={"t_opt": opt.state_dict(), "train_soft_mean": train_soft})
+        row = {**self._validation_row(transform, epoch + 1), "train_soft_mean": train_soft}
+        if shared is not None:
+            row["teacher_weights"] = "reused" if reused else "trained"
+        return row
 
     def step(self, transform, opt, idx: np.ndarray):
         """One step of gradient ascent on the training pairs ``idx``: the surrogate counts
@@ -426,11 +447,13 @@ def tune_surrogate(cfg, grid: list[dict[str, Any]], dataset=None, log=print) -> 
         trainer.close()
 
 
-def train_direct(cfg, ds, train, val, heldout, dataset_info: dict, folder: Path, log=print) -> Path:
-    """Run (or resume) direct training; returns the path of ``best.pt``."""
+def train_direct(cfg, ds, train, val, heldout, dataset_info: dict, folder: Path, log=print,
+                 trajectory: Path | None = None) -> Path:
+    """Run (or resume) direct training; returns the path of ``best.pt``. ``trajectory``:
+    the teacher's shared epoch weights (:func:`bench.learn.paths.trajectory_dir`)."""
     if ds is None:
         raise ConfigError("--objective direct needs a dataset with ground-truth geometry, not in-memory pair sets")
-    trainer = DirectTrainer(cfg, ds, train, val, heldout, dataset_info, folder, log)
+    trainer = DirectTrainer(cfg, ds, train, val, heldout, dataset_info, folder, log, trajectory)
     try:
         return trainer.run()
     finally:

@@ -7,6 +7,11 @@
 * ``<transform>-<h>-<preset>-s<seed>/best.pt``, ``latest.pt``, ``history.json``,
   ``fidelity.*``: one trained transform.
 
+``.../models/<dataset-id>/teacher-trajectories/<the transform folder's name>/epoch-<k>.pt``:
+the weights (and optimiser state) after each epoch of a transform trained through a
+teacher (:func:`trajectory_dir`). Through a teacher the weights do not depend on the
+target matcher, which only chooses the epoch, so every target reuses one trajectory.
+
 **Frozen keys.** A folder's hash is its identity: a changed key means a model trained
 again (hours for the ``paper`` preset), so the keys keep the layout they had when the
 models were trained. Three rules exist for that alone, all here and nowhere else:
@@ -105,3 +110,16 @@ def transform_dir(cfg, mdir: Path) -> Path:
             objective = f"{objective}-{cfg.teacher}"
         return mdir / f"{cfg.transform}-{objective}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"
     return mdir / f"{cfg.transform}-{stable_hash(key, 8)}-{cfg.preset}-s{cfg.seed}"
+
+
+def trajectory_dir(cfg, ds_id: str) -> Path | None:
+    """Where training ``cfg`` through a teacher keeps each epoch's weights, shared by every
+    target matcher (the module docstring); ``None`` when there is no teacher (the front
+    end trained through is the target itself, so its weights are the target's own).
+    ``cfg`` resolved (:func:`resolved_training_config`): keyed as the transform's folder."""
+    if cfg.objective != "direct" or cfg.teacher is None:
+        return None
+    from bench.datasets import cache_dir
+
+    base = Path(cfg.out) if cfg.out else cache_dir() / "models"
+    return base / ds_id / "teacher-trajectories" / transform_dir(cfg, Path()).name

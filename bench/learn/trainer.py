@@ -37,6 +37,7 @@ from bench.learn.paths import (
     proxy_dir,
     proxy_schedule,
     resolved_training_config,
+    trajectory_dir,
     transform_dir,
 )
 from bench.plugins import differentiable_matcher_class, learned_transform_class, resolve_device
@@ -389,7 +390,8 @@ def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet]
             f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs, {cfg.epochs} epochs, batch {cfg.batch_size}, "
             f"device {resolve_device(cfg.device)}")
         t0 = time.time()
-        path = train_direct(cfg, ds, tr, va, he, dataset_info, folder, log)
+        path = train_direct(cfg, ds, tr, va, he, dataset_info, folder, log,
+                            trajectory=trajectory_dir(cfg, dataset_info["id"]))
         log(f"direct training done in {time.time() - t0:.0f} s; best checkpoint {path}")
         return path
     log(f"training {cfg.transform} for matcher {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
