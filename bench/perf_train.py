@@ -174,7 +174,6 @@ class DirectProbe:
     opt: Any
     batches: list[np.ndarray]
     rounds: int
-    warm_start_seconds: float
 
     @property
     def pairs_per_pass(self) -> int:
@@ -253,7 +252,7 @@ def direct_training_section(args: argparse.Namespace, ds, matcher: str, preset: 
             B = min(cfg.batch_size, len(pairs))
             probe = DirectProbe(trainer, transform, torch.optim.Adam(transform.param_groups(cfg.lr)),
                                 [np.arange(i, i + B) for i in range(0, len(pairs) - B + 1, B)],
-                                max(1, args.rounds), warm)
+                                max(1, args.rounds))
             section.checks["Gray validation counts"] = trainer.validation_counts(None)["actual"]
             for key, label, measure in DIRECT_FIGURES:
                 section.figures.append(Figure(key, label, measure(probe), "pairs/s"))
