@@ -423,10 +423,10 @@ def _largest_cost(fig: dict[str, float], sizes: dict[str, int], preset: str) -> 
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--training", action="store_true",
-                   help="throughput of the training stages (labels and network steps), per --preset")
     from bench.learn.config import OBJECTIVES, PRESETS
 
+    p.add_argument("--training", action="store_true",
+                   help="throughput of the training stages (labels and network steps), per --preset")
     p.add_argument("--preset", action="append", default=[], choices=sorted(PRESETS),
                    help="--training: preset(s) to time (default quick and paper; --objective direct: cpu)")
     p.add_argument("--train-transform", default="mlp-e", help="--training: the learned transform (default mlp-e)")
