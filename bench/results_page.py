@@ -42,8 +42,8 @@ TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper"}
 
 #: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
 #: each a ``bench train`` option: ``name`` the transform, the rest as ``--objective``,
-#: ``--teacher``, ``--preset``, ``--transform-opt``, ``--teacher-opt``, ``--surrogate-opt``.
-RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str,
+#: ``--teacher``, ``--preset``, ``--lr``, ``--transform-opt``, ``--teacher-opt``, ``--surrogate-opt``.
+RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str, "lr": float,
                                   "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
 
 
@@ -57,6 +57,7 @@ class Recipe:
     objective: str = "proxy"
     teacher: str | None = None
     preset: str = "quick"
+    lr: float | None = None  # the preset's when None
     transform_opt: dict[str, Any] = field(default_factory=dict)
     teacher_opt: dict[str, Any] = field(default_factory=dict)
     surrogate_opt: dict[str, Any] = field(default_factory=dict)
@@ -102,7 +103,10 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
     if "name" not in entry:
         raise ConfigError(f"{where}: field 'name' is missing (the learned transform, e.g. name = \"sumlog-e\")")
     for key, kind in RECIPE_FIELDS.items():
-        if key in entry and not isinstance(entry[key], kind):
+        if kind is float and key in entry:
+            if isinstance(entry[key], bool) or not isinstance(entry[key], (int, float)) or entry[key] <= 0:
+                raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a positive number (e.g. 1e-2)")
+        elif key in entry and not isinstance(entry[key], kind):
             raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a"
                               f"{'string' if kind is str else 'n inline table'}")
     try:
@@ -130,6 +134,7 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
                                        tcls.conf_choices, f"{where}: field 'teacher_opt'")
     return Recipe(
         name=entry["name"], objective=objective, teacher=teacher, preset=preset, teacher_opt=teacher_opt,
+        lr=float(entry["lr"]) if "lr" in entry else None,
         transform_opt=_checked_options(entry.get("transform_opt", {}), cls.default_conf, cls.conf_ranges,
                                        cls.conf_choices, f"{where}: field 'transform_opt'"),
         surrogate_opt=_checked_options(entry.get("surrogate_opt", {}), SURROGATE_CONF, {}, {},
@@ -185,6 +190,8 @@ def train_command(recipe: Recipe, matcher: str, dataset: str) -> str:
     cmd += _command_options("--surrogate-opt", recipe.surrogate_opt)
     if recipe.preset != "quick":
         cmd += f" --preset {recipe.preset}"
+    if recipe.lr is not None:
+        cmd += f" --lr {recipe.lr:g}"
     return cmd + _command_options("--transform-opt", recipe.transform_opt)
 
 
@@ -219,7 +226,7 @@ def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_
                        dataset=str(train_ds.spec_path), train_split=train_split, test_split=test_split,
                        preset=recipe.preset, objective=recipe.objective, teacher=recipe.teacher,
                        teacher_conf=dict(recipe.teacher_opt), surrogate_conf=dict(recipe.surrogate_opt),
-                       workers=workers)
+                       lr=recipe.lr, proxy_lr=recipe.lr, workers=workers)  # as bench train --lr sets both
 
 
 def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_missing: bool) -> Trained:
@@ -280,6 +287,8 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
                 + f", best epoch on {matcher}'s real validation inliers")
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
+    if r.lr is not None:
+        how += f", learning rate {r.lr:g} (not the preset's)"
     opts = f", transform options {_options(r.transform_opt)}" if r.transform_opt else ""
     epoch = meta.get("epoch")
     chosen = ("best epoch 0: the warm start, no epoch beat it on validation" if epoch == 0

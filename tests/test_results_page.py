@@ -318,6 +318,23 @@ def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, ca
     assert not (tmp_path / "p.md").exists()
 
 
+def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
+    """``lr`` is ``bench train --lr``: both rates of the config, the command and the record."""
+    from bench.results_page import _recipe, train_command, train_config
+
+    recipe = _recipe({"name": "mlp-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
+                      "lr": 1e-2}, "here")
+    assert recipe.lr == 0.01 and _recipe({"name": "mlp-e", "lr": 1}, "here").lr == 1.0
+    assert train_command(recipe, "orb", "synth").endswith(" --preset cpu --lr 0.01")
+
+    class _Spec:
+        spec_path = "synth"
+
+    cfg = train_config(recipe, "orb", _Spec(), "train", "test", None).resolved()
+    assert (cfg.lr, cfg.proxy_lr, cfg.epochs) == (0.01, 0.01, 4)  # the rest of the schedule stays the preset's
+    assert train_config(_recipe({"name": "mlp-e"}, "here"), "orb", _Spec(), "train", "test", None).resolved().lr == 1e-3
+
+
 @pytest.mark.parametrize(("column", "error"), [
     ('{ name = "sumlog-e", epochs = 1 }', "transforms[1]: unknown fields ['epochs']"),
     ('{ objective = "direct" }', "transforms[1]: field 'name' is missing"),
@@ -330,6 +347,8 @@ def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, ca
     ('{ name = "sumlog-e", objective = "direct", teacher = "kornia-dense-sift", teacher_opt = { max_features = "x" } }',
      "field 'teacher_opt' option 'max_features': expected int"),
     ('{ name = "sumlog-e", transform_opt = 3 }', "field 'transform_opt' is 3; expected an inline table"),
+    ('{ name = "sumlog-e", lr = "fast" }', "field 'lr' is 'fast'; expected a positive number"),
+    ('{ name = "sumlog-e", lr = 0 }', "field 'lr' is 0; expected a positive number"),
     ('"no-such-transform"', "transforms[1]: "),
     ('{ name = "sumlog-e", preset = "quick" }, "sumlog-e"', "lists sumlog-e more than once"),
 ])
