@@ -288,7 +288,9 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
     if r.lr is not None:
-        how += f", learning rate {r.lr:g} (not the preset's)"
+        from bench.learn.config import PRESETS
+
+        how += f", learning rate {r.lr:g} (the preset's is {PRESETS[r.preset]['lr']:g})"
     opts = f", transform options {_options(r.transform_opt)}" if r.transform_opt else ""
     epoch = meta.get("epoch")
     chosen = ("best epoch 0: the warm start, no epoch beat it on validation" if epoch == 0

@@ -231,7 +231,20 @@ class TestTrainingEstimate:
         rates = {f.key: f.value for f in section.figures}
         assert set(rates) == {"direct_step", "direct_val", "direct_fidelity", "warm_start"}
         assert all(np.isfinite(v) and v > 0 for k, v in rates.items() if k != "warm_start"), rates
-        assert section.checks["Gray validation counts"] > 0  # ORB's real inliers, not the teacher's surrogate
+        # the validation counts are ORB's real inliers on the probe pairs, not the teacher's surrogate
+        import bench
+        from bench.learn.config import TrainConfig
+        from bench.learn.pairsets import load_pairsets
+        from bench.transform_base import to_uint8
+
+        ds = bench.dataset("synth-tiny")
+        cfg = TrainConfig(transform="sumlog", matcher="orb", dataset=str(ds.spec_path), max_train_pairs=2,
+                          max_val_pairs=2, max_fidelity_pairs=2).resolved()
+        _, pairs, _, _ = load_pairsets(cfg, ds)
+        g1, g2 = pairs.gray_batch(np.arange(len(pairs)), "cpu")
+        orb = bench.matcher("orb", seed=0)
+        real = np.mean([orb.match(a, b).num_inliers for a, b in zip(to_uint8(g1), to_uint8(g2))])
+        assert section.checks["Gray validation counts"] == pytest.approx(real)
         doc = {"sections": [dataclasses.asdict(section)]}
         text = "\n".join(perf.report_lines({"this": [doc]}, perf.DERIVED))
         assert "estimated cpu training of one transform" in text and "total" in text

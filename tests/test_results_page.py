@@ -302,6 +302,9 @@ class TestLearnedColumns:
         (copy.parent / "history.json").write_text(json.dumps([{**r, "teacher_weights": "trained"} for r in rows]))
         assert "teacher's trajectory" not in training_record(Trained(recipe, copy, "synth", "train", 0.0, True),
                                                              "orb", "label")
+        faster = Recipe("sumlog-e", objective="direct", teacher="kornia-dense-sift", preset="cpu", lr=0.01)
+        assert ", learning rate 0.01 (the preset's is 0.001)," in training_record(
+            Trained(faster, copy, "synth", "train", 0.0, True), "orb", "label")
 
 
 def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, capsys, synth_tiny):

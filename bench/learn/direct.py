@@ -224,7 +224,7 @@ class DirectTrainer(TransformTrainer):
                  trajectory: Path | None = None) -> None:
         super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
         #: ``epoch-<k>.pt`` of a teacher's trajectory, shared by every target (bench.learn.paths.trajectory_dir)
-        self.trajectory = Path(trajectory) if trajectory is not None and cfg.teacher is not None else None
+        self.trajectory = Path(trajectory) if trajectory is not None else None
         teacher = cfg.teacher or cfg.matcher
         differentiable_matcher_class(teacher)
         self.front_end: DifferentiableMatcher = build_matcher(  # type: ignore[assignment]  # checked just above
