@@ -42,9 +42,10 @@ TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper"}
 
 #: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
 #: each a ``bench train`` option: ``name`` the transform, the rest as ``--objective``,
-#: ``--teacher``, ``--preset``, ``--lr``, ``--transform-opt``, ``--teacher-opt``, ``--surrogate-opt``.
+#: ``--teacher``, ``--preset``, ``--lr``, ``--epochs``, ``--transform-opt``, ``--teacher-opt``,
+#: ``--surrogate-opt``.
 RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str, "lr": float,
-                                  "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
+                                  "epochs": int, "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,7 @@ class Recipe:
     teacher: str | None = None
     preset: str = "quick"
     lr: float | None = None  # the preset's when None
+    epochs: int | None = None  # the preset's when None
     transform_opt: dict[str, Any] = field(default_factory=dict)
     teacher_opt: dict[str, Any] = field(default_factory=dict)
     surrogate_opt: dict[str, Any] = field(default_factory=dict)
@@ -106,6 +108,9 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
         if kind is float and key in entry:
             if isinstance(entry[key], bool) or not isinstance(entry[key], (int, float)) or entry[key] <= 0:
                 raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a positive number (e.g. 1e-2)")
+        elif kind is int and key in entry:
+            if isinstance(entry[key], bool) or not isinstance(entry[key], int) or entry[key] <= 0:
+                raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a positive whole number (e.g. 8)")
         elif key in entry and not isinstance(entry[key], kind):
             raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a"
                               f"{'string' if kind is str else 'n inline table'}")
@@ -134,7 +139,7 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
                                        tcls.conf_choices, f"{where}: field 'teacher_opt'")
     return Recipe(
         name=entry["name"], objective=objective, teacher=teacher, preset=preset, teacher_opt=teacher_opt,
-        lr=float(entry["lr"]) if "lr" in entry else None,
+        lr=float(entry["lr"]) if "lr" in entry else None, epochs=entry.get("epochs"),
         transform_opt=_checked_options(entry.get("transform_opt", {}), cls.default_conf, cls.conf_ranges,
                                        cls.conf_choices, f"{where}: field 'transform_opt'"),
         surrogate_opt=_checked_options(entry.get("surrogate_opt", {}), SURROGATE_CONF, {}, {},
@@ -192,6 +197,8 @@ def train_command(recipe: Recipe, matcher: str, dataset: str) -> str:
         cmd += f" --preset {recipe.preset}"
     if recipe.lr is not None:
         cmd += f" --lr {recipe.lr:g}"
+    if recipe.epochs is not None:
+        cmd += f" --epochs {recipe.epochs}"
     return cmd + _command_options("--transform-opt", recipe.transform_opt)
 
 
@@ -226,7 +233,8 @@ def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_
                        dataset=str(train_ds.spec_path), train_split=train_split, test_split=test_split,
                        preset=recipe.preset, objective=recipe.objective, teacher=recipe.teacher,
                        teacher_conf=dict(recipe.teacher_opt), surrogate_conf=dict(recipe.surrogate_opt),
-                       lr=recipe.lr, proxy_lr=recipe.lr, workers=workers)  # as bench train --lr sets both
+                       lr=recipe.lr, proxy_lr=recipe.lr, epochs=recipe.epochs,
+                       workers=workers)  # as bench train --lr sets both rates
 
 
 def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_missing: bool) -> Trained:
@@ -287,10 +295,12 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
                 + f", best epoch on {matcher}'s real validation inliers")
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
-    if r.lr is not None:
-        from bench.learn.config import PRESETS
+    from bench.learn.config import PRESETS
 
+    if r.lr is not None:
         how += f", learning rate {r.lr:g} (the preset's is {PRESETS[r.preset]['lr']:g})"
+    if r.epochs is not None:
+        how += f", {r.epochs} epochs (the preset's are {PRESETS[r.preset]['epochs']})"
     opts = f", transform options {_options(r.transform_opt)}" if r.transform_opt else ""
     epoch = meta.get("epoch")
     chosen = ("best epoch 0: the warm start, no epoch beat it on validation" if epoch == 0

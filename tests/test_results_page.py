@@ -305,6 +305,9 @@ class TestLearnedColumns:
         faster = Recipe("sumlog-e", objective="direct", teacher="kornia-dense-sift", preset="cpu", lr=0.01)
         assert ", learning rate 0.01 (the preset's is 0.001)," in training_record(
             Trained(faster, copy, "synth", "train", 0.0, True), "orb", "label")
+        longer = Recipe("sumlog-e", objective="direct", teacher="kornia-dense-sift", preset="cpu", epochs=8)
+        assert ", 8 epochs (the preset's are 4)," in training_record(
+            Trained(longer, copy, "synth", "train", 0.0, True), "orb", "label")
 
 
 def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, capsys, synth_tiny):
@@ -338,8 +341,26 @@ def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
     assert train_config(_recipe({"name": "mlp-e"}, "here"), "orb", _Spec(), "train", "test", None).resolved().lr == 1e-3
 
 
+def test_a_recipes_epochs_train_and_read_as_bench_train_would():
+    """``epochs`` is ``bench train --epochs``: the transform's epochs only, the rates stay the preset's."""
+    from bench.results_page import _recipe, train_command, train_config
+
+    recipe = _recipe({"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
+                      "epochs": 8}, "here")
+    assert recipe.epochs == 8
+    assert train_command(recipe, "orb", "synth").endswith(" --preset cpu --epochs 8")
+
+    class _Spec:
+        spec_path = "synth"
+
+    cfg = train_config(recipe, "orb", _Spec(), "train", "test", None).resolved()
+    assert (cfg.epochs, cfg.proxy_epochs, cfg.lr) == (8, 6, 1e-3)
+    assert train_config(_recipe({"name": "sumlog-e", "preset": "cpu"}, "here"), "orb", _Spec(), "train", "test",
+                        None).resolved().epochs == 4
+
+
 @pytest.mark.parametrize(("column", "error"), [
-    ('{ name = "sumlog-e", epochs = 1 }', "transforms[1]: unknown fields ['epochs']"),
+    ('{ name = "sumlog-e", rounds = 1 }', "transforms[1]: unknown fields ['rounds']"),
     ('{ objective = "direct" }', "transforms[1]: field 'name' is missing"),
     ('{ name = "clahe" }', "transforms[1]: field 'name': transform 'clahe' has nothing to train"),
     ('{ name = "sumlog-e", objective = "fast" }', "transforms[1]: field 'objective' is 'fast'; expected one of"),
@@ -352,6 +373,9 @@ def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
     ('{ name = "sumlog-e", transform_opt = 3 }', "field 'transform_opt' is 3; expected an inline table"),
     ('{ name = "sumlog-e", lr = "fast" }', "field 'lr' is 'fast'; expected a positive number"),
     ('{ name = "sumlog-e", lr = 0 }', "field 'lr' is 0; expected a positive number"),
+    ('{ name = "sumlog-e", epochs = 2.5 }', "field 'epochs' is 2.5; expected a positive whole number"),
+    ('{ name = "sumlog-e", epochs = 0 }', "field 'epochs' is 0; expected a positive whole number"),
+    ('{ name = "sumlog-e", epochs = true }', "field 'epochs' is True; expected a positive whole number"),
     ('"no-such-transform"', "transforms[1]: "),
     ('{ name = "sumlog-e", preset = "quick" }, "sumlog-e"', "lists sumlog-e more than once"),
 ])
