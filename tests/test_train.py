@@ -283,3 +283,18 @@ def test_perf_training_figures_time_the_trainers_public_steps(tmp_path, cache):
     assert set(rates) == {"labels", "labels_outputs", "net1", "net2", "step2"}
     assert all(np.isfinite(r) and r > 0 for r in rates.values()), rates
     assert not (cache / "labels").exists()  # counted every time, never read from the label cache
+
+
+def test_a_direct_checkpoint_is_keyed_by_its_training_split():
+    """Weights trained on one split are never reused for another (the leak a shared folder
+    would be), while the folders trained on ``train`` keep the names they have."""
+    cfg = TC.TrainConfig(transform="sumlog-e", matcher="orb", objective="direct", teacher="kornia-dense-sift",
+                         teacher_conf={"max_features": 1000}, preset="cpu", transform_conf={"local_contrast": True})
+    on_train = P.best_checkpoint(cfg, "synth-8c0ea5")
+    # the folder docs/results.md names for ORB SumLog-E+lc (frozen keys: docs in bench.learn.paths)
+    assert on_train.parent.name == "sumlog-e-direct-kornia-dense-sift-b2395381-cpu-s0"
+    other = P.best_checkpoint(TC.TrainConfig(**{**cfg.__dict__, "train_split": "route1"}), "synth-8c0ea5")
+    assert other.parent != on_train.parent and other.parent.parent == on_train.parent.parent
+    resolved = P.resolved_training_config(cfg)
+    moved = P.resolved_training_config(TC.TrainConfig(**{**cfg.__dict__, "train_split": "route1"}))
+    assert P.trajectory_dir(resolved, "d") != P.trajectory_dir(moved, "d")

@@ -18,8 +18,9 @@ models were trained. Three rules exist for that alone, all here and nowhere else
 
 1. the proxy key carries ``output = "softplus"``: proxies with a linear output (before
    0.2) had the same key without it and must not be reused;
-2. ``train_split`` enters the proxy key only when it is not ``"train"`` (it was added
-   after models were trained on ``"train"``);
+2. ``train_split`` enters the proxy key, and the key of a transform trained by another
+   objective than ``proxy``, only when it is not ``"train"`` (it was added after models
+   were trained on ``"train"``);
 3. a transform trained by the ``proxy`` objective keeps its folder name and key (no
    ``objective`` field); another objective adds its name and its own fields.
 
@@ -105,6 +106,8 @@ def transform_dir(cfg, mdir: Path) -> Path:
         key.pop("proxy")
         key.update(objective=objective, surrogate={**SURROGATE_CONF, **cfg.surrogate_conf},
                    pairs=[cfg.max_train_pairs, cfg.max_val_pairs])
+        if cfg.train_split != "train":  # frozen keys, rule 2; without it another split reused these weights
+            key["train_split"] = cfg.train_split
         if cfg.teacher is not None:
             key.update(teacher=cfg.teacher, teacher_conf=cfg.teacher_conf)
             objective = f"{objective}-{cfg.teacher}"
