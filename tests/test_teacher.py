@@ -96,6 +96,16 @@ class TestLearnedTransformsWithTheStage:
         assert t.training_key({"local_contrast": True}) == {"local_contrast": True, "local_contrast_lr": 0.0}
         assert t.training_key({"channels": 8}) == {"channels": 8}
 
+    def test_command_line_text_and_toml_values_key_one_checkpoint(self):
+        from bench.config import parse_value
+        from bench.plugins import learned_transform_class
+
+        cls = learned_transform_class("sumlog")
+        typed = cls.training_key({"local_contrast": True, "init_weights": [-0.4, 0.2, 0.4]})
+        assert cls.training_key({"local_contrast": parse_value("true"),
+                                 "init_weights": parse_value("-0.4,0.2,0.4")}) == typed
+        assert typed["init_weights"] == [-0.4, 0.2, 0.4]
+
     def test_the_stage_follows_the_pair_rescaling(self):
         t = build_transform("sumlog", {"local_contrast": True})
         rgb1, rgb2 = rgb_pair()
