@@ -105,12 +105,12 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
     if "name" not in entry:
         raise ConfigError(f"{where}: field 'name' is missing (the learned transform, e.g. name = \"sumlog-e\")")
     for key, kind in RECIPE_FIELDS.items():
-        if kind is float and key in entry:
-            if isinstance(entry[key], bool) or not isinstance(entry[key], (int, float)) or entry[key] <= 0:
-                raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a positive number (e.g. 1e-2)")
-        elif kind is int and key in entry:
-            if isinstance(entry[key], bool) or not isinstance(entry[key], int) or entry[key] <= 0:
-                raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a positive whole number (e.g. 8)")
+        if key in entry and kind in (int, float):
+            value = entry[key]
+            numeric = isinstance(value, int) if kind is int else isinstance(value, (int, float))
+            if isinstance(value, bool) or not numeric or value <= 0:
+                expected = "a positive whole number (e.g. 8)" if kind is int else "a positive number (e.g. 1e-2)"
+                raise ConfigError(f"{where}: field {key!r} is {value!r}; expected {expected}")
         elif key in entry and not isinstance(entry[key], kind):
             raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a"
                               f"{'string' if kind is str else 'n inline table'}")

@@ -144,7 +144,7 @@ class LearnedTransform(Transform):
         """The given options, coerced to their defaults' types (:func:`bench.config.merge_conf`),
         as they key a checkpoint: ``-T init_weights=-0.4,0.2,0.4`` (text items) and the TOML
         list ``[-0.4, 0.2, 0.4]`` name one folder."""
-        merged = merge_conf(cls.default_conf, conf, "transform options", cls.conf_ranges, cls.conf_choices)
+        merged = merge_conf(cls.default_conf, conf, f"transform {cls.name!r}", cls.conf_ranges, cls.conf_choices)
         key = {k: merged[k] for k in conf}
         if conf.get("local_contrast"):  # whether and how fast the stage trains, also when left at its default
             key.setdefault("local_contrast_lr", LOCAL_CONTRAST_CONF["local_contrast_lr"])
