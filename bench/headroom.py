@@ -7,6 +7,12 @@ grid of L1-normalised weights ``(w_R, w_G, w_B)`` for ``sumlog-fixed`` on a samp
 the *training* split's cross-condition pairs, through the same matcher and transform
 code as ``bench run``, and prints the best weights with the command that evaluates
 them on the test split (so the reported figure is held out from the search).
+
+With transform options (``--transform-opt local_contrast=true``) the family searched is
+the learned ``sumlog`` at its start, ``init_weights`` = each grid point, with those
+options: the constant start a training run would begin from, the local-contrast stage
+included. The winner is then a start for ``bench train`` (``sumlog``, ``sumlog-e``
+take ``init_weights``), not a transform ``bench run`` evaluates untrained.
 """
 
 from __future__ import annotations
@@ -14,7 +20,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 from typing import Any
 
 import numpy as np
@@ -44,27 +49,38 @@ def weight_grid(step: float = 0.25) -> np.ndarray:
 _STATE: dict[str, Any] = {}
 
 
-def _init(job: dict, paths: list[tuple[str, str]]) -> None:
+def _init(job: dict, paths: list[tuple[str, str]], transform_conf: dict) -> None:
     from bench.pair_worker import init_worker, load_image, worker_matcher
 
     init_worker(job)
     _STATE["matcher"] = worker_matcher()
     _STATE["images"] = [(load_image(a)[0], load_image(b)[0]) for a, b in paths]
+    _STATE["transform_conf"] = transform_conf
+
+
+def candidate(weights: list[float], transform_conf: dict | None = None):
+    """The transform scored for one grid point: ``sumlog-fixed(weights)``, or with
+    ``transform_conf`` the learned ``sumlog`` at its start ``init_weights = weights``."""
+    from bench.plugins import build_transform
+
+    if not transform_conf:
+        return build_transform("sumlog-fixed", {"weights": list(weights)})
+    return build_transform("sumlog", {**transform_conf, "init_weights": list(weights)}).eval()
 
 
 def _score(weights: tuple[float, float, float]) -> list[int]:
-    """Inliers of every sampled pair with ``sumlog-fixed(weights)``."""
-    from bench.plugins import build_transform
-
-    transform = build_transform("sumlog-fixed", {"weights": list(weights)})
+    """Inliers of every sampled pair with the grid point's :func:`candidate`."""
+    transform = candidate(list(weights), _STATE["transform_conf"])
     return [int(_STATE["matcher"].match(*transform.apply_uint8(a, b)).num_inliers) for a, b in _STATE["images"]]
 
 
 def search(matcher: str, dataset: str | None = None, *, split: str = "train", max_pairs: int = 40, step: float = 0.5,
-           matcher_conf: dict | None = None, seed: int = 0, workers: int | None = None, data_root: str | None = None,
-           progress: bool = True) -> dict[str, Any]:
+           matcher_conf: dict | None = None, transform_conf: dict | None = None, seed: int = 0,
+           workers: int | None = None, data_root: str | None = None, progress: bool = True) -> dict[str, Any]:
     """Grid-search constant SumLog weights on ``split``'s cross-condition pairs.
 
+    ``transform_conf``: options of the learned ``sumlog`` whose start is searched
+    (``{"local_contrast": True}``); none searches ``sumlog-fixed``.
     Returns ``{"weights", "mean_inliers", "gray_mean_inliers", "pairs", "grid_size", ...}``;
     same-condition pairs are left out (there is no appearance gap to close).
     """
@@ -79,15 +95,20 @@ def search(matcher: str, dataset: str | None = None, *, split: str = "train", ma
     if len(cross) > max_pairs:
         cross = [cross[i] for i in sorted(rng.choice(len(cross), max_pairs, replace=False))]
     ds.prepare(cross)
+    transform_conf = dict(transform_conf or {})
+    if "init_weights" in transform_conf:
+        raise ConfigError("--transform-opt init_weights: the grid sets the weights; give only the other options")
+    candidate([1.0, 0.0, 0.0], transform_conf)  # a bad option fails here, once, not in every worker
     grid = [tuple(map(float, w)) for w in weight_grid(step)]
     paths = [(p.image1, p.image2) for p in cross]
-    scores = parallel_map(_score, grid, workers, _init, (job, paths), desc="headroom grid", progress=progress)
+    scores = parallel_map(_score, grid, workers, _init, (job, paths, transform_conf), desc="headroom grid", progress=progress)
     init_worker(job)  # the Gray baseline through the very code bench run uses
     gray_counts = [evaluate_pair(p)["inliers"] for p in cross]
     means = np.array([np.mean(s) for s in scores])
     best = int(np.argmax(means))
     return {
         "matcher": matcher, "dataset": ds.name, "split": split, "pairs": len(cross),
+        "transform": "sumlog" if transform_conf else "sumlog-fixed", "transform_conf": transform_conf,
         "condition_pairs": sorted({p.conditions for p in cross}), "grid_step": step, "grid_size": len(grid),
         "weights": [round(x, 6) for x in grid[best]], "mean_inliers": float(means[best]),
         "gray_mean_inliers": float(np.mean(gray_counts)),
@@ -98,6 +119,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--matcher", required=True, help="front end whose inliers the weights are searched for")
     parser.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE",
                         help="matcher option (repeatable)")
+    parser.add_argument("--transform-opt", "-T", action="append", default=[], metavar="KEY=VALUE",
+                        help="search the learned sumlog's start with this option, e.g. local_contrast=true "
+                             "(repeatable; default: sumlog-fixed)")
     parser.add_argument("--dataset", default=None, help="dataset name or spec (default: synth)")
     parser.add_argument("--data-root", default=None, help="folder that relative dataset roots resolve against")
     parser.add_argument("--split", default="train", help="split searched on (default: train; report on test)")
@@ -112,19 +136,28 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
 
 def main(args: argparse.Namespace) -> int:
     res = search(args.matcher, args.dataset, split=args.split, max_pairs=args.pairs, step=args.step,
-                 matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"), seed=args.seed,
+                 matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
+                 transform_conf=parse_options(args.transform_opt, "--transform-opt"), seed=args.seed,
                  workers=args.workers, data_root=args.data_root)
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
     w = ",".join(f"{x:g}" for x in res["weights"])
+    family = "SumLog" if not res["transform_conf"] else "SumLog start"
     print(f"{res['matcher']} on {res['dataset']} split {res['split']}: {res['pairs']} cross-condition pairs, "
-          f"{res['grid_size']} weight vectors (step {res['grid_step']})")
+          f"{res['grid_size']} weight vectors (step {res['grid_step']}), {res['transform']}"
+          + "".join(f" {k}={v}" for k, v in res["transform_conf"].items()))
     print(f"  Gray                 {res['gray_mean_inliers']:.1f} mean inliers")
-    print(f"  best constant SumLog {res['mean_inliers']:.1f} mean inliers, weights [{w}] "
+    print(f"  best constant {family:<6} {res['mean_inliers']:.1f} mean inliers, weights [{w}] "
           f"({res['mean_inliers'] / max(res['gray_mean_inliers'], 1e-9):.2f}x Gray)")
-    print("evaluate it held out:")
     ds = f" --dataset {args.dataset}" if args.dataset else ""
-    print(f"  python -m bench run --matcher {res['matcher']} --transform sumlog-fixed{ds} "
-          f"--transform-opt weights=[{w}]", file=sys.stdout)
+    if not res["transform_conf"]:
+        print("evaluate it held out:")
+        print(f"  python -m bench run --matcher {res['matcher']} --transform sumlog-fixed{ds} "
+              f"--transform-opt weights=[{w}]")
+        return 0
+    opts = "".join(f" -T {k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in res["transform_conf"].items())
+    print("train from it (the checkpoint's validation and the test split stay held out):")
+    for name in ("sumlog", "sumlog-e"):
+        print(f"  python -m bench train --matcher {res['matcher']} --transform {name}{ds} -T init_weights=[{w}]{opts}")
     return 0

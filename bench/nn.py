@@ -252,6 +252,19 @@ class ContextEncoder(nn.Module):
             max_channels=int(conf["encoder_max_channels"]),
         )
 
+    def start_at(self, values: torch.Tensor, bias_scale: float = 0.1, weight_scale: float = 1e-3) -> None:
+        """Start every pair near ``bias_scale * values`` ``(out_channels,)``: the final
+        projection's bias set to it, its weights scaled by ``weight_scale``.
+
+        The raw outputs at the default layout are about 0.65 in training mode (BatchNorm
+        normalises by the batch) and 0.006 in eval mode (measured on synthetic pairs), so
+        with the defaults the pair-dependent part starts under 1 % of the bias in both;
+        the projection still learns at the full rate and grows it where that helps."""
+        project = self.net.project
+        with torch.no_grad():
+            project.weight.mul_(weight_scale)
+            project.bias.copy_(bias_scale * values.to(project.bias))
+
     def forward(self, x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
         if tuple(x1.shape[-2:]) != self.image_size:
             x1 = F.interpolate(x1, size=self.image_size, mode="area")

@@ -42,3 +42,37 @@ def test_search_best_weights_reproduce_through_bench_run(tmp_path):
                      progress=False, verbose=False)
     assert cross_pairs(gray)["inliers"].mean() == pytest.approx(
         res["gray_mean_inliers"])
+
+
+@pytest.mark.usefixtures("synth_tiny")
+@pytest.mark.slow
+def test_search_with_the_local_contrast_stage_scores_the_learned_start():
+    """``--transform-opt local_contrast=true`` searches ``sumlog``'s start with the stage:
+    its best weights, built as ``bench train`` would start, give the reported mean, and
+    the stage changes what is found (the counts differ from sumlog-fixed's)."""
+    import bench
+    from bench.evaluate import resolve
+    from bench.pair_worker import init_worker, load_image, worker_matcher
+
+    ds = bench.dataset("synth-tiny", resize="96x320")
+    plain = headroom.search("orb", ds, step=1.0, max_pairs=6, workers=0, progress=False)
+    res = headroom.search("orb", ds, step=1.0, max_pairs=6, workers=0, progress=False,
+                          transform_conf={"local_contrast": True})
+    assert res["transform"] == "sumlog" and res["transform_conf"] == {"local_contrast": True}
+    assert res["pairs"] == plain["pairs"] == 6 and res["gray_mean_inliers"] == plain["gray_mean_inliers"]
+    assert res["mean_inliers"] != plain["mean_inliers"]
+    _, _, pairs, job = resolve("orb", "gray", ds, split="train")
+    cross = [p for p in pairs if p.map_condition != p.query_condition]
+    sample = [cross[i] for i in sorted(np.random.default_rng(0).choice(len(cross), 6, replace=False))]
+    start = bench.transform("sumlog", init_weights=res["weights"], local_contrast=True).eval()
+    init_worker(job)  # the images and matcher as a search worker has them
+    matcher = worker_matcher()
+    counts = [matcher.match(*start.apply_uint8(load_image(p.image1)[0], load_image(p.image2)[0])).num_inliers
+              for p in sample]
+    assert np.mean(counts) == pytest.approx(res["mean_inliers"])
+    with pytest.raises(Exception, match="init_weights"):
+        headroom.search("orb", ds, step=1.0, max_pairs=2, workers=0, progress=False,
+                        transform_conf={"init_weights": [1, 0, 0]})
+    with pytest.raises(Exception, match="local_contrats"):
+        headroom.search("orb", ds, step=1.0, max_pairs=2, workers=0, progress=False,
+                        transform_conf={"local_contrats": True})

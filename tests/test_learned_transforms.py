@@ -139,6 +139,30 @@ class TestEncoderVariants:
         assert w.shape == (3, 3)
         assert torch.allclose(w.abs().sum(1), torch.ones(3), atol=1e-6)
 
+    def test_sumlog_e_init_weights_start_every_pair_there(self):
+        """``init_weights`` (e.g. from ``bench headroom``) starts every pair within about 1 %
+        of the given mixture, L1-normalised, and the encoder still trains from there; the
+        default (all zero) is the encoder's random start."""
+        start = torch.tensor([-0.4, 0.2, 0.4])
+        torch.manual_seed(0)
+        t = SumLogE(init_weights=[-0.8, 0.4, 0.8])
+        pairs = _rgb(3)
+        w = t.weights(*pairs)
+        assert torch.allclose(w, start.expand(3, 3), atol=0.01)
+        assert not torch.allclose(w[0], w[1], atol=1e-6)  # still a per-pair encoder
+        w.sum().backward()
+        first_conv = next(m for m in t.encoder.modules() if isinstance(m, torch.nn.Conv2d))
+        assert first_conv.weight.grad.abs().sum() > 0
+        torch.manual_seed(0)
+        assert (SumLogE().weights(*pairs) - start).abs().max() > 0.1
+
+    def test_sumlog_e_init_weights_checked_and_keyed_as_numbers(self):
+        with pytest.raises(ValueError, match="init_weights must be 3 numbers"):
+            SumLogE(**SMALL_ENC, init_weights=[1.0, 2.0])
+        # command-line text items and TOML numbers key one checkpoint folder
+        assert SumLogE.training_key({"init_weights": ["-0.4", "0.2", "0.4"]}) == \
+            SumLogE.training_key({"init_weights": [-0.4, 0.2, 0.4]}) == {"init_weights": [-0.4, 0.2, 0.4]}
+
     def test_sumlog_e_paper_encoder_defaults(self):
         t = SumLogE()
         chans = [m.out_channels for m in t.encoder.net.modules() if isinstance(m, torch.nn.Conv2d)]

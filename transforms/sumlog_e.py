@@ -3,6 +3,12 @@
 The encoder is the proxy's siamese layout on RGB pairs (32 initial channels, at
 most 256) ending in 3 values, L1-normalised; both images of the pair use the same
 weights, so a pair's appearance change can be cancelled by a mixture chosen for it.
+
+By default the encoder starts random (its L1-normalised output is then a random mixture
+per pair). ``init_weights`` starts it at given weights instead, e.g. the best constant
+SumLog weights ``bench headroom`` found on the training split: training then begins at
+a mixture already matchable for the front end, and the encoder learns per-pair changes
+from there.
 """
 
 from __future__ import annotations
@@ -26,11 +32,19 @@ class SumLogE(LearnedTransform):
     description = "log-RGB weights predicted per pair by a siamese encoder (Eq. 5-6), pair-rescaled"
     pairwise = True
     conf_choices = LOG_CHOICES
-    default_conf = {**ENCODER_CONF, **LOG_CONF, **LOCAL_CONTRAST_CONF}
+    # init_weights all zero: the encoder's random start; else the (w_R, w_G, w_B) every
+    # pair starts at (zeros, not None, so command-line items are coerced to numbers).
+    default_conf = {"init_weights": [0.0, 0.0, 0.0], **ENCODER_CONF, **LOG_CONF, **LOCAL_CONTRAST_CONF}
 
     def __init__(self, **conf):
         super().__init__(**conf)
         self.encoder = make_encoder(self.conf, 3)
+        w = torch.tensor([float(x) for x in self.conf["init_weights"]], dtype=torch.float32)
+        if w.shape != (3,):
+            raise ValueError(f"sumlog-e: init_weights must be 3 numbers (all zero: a random start); "
+                             f"got {self.conf['init_weights']}")
+        if float(w.abs().sum()) > 0:
+            self.encoder.start_at(w / w.abs().sum())  # every pair within about 1 % of w
 
     def weights(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> torch.Tensor:
         """``(B, 3)`` L1-normalised weights for each pair."""
