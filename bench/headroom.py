@@ -47,6 +47,8 @@ def weight_grid(step: float = 0.25) -> np.ndarray:
 
 
 _STATE: dict[str, Any] = {}
+#: ITU-R 601 luma, the learned ``sumlog``'s default ``init_weights``
+LUMA_WEIGHTS = (0.299, 0.587, 0.114)
 
 
 def _init(job: dict, paths: list[tuple[str, str]], transform_conf: dict) -> None:
@@ -101,7 +103,9 @@ def search(matcher: str, dataset: str | None = None, *, split: str = "train", ma
     candidate([1.0, 0.0, 0.0], transform_conf)  # a bad option fails here, once, not in every worker
     grid = [tuple(map(float, w)) for w in weight_grid(step)]
     paths = [(p.image1, p.image2) for p in cross]
-    scores = parallel_map(_score, grid, workers, _init, (job, paths, transform_conf), desc="headroom grid", progress=progress)
+    # the family at the luma weights rides along: where sumlog's training starts by default
+    *scores, luma = parallel_map(_score, grid + [LUMA_WEIGHTS], workers, _init, (job, paths, transform_conf),
+                                 desc="headroom grid", progress=progress)
     init_worker(job)  # the Gray baseline through the very code bench run uses
     gray_counts = [evaluate_pair(p)["inliers"] for p in cross]
     means = np.array([np.mean(s) for s in scores])
@@ -111,7 +115,7 @@ def search(matcher: str, dataset: str | None = None, *, split: str = "train", ma
         "transform": "sumlog" if transform_conf else "sumlog-fixed", "transform_conf": transform_conf,
         "condition_pairs": sorted({p.conditions for p in cross}), "grid_step": step, "grid_size": len(grid),
         "weights": [round(x, 6) for x in grid[best]], "mean_inliers": float(means[best]),
-        "gray_mean_inliers": float(np.mean(gray_counts)),
+        "gray_mean_inliers": float(np.mean(gray_counts)), "luma_mean_inliers": float(np.mean(luma)),
     }
 
 
@@ -143,13 +147,13 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(res, indent=1))
         return 0
     w = ",".join(f"{x:g}" for x in res["weights"])
-    family = "SumLog" if not res["transform_conf"] else "SumLog start"
+    family = res["transform"] + "".join(f" {k}={v}" for k, v in res["transform_conf"].items())
+    gray = max(res["gray_mean_inliers"], 1e-9)
     print(f"{res['matcher']} on {res['dataset']} split {res['split']}: {res['pairs']} cross-condition pairs, "
-          f"{res['grid_size']} weight vectors (step {res['grid_step']}), {res['transform']}"
-          + "".join(f" {k}={v}" for k, v in res["transform_conf"].items()))
-    print(f"  Gray                 {res['gray_mean_inliers']:.1f} mean inliers")
-    print(f"  best constant {family:<6} {res['mean_inliers']:.1f} mean inliers, weights [{w}] "
-          f"({res['mean_inliers'] / max(res['gray_mean_inliers'], 1e-9):.2f}x Gray)")
+          f"{res['grid_size']} weight vectors (step {res['grid_step']}) of {family}")
+    print(f"  Gray:                    {res['gray_mean_inliers']:.1f} mean inliers")
+    print(f"  at the luma weights:     {res['luma_mean_inliers']:.1f} ({res['luma_mean_inliers'] / gray:.2f}x Gray)")
+    print(f"  best constant weights:   {res['mean_inliers']:.1f} ({res['mean_inliers'] / gray:.2f}x Gray), [{w}]")
     ds = f" --dataset {args.dataset}" if args.dataset else ""
     if not res["transform_conf"]:
         print("evaluate it held out:")

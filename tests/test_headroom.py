@@ -64,12 +64,18 @@ def test_search_with_the_local_contrast_stage_scores_the_learned_start():
     _, _, pairs, job = resolve("orb", "gray", ds, split="train")
     cross = [p for p in pairs if p.map_condition != p.query_condition]
     sample = [cross[i] for i in sorted(np.random.default_rng(0).choice(len(cross), 6, replace=False))]
-    start = bench.transform("sumlog", init_weights=res["weights"], local_contrast=True).eval()
     init_worker(job)  # the images and matcher as a search worker has them
     matcher = worker_matcher()
-    counts = [matcher.match(*start.apply_uint8(load_image(p.image1)[0], load_image(p.image2)[0])).num_inliers
-              for p in sample]
-    assert np.mean(counts) == pytest.approx(res["mean_inliers"])
+
+    def mean_inliers(weights):
+        start = bench.transform("sumlog", init_weights=list(weights), local_contrast=True).eval()
+        return np.mean([matcher.match(*start.apply_uint8(load_image(p.image1)[0], load_image(p.image2)[0])).num_inliers
+                        for p in sample])
+
+    assert mean_inliers(res["weights"]) == pytest.approx(res["mean_inliers"])
+    # the default start (luma weights) is reported beside the best, and is no better than it
+    assert mean_inliers([0.299, 0.587, 0.114]) == pytest.approx(res["luma_mean_inliers"])
+    assert res["luma_mean_inliers"] <= res["mean_inliers"]
     with pytest.raises(Exception, match="init_weights"):
         headroom.search("orb", ds, step=1.0, max_pairs=2, workers=0, progress=False,
                         transform_conf={"init_weights": [1, 0, 0]})
