@@ -45,7 +45,7 @@ TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper"}
 #: ``--teacher``, ``--preset``, ``--lr``, ``--epochs``, ``--transform-opt``, ``--teacher-opt``,
 #: ``--surrogate-opt``.
 RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str, "lr": float,
-                                  "epochs": int, "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
+                                  "epochs": int, "select": str, "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,7 @@ class Recipe:
     preset: str = "quick"
     lr: float | None = None  # the preset's when None
     epochs: int | None = None  # the preset's when None
+    select: str = "all"  # bench train --select: what the best checkpoint is chosen on
     transform_opt: dict[str, Any] = field(default_factory=dict)
     teacher_opt: dict[str, Any] = field(default_factory=dict)
     surrogate_opt: dict[str, Any] = field(default_factory=dict)
@@ -88,7 +89,7 @@ def _checked_options(given: Any, default: dict, ranges: dict, choices: dict, whe
 
 def _recipe(entry: Any, where: str) -> str | Recipe:
     """A ``transforms`` entry: a fixed transform's name, else the learned column's :class:`Recipe`."""
-    from bench.learn.config import OBJECTIVES, PRESETS, SURROGATE_CONF
+    from bench.learn.config import OBJECTIVES, PRESETS, SELECTIONS, SURROGATE_CONF
     from bench.plugins import differentiable_matcher_class, learned_transform_class, transform_class
 
     if isinstance(entry, str):
@@ -123,6 +124,9 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
         raise ConfigError(f"{where}: field 'objective' is {objective!r}; expected one of {', '.join(OBJECTIVES)}")
     if preset not in PRESETS:
         raise ConfigError(f"{where}: field 'preset' is {preset!r}; expected one of {', '.join(sorted(PRESETS))}")
+    select = entry.get("select", "all")
+    if select not in SELECTIONS:
+        raise ConfigError(f"{where}: field 'select' is {select!r}; expected one of {', '.join(SELECTIONS)}")
     teacher = entry.get("teacher")
     if objective != "direct" and ("teacher" in entry or "teacher_opt" in entry or "surrogate_opt" in entry):
         raise ConfigError(f"{where}: fields 'teacher', 'teacher_opt' and 'surrogate_opt' are options of the direct "
@@ -139,7 +143,7 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
                                        tcls.conf_choices, f"{where}: field 'teacher_opt'")
     return Recipe(
         name=entry["name"], objective=objective, teacher=teacher, preset=preset, teacher_opt=teacher_opt,
-        lr=float(entry["lr"]) if "lr" in entry else None, epochs=entry.get("epochs"),
+        lr=float(entry["lr"]) if "lr" in entry else None, epochs=entry.get("epochs"), select=select,
         transform_opt=_checked_options(entry.get("transform_opt", {}), cls.default_conf, cls.conf_ranges,
                                        cls.conf_choices, f"{where}: field 'transform_opt'"),
         surrogate_opt=_checked_options(entry.get("surrogate_opt", {}), SURROGATE_CONF, {}, {},
@@ -199,6 +203,8 @@ def train_command(recipe: Recipe, matcher: str, dataset: str) -> str:
         cmd += f" --lr {recipe.lr:g}"
     if recipe.epochs is not None:
         cmd += f" --epochs {recipe.epochs}"
+    if recipe.select != "all":
+        cmd += f" --select {recipe.select}"
     return cmd + _command_options("--transform-opt", recipe.transform_opt)
 
 
@@ -233,7 +239,7 @@ def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_
                        dataset=str(train_ds.spec_path), train_split=train_split, test_split=test_split,
                        preset=recipe.preset, objective=recipe.objective, teacher=recipe.teacher,
                        teacher_conf=dict(recipe.teacher_opt), surrogate_conf=dict(recipe.surrogate_opt),
-                       lr=recipe.lr, proxy_lr=recipe.lr, epochs=recipe.epochs,
+                       lr=recipe.lr, proxy_lr=recipe.lr, epochs=recipe.epochs, select=recipe.select,
                        workers=workers)  # as bench train --lr sets both rates
 
 
@@ -293,6 +299,8 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
     if r.teacher:
         how += (f" through teacher {r.teacher}" + (f" ({_options(r.teacher_opt)})" if r.teacher_opt else "")
                 + f", best epoch on {matcher}'s real validation inliers")
+    if r.select == "cross-condition":
+        how += ", best epoch chosen on the cross-condition validation pairs only"
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
     from bench.learn.config import PRESETS

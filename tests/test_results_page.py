@@ -359,6 +359,26 @@ def test_a_recipes_epochs_train_and_read_as_bench_train_would():
                         None).resolved().epochs == 4
 
 
+def test_a_recipes_select_trains_and_reads_as_bench_train_would(tmp_path):
+    """``select`` is ``bench train --select``: the config, the command, the record, its own folder."""
+    from bench.learn.paths import transform_dir
+    from bench.results_page import _recipe, train_command, train_config
+
+    entry = {"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
+    recipe = _recipe({**entry, "select": "cross-condition"}, "here")
+    assert recipe.select == "cross-condition" and _recipe(entry, "here").select == "all"
+    assert train_command(recipe, "orb", "synth").endswith(" --preset cpu --select cross-condition")
+    assert "--select" not in train_command(_recipe(entry, "here"), "orb", "synth")
+
+    class _Spec:
+        spec_path = "synth"
+
+    cfg = train_config(recipe, "orb", _Spec(), "train", "test", None).resolved()
+    plain = train_config(_recipe(entry, "here"), "orb", _Spec(), "train", "test", None).resolved()
+    assert cfg.select == "cross-condition" and plain.select == "all"
+    assert transform_dir(cfg, tmp_path) != transform_dir(plain, tmp_path)
+
+
 @pytest.mark.parametrize(("column", "error"), [
     ('{ name = "sumlog-e", rounds = 1 }', "transforms[1]: unknown fields ['rounds']"),
     ('{ objective = "direct" }', "transforms[1]: field 'name' is missing"),
@@ -376,6 +396,7 @@ def test_a_recipes_epochs_train_and_read_as_bench_train_would():
     ('{ name = "sumlog-e", epochs = 2.5 }', "field 'epochs' is 2.5; expected a positive whole number"),
     ('{ name = "sumlog-e", epochs = 0 }', "field 'epochs' is 0; expected a positive whole number"),
     ('{ name = "sumlog-e", epochs = true }', "field 'epochs' is True; expected a positive whole number"),
+    ('{ name = "sumlog-e", select = "best" }', "field 'select' is 'best'; expected one of all, cross-condition"),
     ('"no-such-transform"', "transforms[1]: "),
     ('{ name = "sumlog-e", preset = "quick" }, "sumlog-e"', "lists sumlog-e more than once"),
 ])

@@ -3,6 +3,7 @@ transforms' local-contrast stage (``-T local_contrast=true``)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -236,6 +237,41 @@ class TestTeacherRoute:
             o1, o2 = t(*val.rgb_batch(np.arange(len(val)), "cpu"))
         counts = [sift.match(a, b).num_inliers for a, b in zip(to_uint8(o1), to_uint8(o2))]
         assert best_row["val_cross_inliers"] == pytest.approx(np.mean(counts))
+
+        # --select cross-condition: its own folder, the same trajectory (only the choice
+        # differs), and the epoch chosen on ORB's real counts of the cross-condition pairs
+        assert val.cross.any() and not val.cross.all()  # the mean differs from all pairs'
+        sel_cfg = cfg("orb", "models", select="cross-condition")
+        assert trajectory_dir(resolved_training_config(sel_cfg), dataset_id(ds)) == shared
+        sel_logs: list[str] = []
+        sel_path = train(sel_cfg, dataset=ds, log=sel_logs.append)
+        assert sel_path.parent != orb_path.parent
+        assert sum("the teacher's weights reused from" in m for m in sel_logs) == 2
+        hist = json.loads((sel_path.parent / "history.json").read_text())
+        meta = checkpoint_meta(sel_path)
+        best_row = max(hist, key=lambda r: r["val_cross_condition_inliers"])
+        assert best_row["epoch"] == meta["epoch"]
+        t = load_trained_transform(sel_path)
+        with torch.no_grad():
+            o1, o2 = t(*val.rgb_batch(np.arange(len(val)), "cpu"))
+        counts = np.array([bench.matcher("orb", seed=0).match(a, b).num_inliers
+                           for a, b in zip(to_uint8(o1), to_uint8(o2))])
+        assert best_row["val_cross_condition_inliers"] == pytest.approx(counts[val.cross].mean())
+        assert best_row["val_cross_inliers"] == pytest.approx(counts.mean())
+
+    def test_select_is_checked_and_needs_cross_condition_validation_pairs(self, tmp_path):
+        from bench.learn.config import TrainConfig
+        from bench.learn.loop import TransformTrainer
+        from bench.learn.pairsets import PairSet
+
+        with pytest.raises(ValueError, match="unknown --select 'best'"):
+            TrainConfig(transform="sumlog", matcher="orb", select="best").resolved()
+        rgb = [(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8))] * 2
+        same = PairSet(rgb, cross=[False, False])
+        cfg = TrainConfig(transform="sumlog", matcher="orb", select="cross-condition").resolved()
+        with pytest.raises(Exception, match="none of the 2 validation pairs is cross-condition"):
+            TransformTrainer(cfg, same, same, same, {}, tmp_path)
+        TransformTrainer(dataclasses.replace(cfg, select="all"), same, same, same, {}, tmp_path)  # all: accepted
 
     def test_no_trajectory_is_shared_without_a_teacher(self):
         from bench.learn.config import TrainConfig

@@ -6,7 +6,7 @@ import argparse
 
 from bench.config import parse_options
 from bench.learn.checkpoint import checkpoint_meta
-from bench.learn.config import OBJECTIVES, PRESETS, TrainConfig
+from bench.learn.config import OBJECTIVES, PRESETS, SELECTIONS, TrainConfig
 from bench.learn.fidelity import describe
 from bench.learn.trainer import train
 
@@ -33,6 +33,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--max-pairs", type=int, default=None, help="subsample training pairs (0 = all)")
     parser.add_argument("--max-val-pairs", type=int, default=None,
                         help="subsample the validation pairs the best epoch is chosen on (0 = all)")
+    parser.add_argument("--select", choices=SELECTIONS, default="all",
+                        help="choose the best checkpoint on the mean real inliers of all validation pairs (default), "
+                             "or of the cross-condition ones only (the appearance change being trained for)")
     parser.add_argument("--max-fidelity-pairs", type=int, default=None,
                         help="subsample the held-out pairs fidelity is reported on (0 = all)")
     parser.add_argument("--objective", choices=OBJECTIVES, default="proxy",
@@ -75,7 +78,7 @@ def main(args: argparse.Namespace) -> int:
         cross_weight=args.cross_weight,
         out=args.out, resume=not args.no_resume, objective=args.objective,
         surrogate_conf=_surrogate_conf(args.surrogate_opt), teacher=args.teacher,
-        teacher_conf=parse_options(args.teacher_opt, "--teacher-opt"),
+        teacher_conf=parse_options(args.teacher_opt, "--teacher-opt"), select=args.select,
     )
     if args.surrogate_grid:
         return _tune(cfg, args.surrogate_grid)

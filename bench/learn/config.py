@@ -65,6 +65,11 @@ def preset_departures(config: dict[str, Any]) -> dict[str, Any]:
 
 
 OBJECTIVES = ("proxy", "direct")
+#: What the best checkpoint is chosen on: the mean real inliers of every validation pair
+#: ("all", the default since the first trainings), or of the validation pairs whose two
+#: images are of different conditions only ("cross-condition": the appearance change a
+#: transform is trained to undo; the same-condition pairs' high counts do not drown it).
+SELECTIONS = ("all", "cross-condition")
 
 
 @dataclass
@@ -111,6 +116,8 @@ class TrainConfig:
     #: choose the best epoch); None trains through ``matcher``.
     teacher: str | None = None
     teacher_conf: dict[str, Any] = field(default_factory=dict)
+    #: what the best checkpoint is chosen on, one of :data:`SELECTIONS`
+    select: str = "all"
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` schedule field filled from the preset."""
@@ -118,6 +125,8 @@ class TrainConfig:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)}")
         if self.objective not in OBJECTIVES:
             raise ValueError(f"unknown objective {self.objective!r}; choose one of {OBJECTIVES}")
+        if self.select not in SELECTIONS:
+            raise ValueError(f"unknown --select {self.select!r}; choose one of {SELECTIONS}")
         if self.teacher is not None and self.objective != "direct":
             raise ValueError(f"--teacher {self.teacher} trains through the teacher's surrogate: add --objective direct")
         d = asdict(self)

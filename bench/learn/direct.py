@@ -284,7 +284,10 @@ class DirectTrainer(TransformTrainer):
             r, s = self._counts(*self._features(*g), *g, self.geo["val"][idx])
             real.append(r)
             soft.append(s)
-        return {"actual": float(np.mean(np.concatenate(real))), "pred": float(np.mean(np.concatenate(soft)))}
+        real_all = np.concatenate(real)
+        cross = self.val_set.cross
+        return {"actual": float(np.mean(real_all)), "pred": float(np.mean(np.concatenate(soft))),
+                "actual_cross_condition": float(np.mean(real_all[cross])) if cross.any() else float("nan")}
 
     def _chunks(self, n: int) -> list[np.ndarray]:
         step = max(2, self.cfg.batch_size)
@@ -357,8 +360,8 @@ class DirectTrainer(TransformTrainer):
         if start_epoch:
             return best
         row = self._validation_row(transform, 0)
-        self.log(f"direct start: val cross-pair inliers {row['val_cross_inliers']:.1f}, "
-                 f"surrogate {row['val_cross_soft']:.1f}")
+        self.log(f"direct start: val cross-pair inliers {row['val_cross_inliers']:.1f} "
+                 f"(cross-condition {row['val_cross_condition_inliers']:.1f}), surrogate {row['val_cross_soft']:.1f}")
         return self.start_candidate(transform, row, history)
 
     def _validation_row(self, transform, epoch: int) -> dict:
@@ -371,6 +374,7 @@ class DirectTrainer(TransformTrainer):
         with torch.no_grad():
             summary = transform.summary() or {}
         return {"epoch": epoch, "val_cross_inliers": val["actual"], "val_cross_soft": val["pred"],
+                "val_cross_condition_inliers": val["actual_cross_condition"],
                 "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights"),
                 "local_contrast": summary.get("local_contrast")}
 
@@ -415,7 +419,8 @@ class DirectTrainer(TransformTrainer):
     def epoch_message(self, row: dict) -> str:
         stage = f", local contrast {row['local_contrast']}" if row.get("local_contrast") else ""
         return (f"epoch {row['epoch']}: val cross-pair inliers {row['val_cross_inliers']:.1f} "
-                f"(Gray {row['val_gray_cross_inliers']:.1f}), surrogate {row['val_cross_soft']:.1f}{stage}")
+                f"(Gray {row['val_gray_cross_inliers']:.1f}; cross-condition {row['val_cross_condition_inliers']:.1f}), "
+                f"surrogate {row['val_cross_soft']:.1f}{stage}")
 
     def checkpoint_meta(self) -> dict:
         return {"objective": "direct", "surrogate_conf": dict(self.cfg.surrogate_conf),

@@ -67,6 +67,10 @@ class TransformTrainer:
                 f"training {cfg.transform} needs training and validation pairs, got {len(train)} and {len(val)}: "
                 "the best checkpoint is chosen on real validation inliers, and an empty validation set "
                 "would silently pick the first epoch")
+        if cfg.select == "cross-condition" and not val.cross.any():
+            raise ConfigError(
+                f"--select cross-condition: none of the {len(val)} validation pairs is cross-condition (their "
+                "conditions are equal); choose on all of them (--select all) or give the dataset condition labels")
         self.train_set, self.val_set, self.held_set = train, val, heldout
         self.dataset_info = dataset_info
         self.folder = Path(folder)
@@ -114,7 +118,12 @@ class TransformTrainer:
         history.append(row)
         save_checkpoint(self.folder / "best.pt", transform, {**self._meta(0, row), **self.checkpoint_meta(),
                                                              "best": True}, self.proxy)
-        return float(row["val_cross_inliers"])
+        return self.score(row)
+
+    def score(self, row: dict) -> float:
+        """What the best checkpoint is chosen on (``cfg.select``): a history row's mean real
+        inliers of all validation pairs, or of its cross-condition ones."""
+        return float(row["val_cross_condition_inliers" if self.cfg.select == "cross-condition" else "val_cross_inliers"])
 
     # -- the loop -------------------------------------------------------------------------
     def fit(self, transform, optimizers: dict, modules: dict | None = None) -> Path:
@@ -140,8 +149,8 @@ class TransformTrainer:
             self.log(f"{self.stage} {self.epoch_message(row)}, {row['seconds']:.0f} s"
                      + (f", weights {row['weights']}" if row.get("weights") else ""))
             meta = {**self._meta(epoch + 1, row), **self.checkpoint_meta()}
-            if row["val_cross_inliers"] > best or not best_path.is_file():  # a resumed copy may lack best.pt
-                best = row["val_cross_inliers"]
+            if self.score(row) > best or not best_path.is_file():  # a resumed copy may lack best.pt
+                best = self.score(row)
                 save_checkpoint(best_path, transform, {**meta, "best": True}, self.proxy)
             save_checkpoint(latest, transform, meta, self.proxy,
                             state={**{k: o.state_dict() for k, o in optimizers.items()}, "epoch": epoch + 1,

@@ -22,7 +22,10 @@ models were trained. Three rules exist for that alone, all here and nowhere else
    objective than ``proxy``, only when it is not ``"train"`` (it was added after models
    were trained on ``"train"``);
 3. a transform trained by the ``proxy`` objective keeps its folder name and key (no
-   ``objective`` field); another objective adds its name and its own fields.
+   ``objective`` field); another objective adds its name and its own fields;
+4. the selection of the best checkpoint enters the key only when it is not ``"all"``
+   (``--select``, added after models were selected that way). It is left out of a
+   teacher trajectory's key: it only chooses among the epochs, as the target does.
 
 A change that must not reuse earlier models changes the key on purpose, and says in
 CHANGELOG.md that they are trained again.
@@ -30,6 +33,7 @@ CHANGELOG.md that they are trained again.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -99,6 +103,8 @@ def transform_dir(cfg, mdir: Path) -> Path:
     # "select": the best checkpoint is chosen among the epochs and the start (epoch 0).
     key = {"conf": conf, "select": "start-and-epochs", "epochs": cfg.epochs,
            "lr": cfg.lr, "bs": cfg.batch_size, "enc": cfg.encoder_size, "proxy": proxy_schedule(cfg)}
+    if cfg.select != "all":  # frozen keys, rule 4
+        key["select_on"] = cfg.select
     objective = cfg.objective
     if objective != "proxy":  # frozen keys, rule 3
         from bench.learn.config import SURROGATE_CONF
@@ -125,4 +131,5 @@ def trajectory_dir(cfg, ds_id: str) -> Path | None:
     from bench.datasets import cache_dir
 
     base = Path(cfg.out) if cfg.out else cache_dir() / "models"
-    return base / ds_id / "teacher-trajectories" / transform_dir(cfg, Path()).name
+    weights_only = dataclasses.replace(cfg, select="all")  # frozen keys, rule 4: the epochs do not depend on it
+    return base / ds_id / "teacher-trajectories" / transform_dir(weights_only, Path()).name

@@ -252,6 +252,7 @@ class Trainer(TransformTrainer):
         # said 242-253), and then the honest result is the start, not the last epoch.
         val = self._transform_val(transform, self.proxy)
         row = {"epoch": 0, "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
+               "val_cross_condition_inliers": val["actual_cross_condition"],
                "val_gray_cross_inliers": self.gray_val, "weights": val.get("weights")}
         self.log(f"stage 2 start: val cross-pair inliers {val['actual']:.1f} (Gray {self.gray_val:.1f}), "
                  f"proxy says {val['pred']:.1f}")
@@ -283,6 +284,7 @@ class Trainer(TransformTrainer):
         return {"epoch": epoch + 1, "train_pred_mean": float(np.mean(gains)) if gains else math.nan,
                 "proxy_rmse": float(math.sqrt(np.mean(plosses))) if plosses else math.nan,
                 "val_cross_inliers": val["actual"], "val_cross_pred": val["pred"],
+                "val_cross_condition_inliers": val["actual_cross_condition"],
                 "val_gray_cross_inliers": self.gray_val, "weights": val.get("weights")}
 
     def epoch_message(self, row: dict) -> str:
@@ -326,8 +328,11 @@ class Trainer(TransformTrainer):
                 o1, o2 = transform(*ps.rgb_batch(idx, self.device))
                 pred.append(proxy(o1, o2).cpu().numpy())
             actual.append(self.labeller.submit_outputs(o1, o2, _output_names(ps, idx)).result()[:, 1])
-        out = {"actual": float(np.mean(np.concatenate(actual))) if actual else math.nan,
-               "pred": float(np.mean(np.concatenate(pred))) if pred else math.nan}
+        real = np.concatenate(actual) if actual else np.zeros(0)
+        cross = ps.cross[: len(real)]
+        out = {"actual": float(np.mean(real)) if len(real) else math.nan,
+               "pred": float(np.mean(np.concatenate(pred))) if pred else math.nan,
+               "actual_cross_condition": float(np.mean(real[cross])) if cross.any() else math.nan}
         out.update(transform.summary() or {})
         return out
 
