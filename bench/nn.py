@@ -258,7 +258,7 @@ class ContextEncoder(nn.Module):
 
         The raw outputs at the default layout are about 0.65 in training mode (BatchNorm
         normalises by the batch) and 0.006 in eval mode (measured on synthetic pairs), so
-        with the defaults the pair-dependent part starts under 1 % of the bias in both;
+        with the defaults the pair-dependent part starts at about 1 % of the bias in both;
         the projection still learns at the full rate and grows it where that helps."""
         project = self.net.project
         with torch.no_grad():
