@@ -42,7 +42,7 @@ TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper"}
 
 #: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
 #: each a ``bench train`` option: ``name`` the transform, the rest as ``--objective``,
-#: ``--teacher``, ``--preset``, ``--lr``, ``--epochs``, ``--transform-opt``, ``--teacher-opt``,
+#: ``--teacher``, ``--preset``, ``--lr``, ``--epochs``, ``--select``, ``--transform-opt``, ``--teacher-opt``,
 #: ``--surrogate-opt``.
 RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str, "lr": float,
                                   "epochs": int, "select": str, "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
@@ -296,11 +296,12 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
                  "another target (through a teacher the weights do not depend on the target): here they were "
                  "only validated")
     how = f"objective {r.objective}"
+    pairs = "cross-condition validation pairs" if r.select == "cross-condition" else "validation pairs"
     if r.teacher:
         how += (f" through teacher {r.teacher}" + (f" ({_options(r.teacher_opt)})" if r.teacher_opt else "")
-                + f", best epoch on {matcher}'s real validation inliers")
-    if r.select == "cross-condition":
-        how += ", best epoch chosen on the cross-condition validation pairs only"
+                + f", best epoch on {matcher}'s real inliers of the {pairs}")
+    elif r.select == "cross-condition":
+        how += f", best epoch on the real inliers of the {pairs}"
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
     from bench.learn.config import PRESETS

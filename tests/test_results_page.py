@@ -208,7 +208,7 @@ class TestLearnedColumns:
         assert f"| {LABEL} |" in header and "| gray |" in header
         record = next(ln for ln in text.splitlines() if ln.startswith(f"- `{LABEL}`"))
         assert "objective direct through teacher kornia-dense-sift (max_features=300)" in record
-        assert "best epoch on orb's real validation inliers" in record and "preset cpu" in record
+        assert "best epoch on orb's real inliers of the validation pairs" in record and "preset cpu" in record
         assert "transform options local_contrast=true" in record
         assert f"trained on `{learned_page['spec']}` split `train`" in record
         assert "at commit `0123456789ab`" in record and "(best epoch 2)" in record
@@ -308,6 +308,10 @@ class TestLearnedColumns:
         longer = Recipe("sumlog-e", objective="direct", teacher="kornia-dense-sift", preset="cpu", epochs=8)
         assert ", 8 epochs (the preset's are 4)," in training_record(
             Trained(longer, copy, "synth", "train", 0.0, True), "orb", "label")
+        chosen = Recipe("sumlog-e", objective="direct", teacher="kornia-dense-sift", preset="cpu",
+                        select="cross-condition")
+        assert "best epoch on orb's real inliers of the cross-condition validation pairs" in training_record(
+            Trained(chosen, copy, "synth", "train", 0.0, True), "orb", "label")
 
 
 def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, capsys, synth_tiny):
