@@ -109,8 +109,10 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
         if key in entry and kind in (int, float):
             value = entry[key]
             numeric = isinstance(value, int) if kind is int else isinstance(value, (int, float))
-            if isinstance(value, bool) or not numeric or value <= 0:
-                expected = "a positive whole number (e.g. 8)" if kind is int else "a positive number (e.g. 1e-2)"
+            # epochs = 0 is the warm start alone (epoch 0 of every training), the column training is measured against
+            if isinstance(value, bool) or not numeric or value < 0 or (value == 0 and kind is float):
+                expected = ("a whole number, 0 for the warm start alone (e.g. 8)" if kind is int
+                            else "a positive number (e.g. 1e-2)")
                 raise ConfigError(f"{where}: field {key!r} is {value!r}; expected {expected}")
         elif key in entry and not isinstance(entry[key], kind):
             raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a"
@@ -320,16 +322,33 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
             f"{commit}; training took {took}; {when}.")
 
 
-def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
-    """Markdown table: each transform's mean inliers / Gray's, per (sequence, conditions),
-    from the means of Table I (:func:`bench.report.table_one`)."""
+def ratios(runs: list[tuple[str, pd.DataFrame]], reference: dict[str, str], title: str) -> str:
+    """Markdown table: the mean inliers of each column ``c`` of ``reference`` over those of
+    ``reference[c]``, per (sequence, conditions), from the means of Table I
+    (:func:`bench.report.table_one`)."""
     from bench.report import render, table_one
 
     means = table_one(runs)[0]
-    gray = means["gray"]
-    ratio = means.drop(columns="gray").div(gray.where(gray > 0), axis=0)
+    ratio = pd.DataFrame({c: means[c] / means[ref].where(means[ref] > 0) for c, ref in reference.items()})
     cells = ratio.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}x")
-    return render(cells, cells.map(lambda _: False), "md", "Mean inliers relative to Gray (same pairs, same matcher)")
+    return render(cells, cells.map(lambda _: False), "md", title)
+
+
+def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
+    """Each transform's mean inliers / Gray's (:func:`ratios`)."""
+    return ratios(runs, {label: "gray" for label, _ in runs if label != "gray"},
+                  "Mean inliers relative to Gray (same pairs, same matcher)")
+
+
+def warm_starts(columns: list[str | Recipe]) -> dict[int, int]:
+    """``{i: j}``: column ``j`` is the warm start of the learned column ``i``. A recipe of
+    ``epochs = 0`` is its transform's warm start alone (epoch 0 of every training, whatever
+    the objective and rate), so it is the start of each trained recipe of the same
+    transform and transform options."""
+    starts = {(c.name, _options(c.transform_opt)): j for j, c in enumerate(columns)
+              if isinstance(c, Recipe) and c.epochs == 0}
+    return {i: starts[(c.name, _options(c.transform_opt))] for i, c in enumerate(columns)
+            if isinstance(c, Recipe) and c.epochs != 0 and (c.name, _options(c.transform_opt)) in starts}
 
 
 def _newest_run(results: Path, ds_name: str, table: dict, transform: str, weights: Path | None) -> Path | None:
@@ -394,6 +413,11 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
         parts.append(table["text"].strip() + "\n")
     parts.append(tables(runs, "md"))
     parts.append(ratios_to_gray(runs))
+    started = warm_starts(table["columns"])
+    if started:
+        parts.append(ratios(runs, {labels[i]: labels[j] for i, j in started.items()},
+                            "Mean inliers relative to the warm start (the column of the same transform and "
+                            "options at epoch 0, `epochs = 0`): what training added"))
     if trained:
         parts.append("How the learned columns were trained (the evaluation pairs and protocol are the other "
                      "columns'):\n\n" + "\n".join(training_record(t, table["matcher"], labels[i]) for t, i in zip(trained, learned_at)) + "\n")
@@ -407,7 +431,22 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     return "\n".join(parts), sum(t.seconds_now for t in trained)
 
 
-def build_page(config_path: Path, results: Path, workers: int | None, run_missing: bool) -> str:
+def _shown(path: Path) -> str:
+    path = Path(path).resolve()
+    return path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else str(path)
+
+
+def page_command(config_path: Path, output: Path) -> str:
+    """The command that regenerates the page ``output`` from ``config_path``, as the page names it."""
+    if Path(config_path).resolve() == DEFAULT_CONFIG and Path(output).resolve() == DEFAULT_OUTPUT:
+        return "make results"
+    return f"python -m bench.results_page --config {_shown(config_path)} --output {_shown(output)}"
+
+
+def build_page(config_path: Path, results: Path, workers: int | None, run_missing: bool,
+               command: str = "make results") -> str:
+    """The page of the tables of ``config_path`` (its ``title``, default "Results"), which
+    says that ``command`` (:func:`page_command`) generated it."""
     t0 = time.monotonic()
     config = load_toml(config_path)
     tables = _tables(config, config_path)
@@ -417,15 +456,17 @@ def build_page(config_path: Path, results: Path, workers: int | None, run_missin
     body = [text for text, _ in built]
     training = sum(seconds for _, seconds in built)
     took = time.monotonic() - t0
+    source = _shown(config_path)
+    generator = f"`{command}`" + (" (python -m bench.results_page)" if command == "make results" else "")
     head = [
-        "# Results",
+        f"# {config.get('title', 'Results')}",
         "",
-        ("<!-- Generated by `make results` (python -m bench.results_page) from docs/results.toml and the run "
-         "folders it lists. Do not edit by hand: edit docs/results.toml and regenerate. -->"),
+        (f"<!-- Generated by {generator} from {source} and the run "
+         f"folders it lists. Do not edit by hand: edit {source} and regenerate. -->"),
         "",
         (f"Generated {started} at commit `{git['commit'][:12]}`{' (uncommitted changes)' if git.get('dirty') else ''} "
          f"on {platform.machine()} ({platform.python_implementation()} {platform.python_version()}) by "
-         "`make results`."),
+         f"`{command}`."),
         "",
         (f"This page took {took / 60:.1f} min to generate, of which {training / 60:.1f} min training"
          + (" (--no-run: existing run folders and checkpoints read, nothing run)." if not run_missing else
@@ -448,7 +489,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="only read existing run folders (newest per column) and finished checkpoints; train nothing")
     args = p.parse_args(argv)
     try:
-        text = build_page(args.config, args.results.resolve(), args.workers, not args.no_run)
+        text = build_page(args.config, args.results.resolve(), args.workers, not args.no_run,
+                          page_command(args.config, args.output))
     except (ConfigError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
