@@ -235,6 +235,30 @@ class TestDirectTraining:
 
     @pytest.mark.usefixtures("synth_tiny")
     @pytest.mark.slow
+    def test_zero_epochs_is_the_warm_start_alone_and_finished(self, tmp_path):
+        import json
+
+        import torch
+
+        from bench.learn.checkpoint import checkpoint_meta, load_checkpoint, load_trained_transform
+        from bench.learn.loop import new_transform
+        from bench.learn.trainer import train
+
+        ds = bench.dataset("synth-tiny", resize="48x160")
+        cfg = self._cfg(tmp_path, epochs=0)
+        path = train(cfg, dataset=ds, log=lambda _: None)
+        folder = path.parent
+        assert checkpoint_meta(path)["epoch"] == 0 and load_checkpoint(folder / "latest.pt")["state"]["finished"]
+        assert [r["epoch"] for r in json.loads((folder / "history.json").read_text())] == [0]
+        assert (folder / "fidelity.json").is_file()
+        start, _ = new_transform(cfg.resolved(), (48, 160))
+        trained = load_trained_transform(path)
+        for name, value in start.state_dict().items():  # the weights are the warm start's, untouched
+            assert torch.equal(value, trained.state_dict()[name]), name
+        assert path.parent != train(self._cfg(tmp_path), dataset=ds, log=lambda _: None).parent  # its own folder
+
+    @pytest.mark.usefixtures("synth_tiny")
+    @pytest.mark.slow
     def test_surrogate_grid_scores_the_validation_pairs(self, tmp_path):
         from bench.learn.direct import tune_surrogate
 

@@ -156,6 +156,11 @@ class TransformTrainer:
                             state={**{k: o.state_dict() for k, o in optimizers.items()}, "epoch": epoch + 1,
                                    "best": best, "history": history, "finished": False})
             atomic_write(folder / "history.json", json.dumps(history, indent=1))
+        if not latest.is_file():  # epochs = 0: the warm start, validated, is the whole run
+            save_checkpoint(latest, transform, {**self._meta(0, history[-1]), **self.checkpoint_meta()}, self.proxy,
+                            state={**{k: o.state_dict() for k, o in optimizers.items()}, "epoch": 0, "best": best,
+                                   "history": history, "finished": False})
+            atomic_write(folder / "history.json", json.dumps(history, indent=1))
         fid, fid_gray = self.final_fidelity(best_path)
         obj = load_checkpoint(best_path)
         obj["meta"].update(fidelity=fid, fidelity_gray=fid_gray)
