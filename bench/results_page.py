@@ -289,7 +289,8 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
     rows = json.loads(history.read_text()) if history.is_file() else []
     epochs = [row for row in rows if "seconds" in row]
     took = (f"{sum(row['seconds'] for row in epochs) / 60:.1f} min over {len(epochs)} epochs (history.json)"
-            if epochs else "not recorded (no history.json epochs)")
+            if epochs else "no time: no epoch was trained (the warm start, validated)" if r.epochs == 0
+            else "not recorded (no history.json epochs)")
     if r.objective == "proxy":
         took += ", besides the stage-1 proxy it shares with other transforms"
     reused = sorted(row["epoch"] for row in epochs if row.get("teacher_weights") == "reused")
@@ -314,7 +315,8 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
         how += f", {r.epochs} epochs (the preset's are {PRESETS[r.preset]['epochs']})"
     opts = f", transform options {_options(r.transform_opt)}" if r.transform_opt else ""
     epoch = meta.get("epoch")
-    chosen = ("best epoch 0: the warm start, no epoch beat it on validation" if epoch == 0
+    chosen = ("the warm start alone, epoch 0" if r.epochs == 0
+              else "best epoch 0: the warm start, no epoch beat it on validation" if epoch == 0
               else f"best epoch {epoch if epoch is not None else 'not recorded'}")
     when = "reused: trained before this build" if trained.reused else f"trained in this build ({trained.seconds_now / 60:.1f} min)"
     return (f"- `{label}`: {r.name}{opts}, {how}, preset {r.preset}, seed {meta.get('seed', '?')}; trained on "

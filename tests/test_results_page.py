@@ -410,6 +410,24 @@ def test_an_epochs_0_recipe_is_the_warm_start_of_the_trained_recipes_of_its_tran
     assert train_command(columns[2], "orb", "synth").endswith(" --preset cpu --epochs 0")
 
 
+def test_a_warm_start_columns_record_says_no_epoch_was_trained(tmp_path):
+    from bench.learn.checkpoint import save_checkpoint
+    from bench.plugins import build_transform
+    from bench.results_page import Trained, _recipe, training_record
+
+    base = {"name": "mlp", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
+    best = tmp_path / "best.pt"
+    save_checkpoint(best, build_transform("mlp"), {"epoch": 0, "seed": 0, "git": {"commit": "0123456789abcdef"}})
+    (tmp_path / "history.json").write_text(json.dumps([{"epoch": 0, "val_cross_inliers": 1.0}]))
+    start = training_record(Trained(_recipe({**base, "epochs": 0}, "here"), best, "synth", "train", 0.0, True),
+                            "orb", "warm")
+    assert "0 epochs (the preset's are 4)" in start and "(the warm start alone, epoch 0)" in start
+    assert "training took no time: no epoch was trained" in start and "no epoch beat it" not in start
+    trained = training_record(Trained(_recipe(base, "here"), best, "synth", "train", 0.0, True), "orb", "trained")
+    assert "(best epoch 0: the warm start, no epoch beat it on validation)" in trained
+    assert "training took not recorded" in trained
+
+
 def test_ratios_divide_each_column_by_its_reference_row_by_row():
     from bench.results_page import ratios, ratios_to_gray
 
