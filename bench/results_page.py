@@ -19,6 +19,7 @@ says what trained it (:func:`training_record`) under its column's label
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import shlex
@@ -342,15 +343,36 @@ def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
                   "Mean inliers relative to Gray (same pairs, same matcher)")
 
 
+def _start_key(recipe: Recipe) -> str:
+    # everything but the rate and the epochs: what runs before the first step (the objective
+    # and its data draw the random numbers the networks' initial weights come from)
+    return repr(dataclasses.replace(recipe, lr=None, epochs=None))
+
+
 def warm_starts(columns: list[str | Recipe]) -> dict[int, int]:
     """``{i: j}``: column ``j`` is the warm start of the learned column ``i``. A recipe of
-    ``epochs = 0`` is its transform's warm start alone (epoch 0 of every training, whatever
-    the objective and rate), so it is the start of each trained recipe of the same
-    transform and transform options."""
-    starts = {(c.name, _options(c.transform_opt)): j for j, c in enumerate(columns)
-              if isinstance(c, Recipe) and c.epochs == 0}
-    return {i: starts[(c.name, _options(c.transform_opt))] for i, c in enumerate(columns)
-            if isinstance(c, Recipe) and c.epochs != 0 and (c.name, _options(c.transform_opt)) in starts}
+    ``epochs = 0`` is its transform's warm start alone (epoch 0 of its training, validated),
+    so it is the start of each trained recipe that differs from it only in ``lr`` and
+    ``epochs``; :func:`check_warm_start` confirms it on their validation at epoch 0."""
+    starts = {_start_key(c): j for j, c in enumerate(columns) if isinstance(c, Recipe) and c.epochs == 0}
+    return {i: starts[_start_key(c)] for i, c in enumerate(columns)
+            if isinstance(c, Recipe) and c.epochs != 0 and _start_key(c) in starts}
+
+
+def check_warm_start(trained: Trained, start: Trained) -> None:
+    """Refuse to divide by a warm start that is not ``trained``'s own: both runs validate
+    their start as epoch 0 (``history.json``), and the same start gives the same counts."""
+    def epoch0(t: Trained) -> dict:
+        history = t.best.parent / "history.json"
+        rows = json.loads(history.read_text()) if history.is_file() else []
+        return next((row for row in rows if row.get("epoch") == 0), {})
+
+    a, b = epoch0(trained), epoch0(start)
+    if "val_cross_inliers" not in a or a.get("val_cross_inliers") != b.get("val_cross_inliers"):
+        raise ConfigError(
+            f"the epochs = 0 column ({start.best.parent}) is not the warm start of {trained.best.parent}: their "
+            f"validation at epoch 0 differs ({b.get('val_cross_inliers')} vs {a.get('val_cross_inliers')}, "
+            "history.json); give both recipes the same fields but lr and epochs, and train them with the same code")
 
 
 def _newest_run(results: Path, ds_name: str, table: dict, transform: str, weights: Path | None) -> Path | None:
@@ -416,6 +438,9 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     parts.append(tables(runs, "md"))
     parts.append(ratios_to_gray(runs))
     started = warm_starts(table["columns"])
+    learned_of = {column: t for t, column in zip(trained, learned_at)}
+    for i, j in started.items():
+        check_warm_start(learned_of[i], learned_of[j])
     if started:
         parts.append(ratios(runs, {labels[i]: labels[j] for i, j in started.items()},
                             "Mean inliers relative to the warm start (the column of the same transform and "

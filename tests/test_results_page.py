@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 from bench import results_page
+from bench.config import ConfigError
 
 CONFIG = """
 title = "Shipped pairs"
@@ -402,11 +403,13 @@ def test_an_epochs_0_recipe_is_the_warm_start_of_the_trained_recipes_of_its_tran
                _recipe({"name": "mlp", **base, "lr": 1e-2}, "here"),                                 # 3
                _recipe({"name": "mlp", **base, "transform_opt": {"local_contrast": True}}, "here"),  # 4: no start listed
                _recipe({"name": "mlp-e", **base, "select": "cross-condition"}, "here"),              # 5
-               _recipe({"name": "mlp-e", **base, "epochs": 0}, "here"),                              # 6
-               _recipe({"name": "mlp", "epochs": 0, "transform_opt": {"local_contrast": True}}, "here")]  # 7: proxy's start
-    # the start does not depend on the objective, rate or selection; it does on the transform's options
-    assert warm_starts(columns) == {3: 2, 4: 7, 5: 6}
+               _recipe({"name": "mlp-e", **base, "epochs": 0, "select": "cross-condition"}, "here"),  # 6
+               _recipe({"name": "mlp", "epochs": 0, "transform_opt": {"local_contrast": True}}, "here"),  # 7: proxy's
+               _recipe({"name": "mlp", **base, "epochs": 0, "transform_opt": {"local_contrast": True}}, "here")]  # 8
+    # only the rate and the epochs may differ: the objective's data draws come before the networks' first weights
+    assert warm_starts(columns) == {3: 2, 4: 8, 5: 6}
     assert warm_starts(columns[:2] + columns[3:6]) == {}
+    assert warm_starts(columns[:2] + columns[3:5] + [columns[7]]) == {}
     assert train_command(columns[2], "orb", "synth").endswith(" --preset cpu --epochs 0")
 
 
@@ -426,6 +429,23 @@ def test_a_warm_start_columns_record_says_no_epoch_was_trained(tmp_path):
     trained = training_record(Trained(_recipe(base, "here"), best, "synth", "train", 0.0, True), "orb", "trained")
     assert "(best epoch 0: the warm start, no epoch beat it on validation)" in trained
     assert "training took not recorded" in trained
+
+
+def test_a_warm_start_whose_epoch_0_differs_from_the_trained_runs_is_refused(tmp_path):
+    from bench.results_page import Trained, _recipe, check_warm_start
+
+    def trained(name: str, start: float, epochs: int | None) -> Trained:
+        folder = tmp_path / name
+        folder.mkdir()
+        rows = [{"epoch": 0, "val_cross_inliers": start}] + [{"epoch": 1, "val_cross_inliers": start + 9}] * bool(epochs)
+        (folder / "history.json").write_text(json.dumps(rows))
+        return Trained(_recipe({"name": "mlp", "epochs": epochs} if epochs is not None else {"name": "mlp"}, "here"),
+                       folder / "best.pt", "synth", "train", 0.0, True)
+
+    check_warm_start(trained("a", 172.9, None), trained("a0", 172.9, 0))
+    with pytest.raises(ConfigError, match=r"is not the warm start of .*b: their validation at epoch 0 differs "
+                                          r"\(171.4 vs 172.9"):
+        check_warm_start(trained("b", 172.9, None), trained("b0", 171.4, 0))
 
 
 def test_ratios_divide_each_column_by_its_reference_row_by_row():
