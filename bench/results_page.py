@@ -234,6 +234,11 @@ class Trained:
     seconds_now: float  # spent training it during this build (0 when reused)
     reused: bool
 
+    def history(self) -> list[dict]:
+        """The rows of its ``history.json`` (epoch 0 is the start), ``[]`` without one."""
+        path = self.best.parent / "history.json"
+        return json.loads(path.read_text()) if path.is_file() else []
+
 
 def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_split: str,
                  workers: int | None) -> TrainConfig:
@@ -286,8 +291,7 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
     git = meta.get("git") or {}
     commit = (f"`{git['commit'][:12]}`{' (uncommitted changes)' if git.get('dirty') else ''}"
               if git.get("commit") else "not recorded (the checkpoint predates meta.git)")
-    history = trained.best.parent / "history.json"
-    rows = json.loads(history.read_text()) if history.is_file() else []
+    rows = trained.history()
     epochs = [row for row in rows if "seconds" in row]
     took = (f"{sum(row['seconds'] for row in epochs) / 60:.1f} min over {len(epochs)} epochs (history.json)"
             if epochs else "no time: no epoch was trained (the warm start, validated)" if r.epochs == 0
@@ -363,9 +367,7 @@ def check_warm_start(trained: Trained, start: Trained) -> None:
     """Refuse to divide by a warm start that is not ``trained``'s own: both runs validate
     their start as epoch 0 (``history.json``), and the same start gives the same counts."""
     def epoch0(t: Trained) -> dict:
-        history = t.best.parent / "history.json"
-        rows = json.loads(history.read_text()) if history.is_file() else []
-        return next((row for row in rows if row.get("epoch") == 0), {})
+        return next((row for row in t.history() if row.get("epoch") == 0), {})
 
     a, b = epoch0(trained), epoch0(start)
     if "val_cross_inliers" not in a or a.get("val_cross_inliers") != b.get("val_cross_inliers"):
