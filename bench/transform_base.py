@@ -95,7 +95,8 @@ class LearnedTransform(Transform):
     * :meth:`training_key` is what of a user's conf, besides the training schedule,
       identifies a trained checkpoint (the options given, by default);
     * :meth:`summary` gives a few interpretable values to log per epoch (SumLog's
-      weights), or None.
+      weights), or None;
+    * :meth:`es_parameters` are the weights the zeroth-order ``es`` objective perturbs.
 
     ``(name, conf)`` plus ``state_dict`` rebuild it: ``bench.learn.checkpoint``
     stores them with the proxy, seed, dataset and matcher it was trained for.
@@ -131,6 +132,13 @@ class LearnedTransform(Transform):
         if stage and stage_lr > 0:
             groups.append({"params": stage, "lr": lr * stage_lr})
         return groups
+
+    def es_parameters(self) -> list[torch.nn.Parameter]:
+        """The weights ``bench train --objective es`` perturbs and steps
+        (:mod:`bench.learn.es`): by default those :meth:`param_groups` trains. A
+        zeroth-order estimate needs few of them (thousands, not millions): a transform
+        whose encoder has millions leaves it at its start by overriding this."""
+        return [p for group in self.param_groups(1.0) for p in group["params"]]
 
     def stage_summary(self) -> dict[str, Any]:
         """:meth:`summary` values of the local-contrast stage (empty without one)."""

@@ -91,6 +91,12 @@ class MLPE(MLP):
         super().__init__(**conf)
         self.encoder = make_encoder(self.conf, 3)
 
+    def es_parameters(self) -> list[torch.nn.Parameter]:
+        """The pixel MLP's weights only: the encoder's millions stay at their seeded
+        start (its context still varies with the pair), too many for a zeroth-order estimate."""
+        encoder = list(self.encoder.parameters())
+        return [p for p in super().es_parameters() if all(p is not q for q in encoder)]
+
     def context(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> torch.Tensor:
         """``(B, 3)`` L1-normalised context values of each pair."""
         return l1_normalize(self.encoder(to_signed(rgb1), to_signed(rgb2)))

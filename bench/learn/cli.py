@@ -6,7 +6,7 @@ import argparse
 
 from bench.config import parse_options
 from bench.learn.checkpoint import checkpoint_meta
-from bench.learn.config import OBJECTIVES, PRESETS, SELECTIONS, TrainConfig
+from bench.learn.config import ES_CONF, OBJECTIVES, PRESETS, SELECTIONS, SURROGATE_CONF, TrainConfig
 from bench.learn.fidelity import describe
 from bench.learn.trainer import train
 
@@ -40,7 +40,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
                         help="subsample the held-out pairs fidelity is reported on (0 = all)")
     parser.add_argument("--objective", choices=OBJECTIVES, default="proxy",
                         help="proxy: the paper's (any front end); direct: through a differentiable front end's "
-                             "smooth inlier surrogate against ground-truth geometry (kornia-*)")
+                             "smooth inlier surrogate against ground-truth geometry (kornia-*); es: evolution "
+                             "strategies on --matcher's real inliers (any front end; a few thousand weights)")
     parser.add_argument("--teacher", default=None,
                         help="with --objective direct: train through this differentiable front end's surrogate "
                              "(e.g. kornia-dense-sift) and choose the best epoch on --matcher's real validation "
@@ -48,6 +49,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--teacher-opt", action="append", default=[], metavar="KEY=VALUE", help="teacher option")
     parser.add_argument("--surrogate-opt", action="append", default=[], metavar="KEY=VALUE",
                         help="option of the direct surrogate (temperature, score_half, sigma_px)")
+    parser.add_argument("--es-opt", action="append", default=[], metavar="KEY=VALUE",
+                        help="option of the es objective (sigma, directions); its --lr is a step in units of each "
+                             "weight tensor's RMS (default 0.05)")
     parser.add_argument("--surrogate-grid", action="append", default=[], metavar="KEY=V1,V2,...",
                         help="with --objective direct: print the surrogate's fidelity on the training split's "
                              "validation pairs (Gray) for each value, and exit without training")
@@ -77,7 +81,8 @@ def main(args: argparse.Namespace) -> int:
         max_val_pairs=args.max_val_pairs, max_fidelity_pairs=args.max_fidelity_pairs,
         cross_weight=args.cross_weight,
         out=args.out, resume=not args.no_resume, objective=args.objective,
-        surrogate_conf=_surrogate_conf(args.surrogate_opt), teacher=args.teacher,
+        surrogate_conf=_objective_conf(args.surrogate_opt, SURROGATE_CONF, "--surrogate-opt"),
+        es_conf=_objective_conf(args.es_opt, ES_CONF, "--es-opt"), teacher=args.teacher,
         teacher_conf=parse_options(args.teacher_opt, "--teacher-opt"), select=args.select,
     )
     if args.surrogate_grid:
@@ -98,12 +103,13 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _surrogate_conf(options: list[str]) -> dict:
+def _objective_conf(options: list[str], defaults: dict, flag: str) -> dict:
+    """The ``KEY=VALUE`` options of an objective's table of ``defaults`` (the keys given,
+    their types coerced; an unknown key refused, naming ``flag``)."""
     from bench.config import merge_conf
-    from bench.learn.config import SURROGATE_CONF
 
-    given = parse_options(options, "--surrogate-opt")
-    merged = merge_conf(SURROGATE_CONF, given, "--surrogate-opt")  # refuses unknown keys, coerces types
+    given = parse_options(options, flag)
+    merged = merge_conf(defaults, given, flag)
     return {k: merged[k] for k in given}
 
 
@@ -113,7 +119,6 @@ def _tune(cfg: TrainConfig, specs: list[str]) -> int:
     import math
 
     from bench.config import ConfigError, merge_conf, parse_key_values
-    from bench.learn.config import SURROGATE_CONF
     from bench.learn.direct import tune_surrogate
 
     if cfg.objective != "direct":

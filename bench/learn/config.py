@@ -64,7 +64,18 @@ def preset_departures(config: dict[str, Any]) -> dict[str, Any]:
     return {k: config[k] for k in SCHEDULE_FIELDS if config.get(k) is not None and config[k] != preset[k]}
 
 
-OBJECTIVES = ("proxy", "direct")
+OBJECTIVES = ("proxy", "direct", "es")
+#: Options of the ``es`` objective (``bench train --objective es --es-opt KEY=VALUE``,
+#: :mod:`bench.learn.es`), with defaults; here because a trained transform's folder name
+#: hashes them. ``sigma``: the perturbation's size, in units of each weight tensor's RMS at
+#: the start; ``directions``: antithetic pairs of perturbations per step (each costs two
+#: batches of real matches). Chosen on the training routes' validation pairs (ORB, MLP).
+ES_CONF: dict[str, Any] = {"sigma": 0.1, "directions": 6}
+#: The ``es`` objective's Adam step where neither ``--lr`` nor a preset for it gives one,
+#: in units of each weight tensor's RMS at the start (the presets' rates are for
+#: gradients: 1e-3 would barely move it). On ORB's validation pairs after 40 steps from
+#: MLP's start (101 inliers), 0.02 reached 107, 0.05 and 0.1 both 112.
+ES_LR = 0.05
 #: What the best checkpoint is chosen on: the mean real inliers of every validation pair
 #: ("all", the default since the first trainings), or of the validation pairs whose two
 #: images are of different conditions only ("cross-condition": the appearance change a
@@ -116,6 +127,8 @@ class TrainConfig:
     #: choose the best epoch); None trains through ``matcher``.
     teacher: str | None = None
     teacher_conf: dict[str, Any] = field(default_factory=dict)
+    #: with objective "es": its options over :data:`ES_CONF`
+    es_conf: dict[str, Any] = field(default_factory=dict)
     #: what the best checkpoint is chosen on, one of :data:`SELECTIONS`
     select: str = "all"
 
@@ -129,7 +142,14 @@ class TrainConfig:
             raise ValueError(f"unknown --select {self.select!r}; choose one of {SELECTIONS}")
         if self.teacher is not None and self.objective != "direct":
             raise ValueError(f"--teacher {self.teacher} trains through the teacher's surrogate: add --objective direct")
+        if self.es_conf and self.objective != "es":
+            raise ValueError("--es-opt sets options of the es objective: add --objective es")
+        unknown = sorted(set(self.es_conf) - set(ES_CONF))
+        if unknown:
+            raise ValueError(f"unknown es option(s) {', '.join(unknown)}; expected some of {', '.join(ES_CONF)}")
         d = asdict(self)
+        if self.objective == "es" and d["lr"] is None:
+            d["lr"] = ES_LR
         for k, v in PRESETS[self.preset].items():
             if d.get(k) is None:
                 d[k] = v

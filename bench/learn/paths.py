@@ -110,8 +110,13 @@ def transform_dir(cfg, mdir: Path) -> Path:
         from bench.learn.config import SURROGATE_CONF
 
         key.pop("proxy")
-        key.update(objective=objective, surrogate={**SURROGATE_CONF, **cfg.surrogate_conf},
-                   pairs=[cfg.max_train_pairs, cfg.max_val_pairs])
+        key.update(objective=objective, pairs=[cfg.max_train_pairs, cfg.max_val_pairs])
+        if objective == "es":
+            from bench.learn.config import ES_CONF
+
+            key["es"] = {**ES_CONF, **cfg.es_conf}
+        else:
+            key["surrogate"] = {**SURROGATE_CONF, **cfg.surrogate_conf}
         if cfg.train_split != "train":  # frozen keys, rule 2; without it another split reused these weights
             key["train_split"] = cfg.train_split
         if cfg.teacher is not None:

@@ -399,6 +399,16 @@ def _train(cfg: TrainConfig, dataset, pairsets: tuple[PairSet, PairSet, PairSet]
                             trajectory=trajectory_dir(cfg, dataset_info["id"]))
         log(f"direct training done in {time.time() - t0:.0f} s; best checkpoint {path}")
         return path
+    if cfg.objective == "es":
+        from bench.learn.es import train_es
+
+        log(f"training {cfg.transform} by evolution strategies on {cfg.matcher}'s real inliers, {dataset_info['name']} "
+            f"({cfg.preset} preset): {len(tr)} train / {len(va)} val pairs, {cfg.epochs} epochs, batch {cfg.batch_size}, "
+            f"step {cfg.lr:g}")
+        t0 = time.time()
+        path = train_es(cfg, tr, va, he, dataset_info, folder, log)
+        log(f"es training done in {time.time() - t0:.0f} s; best checkpoint {path}")
+        return path
     log(f"training {cfg.transform} for matcher {cfg.matcher} on {dataset_info['name']} ({cfg.preset} preset): "
         f"{len(tr)} train / {len(va)} val / {len(he)} held-out pairs of {tr.image_size[1]}x{tr.image_size[0]}, "
         f"{cfg.proxy_epochs} proxy + {cfg.epochs} transform epochs, batch {cfg.batch_size}, device {resolve_device(cfg.device)}")

@@ -1,0 +1,197 @@
+"""``bench train --objective es``: evolution strategies on the target front end's real inliers.
+
+The proxy and the teacher's surrogate are estimates of a front end's inlier count, and a
+transform trained through an estimate learns what the estimate rewards: for ORB, neither
+the proxy nor kornia-dense-sift's surrogate ranks the cross-condition pairs where ORB
+gains (a per-pixel log of the blue channel gains 1.2-2x over luma on the training route's
+daylight cross-condition pairs, and no trained MLP went there). This objective uses no
+estimate. Each step draws ``directions`` random perturbations of the transform's
+:meth:`~bench.transform_base.LearnedTransform.es_parameters`, scores each (and its
+mirror) by the *target* matcher's real mean inliers on one batch of training
+cross-condition pairs, and steps Adam along the antithetic estimate of the gradient
+(:func:`antithetic_gradient`). It needs no gradient, no ground truth and no
+differentiable front end, so it trains for any matcher; its cost is real matches, ``2 x
+directions x batch`` of them per step, and its reach is a few thousand weights (MLP's
+pixel network, SumLog's weights), not an encoder's millions.
+
+Perturbations and steps are in units of each weight tensor's RMS at the start, so
+``sigma`` and ``lr`` mean the same for a bias as for a first layer. Seeded: the same
+config gives the same weights.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from bench.config import ConfigError
+from bench.learn.config import ES_CONF
+from bench.learn.loop import TransformTrainer, batches
+from bench.plugins import build_matcher
+
+#: the most weights a zeroth-order estimate is asked to move (MLP's pixel network has 1,174)
+ES_MAX_PARAMETERS = 20_000
+
+
+def antithetic_gradient(fitness: Callable, theta, scale, sigma: float, directions: int, generator):
+    """The antithetic evolution-strategies estimate of ``fitness``'s gradient at ``theta``.
+
+    ``theta``, ``scale``: ``(D,)`` tensors, the weights and the unit of each (the
+    estimate is in the coordinates ``theta / scale``); ``fitness``: ``(D,)`` weights ->
+    float. For each of ``directions`` draws ``eps ~ N(0, I)`` (from the torch
+    ``generator``), ``d = fitness(theta + sigma scale eps) - fitness(theta - sigma scale
+    eps)``; the estimate is ``mean(d / std(d) * eps)`` (the differences divided by their
+    spread: a batch of pairs with 300 inliers steps as one with 20). Returns ``(g (D,),
+    d (directions,))``; ``g`` is zero when every ``d`` is.
+    """
+    import torch
+
+    eps = torch.randn(directions, theta.numel(), generator=generator, dtype=theta.dtype)
+    diffs = np.array([fitness(theta + sigma * scale * e) - fitness(theta - sigma * scale * e) for e in eps])
+    spread = float(diffs.std())
+    weights = torch.from_numpy(diffs / spread if spread > 0 else np.zeros_like(diffs)).to(theta.dtype)
+    return (weights[:, None] * eps).mean(0), diffs
+
+
+class EvolutionTrainer(TransformTrainer):
+    """Trains a learned transform by :func:`antithetic_gradient` steps on the target
+    matcher's real inliers of the training cross-condition pairs (all pairs when none
+    is); the loop, the start as a candidate and the best epoch on real validation inliers
+    are :meth:`TransformTrainer.fit`'s. An epoch is one pass over those pairs in batches
+    of ``batch_size``."""
+
+    stage = "es"
+
+    def __init__(self, cfg, train, val, heldout, dataset_info, folder, log=print) -> None:
+        super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
+        self.conf = {**ES_CONF, **cfg.es_conf}
+        if not (float(self.conf["sigma"]) > 0 and int(self.conf["directions"]) >= 1):
+            raise ConfigError(f"--es-opt: sigma must be > 0 and directions >= 1, got {self.conf}")
+        self.matcher = build_matcher(cfg.matcher, cfg.seed, cfg.matcher_conf)
+        cross = np.flatnonzero(train.cross)
+        self.pool = cross if len(cross) > 1 else np.arange(len(train))
+
+    # -- real counts ------------------------------------------------------------------------
+    def _counts(self, transform, ps, idx) -> np.ndarray:
+        """``(B,)`` real inliers of ``cfg.matcher`` on ``transform``'s 8-bit outputs of the
+        pairs ``idx`` of ``ps`` (``transform`` None: Gray), as an evaluation runs it."""
+        import torch
+
+        from bench.transform_base import to_uint8
+
+        if transform is None:
+            o1, o2 = ps.gray_batch(idx, self.device)
+        else:
+            with torch.no_grad():
+                o1, o2 = transform(*ps.rgb_batch(idx, self.device))
+        return np.array([self.matcher.match(a, b).num_inliers for a, b in zip(to_uint8(o1), to_uint8(o2))])
+
+    def _validation(self, transform) -> dict:
+        step = max(2, self.cfg.batch_size)
+        n = len(self.val_set)
+        real = np.concatenate([self._counts(transform, self.val_set, np.arange(i, min(n, i + step)))
+                               for i in range(0, n, step)])
+        cross = self.val_set.cross
+        return {"actual": float(real.mean()),
+                "actual_cross_condition": float(real[cross].mean()) if cross.any() else math.nan}
+
+    def _validation_row(self, transform, epoch: int) -> dict:
+        import torch
+
+        transform.eval()
+        val = self._validation(transform)
+        with torch.no_grad():
+            summary = transform.summary() or {}
+        return {"epoch": epoch, "val_cross_inliers": val["actual"],
+                "val_cross_condition_inliers": val["actual_cross_condition"],
+                "val_gray_cross_inliers": self.gray["actual"], "weights": summary.get("weights"),
+                "local_contrast": summary.get("local_contrast")}
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self) -> Path:
+        """Train (or resume); returns the path of ``best.pt``."""
+        import torch
+
+        transform = self.make_transform().to(self.device)
+        params = transform.es_parameters()
+        count = sum(p.numel() for p in params)
+        if not params or count > ES_MAX_PARAMETERS:
+            raise ConfigError(
+                f"--objective es: transform {self.cfg.transform!r} offers {count} weights to perturb "
+                f"(es_parameters), expected 1 to {ES_MAX_PARAMETERS}: a zeroth-order estimate cannot move "
+                "millions; train it with --objective direct or proxy")
+        # the units of the perturbations and steps: each tensor's RMS at the start (the
+        # warm start; a resumed run restores the weights after this, so its units are the same)
+        self.params = params
+        self.scales = [float(p.detach().pow(2).mean().sqrt().clamp_min(1e-3)) for p in params]
+        opt = torch.optim.Adam([{"params": [p], "lr": self.cfg.lr * s} for p, s in zip(params, self.scales)])
+        self.log(f"es: {count} weights of {self.cfg.transform}, sigma {self.conf['sigma']}, "
+                 f"{self.conf['directions']} directions x 2 x batch {self.cfg.batch_size} real matches per step, "
+                 f"{len(self.pool)} training pairs")
+        return self.fit(transform, {"t_opt": opt})
+
+    def begin(self, transform, start_epoch: int, history: list[dict], best: float) -> float:
+        self.gray = self._validation(None)
+        self.log(f"es: Gray on validation: real inliers {self.gray['actual']:.1f} ({self.cfg.matcher})")
+        if start_epoch:
+            return best
+        row = self._validation_row(transform, 0)
+        self.log(f"es start: val inliers {row['val_cross_inliers']:.1f} "
+                 f"(cross-condition {row['val_cross_condition_inliers']:.1f})")
+        return self.start_candidate(transform, row, history)
+
+    def train_epoch(self, transform, optimizers: dict, rng: np.random.Generator, epoch: int) -> dict:
+        import torch
+        from torch.nn.utils import parameters_to_vector, vector_to_parameters
+        from tqdm.auto import tqdm
+
+        cfg, opt = self.cfg, optimizers["t_opt"]
+        sigma, directions = float(self.conf["sigma"]), int(self.conf["directions"])
+        scale = torch.cat([torch.full((p.numel(),), s) for p, s in zip(self.params, self.scales)])
+        transform.eval()  # BatchNorm in an encoder uses its running statistics, as an evaluation does
+        fitness_means = []
+        bar = tqdm(batches(len(self.pool), cfg.batch_size, rng), desc=f"{cfg.transform} es epoch {epoch + 1}/{cfg.epochs}",
+                   leave=False)
+        for order in bar:
+            idx = self.pool[order]
+            generator = torch.Generator().manual_seed(int(rng.integers(2**31)))
+            theta = parameters_to_vector(self.params).detach().clone()
+
+            def fitness(weights, idx=idx) -> float:
+                vector_to_parameters(weights, self.params)
+                counts = self._counts(transform, self.train_set, idx)
+                fitness_means.append(float(counts.mean()))
+                return float(counts.mean())
+
+            with torch.no_grad():
+                g, _ = antithetic_gradient(fitness, theta, scale, sigma, directions, generator)
+                vector_to_parameters(theta, self.params)
+            opt.zero_grad()
+            offset = 0
+            for p in self.params:  # Adam descends: the ascent direction, negated
+                p.grad = -g[offset: offset + p.numel()].view_as(p).to(p.dtype)
+                offset += p.numel()
+            opt.step()
+            bar.set_postfix(inliers=f"{np.mean(fitness_means[-2 * directions:]):.0f}")
+        return {**self._validation_row(transform, epoch + 1),
+                "train_inliers_mean": float(np.mean(fitness_means)) if fitness_means else math.nan}
+
+    def epoch_message(self, row: dict) -> str:
+        return (f"epoch {row['epoch']}: val inliers {row['val_cross_inliers']:.1f} "
+                f"(Gray {row['val_gray_cross_inliers']:.1f}; cross-condition {row['val_cross_condition_inliers']:.1f}), "
+                f"perturbed training batches {row['train_inliers_mean']:.1f}")
+
+    def checkpoint_meta(self) -> dict:
+        return {"objective": "es", "es_conf": dict(self.conf)}
+
+
+def train_es(cfg, train, val, heldout, dataset_info, folder: Path, log=print) -> Path:
+    """Run (or resume) ``es`` training; returns the path of ``best.pt``."""
+    trainer = EvolutionTrainer(cfg, train, val, heldout, dataset_info, folder, log)
+    try:
+        return trainer.run()
+    finally:
+        trainer.close()
