@@ -423,7 +423,7 @@ def _largest_cost(fig: dict[str, float], sizes: dict[str, int], preset: str) -> 
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
-    from bench.learn.config import OBJECTIVES, PRESETS
+    from bench.learn.config import PRESETS
 
     p.add_argument("--training", action="store_true",
                    help="throughput of the training stages (labels and network steps), per --preset")
@@ -432,7 +432,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--train-transform", default="mlp-e", help="--training: the learned transform (default mlp-e)")
     p.add_argument("--train-transform-opt", action="append", default=[], metavar="KEY=VALUE",
                    help="--training: option of the learned transform (e.g. local_contrast=true)")
-    p.add_argument("--objective", choices=OBJECTIVES, default="proxy",
+    # es is not timed here: its cost is its real matches, 2 x directions x batch per step,
+    # and its history.json gives each epoch's seconds
+    p.add_argument("--objective", choices=("proxy", "direct"), default="proxy",
                    help="--training: the objective timed (default proxy: labels, stage 1 and stage 2; direct: the "
                         "direct step, the real validation counts and the fidelity, as bench train --objective direct)")
     p.add_argument("--teacher", default=None,

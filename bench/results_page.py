@@ -44,9 +44,10 @@ TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper"}
 #: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
 #: each a ``bench train`` option: ``name`` the transform, the rest as ``--objective``,
 #: ``--teacher``, ``--preset``, ``--lr``, ``--epochs``, ``--select``, ``--transform-opt``, ``--teacher-opt``,
-#: ``--surrogate-opt``.
+#: ``--surrogate-opt``, ``--es-opt``.
 RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str, "lr": float,
-                                  "epochs": int, "select": str, "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict}
+                                  "epochs": int, "select": str, "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict,
+                                  "es_opt": dict}
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,7 @@ class Recipe:
     transform_opt: dict[str, Any] = field(default_factory=dict)
     teacher_opt: dict[str, Any] = field(default_factory=dict)
     surrogate_opt: dict[str, Any] = field(default_factory=dict)
+    es_opt: dict[str, Any] = field(default_factory=dict)
 
 
 def _option_value(value: Any) -> str:
@@ -90,7 +92,7 @@ def _checked_options(given: Any, default: dict, ranges: dict, choices: dict, whe
 
 def _recipe(entry: Any, where: str) -> str | Recipe:
     """A ``transforms`` entry: a fixed transform's name, else the learned column's :class:`Recipe`."""
-    from bench.learn.config import OBJECTIVES, PRESETS, SELECTIONS, SURROGATE_CONF
+    from bench.learn.config import ES_CONF, OBJECTIVES, PRESETS, SELECTIONS, SURROGATE_CONF
     from bench.plugins import differentiable_matcher_class, learned_transform_class, transform_class
 
     if isinstance(entry, str):
@@ -134,6 +136,8 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
     if objective != "direct" and ("teacher" in entry or "teacher_opt" in entry or "surrogate_opt" in entry):
         raise ConfigError(f"{where}: fields 'teacher', 'teacher_opt' and 'surrogate_opt' are options of the direct "
                           "objective; add objective = \"direct\"")
+    if objective != "es" and "es_opt" in entry:
+        raise ConfigError(f"{where}: field 'es_opt' holds options of the es objective; add objective = \"es\"")
     if "teacher_opt" in entry and teacher is None:
         raise ConfigError(f"{where}: field 'teacher_opt' without a 'teacher'")
     teacher_opt: dict[str, Any] = {}
@@ -151,6 +155,7 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
                                        cls.conf_choices, f"{where}: field 'transform_opt'"),
         surrogate_opt=_checked_options(entry.get("surrogate_opt", {}), SURROGATE_CONF, {}, {},
                                        f"{where}: field 'surrogate_opt'"),
+        es_opt=_checked_options(entry.get("es_opt", {}), ES_CONF, {}, {}, f"{where}: field 'es_opt'"),
     )
 
 
@@ -199,7 +204,7 @@ def train_command(recipe: Recipe, matcher: str, dataset: str) -> str:
         cmd += f" --objective {recipe.objective}"
     if recipe.teacher:
         cmd += f" --teacher {shlex.quote(recipe.teacher)}" + _command_options("--teacher-opt", recipe.teacher_opt)
-    cmd += _command_options("--surrogate-opt", recipe.surrogate_opt)
+    cmd += _command_options("--surrogate-opt", recipe.surrogate_opt) + _command_options("--es-opt", recipe.es_opt)
     if recipe.preset != "quick":
         cmd += f" --preset {recipe.preset}"
     if recipe.lr is not None:
@@ -247,6 +252,7 @@ def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_
                        dataset=str(train_ds.spec_path), train_split=train_split, test_split=test_split,
                        preset=recipe.preset, objective=recipe.objective, teacher=recipe.teacher,
                        teacher_conf=dict(recipe.teacher_opt), surrogate_conf=dict(recipe.surrogate_opt),
+                       es_conf=dict(recipe.es_opt),
                        lr=recipe.lr, proxy_lr=recipe.lr, epochs=recipe.epochs, select=recipe.select,
                        workers=workers)  # as bench train --lr sets both rates
 
@@ -312,9 +318,13 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
         how += f", best epoch on the real inliers of the {pairs}"
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
-    from bench.learn.config import PRESETS
+    from bench.learn.config import ES_CONF, ES_LR, PRESETS
 
-    if r.lr is not None:
+    if r.objective == "es":
+        how += (f" (evolution strategies on {matcher}'s real inliers of the training cross-condition pairs, "
+                f"{_options({**ES_CONF, **r.es_opt})}, step {r.lr if r.lr is not None else ES_LR:g} in units of "
+                "each weight tensor's RMS)")
+    elif r.lr is not None:
         how += f", learning rate {r.lr:g} (the preset's is {PRESETS[r.preset]['lr']:g})"
     if r.epochs is not None:
         how += f", {r.epochs} epochs (the preset's are {PRESETS[r.preset]['epochs']})"

@@ -356,6 +356,23 @@ def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
     assert train_config(_recipe({"name": "mlp-e"}, "here"), "orb", _Spec(), "train", "test", None).resolved().lr == 1e-3
 
 
+def test_an_es_recipe_trains_and_reads_as_bench_train_would():
+    """``objective = "es"`` with ``es_opt``: the command, the config, the record's step."""
+    from bench.learn.config import ES_LR
+    from bench.results_page import _recipe, train_command, train_config
+
+    recipe = _recipe({"name": "mlp", "objective": "es", "preset": "cpu", "es_opt": {"sigma": 0.2}}, "here")
+    assert recipe.es_opt == {"sigma": 0.2}
+    assert train_command(recipe, "orb", "synth") == ("python -m bench train --dataset synth --matcher orb --transform mlp "
+                                                     "--objective es --es-opt sigma=0.2 --preset cpu")
+
+    class _Spec:
+        spec_path = "synth"
+
+    cfg = train_config(recipe, "orb", _Spec(), "train", "test", None).resolved()
+    assert (cfg.objective, cfg.es_conf, cfg.lr, cfg.epochs) == ("es", {"sigma": 0.2}, ES_LR, 4)
+
+
 def test_a_recipes_epochs_train_and_read_as_bench_train_would():
     """``epochs`` is ``bench train --epochs``: the transform's epochs only, the rates stay the preset's."""
     from bench.results_page import _recipe, train_command, train_config
@@ -490,6 +507,8 @@ def test_another_config_names_its_own_command_and_title(tmp_path):
     ('{ name = "sumlog-e", epochs = -1 }', "field 'epochs' is -1; expected a whole number, 0 for the warm start"),
     ('{ name = "sumlog-e", epochs = true }', "field 'epochs' is True; expected a whole number"),
     ('{ name = "sumlog-e", select = "best" }', "field 'select' is 'best'; expected one of all, cross-condition"),
+    ('{ name = "mlp", es_opt = { sigma = 0.2 } }', "field 'es_opt' holds options of the es objective; add objective"),
+    ('{ name = "mlp", objective = "es", es_opt = { width = 2 } }', "field 'es_opt': unknown option 'width'"),
     ('"no-such-transform"', "transforms[1]: "),
     ('{ name = "sumlog-e", preset = "quick" }, "sumlog-e"', "lists sumlog-e more than once"),
 ])
