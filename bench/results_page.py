@@ -309,7 +309,13 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
         took += (f"; the weights of epochs {', '.join(map(str, reused))} are the teacher's trajectory, trained for "
                  "another target (through a teacher the weights do not depend on the target): here they were "
                  "only validated")
+    from bench.learn.config import ES_CONF, ES_LR, PRESETS
+
     how = f"objective {r.objective}"
+    if r.objective == "es":
+        how += (f" (evolution strategies on {matcher}'s real inliers of the training cross-condition pairs, "
+                f"{_options({**ES_CONF, **r.es_opt})}, step {r.lr if r.lr is not None else ES_LR:g} in units of "
+                "each weight tensor's RMS)")
     pairs = "cross-condition validation pairs" if r.select == "cross-condition" else "validation pairs"
     if r.teacher:
         how += (f" through teacher {r.teacher}" + (f" ({_options(r.teacher_opt)})" if r.teacher_opt else "")
@@ -318,13 +324,7 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
         how += f", best epoch on the real inliers of the {pairs}"
     if r.surrogate_opt:
         how += f", surrogate {_options(r.surrogate_opt)}"
-    from bench.learn.config import ES_CONF, ES_LR, PRESETS
-
-    if r.objective == "es":
-        how += (f" (evolution strategies on {matcher}'s real inliers of the training cross-condition pairs, "
-                f"{_options({**ES_CONF, **r.es_opt})}, step {r.lr if r.lr is not None else ES_LR:g} in units of "
-                "each weight tensor's RMS)")
-    elif r.lr is not None:
+    if r.lr is not None and r.objective != "es":
         how += f", learning rate {r.lr:g} (the preset's is {PRESETS[r.preset]['lr']:g})"
     if r.epochs is not None:
         how += f", {r.epochs} epochs (the preset's are {PRESETS[r.preset]['epochs']})"

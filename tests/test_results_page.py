@@ -448,6 +448,25 @@ def test_a_warm_start_columns_record_says_no_epoch_was_trained(tmp_path):
     assert "training took not recorded" in trained
 
 
+def test_an_es_columns_record_says_what_steered_it_and_its_step(tmp_path):
+    from bench.learn.checkpoint import save_checkpoint
+    from bench.plugins import build_transform
+    from bench.results_page import Trained, _recipe, training_record
+
+    best = tmp_path / "best.pt"
+    save_checkpoint(best, build_transform("mlp"), {"epoch": 3, "seed": 0, "git": {"commit": "0123456789abcdef"}})
+    entry = {"name": "mlp", "objective": "es", "preset": "cpu", "select": "cross-condition"}
+    record = training_record(Trained(_recipe({**entry, "es_opt": {"directions": 4}}, "here"), best, "synth", "train",
+                                     0.0, True), "viso2", "es")
+    assert ("objective es (evolution strategies on viso2's real inliers of the training cross-condition pairs, "
+            "directions=4 sigma=0.1, step 0.05 in units of each weight tensor's RMS), best epoch on the real inliers "
+            "of the cross-condition validation pairs") in record
+    assert "learning rate" not in record  # es's step is said once, in its own units
+    stepped = training_record(Trained(_recipe({**entry, "lr": 0.2}, "here"), best, "synth", "train", 0.0, True),
+                              "viso2", "es")
+    assert "directions=6 sigma=0.1, step 0.2 in units" in stepped
+
+
 def test_a_warm_start_whose_epoch_0_differs_from_the_trained_runs_is_refused(tmp_path):
     from bench.results_page import Trained, _recipe, check_warm_start
 

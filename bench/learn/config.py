@@ -73,8 +73,9 @@ OBJECTIVES = ("proxy", "direct", "es")
 ES_CONF: dict[str, Any] = {"sigma": 0.1, "directions": 6}
 #: The ``es`` objective's Adam step where neither ``--lr`` nor a preset for it gives one,
 #: in units of each weight tensor's RMS at the start (the presets' rates are for
-#: gradients: 1e-3 would barely move it). On ORB's validation pairs after 40 steps from
-#: MLP's start (101 inliers), 0.02 reached 107, 0.05 and 0.1 both 112.
+#: gradients: 1e-3 would barely move it). On ORB's cross-condition validation pairs, a
+#: prototype of the same estimator on MLP reached after 40 steps 107 inliers with 0.02,
+#: 112 with 0.05 and with 0.1 (from starts of 101-103).
 ES_LR = 0.05
 #: What the best checkpoint is chosen on: the mean real inliers of every validation pair
 #: ("all", the default since the first trainings), or of the validation pairs whose two
