@@ -283,11 +283,18 @@ class TestDirectTraining:
         import argparse
 
         from bench.config import ConfigError
-        from bench.learn.cli import _surrogate_conf, configure_parser
+        from bench.learn.cli import _objective_conf, configure_parser
+        from bench.learn.config import ES_CONF, SURROGATE_CONF
 
         args = configure_parser(argparse.ArgumentParser()).parse_args(
             ["--matcher", "kornia-sift", "--transform", "sumlog", "--objective", "direct", "--surrogate-opt",
              "temperature=0.02"])
-        assert args.objective == "direct" and _surrogate_conf(args.surrogate_opt) == {"temperature": 0.02}
+        conf = _objective_conf(args.surrogate_opt, SURROGATE_CONF, "--surrogate-opt")
+        assert args.objective == "direct" and conf == {"temperature": 0.02}
         with pytest.raises(ConfigError, match="unknown option 'temp'"):
-            _surrogate_conf(["temp=1"])
+            _objective_conf(["temp=1"], SURROGATE_CONF, "--surrogate-opt")
+        es = configure_parser(argparse.ArgumentParser()).parse_args(
+            ["--matcher", "orb", "--transform", "mlp", "--objective", "es", "--es-opt", "directions=3"])
+        assert _objective_conf(es.es_opt, ES_CONF, "--es-opt") == {"directions": 3}  # typed as the default
+        with pytest.raises(ConfigError, match="--es-opt.*unknown option 'width'"):
+            _objective_conf(["width=2"], ES_CONF, "--es-opt")
