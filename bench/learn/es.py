@@ -3,9 +3,10 @@
 The proxy and the teacher's surrogate are estimates of a front end's inlier count, and a
 transform trained through an estimate learns what the estimate rewards: for ORB, neither
 the proxy nor kornia-dense-sift's surrogate ranks the cross-condition pairs where ORB
-gains (a per-pixel log of the blue channel gains 1.2-2x over luma on the training route's
-daylight cross-condition pairs, and no trained MLP went there). This objective uses no
-estimate. Each step draws ``directions`` random perturbations of the transform's
+gains (on the training routes' daylight cross-condition pairs, a log of the blue channel
+alone gets 1.2-2.0x luma's ORB inliers; no MLP trained through either estimate came near
+it on clone-overcast). This objective uses no estimate. Each step draws ``directions``
+random perturbations of the transform's
 :meth:`~bench.transform_base.LearnedTransform.es_parameters`, scores each (and its
 mirror) by the *target* matcher's real mean inliers on one batch of training
 cross-condition pairs, and steps Adam along the antithetic estimate of the gradient
