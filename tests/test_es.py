@@ -68,6 +68,8 @@ class TestConfig:
     @pytest.mark.parametrize("kw, message", [
         ({"es_conf": {"sigma": 0.2}}, "add --objective es"),
         ({"objective": "es", "es_conf": {"sigmas": 0.2}}, "unknown es option"),
+        ({"objective": "es", "es_conf": {"sigma": 0.0}}, "sigma must be > 0"),
+        ({"objective": "es", "es_conf": {"directions": 0}}, "directions >= 1, got sigma=0.1, directions=0"),
     ])
     def test_refusals(self, kw, message):
         with pytest.raises(ValueError, match=message):

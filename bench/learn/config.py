@@ -69,7 +69,7 @@ OBJECTIVES = ("proxy", "direct", "es")
 #: :mod:`bench.learn.es`), with defaults; here because a trained transform's folder name
 #: hashes them. ``sigma``: the perturbation's size, in units of each weight tensor's RMS at
 #: the start; ``directions``: antithetic pairs of perturbations per step (each costs two
-#: batches of real matches). Chosen on the training routes' validation pairs (ORB, MLP).
+#: batches of real matches). Neither was tuned: they are the first values tried.
 ES_CONF: dict[str, Any] = {"sigma": 0.1, "directions": 6}
 #: The ``es`` objective's Adam step where neither ``--lr`` nor a preset for it gives one,
 #: in units of each weight tensor's RMS at the start (the presets' rates are for
@@ -148,6 +148,10 @@ class TrainConfig:
         unknown = sorted(set(self.es_conf) - set(ES_CONF))
         if unknown:
             raise ValueError(f"unknown es option(s) {', '.join(unknown)}; expected some of {', '.join(ES_CONF)}")
+        es = {**ES_CONF, **self.es_conf}
+        if not (float(es["sigma"]) > 0 and int(es["directions"]) >= 1):
+            raise ValueError(f"--es-opt: sigma must be > 0 and directions >= 1, got sigma={es['sigma']}, "
+                             f"directions={es['directions']}")
         d = asdict(self)
         if self.objective == "es" and d["lr"] is None:
             d["lr"] = ES_LR

@@ -68,9 +68,7 @@ class EvolutionTrainer(TransformTrainer):
 
     def __init__(self, cfg, train, val, heldout, dataset_info, folder, log=print) -> None:
         super().__init__(cfg, train, val, heldout, dataset_info, folder, log)
-        self.conf = {**ES_CONF, **cfg.es_conf}
-        if not (float(self.conf["sigma"]) > 0 and int(self.conf["directions"]) >= 1):
-            raise ConfigError(f"--es-opt: sigma must be > 0 and directions >= 1, got {self.conf}")
+        self.conf = {**ES_CONF, **cfg.es_conf}  # its values checked by TrainConfig.resolved
         self.matcher = build_matcher(cfg.matcher, cfg.seed, cfg.matcher_conf)
         cross = np.flatnonzero(train.cross)
         self.pool = cross if len(cross) > 1 else np.arange(len(train))
