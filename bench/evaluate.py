@@ -88,11 +88,15 @@ def resolve(
                       "preset": meta.get("preset"), "epoch": meta.get("epoch"),
                       "objective": meta.get("objective") or (meta.get("config") or {}).get("objective", "proxy"),
                       "departures": preset_departures(meta.get("config") or {}), "teacher": meta.get("teacher")}
+    matcher_id: dict[str, Any] = {"name": matcher, "conf": m_conf, "code": code_identity("matcher", matcher)}
+    pretrained = registry.get("matcher", matcher).weights
+    if pretrained:  # only for front ends with weights, so the other runs keep their identity
+        matcher_id["weights"] = {wf.name: wf.sha256 for wf in pretrained}
     config = {
         "dataset": ds.describe(), "split": split,
         "protocol": {"condition_pairs": sorted({p.conditions for p in pairs}), "query_offset": query_offset,
                      "num_pairs": len(pairs), "limit": limit},
-        "matcher": {"name": matcher, "conf": m_conf, "code": code_identity("matcher", matcher)},
+        "matcher": matcher_id,
         "transform": {"name": transform, "conf": dict(t.conf), "weights": weights_id,
                       "code": code_identity("transform", transform)},
         "seed": seed, "plugins": list(plugins),

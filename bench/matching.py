@@ -21,11 +21,14 @@ import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
 
 from bench.config import Range, merge_conf
+
+if TYPE_CHECKING:
+    from bench.weights import WeightFile
 
 
 @dataclass
@@ -100,6 +103,9 @@ class Matcher:
             checked when the matcher is built.
         memory_per_pixel: peak bytes per pixel of one image while matching a pair,
             for the harness's memory estimate per worker (measured for built-ins).
+        weights: the pretrained files it loads (:class:`bench.weights.WeightFile`), each
+            with its SHA-256; ``bench list`` and ``bench weights`` report them, the run
+            identity records their digests, and ``bench weights fetch`` gets them.
 
     Optional hooks the harness may call, declared below with defaults that do nothing
     (a plugin overrides those it has; :meth:`provides` says which it did):
@@ -127,6 +133,7 @@ class Matcher:
     conf_ranges: ClassVar[dict[str, Range]] = {}
     conf_choices: ClassVar[dict[str, tuple]] = {}
     memory_per_pixel: ClassVar[float] = 100.0
+    weights: ClassVar[tuple[WeightFile, ...]] = ()
 
     def __init__(self, seed: int = 0, **conf: Any) -> None:
         self.conf = merge_conf(self.default_conf, conf, f"matcher {self.name!r}", self.conf_ranges, self.conf_choices)

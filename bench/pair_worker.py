@@ -102,6 +102,11 @@ def evaluate_pair(pair: Pair) -> dict:
         "seconds": time.perf_counter() - t0,
         "warning": "; ".join(str(w.message) for w in caught) or result.info.get("warning", ""),
     }
+    scores = result.info.get("match_scores")
+    if scores is not None:  # a learned matcher's confidence per match (LightGlue's assignment)
+        scores = np.asarray(scores, float)
+        record["match_score"] = float(scores.mean()) if scores.size else np.nan
+        record["inlier_match_score"] = float(scores[result.inlier_mask].mean()) if result.num_inliers else np.nan
     if pair.gt:
         p1, p2 = result.inlier_points()
         record.update(ground_truth_metrics(pair.gt, p1, p2, native1, img1.shape[:2], native2, img2.shape[:2]))
