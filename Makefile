@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # that ships on the CI/dev machines instead of pulling a CUDA build.
 TORCH ?= torch>=2.3,<2.14
 
-.PHONY: run test lint imports typecheck format results install install-dev perf clean weights
+.PHONY: run test lint imports typecheck format results results-learned install install-dev perf clean weights
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -59,6 +59,11 @@ format: install-dev
 # reused) and regenerates docs/results.md. Never edit that page by hand.
 results: install
 	$(PY) -m bench.results_page
+
+# The learned front ends' page (docs/results-learned.toml -> docs/results-learned.md), on
+# its own because its columns cost about 10 minutes each on 2 CPU cores.
+results-learned: weights
+	$(PY) -m bench.results_page --config docs/results-learned.toml --output docs/results-learned.md
 
 perf: install
 	$(PY) -m bench perf --matcher orb --matcher sift

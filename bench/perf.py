@@ -296,6 +296,41 @@ def run_figures(section: Section, name: str, args: argparse.Namespace) -> None:
     if matcher.splits():
         section.notes.append("bench run detects each image once per run; the bare calls detect both images of "
                              "every pair")
+    from bench.evaluate import estimate_worker_memory
+
+    peak = worker_peak_bytes(name, args.transform, args.dataset or _default_dataset(), len(pairs))
+    measured = f"{peak / 2**20:.0f} MiB" if peak is not None else "not measured (needs Linux's /proc)"
+    section.notes.append(f"peak memory of one worker (a fresh process running these {len(pairs)} pairs): "
+                         f"{measured}; the pool sizes workers by its estimate, "
+                         f"{estimate_worker_memory(ds, pairs, name, args.transform) / 2**20:.0f} MiB")
+
+
+# VmHWM, not getrusage's ru_maxrss: Linux carries ru_maxrss over fork and exec, so a child
+# of a large parent reports the parent's peak (every matcher read 2.9 GB here, SIFT too).
+_PEAK_SCRIPT = """
+import contextlib, io, sys, tempfile, torch
+torch.set_num_threads(1)
+import bench
+with tempfile.TemporaryDirectory() as out, contextlib.redirect_stdout(io.StringIO()):
+    bench.run(sys.argv[1], sys.argv[2], sys.argv[3], workers=0, out=out, progress=False, verbose=False,
+              limit=int(sys.argv[4]))
+try:
+    with open("/proc/self/status") as status:
+        print(next(line.split()[1] for line in status if line.startswith("VmHWM:")))
+except OSError:
+    print("unknown")  # not Linux
+"""
+
+
+def worker_peak_bytes(matcher: str, transform: str, dataset: str, pairs: int) -> int | None:
+    """Peak resident memory of a fresh process that runs ``pairs`` pairs as one worker does
+    (one torch thread, the feature cache, the run store): what a pool worker needs."""
+    proc = subprocess.run([sys.executable, "-c", _PEAK_SCRIPT, matcher, transform, dataset, str(pairs)],
+                          capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"measuring the peak memory of {matcher} failed: {proc.stderr.strip()[-500:]}")
+    value = proc.stdout.split()[-1]
+    return int(value) * 1024 if value.isdigit() else None  # VmHWM is in kB
 
 
 def _matcher_derived(medians: dict[str, dict[str, float]], params: dict[str, Any]) -> list[str]:

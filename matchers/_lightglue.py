@@ -91,7 +91,7 @@ class LightGlueMatcher(Matcher):
 
     input_kind = "gray uint8 (H, W)"
     min_size = (32, 32)
-    memory_per_pixel = 2000.0  # replaced in each subclass by its measured peak
+    memory_per_pixel = 5000.0  # each subclass sets its measured peak
     conf_ranges = LIGHTGLUE_RANGES
     conf_choices = VERIFY_CHOICES
     features_kind: ClassVar[str] = ""

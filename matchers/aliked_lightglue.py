@@ -35,7 +35,8 @@ class AlikedLightGlue(LightGlueMatcher):
                    "nms_radius": Range(0)}
     features_kind = "aliked"
     weights = (ALIKED_WEIGHTS, ALIKED_LIGHTGLUE_WEIGHTS)
-    memory_per_pixel = 2000.0
+    # one worker's peak at 192x640 was 981 MiB (bench perf, 2026-12-25): this, over the pool's base
+    memory_per_pixel = 5000.0
 
     def build_detector(self, state: dict[str, Any]) -> Any:
         import kornia.feature as KF

@@ -35,7 +35,8 @@ class DiskLightGlue(LightGlueMatcher):
     conf_ranges = {**LIGHTGLUE_RANGES, "window_size": Range(1), "score_threshold": Range(0)}
     features_kind = "disk"
     weights = (DISK_WEIGHTS, DISK_LIGHTGLUE_WEIGHTS)
-    memory_per_pixel = 2000.0
+    # one worker's peak at 192x640 was 908 MiB (bench perf, 2026-12-25): this, over the pool's base
+    memory_per_pixel = 4400.0
 
     def build_detector(self, state: dict[str, Any]) -> Any:
         import kornia.feature as KF

@@ -42,7 +42,7 @@ class TestGray:
         fast, _ = gray.apply_uint8(img, img[:1, :1])
         np.testing.assert_array_equal(fast, theirs)
 
-    @pytest.mark.parametrize("name", ["gray", "clahe", "equalize", "sumlog-theory", "sumlog-fixed"])
+    @pytest.mark.parametrize("name", ["gray", "clahe", "equalize", "gray-lc", "sumlog-theory", "sumlog-fixed"])
     def test_apply_uint8_equals_forward(self, name):
         """bench run's uint8 entry gives the bytes of forward + to_uint8, fast paths included."""
         rng = np.random.default_rng(3)
@@ -212,10 +212,41 @@ def test_one_quantisation_halves_up_for_the_matcher_and_the_trainer():
     assert not quantize_uint8(g.requires_grad_()).requires_grad
 
 
-@pytest.mark.parametrize("name", ["clahe", "equalize"])
+@pytest.mark.parametrize("name", ["clahe", "equalize", "gray-lc"])
 def test_baselines_shape_and_stretch_contrast(name):
     rng = np.random.default_rng(0)
     img = np.repeat(rng.integers(95, 106, (64, 80, 1), dtype=np.uint8), 3, axis=2)  # low contrast
     g1, _ = bench.transform(name)(from_uint8_rgb(img), from_uint8_rgb(img))
     out = to_uint8(g1)[0]
     assert out.shape == (64, 80) and out.std() > 3 * img[..., 0].std()
+
+
+class TestGrayLocalContrast:
+    def test_is_the_learned_stage_at_its_start_after_gray(self):
+        """gray-lc is the +lc columns' stage, untouched: a learned +lc transform at its start
+        with Gray before it gives the same values."""
+        from bench.transform_base import LocalContrast
+        from transforms.gray import luma
+
+        a, b = rgb_batch(b=1, h=40, w=48)
+        g1, g2 = bench.transform("gray-lc")(a, b)
+        stage = LocalContrast()
+        torch.testing.assert_close(g1, stage(luma(a)))
+        torch.testing.assert_close(g2, stage(luma(b)))
+
+    def test_flat_image_maps_to_mid_gray_and_an_edge_is_kept(self):
+        flat = torch.full((1, 3, 32, 32), 0.8)
+        g, _ = bench.transform("gray-lc")(flat, flat)
+        torch.testing.assert_close(g, torch.full_like(g, 0.5))  # no local contrast: z = 0
+        step = torch.zeros(1, 3, 32, 32)
+        step[..., 16:] = 0.05  # a faint edge in the dark
+        g, _ = bench.transform("gray-lc")(step, step)
+        assert float(g[..., 20].mean() - g[..., 12].mean()) > 3 * 0.05  # 4 px either side: amplified over 3x (0.21)
+
+    def test_not_trainable_and_gradients_reach_the_input(self):
+        t = bench.transform("gray-lc")
+        assert not t.trainable and not any(p.requires_grad for p in t.parameters())
+        a, b = rgb_batch(b=1, h=16, w=16)
+        a.requires_grad_()
+        t(a, b)[0].sum().backward()
+        assert a.grad is not None and float(a.grad.abs().sum()) > 0

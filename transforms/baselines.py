@@ -8,7 +8,7 @@ import torch
 
 from bench.config import Range
 from bench.registry import register
-from bench.transform_base import Transform, check_rgb_batch, to_uint8
+from bench.transform_base import LocalContrast, Transform, check_rgb_batch, to_uint8
 from transforms.gray import luma, luma_uint8
 
 
@@ -52,3 +52,24 @@ class Equalize(_GrayThenOpenCV):
 
     def enhance(self, gray: np.ndarray) -> np.ndarray:
         return cv2.equalizeHist(gray)
+
+
+@register("transform", "gray-lc")
+class GrayLocalContrast(Transform):
+    """Gray followed by the learned transforms' local-contrast stage at its start, untrained.
+
+    A learned ``+lc`` column ends in :class:`bench.transform_base.LocalContrast`, whose start
+    was chosen on validation pairs; this column is that stage alone after Gray, so a table
+    shows what training adds over the stage rather than over Gray.
+    """
+
+    description = "Gray then the local-contrast stage of the learned +lc transforms, at its start (untrained)"
+
+    def __init__(self, **conf: object) -> None:
+        super().__init__(**conf)
+        self.stage = LocalContrast().requires_grad_(False)
+
+    def forward(self, rgb1: torch.Tensor, rgb2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        check_rgb_batch(rgb1, self.name)
+        check_rgb_batch(rgb2, self.name)
+        return self.stage(luma(rgb1)), self.stage(luma(rgb2))
