@@ -271,3 +271,17 @@ class TestTrainingEstimate:
         quick = split_sizes(ds, "quick")
         assert quick["train"] == min(full["train"], 192) and quick["val"] == min(full["val"], 32)
         assert full["train"] > 0 and full["held"] == len(ds.pairs("test"))
+
+
+@pytest.mark.skipif(not __import__("pathlib").Path("/proc/self/status").exists(), reason="VmHWM is Linux's")
+def test_worker_peak_is_the_workers_own_not_the_parents():
+    """A worker's peak is measured in a fresh process: a parent that once held 1.5 GB must not
+    raise it (getrusage's ru_maxrss carries the parent's peak over exec: every matcher read
+    the parent's 2.9 GB there)."""
+    from bench.perf import worker_peak_bytes
+
+    held = np.ones(1536 * 2**20 // 8)  # touch 1.5 GB in this process
+    held[::512] += 1.0
+    peak = worker_peak_bytes("orb", "gray", "hpatches-pairs", 1)
+    del held
+    assert peak is not None and 100 * 2**20 < peak < 1024 * 2**20  # orb on one pair: a few hundred MiB
