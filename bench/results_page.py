@@ -38,7 +38,8 @@ from bench.store import atomic_write, git_state
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = ROOT / "docs" / "results.toml"
 DEFAULT_OUTPUT = ROOT / "docs" / "results.md"
-TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper"}
+#: ``metrics``: which of :data:`bench.report.METRICS` the table shows (default: inliers only)
+TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper", "metrics"}
 
 
 #: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
@@ -161,6 +162,8 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
 
 def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
     """The ``[[table]]`` entries, each with ``columns``: its ``transforms`` parsed (:func:`_recipe`)."""
+    from bench.report import METRICS
+
     tables = config.get("table")
     if not isinstance(tables, list) or not tables:
         raise ConfigError(f"{path}: no [[table]] entries; each needs heading, dataset, matcher, transforms")
@@ -174,13 +177,18 @@ def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
                 raise ConfigError(f"{path}: table[{i}] is missing '{key}'")
         if not isinstance(t["transforms"], list) or not t["transforms"]:
             raise ConfigError(f"{path}: table[{i}] field 'transforms': expected a list of transform names or recipes")
+        metrics = t.get("metrics", ["inliers"])
+        if (not isinstance(metrics, list) or not metrics or "inliers" not in metrics
+                or any(m not in METRICS for m in metrics)):
+            raise ConfigError(f"{path}: table[{i}] field 'metrics': expected a list holding 'inliers' and any of "
+                              f"{', '.join(repr(m) for m in METRICS if m != 'inliers')}, got {metrics!r}")
         columns = [_recipe(e, f"{path}: table[{i}] transforms[{j}]") for j, e in enumerate(t["transforms"])]
         if "gray" not in columns:
             raise ConfigError(f"{path}: table[{i}] must include 'gray' (the ratios are to Gray)")
         twice = sorted({c.name if isinstance(c, Recipe) else c for c in columns if columns.count(c) > 1})
         if twice:
             raise ConfigError(f"{path}: table[{i}] lists {', '.join(twice)} more than once; each column once")
-        out.append({**t, "columns": columns})
+        out.append({**t, "columns": columns, "metrics": tuple(metrics)})
     return out
 
 
@@ -447,7 +455,7 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     parts = [f"## {table['heading']}\n"]
     if table.get("text"):
         parts.append(table["text"].strip() + "\n")
-    parts.append(tables(runs, "md"))
+    parts.append(tables(runs, "md", metrics=table["metrics"]))
     parts.append(ratios_to_gray(runs))
     started = warm_starts(table["columns"])
     learned_of = {column: t for t, column in zip(trained, learned_at)}

@@ -562,3 +562,25 @@ def test_a_recipe_trains_for_real_and_the_page_reports_it(tmp_path, bench_cache,
     assert re.search(r"training took \d+\.\d min over 1 epochs \(history.json\); trained in this build", record)
     (best,) = (bench_cache / "models").glob("synth-tiny-*/orb-*/sumlog-direct-kornia-dense-sift-*-cpu-s0/best.pt")
     assert f"/{best.relative_to(bench_cache).as_posix()}\"" in text
+
+
+def test_a_tables_metrics_add_the_verified_tables_and_are_checked(tmp_path, capsys):
+    """``metrics`` in a table shows the verified Tables I/II (HPatches has homographies);
+    without it the page shows the inlier tables only; a bad list names the field."""
+    def build(extra: str) -> tuple[int, str, str]:
+        config = tmp_path / "results.toml"
+        config.write_text('[[table]]\nheading = "HPatches, ORB"\ndataset = "hpatches-pairs"\nmatcher = "orb"\n'
+                          f'transforms = ["gray"]\n{extra}\n')
+        out = tmp_path / "p.md"
+        rc = results_page.main(["--config", str(config), "--output", str(out), "--results", str(tmp_path / "results"),
+                                "--workers", "0"])
+        return rc, out.read_text() if out.exists() else "", capsys.readouterr().err
+
+    rc, text, _ = build('metrics = ["inliers", "verified"]')
+    assert rc == 0 and "Table I (verified)" in text and "Table I: inlier feature matches" in text
+    rc, plain, _ = build("")
+    assert rc == 0 and "Table I (verified)" not in plain and "Table I: inlier feature matches" in plain
+    (tmp_path / "p.md").unlink()
+    for bad in ('metrics = ["verified"]', 'metrics = ["inliers", "speed"]', 'metrics = "pose"'):
+        rc, text, err = build(bad)
+        assert rc == 2 and "table[0] field 'metrics'" in err and text == "", err
