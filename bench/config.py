@@ -61,6 +61,10 @@ def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner
     rather than a traceback from inside OpenCV. A key with a list in ``choices`` (a
     plugin's ``conf_choices``) must be one of them, so ``ransac_method=FOO`` fails once,
     here, instead of in every pair.
+
+    Booleans are not numbers: ``true`` for a numeric option and a number for a boolean
+    one are errors (Python's ``True == 1`` would otherwise run ``ratio=true`` as 1.0), and
+    a numeric option is a finite number (``nan`` and ``inf`` are refused), ranged or not.
     """
     conf = dict(default)
     for key, value in (user or {}).items():
@@ -74,7 +78,12 @@ def merge_conf(default: Mapping[str, Any], user: Mapping[str, Any] | None, owner
         conf[key] = _coerce(value, default[key], f"{owner} option {key!r}")
     for key, allowed in (ranges or {}).items():
         value = conf.get(key)
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and not allowed.contains(value):
+        if value is None:  # an option whose default None means "unset"
+            continue
+        if _is_bool(value) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{owner} option {key!r}: {_shown(value)} is not a number; expected a number "
+                              f"{allowed.describe()}")
+        if not allowed.contains(value):
             raise ConfigError(f"{owner} option {key!r}: {value!r} is out of range; expected {allowed.describe()}")
     for key, valid in (choices or {}).items():
         if key in conf and conf[key] not in valid:
@@ -94,29 +103,58 @@ def check_seed(seed: Any, where: str = "--seed") -> int:
     return seed
 
 
+def _is_bool(value: Any) -> bool:
+    """``value`` is a boolean, Python's or numpy's (both also pass as the numbers 0 and 1)."""
+    import numpy as np
+
+    return isinstance(value, (bool, np.bool_))
+
+
+def _shown(value: Any) -> str:
+    """``value`` as the user wrote it: ``true`` / ``false`` for a boolean (TOML's and the
+    command line's spelling), else its repr."""
+    return str(bool(value)).lower() if _is_bool(value) else repr(value)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _coerce(value: Any, default: Any, where: str) -> Any:
     if default is None or value is None:
         return value
     if isinstance(default, bool):
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
-            return value.lower() in ("1", "true", "yes", "on")
-        raise ConfigError(f"{where}: expected true/false, got {value!r}")
-    if isinstance(default, (int, float)) and not isinstance(value, bool):
+        if _is_bool(value):
+            return bool(value)
+        if isinstance(value, str) and value.lower() in ("true", "yes", "on", "false", "no", "off"):
+            return value.lower() in ("true", "yes", "on")
+        number = isinstance(value, (int, float)) or (isinstance(value, str) and _is_number(value))
+        raise ConfigError(f"{where}: expected true or false, got {value!r}"
+                          + ("; a number is not a boolean" if number else ""))
+    if isinstance(default, (int, float)):
+        kind = type(default).__name__
+        if _is_bool(value):
+            raise ConfigError(f"{where}: expected {kind}, got {_shown(value)}; true/false is not a number "
+                              f"(the default is {default!r})")
         try:
             coerced = type(default)(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}: expected {type(default).__name__}, got {value!r}") from None
+        except (TypeError, ValueError, OverflowError):
+            raise ConfigError(f"{where}: expected {kind}, got {value!r}") from None
         if isinstance(default, int) and isinstance(value, float) and coerced != value:
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if not math.isfinite(coerced):
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
         return coerced
     if isinstance(default, (list, tuple)) and isinstance(value, (list, tuple)):
         # Items take the type of the default's items (``1,0,0`` from the command line is text).
         item = default[0] if default else None
         return type(default)(_coerce(v, item, f"{where} item {i}") for i, v in enumerate(value))
     if isinstance(default, str) and not isinstance(value, str):
-        raise ConfigError(f"{where}: expected a string, got {value!r}")
+        raise ConfigError(f"{where}: expected a string, got {_shown(value)}")
     return value
 
 

@@ -992,3 +992,84 @@ class TestRunFolder:
         assert time.perf_counter() - t0 >= 0.5
         assert "waiting for it to finish, then reusing its records" in capsys.readouterr().err
         assert len((run_dir / "pairs.jsonl").read_text().splitlines()) == 4  # not computed twice
+
+
+# ----------------------------------------------------------------------------- issue 39
+
+
+class TestBooleansAreNotNumbers:
+    """``KEY=VALUE`` options: true/false is refused for a numeric option and a number for
+    a boolean one (``True == 1`` ran ``ratio=true`` as ratio 1.0, outside its range), and
+    every numeric value is checked, ranged or not."""
+
+    @pytest.mark.parametrize("opt, message", [
+        ("ratio=true", "matcher 'orb' option 'ratio': expected float, got true; true/false is not a number"),
+        ("max_features=true", "matcher 'orb' option 'max_features': expected int, got true"),
+        ("max_features=false", "matcher 'orb' option 'max_features': expected int, got false"),
+        ("cross_check=1", "matcher 'orb' option 'cross_check': expected true or false, got 1; a number is not a bool"),
+        ("cross_check=0.0", "matcher 'orb' option 'cross_check': expected true or false, got 0.0"),
+        ("ransac_method=true", "matcher 'orb' option 'ransac_method': expected a string, got true"),
+        ("ratio=nan", "matcher 'orb' option 'ratio': expected a finite number, got nan"),
+        ("max_features=inf", "matcher 'orb' option 'max_features': expected int, got inf"),
+    ])
+    def test_run_refuses_each_kind(self, tmp_path, capsys, opt, message):
+        spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+        assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet",
+                     "--matcher-opt", opt]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {message}"), err
+        assert len(err.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+    def test_python_api_and_toml_values_alike(self):
+        with pytest.raises(ConfigError, match="option 'ratio': expected float, got true"):
+            bench.matcher("orb", ratio=True)
+        with pytest.raises(ConfigError, match="option 'ratio': expected float, got true"):
+            bench.matcher("orb", ratio=np.bool_(True))
+        with pytest.raises(ConfigError, match="option 'cross_check': expected true or false, got '1'"):
+            bench.matcher("orb", cross_check="1")
+        with pytest.raises(ConfigError, match=r"option 'ratio': expected a finite number, got -inf"):
+            bench.matcher("kornia-sift", ratio=float("-inf"))  # no range declared: finite all the same
+        # what stays accepted
+        conf = bench.matcher("orb", ratio="0.5", cross_check="yes", max_features=500.0).conf
+        assert (conf["ratio"], conf["cross_check"], conf["max_features"]) == (0.5, True, 500)
+        assert type(conf["max_features"]) is int
+
+    def test_ranges_check_every_value(self):
+        from bench.config import Range, merge_conf
+
+        ranges = {"ratio": Range(0, 1, high_open=True), "unset": Range(0)}
+        with pytest.raises(ConfigError, match="option 'ratio': true is not a number; expected a number >= 0 and < 1"):
+            merge_conf({"ratio": None}, {"ratio": True}, "m", ranges)  # no default to coerce to
+        with pytest.raises(ConfigError, match="option 'ratio': 'x' is not a number"):
+            merge_conf({"ratio": None}, {"ratio": "x"}, "m", ranges)
+        assert merge_conf({"ratio": 0.8, "unset": None}, {}, "m", ranges) == {"ratio": 0.8, "unset": None}
+
+    @pytest.mark.parametrize("kind", ["matcher", "transform"])
+    def test_every_built_in_option(self, kind):
+        """Property over every built-in plugin's ``default_conf``: a boolean never passes
+        for a number nor a number for a boolean, NaN never for a number, and each default
+        passes its own checks."""
+        from bench import registry
+        from bench.config import merge_conf
+
+        checked = 0
+        for name in registry.names(kind):
+            cls = registry.get(kind, name)
+            if not cls.__module__.startswith(("matchers.", "transforms.")):
+                continue
+            ranges, choices = getattr(cls, "conf_ranges", {}), getattr(cls, "conf_choices", {})
+            assert merge_conf(cls.default_conf, dict(cls.default_conf), name, ranges, choices) == cls.default_conf
+            for key, default in cls.default_conf.items():
+                if isinstance(default, bool):
+                    bad = [1, 0, 1.0, "1"]
+                elif isinstance(default, (int, float)):
+                    bad = [True, False, float("nan"), float("inf")]
+                elif isinstance(default, str):
+                    bad = [True, 1]
+                else:
+                    continue
+                for value in bad:
+                    with pytest.raises(ConfigError, match=f"{name}.* option '{key}': "):
+                        merge_conf(cls.default_conf, {key: value}, f"{kind} {name!r}", ranges, choices)
+                    checked += 1
+        assert checked > (100 if kind == "matcher" else 40)
