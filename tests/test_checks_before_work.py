@@ -68,3 +68,29 @@ def test_ray_client_address_without_ray_client_says_what_to_install():
         port = listening.getsockname()[1]
         with pytest.raises(RuntimeError, match=r"ray:// address connects through Ray Client.*'ray\[client\]'"):
             RayExecutor(f"ray://127.0.0.1:{port}")
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--lr", "inf"], "--lr inf: expected a finite number > 0; no training runs with it"),
+    (["--lr", "nan"], "--lr nan: expected a finite number > 0"),
+    (["--lr", "0"], "--lr 0.0: expected a number > 0"),
+    (["--lr", "-1"], "--lr -1.0: expected a number > 0"),
+    (["--proxy-lr", "inf"], "--proxy-lr inf: expected a finite number > 0"),
+    (["--epochs", "-1"], "--epochs -1: expected an integer >= 0 (0 keeps the warm start)"),
+    (["--batch-size", "1"], "--batch-size 1: expected an integer >= 2 (BatchNorm cannot train on one pair)"),
+    (["--objective", "direct", "--matcher", "kornia-dense-sift", "--surrogate-opt", "temperature=nan"],
+     "--surrogate-opt option 'temperature': expected a finite number, got nan"),
+    (["--objective", "direct", "--matcher", "kornia-dense-sift", "--surrogate-opt", "temperature=-1"],
+     "--surrogate-opt option 'temperature': -1.0 is out of range; expected > 0"),
+    (["--objective", "es", "--es-opt", "sigma=inf"], "--es-opt option 'sigma': expected a finite number, got inf"),
+    (["--objective", "es", "--es-opt", "sigma=true"], "--es-opt option 'sigma': expected float, got true"),
+])
+def test_train_refuses_settings_that_cannot_train_before_rendering(tmp_path, capsys, extra, message):
+    """Issue 39: --lr inf trained into 1,174 NaN weights and said "training done"; --lr nan
+    failed after the data had loaded with the optimizer's bare message."""
+    rc = main(["train", "--matcher", "orb", "--transform", "mlp", "--dataset", "synth-tiny", "--workers", "0",
+               "--out", str(tmp_path / "models"), *extra])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith(f"error: {message}"), err
+    assert len(err.strip().splitlines()) == 1
+    assert _rendered() == [] and not (tmp_path / "models").exists()

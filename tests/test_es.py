@@ -68,8 +68,9 @@ class TestConfig:
     @pytest.mark.parametrize("kw, message", [
         ({"es_conf": {"sigma": 0.2}}, "add --objective es"),
         ({"objective": "es", "es_conf": {"sigmas": 0.2}}, "unknown es option"),
-        ({"objective": "es", "es_conf": {"sigma": 0.0}}, "sigma must be > 0"),
-        ({"objective": "es", "es_conf": {"directions": 0}}, "directions >= 1, got sigma=0.1, directions=0"),
+        ({"objective": "es", "es_conf": {"sigma": 0.0}}, "--es-opt option 'sigma': 0.0 is out of range; expected > 0"),
+        ({"objective": "es", "es_conf": {"directions": 0}},
+         "--es-opt option 'directions': 0 is out of range; expected >= 1"),
     ])
     def test_refusals(self, kw, message):
         with pytest.raises(ValueError, match=message):
@@ -135,6 +136,40 @@ class TestTraining:
         again = train(self._cfg(tmp_path, out=str(tmp_path / "again")), pairsets=sets, log=logs.append)
         a, b = (torch.load(p, weights_only=False)["transform_state"] for p in (path, again))
         assert all(torch.equal(a[k], b[k]) for k in a)
+
+    def test_a_diverged_epoch_stops_the_run_and_leaves_best_as_it_was(self, tmp_path, monkeypatch):
+        """Issue 39: NaN weights were validated (0 inliers), saved to latest.pt and the run
+        said "training done". Here the estimate turns NaN in epoch 2 (after 3 steps)."""
+        import bench.learn.es as es
+        from bench.learn.checkpoint import checkpoint_meta
+        from bench.learn.loop import TrainingDiverged
+        from bench.learn.trainer import train
+
+        folder = {}
+        calls = []
+        real = es.antithetic_gradient
+
+        def nan_in_epoch_two(*args, **kwargs):
+            calls.append(1)
+            g, f = real(*args, **kwargs)
+            if len(calls) == 4:  # the first step of epoch 2: what best.pt and latest.pt hold now
+                (path,) = (tmp_path / "models").rglob("best.pt")
+                folder.update(path=path.parent, best=path.read_bytes(), latest=(path.parent / "latest.pt").read_bytes())
+            return (g * float("nan"), f) if len(calls) >= 4 else (g, f)
+
+        monkeypatch.setattr(es, "antithetic_gradient", nan_in_epoch_two)
+        sets = (_blue_carries_the_scene(6, 0), _blue_carries_the_scene(3, 100), PairSet([]))
+        logs = []
+        with pytest.raises(TrainingDiverged, match=r"training sumlog for orb diverged in epoch 2: 3 of 3 weights of "
+                                                   r"sumlog are NaN or inf; nothing of this epoch was saved \(.*best\.pt "
+                                                   r"keeps the best earlier epoch\)\. Lower --lr \(now 0\.2\)"):
+            train(self._cfg(tmp_path), pairsets=sets, log=logs.append)
+        assert len(calls) == 6  # stopped at the end of epoch 2, before saving it
+        assert (folder["path"] / "best.pt").read_bytes() == folder["best"]
+        assert (folder["path"] / "latest.pt").read_bytes() == folder["latest"]
+        assert checkpoint_meta(folder["path"] / "best.pt")["epoch"] in (0, 1)
+        assert [r["epoch"] for r in json.loads((folder["path"] / "history.json").read_text())] == [0, 1]
+        assert not any("training done" in m for m in logs)
 
     def test_refuses_a_transform_of_millions(self, tmp_path):
         from bench.learn.trainer import train

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+from bench.config import ConfigError, Range, merge_conf
 
 #: ``cpu`` is the teacher route's schedule (``--objective direct --teacher
 #: kornia-dense-sift``): twice quick's pairs and one more epoch, which the fast
@@ -29,6 +32,13 @@ SURROGATE_CONF: dict[str, Any] = {
     # global contrast gain, which scales every response, no longer raises the count
     "score_relative": False,
     "sigma_px": 1.0,  # width of the geometric kernel, pixels (the RANSAC threshold's scale)
+}
+#: What each surrogate option may be (checked by :meth:`TrainConfig.resolved`, before any
+#: data is loaded): a temperature or width of 0, below it, NaN or inf gives NaN weights.
+SURROGATE_RANGES: dict[str, Range] = {
+    "temperature": Range(0, None, low_open=True),
+    "score_half": Range(0, None, low_open=True),
+    "sigma_px": Range(0, None, low_open=True),
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -71,6 +81,8 @@ OBJECTIVES = ("proxy", "direct", "es")
 #: the start; ``directions``: antithetic pairs of perturbations per step (each costs two
 #: batches of real matches). Neither was tuned: they are the first values tried.
 ES_CONF: dict[str, Any] = {"sigma": 0.1, "directions": 6}
+#: What each es option may be: an infinite sigma scores every try at 0 inliers, so nothing trains.
+ES_RANGES: dict[str, Range] = {"sigma": Range(0, None, low_open=True), "directions": Range(1)}
 #: The ``es`` objective's Adam step where neither ``--lr`` nor a preset for it gives one,
 #: in units of each weight tensor's RMS at the start (the presets' rates are for
 #: gradients: 1e-3 would barely move it). On ORB's cross-condition validation pairs, a
@@ -82,6 +94,39 @@ ES_LR = 0.05
 #: images are of different conditions only ("cross-condition": the appearance change a
 #: transform is trained to undo; the same-condition pairs' high counts do not drown it).
 SELECTIONS = ("all", "cross-condition")
+#: The schedule fields a training can run with, by the ``bench train`` flag that sets each
+#: (checked by :meth:`TrainConfig.resolved`, before any data is loaded): a rate of 0 or
+#: below never moves the weights, an infinite or NaN one fills them with NaN, a negative
+#: count of epochs or pairs means nothing, and a batch of one pair is dropped (BatchNorm
+#: cannot train on it), so every step would be.
+SCHEDULE_CHECKS: dict[str, tuple[str, type, Range]] = {
+    "epochs": ("--epochs", int, Range(0, note="0 keeps the warm start")),
+    "proxy_epochs": ("--proxy-epochs", int, Range(0)),
+    "batch_size": ("--batch-size", int, Range(2, note="BatchNorm cannot train on one pair")),
+    "lr": ("--lr", float, Range(0, None, low_open=True)),
+    "proxy_lr": ("--proxy-lr", float, Range(0, None, low_open=True)),
+    "cross_weight": ("--cross-weight", float, Range(0)),
+    "max_train_pairs": ("--max-pairs", int, Range(0, note="0 = all")),
+    "max_val_pairs": ("--max-val-pairs", int, Range(0, note="0 = all")),
+    "max_fidelity_pairs": ("--max-fidelity-pairs", int, Range(0, note="0 = all")),
+}
+
+
+def check_schedule(values: dict[str, Any]) -> None:
+    """A :class:`ConfigError` naming the flag, the value and what it may be, for the first
+    field of :data:`SCHEDULE_CHECKS` in ``values`` that no training can run with."""
+    for key, (flag, kind, allowed) in SCHEDULE_CHECKS.items():
+        value = values.get(key)
+        if value is None:
+            continue
+        expected = f"{'an integer' if kind is int else 'a number'} {allowed.describe()}"
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                kind is int and isinstance(value, float) and not (math.isfinite(value) and value.is_integer())):
+            raise ConfigError(f"{flag} {value!r}: expected {expected}")
+        if not allowed.contains(value):
+            if not math.isfinite(value):
+                expected = f"a finite number {allowed.describe()}"
+            raise ConfigError(f"{flag} {value!r}: expected {expected}; no training runs with it")
 
 
 @dataclass
@@ -148,14 +193,14 @@ class TrainConfig:
         unknown = sorted(set(self.es_conf) - set(ES_CONF))
         if unknown:
             raise ValueError(f"unknown es option(s) {', '.join(unknown)}; expected some of {', '.join(ES_CONF)}")
-        es = {**ES_CONF, **self.es_conf}
-        if not (float(es["sigma"]) > 0 and int(es["directions"]) >= 1):
-            raise ValueError(f"--es-opt: sigma must be > 0 and directions >= 1, got sigma={es['sigma']}, "
-                             f"directions={es['directions']}")
+        # The objectives' options, typed and ranged as every KEY=VALUE option is, before any data loads.
+        merge_conf(ES_CONF, self.es_conf, "--es-opt", ES_RANGES)
+        merge_conf(SURROGATE_CONF, self.surrogate_conf, "--surrogate-opt", SURROGATE_RANGES)
         d = asdict(self)
         if self.objective == "es" and d["lr"] is None:
             d["lr"] = ES_LR
         for k, v in PRESETS[self.preset].items():
             if d.get(k) is None:
                 d[k] = v
+        check_schedule(d)
         return TrainConfig(**d)

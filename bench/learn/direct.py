@@ -36,7 +36,7 @@ from bench.config import ConfigError
 from bench.geometry import Geometry, geometry_from_poses
 from bench.learn.checkpoint import load_checkpoint, save_checkpoint
 from bench.learn.config import SURROGATE_CONF
-from bench.learn.loop import TransformTrainer, batches
+from bench.learn.loop import TransformTrainer, batches, check_finite_loss
 from bench.matching import DifferentiableMatcher
 from bench.plugins import build_matcher, differentiable_matcher_class
 
@@ -399,9 +399,11 @@ class DirectTrainer(TransformTrainer):
             bar = tqdm(order, desc=f"{cfg.transform} direct epoch {epoch + 1}/{cfg.epochs}", leave=False)
             for idx in bar:
                 gains.append(float(self.step(transform, opt, idx).mean()))
+                check_finite_loss(gains[-1], cfg, "the surrogate's soft inlier count", epoch)
                 bar.set_postfix(soft=f"{np.mean(gains[-10:]):.0f}")
             train_soft = float(np.mean(gains)) if gains else math.nan
             if shared is not None:
+                self._check_finite(transform, None, epoch)  # a diverged epoch is no teacher's trajectory
                 save_checkpoint(shared, transform, {"epoch": epoch + 1, "trained_for": cfg.matcher, "git": self.git,
                                                     **self.checkpoint_meta()},
                                 state={"t_opt": opt.state_dict(), "train_soft_mean": train_soft})

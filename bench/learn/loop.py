@@ -34,6 +34,34 @@ def batches(n: int, batch_size: int, rng: np.random.Generator, shuffle: bool = T
     return [b for b in (order[i : i + batch_size] for i in range(0, n, batch_size)) if len(b) > 1 or not shuffle]
 
 
+class TrainingDiverged(RuntimeError):
+    """Training produced NaN or inf weights or loss: the run stops, and no checkpoint of
+    the diverged epoch is written (``best.pt`` and ``latest.pt`` keep the last finite one)."""
+
+
+def non_finite_weights(*modules) -> tuple[int, int]:
+    """``(non-finite, total)`` floating-point values in the parameters and buffers of ``modules``."""
+    import torch
+
+    bad = total = 0
+    for module in modules:
+        for t in (*module.parameters(), *module.buffers()):
+            if t.is_floating_point():
+                total += t.numel()
+                bad += int((~torch.isfinite(t.detach())).sum())
+    return bad, total
+
+
+def check_finite_loss(value: float, cfg: TrainConfig, what: str, epoch: int) -> None:
+    """Raise :class:`TrainingDiverged` when a training step's ``value`` (``what``: the
+    objective's loss) is NaN or inf, before the weights take a step from it."""
+    if not math.isfinite(value):
+        raise TrainingDiverged(
+            f"training {cfg.transform} for {cfg.matcher} diverged in epoch {epoch + 1}: {what} is {value}; nothing of "
+            f"this epoch was saved (best.pt keeps the best earlier epoch). Lower --lr (now {cfg.lr:g}) or "
+            "check the objective's options")
+
+
 def new_transform(cfg: TrainConfig, image_size: tuple[int, int]):
     """A new, warm-started transform of ``cfg.transform`` in train mode, and the warm
     start's fit (its MSE to luma, or None). An encoder without its own ``image_size``
@@ -145,6 +173,7 @@ class TransformTrainer:
             t0 = time.time()
             row = self.train_epoch(transform, optimizers, rng, epoch)
             row["seconds"] = time.time() - t0
+            self._check_finite(transform, modules, epoch)  # before anything of this epoch is saved
             history.append(row)
             self.log(f"{self.stage} {self.epoch_message(row)}, {row['seconds']:.0f} s"
                      + (f", weights {row['weights']}" if row.get("weights") else ""))
@@ -169,6 +198,23 @@ class TransformTrainer:
         obj["state"]["finished"] = True
         torch_save_atomic(obj, latest)
         return best_path
+
+    def _check_finite(self, transform, modules: dict | None, epoch: int) -> None:
+        """Raise :class:`TrainingDiverged` when ``transform`` or another trained module
+        (the proxy) holds a NaN or inf weight after ``epoch``: its validation would count 0
+        inliers and its fidelity be NaN, a run that only looks done."""
+        bad, total = non_finite_weights(transform)
+        other_bad, other_total = non_finite_weights(*(modules or {}).values())
+        if bad or other_bad:
+            cfg = self.cfg
+            where = [f"{bad} of {total} weights of {cfg.transform}"] if bad else []
+            if other_bad:
+                names = ", ".join(k.removesuffix("_state") for k in modules or {})
+                where.append(f"{other_bad} of {other_total} weights of the {names}")
+            raise TrainingDiverged(
+                f"training {cfg.transform} for {cfg.matcher} diverged in epoch {epoch + 1}: {' and '.join(where)} "
+                f"are NaN or inf; nothing of this epoch was saved ({self.folder / 'best.pt'} keeps the best earlier "
+                f"epoch). Lower --lr (now {cfg.lr:g}) or check the objective's options")
 
     def _resume(self, latest: Path, modules: dict, optimizers: dict) -> dict | None:
         """The state of an earlier run in this folder: None to start afresh, ``{"finished":

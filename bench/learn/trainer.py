@@ -29,7 +29,7 @@ from bench.learn.checkpoint import (
 from bench.learn.config import TrainConfig
 from bench.learn.fidelity import describe, fidelity_stats, save_fidelity, triplet_kinds
 from bench.learn.labels import Labeller
-from bench.learn.loop import TransformTrainer, batches
+from bench.learn.loop import TransformTrainer, batches, check_finite_loss
 from bench.learn.pairsets import PairSet, load_pairsets
 from bench.learn.paths import (
     dataset_id,
@@ -270,6 +270,7 @@ class Trainer(TransformTrainer):
         for idx in bar:
             rgb1, rgb2 = self.train_set.rgb_batch(idx, self.device)
             gain, o1, o2 = transform_step(transform, proxy, t_opt, rgb1, rgb2)
+            check_finite_loss(gain, cfg, "the proxy's predicted count", epoch)
             gains.append(gain)
             fut = self.labeller.submit_outputs(o1, o2, _output_names(self.train_set, idx))
             # The real labels of this step's outputs are counted by the worker pool
