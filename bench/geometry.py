@@ -96,6 +96,29 @@ def geometry_from_poses(T_wc1: np.ndarray, T_wc2: np.ndarray, K1: np.ndarray, K2
     return Geometry("fundamental", F / np.linalg.norm(F))
 
 
+#: How far a pose file's rotation part may be from a rotation: the largest entry of
+#: ``R^T R - I`` and ``|det R - 1|``. Poses written with 6 significant digits are within
+#: 1e-5; a scaled, sheared or reflected matrix (which gives wrong verified inliers and a
+#: wrong pose AUC, not an error) is far outside.
+ROTATION_TOLERANCE = 1e-3
+
+
+def rotation_problem(R: np.ndarray, tol: float = ROTATION_TOLERANCE) -> str | None:
+    """None when ``R`` ``(3, 3)`` is a proper rotation (orthonormal, determinant 1, within
+    ``tol``); else what is wrong with it, for an error that names the file and line."""
+    R = np.asarray(R, float)
+    if not np.isfinite(R).all():
+        return "its rotation part holds NaN or infinity"
+    off = float(np.abs(R.T @ R - np.eye(3)).max())
+    if off > tol:
+        return (f"its rotation part is not orthonormal (R^T R differs from the identity by up to {off:.3g}; at most "
+                f"{tol:g}): a scaled or sheared matrix, or another layout than row-major 3x4?")
+    det = float(np.linalg.det(R))
+    if abs(det - 1) > tol:
+        return f"its rotation part has determinant {det:.3g}, a reflection; a rotation has determinant 1"
+    return None
+
+
 def read_intrinsics(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
     """``(K (3, 3), (height, width))`` from ``fx fy cx cy width height`` (the routes layout)."""
     try:

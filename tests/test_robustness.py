@@ -1073,3 +1073,83 @@ class TestBooleansAreNotNumbers:
                         merge_conf(cls.default_conf, {key: value}, f"{kind} {name!r}", ranges, choices)
                     checked += 1
         assert checked > (100 if kind == "matcher" else 40)
+
+
+def _pose_routes(root: Path, rows: list[str]) -> tuple[Path, Path]:
+    """A routes spec of one route, one condition and three frames with KITTI poses
+    (``rows``: the pose file's lines) and intrinsics; returns (spec, pose file)."""
+    d = root / "r" / "c"
+    d.mkdir(parents=True)
+    big = textured_rgb(64, 96, seed=5)
+    for k in range(3):
+        cv2.imwrite(str(d / f"{k:03d}.png"), big[:, 4 * k: 4 * k + 80])
+    (root / "r" / "intrinsics.txt").write_text("60 60 40 32 80 64\n")
+    poses = root / "r" / "poses.txt"
+    poses.write_text("\n".join(rows) + "\n")
+    spec = root / "p.toml"
+    spec.write_text('name = "p"\nkind = "routes"\nroot = "."\nroutes = ["r"]\nconditions = ["c"]\n[layout]\n'
+                    'image = "{route}/{condition}/{frame:03d}.png"\nposes = "{route}/poses.txt"\n'
+                    'poses_format = "kitti"\nintrinsics = "{route}/intrinsics.txt"\n[splits]\ntest = ["r"]\n'
+                    '[protocol]\ncondition_pairs = [["c", "c"]]\nquery_offset = 1\n')
+    return spec, poses
+
+
+def _kitti_row(R, t) -> str:
+    return " ".join(f"{v:.9g}" for v in np.c_[np.asarray(R, float), np.asarray(t, float)].ravel())
+
+
+class TestPoseGroundTruth:
+    """Issue 39: pose files were never checked. A NaN dropped a row's mean verified inliers
+    from 220.0 to 70.3; a rotation part that is not a rotation gave 79 and 86 instead of
+    211 and 215, and corrupted the pose AUC, with rc 0."""
+
+    GOOD = [_kitti_row(np.eye(3), [x, 0, 0]) for x in (0.0, 1.0, 2.0)]
+
+    def test_a_proper_file_gives_pose_ground_truth(self, tmp_path):
+        c, s = np.cos(0.1), np.sin(0.1)
+        yaw = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        rows = ["# frame poses", "", self.GOOD[0], _kitti_row(yaw, [1, 0, 0]), self.GOOD[2]]
+        spec, _ = _pose_routes(tmp_path / "d", rows)
+        pairs = bench.dataset(str(spec)).pairs()
+        assert len(pairs) == 2 and pairs[0].gt["type"] == "pose"
+        assert np.allclose(pairs[0].gt["T_wc2"], np.r_[np.c_[yaw, [1, 0, 0]], [[0, 0, 0, 1]]], atol=1e-8)
+
+    @pytest.mark.parametrize("line, row, message", [
+        (2, "1 0 0 0 0 1 0 0 0 0 1 nan",
+         "the pose holds NaN or infinity; expected finite numbers (12 numbers per row, a row-major 3x4"),
+        (3, _kitti_row(2 * np.eye(3), [1, 0, 0]),
+         "its rotation part is not orthonormal (R^T R differs from the identity by up to 3; at most 0.001)"),
+        (3, _kitti_row([[1, 0.2, 0], [0, 1, 0], [0, 0, 1]], [1, 0, 0]), "its rotation part is not orthonormal"),
+        (2, _kitti_row(np.diag([1.0, 1.0, -1.0]), [1, 0, 0]),
+         "its rotation part has determinant -1, a reflection; a rotation has determinant 1"),
+        (3, "1 0 0 0 0 1 0 0 0 0 1", "expected 12 numbers per row (kitti poses), got 11"),
+        (2, "1 0 0 0 0 1 0 x 0 0 1 0", "cannot parse poses: expected numbers, one frame per row"),
+    ])
+    def test_a_bad_row_fails_the_run_naming_file_and_line(self, tmp_path, capsys, line, row, message):
+        rows = ["# comment first: line numbers are the file's", *self.GOOD]
+        rows[line - 1] = row
+        spec, poses = _pose_routes(tmp_path / "d", rows)
+        assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet", "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {poses}:{line}: {message}"), err
+        assert len(err.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+    def test_rounded_rotations_pass(self):
+        from bench.geometry import rotation_problem
+
+        c, s = np.cos(0.3), np.sin(0.3)
+        R = np.round([[c, -s, 0], [s, c, 0], [0, 0, 1]], 6)  # six decimals, as files are written
+        assert rotation_problem(R) is None
+        assert "not orthonormal" in rotation_problem(R * 1.01)
+
+    def test_vkitti_extrinsics_are_checked_too(self, tmp_path):
+        from bench.adapters.vkitti import read_extrinsics
+
+        path = tmp_path / "e.txt"
+        good = " ".join(map(str, np.eye(4).ravel()))
+        path.write_text(f"frame r1,1 r1,2\n0 {good}\n1 {' '.join(map(str, (np.eye(4) * 3).ravel()))}\n")
+        with pytest.raises(ConfigError, match=rf"{path}:3: its rotation part is not orthonormal"):
+            read_extrinsics(path, with_camera=False)
+        path.write_text(f"frame r1,1 r1,2\n0 {good}\n1 {good.replace('1.0', 'nan', 1)}\n")
+        with pytest.raises(ConfigError, match=rf"{path}:3: the pose holds NaN or infinity"):
+            read_extrinsics(path, with_camera=False)

@@ -31,7 +31,7 @@ import numpy as np
 from bench.adapters import AdapterRoutes, camera_centres, require_dir, require_file, require_image
 from bench.config import ConfigError
 from bench.datasets import GEOMETRY_NOTE
-from bench.geometry import intrinsics_matrix
+from bench.geometry import intrinsics_matrix, rotation_problem
 
 #: VKITTI 1.3.1's camera (fx fy cx cy width height), the same for every world and condition
 #: (the dataset's documentation); images are 1242x375.
@@ -68,8 +68,15 @@ def read_extrinsics(path: Path, with_camera: bool, camera: int = 0) -> tuple[np.
             raise ConfigError(f"{path}:{lineno}: expected numbers ({layout}), got {line.strip()!r}") from None
         if with_camera and int(values[1]) != camera:
             continue
+        T = np.array(values[want - 16:]).reshape(4, 4)
+        if not np.isfinite(T).all():
+            raise ConfigError(f"{path}:{lineno}: the pose holds NaN or infinity; expected finite numbers ({layout})")
+        problem = rotation_problem(T[:3, :3])
+        if problem or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-6:
+            raise ConfigError(f"{path}:{lineno}: {problem or f'its last row is {T[3].tolist()}, not 0 0 0 1'}; "
+                              f"expected a world-to-camera [R | t; 0 0 0 1] with R a rotation ({layout})")
         frames.append(int(values[0]))
-        mats.append(np.array(values[want - 16:]).reshape(4, 4))
+        mats.append(T)
     if not frames:
         raise ConfigError(f"{path}: no pose rows{f' for camera {camera}' if with_camera else ''}; expected {layout} per frame")
     ids = np.array(frames)

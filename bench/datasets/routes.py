@@ -32,19 +32,47 @@ def _xyz(row: np.ndarray) -> tuple[float, float, float]:
 
 def read_poses(path: Path, fmt: str) -> np.ndarray:
     """``(N, 4, 4)`` T_world_camera from a KITTI-layout file (12 numbers a row) or ``(N, 3)``
-    positions padded into translation-only poses for ``fmt == "xyz"``."""
-    try:
-        rows = np.loadtxt(path, ndmin=2, comments="#")
-    except ValueError as exc:
-        raise ConfigError(f"{path}: cannot parse poses ({exc}); expected numbers, one frame per row") from None
+    positions padded into translation-only poses for ``fmt == "xyz"``.
+
+    Every value must be a finite number and every ``kitti`` rotation part a proper
+    rotation (:func:`bench.geometry.rotation_problem`): a NaN or a matrix that is not a
+    rotation gives wrong verified inliers and pose AUC, not an error, so it is refused
+    here, naming the file and line. Blank lines and ``#`` comments are skipped."""
+    from bench.geometry import rotation_problem
+
     want = {"kitti": 12, "xyz": 3}
     if fmt not in want:
         raise ConfigError(f"poses_format {fmt!r} unknown; expected one of {sorted(want)}")
-    if rows.shape[1] != want[fmt]:
-        raise ConfigError(f"{path}: expected {want[fmt]} numbers per row ({fmt} poses), got {rows.shape[1]}")
+    layout = ("12 numbers per row, a row-major 3x4 camera-to-world [R | t]" if fmt == "kitti"
+              else "3 numbers per row, a position x y z")
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read poses ({exc}); expected {layout}") from None
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        tokens = line.split("#", 1)[0].split()
+        if not tokens:
+            continue
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            raise ConfigError(f"{path}:{lineno}: cannot parse poses: expected numbers, one frame per row "
+                              f"({layout}), got {line.strip()!r}") from None
+        if len(values) != want[fmt]:
+            raise ConfigError(f"{path}:{lineno}: expected {want[fmt]} numbers per row ({fmt} poses), got {len(values)}")
+        if not np.isfinite(values).all():
+            raise ConfigError(f"{path}:{lineno}: the pose holds NaN or infinity; expected finite numbers ({layout})")
+        if fmt == "kitti":
+            problem = rotation_problem(np.reshape(values, (3, 4))[:, :3])
+            if problem:
+                raise ConfigError(f"{path}:{lineno}: {problem}; expected {layout} with R a rotation")
+        rows.append(values)
+    if not rows:
+        raise ConfigError(f"{path}: no pose rows; expected {layout}, one frame per row")
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     if fmt == "kitti":
-        poses[:, :3, :] = rows.reshape(-1, 3, 4)
+        poses[:, :3, :] = np.reshape(rows, (-1, 3, 4))
     else:
         poses[:, :3, 3] = rows
     return poses
