@@ -308,6 +308,9 @@ METRICS = ("inliers", "verified", "pose")
 
 
 def _check_metrics(metrics) -> None:
+    if not metrics:  # nothing would be printed, and the command would look as if it succeeded
+        raise ConfigError(f"--metrics: no table chosen; choose one or more of {', '.join(METRICS)} "
+                          "(comma-separated), or all")
     unknown = [m for m in metrics if m not in METRICS]
     if unknown:
         raise ConfigError(f"--metrics {','.join(unknown)}: unknown; choose from {', '.join(METRICS)}")
@@ -518,11 +521,15 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     if args.inlier_floor < 0:
         raise ConfigError(f"--inlier-floor {args.inlier_floor:g}: expected 0 (off) or a positive inlier count")
+    metrics = METRICS if args.metrics.strip() == "all" else tuple(m.strip() for m in args.metrics.split(",") if m.strip())
+    if not metrics:
+        raise ConfigError(f"--metrics {args.metrics!r}: no table chosen; choose one or more of {', '.join(METRICS)} "
+                          "(comma-separated), or all")
+    _check_metrics(metrics)  # before any run folder is read
     loaded = [load_run(r) for r in args.runs]
     for line in different_pairs_warnings(loaded, args.runs):
         print(f"warning: {line}", file=sys.stderr)
     labels = column_labels([cfg for _, cfg, _ in loaded])
-    metrics = METRICS if args.metrics.strip() == "all" else tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds),
                   args.inlier_floor, metrics)
     if args.output:

@@ -361,6 +361,20 @@ class TestTableInput:
         # one run: the row's 2 pairs, and nothing to compare, so nothing bold
         assert "| s0 / - | 2 | 32 (0) |" in capsys.readouterr().out
 
+    @pytest.mark.parametrize("value", ["", " ", ",", " , "])
+    def test_an_empty_metrics_selection_is_refused(self, run_dir, capsys, value):
+        """Issue 39: ``--metrics ''`` exited 0 and printed nothing."""
+        assert main(["table", str(run_dir), "--metrics", value]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err == (f"error: --metrics {value!r}: no table chosen; choose one or more of inliers, "
+                                     "verified, pose (comma-separated), or all\n")
+        assert main(["table", "no-such-run", "--metrics", ""]) == 2  # checked before any folder is read
+        assert "no table chosen" in capsys.readouterr().err
+        from bench.report import tables
+
+        with pytest.raises(ConfigError, match="--metrics: no table chosen"):
+            tables([], metrics=())
+
     def test_pairs_csv_cut_in_half_is_refused(self, run_dir, capsys):
         csv = run_dir / "pairs.csv"
         data = csv.read_bytes()
