@@ -410,11 +410,14 @@ class LocalWorkers:
         units = [[i] for i in range(len(items))] if units is None else units
         stream = _pool_stream(fn, items, units, self.size, self.initializer, self.initargs, on_crash, timeout,
                               self._kept)
-        if ordered:
-            yield from _in_order(stream)
-        else:
-            for _, result in stream:
-                yield result
+        try:
+            if ordered:
+                yield from _in_order(stream)
+            else:
+                for _, result in stream:
+                    yield result
+        finally:
+            stream.close()  # a consumer that stops early stops the workers now, not when collected
 
     def close(self) -> None:
         while self._kept:
@@ -508,6 +511,13 @@ def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, tim
                     if not pool.submit(fn, unit, items):
                         queue_.appendleft(unit)  # a kept pool whose worker died between two maps
                 yield from pool.poll(timeout)
+        except GeneratorExit:
+            # The consumer stopped taking results (--fail-fast, an error downstream): stop the
+            # workers and drop what they sent. A closed generator must not yield again (that
+            # printed "Exception ignored ... generator ignored GeneratorExit" before the error).
+            for _ in pool.close():
+                pass
+            raise
         except BaseException:
             yield from pool.close()  # what arrived before the interruption is handed over
             raise

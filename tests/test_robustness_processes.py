@@ -141,3 +141,25 @@ def test_finished_pairs_of_units_in_flight_are_kept(tmp_path, sig):
     kept = [json.loads(line)["pair_id"] for line in records.read_text().splitlines()]
     assert len(set(kept)) == len(kept) and finished <= len(kept) < 16, (finished, kept)
     # (before: records came back per unit of 8 pairs, so none of these was kept)
+
+
+@pytest.mark.parametrize("fault, message", [("raise", "RuntimeError: plugin bug on this pair"),
+                                            ("exit", "SystemExit: 3")])
+def test_an_early_stop_of_the_pool_prints_one_error_line(tmp_path, fault, message):
+    """Issue 39: when a worker-pool run stopped early, the closed result generator yielded
+    again, and "Exception ignored ... RuntimeError: generator ignored GeneratorExit" came
+    before the error line."""
+    from tests.test_robustness import FAULTY
+
+    plugin = tmp_path / "faulty.py"
+    plugin.write_text(FAULTY)
+    spec = write_pairs(tmp_path / "data", n=6, bad=1)
+    proc = subprocess.run([sys.executable, "-m", "bench", "run", "--plugin", str(plugin), "--matcher", "faulty",
+                           "--matcher-opt", f"fault={fault}", "--dataset", str(spec), "--workers", "2", "--quiet",
+                           "--fail-fast", "--out", str(tmp_path / "out")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if not line.startswith("[bench] ")]  # the run's header line
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("error: ") and "stopped at the first failed pair (--fail-fast)" in lines[0]
+    assert message in lines[0] and "Traceback" not in proc.stderr
