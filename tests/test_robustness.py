@@ -797,6 +797,29 @@ def test_toml_is_imported_in_one_place():
     assert users == ["bench/config.py"]
 
 
+def test_tests_import_tomllib_only_where_python_has_it():
+    """Issue 39: ``make test`` failed on Python 3.10 (which the README supports): a test
+    imported ``tomllib`` (3.11+) unconditionally. Tests read TOML with
+    ``bench.config.loads_toml`` / ``load_toml``, or import tomllib under a version check or
+    a try."""
+    import ast
+
+    root = Path(__file__).resolve().parent
+    bare = []
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        guarded: set[int] = set()
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.If, ast.Try)):
+                guarded.update(id(n) for n in ast.walk(node) if n is not node)
+        for node in ast.walk(tree):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module] if isinstance(node, ast.ImportFrom) else [])
+            if "tomllib" in names and id(node) not in guarded:
+                bare.append(f"{path.relative_to(root.parent).as_posix()}:{node.lineno}")
+    assert bare == []
+
+
 class TestWorkers:
     def test_plan(self, monkeypatch):
         import bench.executor as ex

@@ -75,9 +75,9 @@ def test_layout_files(tiny):
     assert np.allclose(step, 1.0, atol=0.05)  # about 1 m between frames
     d = cv2.imread(str(tiny / "route0/clone/depth/000000.png"), cv2.IMREAD_UNCHANGED)
     assert d.dtype == np.uint16 and (d == 0).any() and (d > 0).mean() > 0.5
-    import tomllib
+    from bench.config import loads_toml  # the project's TOML reader: tomllib has no Python 3.10
 
-    c = tomllib.loads((tiny / "route0/sunset/condition.toml").read_text())
+    c = loads_toml((tiny / "route0/sunset/condition.toml").read_text())
     assert c["sun_temperature"] < 3000 and len(c["sun_direction_world"]) == 3
 
 
