@@ -64,7 +64,8 @@ class _Entry:
                 _LOADING.add((self.kind, self.name))
                 try:
                     self.obj = self.loader()
-                except Exception as exc:  # noqa: BLE001 - keep it, so `bench list` can say why
+                # SystemExit too: a module that exits at import is a broken plugin, not the command's exit
+                except (Exception, SystemExit) as exc:  # noqa: BLE001 - keep it, so `bench list` can say why
                     self.error = exc
                 finally:
                     _LOADING.discard((self.kind, self.name))
@@ -211,7 +212,7 @@ def load_plugin(spec: str) -> None:
         sys.modules[module_name] = module
         try:
             mod_spec.loader.exec_module(module)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # sys.exit() at import: one error line, exit 2, as for any exception
             sys.modules.pop(module_name, None)  # half-imported: a retry must not find it
             raise PluginLoadError(f"plugin file {spec!r} cannot be loaded: {_import_failure(exc, path)}") from exc
     else:
@@ -224,7 +225,7 @@ def load_plugin(spec: str) -> None:
                     f"or installed? A file path must end in .py"
                 ) from exc
             raise PluginLoadError(f"plugin module {spec!r} cannot be loaded: {_import_failure(exc)}") from exc
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:
             raise PluginLoadError(f"plugin module {spec!r} cannot be loaded: {_import_failure(exc)}") from exc
 
 
@@ -238,6 +239,8 @@ def _import_failure(exc: BaseException, path: Path | None = None) -> str:
     frames = traceback.extract_tb(exc.__traceback__)
     own = [f for f in frames if path is None or Path(f.filename) == path.resolve()] or frames
     where = f" ({own[-1].filename}, line {own[-1].lineno})" if own else ""
+    if isinstance(exc, SystemExit):
+        return f"SystemExit: {exc.code!r}: it exits while being imported (sys.exit() or exit() at module level?){where}"
     return f"{type(exc).__name__}: {exc}{where}"
 
 

@@ -729,6 +729,10 @@ class TestBrokenPlugins:
         ("import no_such_dependency_xyz\n", (r"ModuleNotFoundError: No module named 'no_such_dependency_xyz' "
                                              r"\(.*bad\.py, line 1\)")),
         ("import os\nos.no_such_function()\n", r"AttributeError: .*no_such_function.* \(.*bad\.py, line 2\)"),
+        # issue 39: SystemExit(7) at import exited 7 with no message
+        ("import sys\nsys.exit(7)\n", (r"SystemExit: 7: it exits while being imported \(sys\.exit\(\) or exit\(\) at "
+                                        r"module level\?\) \(.*bad\.py, line 2\)")),
+        ("raise SystemExit\n", r"SystemExit: None: it exits while being imported"),
         (("from bench.registry import register\nfrom bench.matching import Matcher\n"
          "@register('matcher', 'orb')\nclass Mine(Matcher):\n    description = 'x'\n"),
          (r"registers matcher 'orb', a name already taken by entry point matchers\.orb:ORB; give the plugin another "
@@ -761,6 +765,15 @@ class TestBrokenPlugins:
         err = capsys.readouterr().err
         assert err.startswith("error: plugin module 'half_plugin' cannot be loaded: ModuleNotFoundError: No module "
                               "named 'no_such_dependency_xyz'"), err
+
+    def test_module_that_exits_at_import(self, tmp_path, capsys, monkeypatch):
+        (tmp_path / "exiting_plugin.py").write_text("raise SystemExit(7)\n")
+        monkeypatch.syspath_prepend(str(tmp_path))
+        assert main(["list", "--plugin", "exiting_plugin"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: plugin module 'exiting_plugin' cannot be loaded: SystemExit: 7: it exits while "
+                              "being imported"), err
+        assert len(err.strip().splitlines()) == 1
 
     def test_builtin_module_imported_directly_keeps_its_name(self):
         from bench import registry
