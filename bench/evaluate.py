@@ -141,8 +141,10 @@ def run(
 
     check_not_in_worker("bench.run")
     plan_workers(workers, 1)  # a bad count fails before any work
-    if pair_timeout is not None and (isinstance(pair_timeout, bool) or not pair_timeout >= 0):
-        raise ConfigError(f"--pair-timeout {pair_timeout}: expected seconds > 0, or 0 for no limit")
+    # Both refused up front, alike: -1 would mean "no limit" while saying "at most -1 s", and NaN compares false.
+    for flag, seconds in (("--pair-timeout", pair_timeout), ("--lock-timeout", lock_timeout)):
+        if seconds is not None and (isinstance(seconds, bool) or not seconds >= 0):
+            raise ConfigError(f"{flag} {seconds}: expected seconds > 0, or 0 for no limit")
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
     check_ground_truth(pairs)

@@ -257,6 +257,30 @@ class TestOneBadPair:
         assert main(["run", "--dataset", str(spec), "--pair-timeout", "-1", "--out", str(tmp_path / "o")]) == 2
         assert capsys.readouterr().err == "error: --pair-timeout -1.0: expected seconds > 0, or 0 for no limit\n"
 
+    @pytest.mark.parametrize("value", ["-1", "nan"])
+    @pytest.mark.parametrize("held", [False, True])
+    def test_bad_lock_timeout_is_an_argument_error_as_the_pair_timeout_is(self, faulty, tmp_path, capsys, value,
+                                                                          held):
+        """Issue 39: --lock-timeout -1 meant "no limit" while printing "(at most -1 s)"; nan
+        was accepted when the folder was free and failed without naming the option when held."""
+        import contextlib
+
+        from bench.store import RunStore
+
+        _, spec = faulty
+        out = tmp_path / "o"
+        args = ["run", "--dataset", str(spec), "--workers", "0", "--quiet", "--out", str(out)]
+        holding = contextlib.nullcontext()
+        if held:  # the run folder held by another run of the same config
+            assert main(args) == 0
+            (run_dir,) = out.iterdir()
+            holding = RunStore(out, run_dir.name, {}, "").lock(wait=False)
+            capsys.readouterr()
+        with holding:
+            assert main([*args, "--lock-timeout", value]) == 2
+        assert capsys.readouterr().err == f"error: --lock-timeout {float(value)}: expected seconds > 0, or 0 for no limit\n"
+        assert held or not out.exists()
+
     def test_one_worker_is_a_worker_process(self, faulty, tmp_path):
         # --workers 1 once ran in the main process, so a plugin's segfault or os._exit ended
         # the whole run silently; 0 is the in-process (debugger) mode.
