@@ -127,7 +127,9 @@ def apply_transform(transform, img1: np.ndarray, img2: np.ndarray, name: str) ->
     else:
         gray1, gray2 = check_transform_output(transform.apply_uint8(img1, img2), img1, img2, name)
     for which, gray, rgb in ((1, gray1, img1), (2, gray2, img2)):
-        if gray.size and gray.min() == gray.max() and rgb.min() != rgb.max():
+        # Only a textured input (pixels that differ) blames the transform: a flat-coloured
+        # image (every pixel the same colour, its channels unequal) has a constant gray anyway.
+        if gray.size and gray.min() == gray.max() and (rgb != rgb.reshape(-1, rgb.shape[-1])[0]).any():
             warnings.warn(f"transform {name!r} turned image {which} into a constant gray {int(gray.flat[0])}: no "
                           "feature can be found in it (a degenerate transform or checkpoint?)", stacklevel=2)
     return gray1, gray2

@@ -325,6 +325,13 @@ class TestPluginExitsAndInterrupts:
         assert kept == ["p0", "p1"]  # the pairs before the interrupted one, and no error record for it
 
 
+class _Flattening:
+    """A transform whose integer path turns every image black."""
+
+    def apply_uint8(self, img1, img2):
+        return np.zeros(img1.shape[:2], np.uint8), np.zeros(img2.shape[:2], np.uint8)
+
+
 class TestTransformOutput:
     """Transform output is checked where it enters the harness, as a MatchResult is."""
 
@@ -354,6 +361,27 @@ class TestTransformOutput:
         assert warn["p2"] == ("transform 'faulty-t' turned image 2 into a constant gray 128: no feature can be found "
                               "in it (a degenerate transform or checkpoint?)")
         assert (warn.drop(index="p2") == "").all()
+
+    @pytest.mark.parametrize("transform", ["gray", "sumlog-fixed", "clahe"])
+    def test_a_flat_coloured_image_is_no_transforms_fault(self, transform):
+        """Issue 39: a flat-coloured input (one colour, its channels unequal) got the
+        warning that blames the transform; the README says it is for textured images."""
+        import warnings
+
+        from bench.pair_worker import apply_transform
+
+        flat = np.empty((32, 40, 3), np.uint8)
+        flat[:] = (200, 30, 90)
+        textured = textured_rgb(32, 40, seed=1)
+        t = bench.transform(transform)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # any warning fails the test
+            g1, g2 = apply_transform(t, textured, flat, transform)
+        assert g2.min() == g2.max() and g1.min() != g1.max()  # the flat image's gray is flat, as it should be
+        # a textured image turned flat still warns (test_constant_output_of_a_textured_image_is_a_warning end to end)
+        with pytest.warns(UserWarning, match=r"turned image 1 into a constant gray 0: no feature can be found in it \(a "
+                                             r"degenerate transform or checkpoint\?\)"):
+            apply_transform(_Flattening(), textured, flat, "flattening")
 
     def test_valid_outputs_pass_unchanged(self):
         import torch
