@@ -155,9 +155,10 @@ def configure_run(p: argparse.ArgumentParser) -> None:
                                             "the spec's condition pairs)")
     p.add_argument("--query-condition", help="routes: the query images' condition (with --map-condition)")
     p.add_argument("--query-offset", type=int, help="query frame = map frame + offset (routes; spec default 1)")
-    p.add_argument("--matcher-opt", action="append", default=[], metavar="KEY=VALUE",
+    # -M and -T as on `bench train` and `bench headroom`: the same short options on every command
+    p.add_argument("--matcher-opt", "-M", action="append", default=[], metavar="KEY=VALUE",
                    help="matcher option (repeatable); an unknown key lists the valid ones")
-    p.add_argument("--transform-opt", action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("--transform-opt", "-T", action="append", default=[], metavar="KEY=VALUE",
                    help="transform option (repeatable)")
     p.add_argument("--weights", help="checkpoint of a trainable transform")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")

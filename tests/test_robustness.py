@@ -1255,3 +1255,35 @@ class TestPoseGroundTruth:
         path.write_text(f"frame r1,1 r1,2\n0 {good}\n1 {good.replace('1.0', 'nan', 1)}\n")
         with pytest.raises(ConfigError, match=rf"{path}:3: the pose holds NaN or infinity"):
             read_extrinsics(path, with_camera=False)
+
+
+def test_bench_run_takes_the_short_option_flags_bench_train_takes(tmp_path, capsys):
+    """Issue 39: ``bench train -T KEY=VALUE`` worked, ``bench run -T`` was refused (rc 2, usage)."""
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    base = ["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet", "--workers", "0"]
+    assert main([*base, "--transform", "clahe", "-T", "tile_grid=0"]) == 2  # parsed as --transform-opt: its check
+    assert "error: transform 'clahe' option 'tile_grid': 0 is out of range" in capsys.readouterr().err
+    assert main([*base, "-M", "ratio=5"]) == 2
+    assert "error: matcher 'orb' option 'ratio': 5.0 is out of range" in capsys.readouterr().err
+    assert main([*base, "--transform", "clahe", "-T", "tile_grid=4", "-M", "max_features=300"]) == 0
+    (run_dir,) = (tmp_path / "out").iterdir()
+    config = (run_dir / "config.toml").read_text()
+    assert "tile_grid = 4" in config and "max_features = 300" in config
+
+
+def test_every_command_gives_an_option_flag_its_one_short_form():
+    """Wherever a command takes --matcher-opt or --transform-opt, it takes -M or -T for it,
+    and -M / -T never mean anything else."""
+    from bench.cli import _every_parser, build_parser
+
+    short = {"--matcher-opt": "-M", "--transform-opt": "-T"}
+    seen = 0
+    for parser in _every_parser(build_parser()):
+        for action in parser._actions:
+            for long, flag in short.items():
+                if long in action.option_strings:
+                    seen += 1
+                    assert flag in action.option_strings, f"{parser.prog} {long} has no {flag}"
+                elif flag in action.option_strings:
+                    raise AssertionError(f"{parser.prog} {flag} means {action.option_strings}, not {long}")
+    assert seen >= 5  # run (2), train (2), headroom (2), perf --differentiable's -M
