@@ -82,6 +82,44 @@ def available_memory() -> int | None:
         return None
 
 
+def main_reimport_problem() -> str | None:
+    """Why worker processes could not start from this process's main module, or None.
+
+    spawn and forkserver workers re-import the main module: by name (``python -m``), or
+    by the path in its ``__file__``; with neither (``python -c``, an interactive session,
+    a notebook kernel) there is nothing to re-import. A ``__file__`` that is no file on
+    disk (a script read from stdin, ``python - < script.py``: ``<stdin>``) would make
+    every worker fail while starting."""
+    main = sys.modules.get("__main__")
+    if main is None or getattr(main, "__spec__", None) is not None:
+        return None
+    path = getattr(main, "__file__", None)
+    if path is None or os.path.isfile(path):
+        return None
+    return f"worker processes re-import the main script, and {path} is not a file they can read (a script on stdin?)"
+
+
+_IN_PROCESS_NOTED = False
+
+
+def in_process_note() -> str:
+    """What :func:`plan_workers` and the local pools say when :func:`main_reimport_problem`
+    makes them run in this process."""
+    return f"{main_reimport_problem()}: running in this process, as --workers 0 (workers=0) would"
+
+
+def _workers_here(workers: int) -> int:
+    """``workers``, or 0 (in this process, said once on stderr) when worker processes
+    could not start from the main module (:func:`main_reimport_problem`)."""
+    global _IN_PROCESS_NOTED
+    if workers > 0 and main_reimport_problem():
+        if not _IN_PROCESS_NOTED:
+            print(f"[bench] warning: {in_process_note()}", file=sys.stderr)
+            _IN_PROCESS_NOTED = True
+        return 0
+    return workers
+
+
 def plan_workers(requested: int | None, items: int, bytes_per_worker: float | None = None,
                  available: int | None = None, advice: str = "") -> tuple[int, list[str]]:
     """``(workers, warnings)``: how many processes to start for ``items`` items.
@@ -113,6 +151,11 @@ def plan_workers(requested: int | None, items: int, bytes_per_worker: float | No
             elif max(1, workers) > fits:
                 notes.append(f"memory: {need}; using {fits} worker(s) instead of {max(1, workers)}. {advice}".rstrip())
                 workers = fits
+    if workers > 0 and main_reimport_problem():
+        global _IN_PROCESS_NOTED
+        notes.append(in_process_note())
+        _IN_PROCESS_NOTED = True  # said here: the pools that follow run in this process without repeating it
+        workers = 0
     return min(workers, max(1, items)) if workers else 0, notes
 
 
@@ -314,7 +357,7 @@ def parallel_imap(
     if backend is not None and workers is None:
         workers = backend.workers
     items = list(items)
-    workers = default_workers() if workers is None else int(workers)
+    workers = _workers_here(default_workers() if workers is None else int(workers))
     bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
     if affinity is not None:
         from bench.schedule import affinity_units
@@ -434,7 +477,7 @@ def start_workers(workers: int | None, initializer: Callable | None = None, init
         return backend.start(initializer, initargs, workers)
     if backend is not None and workers is None:
         workers = backend.workers
-    workers = default_workers() if workers is None else int(workers)
+    workers = _workers_here(default_workers() if workers is None else int(workers))
     if workers <= 0:
         return InProcessWorkers(initializer, initargs)
     return LocalWorkers(workers, initializer, initargs)

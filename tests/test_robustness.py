@@ -1287,3 +1287,31 @@ def test_every_command_gives_an_option_flag_its_one_short_form():
                 elif flag in action.option_strings:
                     raise AssertionError(f"{parser.prog} {flag} means {action.option_strings}, not {long}")
     assert seen >= 5  # run (2), train (2), headroom (2), perf --differentiable's -M
+
+
+class TestMainReimport:
+    """Which main modules worker processes can start from (issue 39: a script on stdin)."""
+
+    @pytest.mark.parametrize("attrs, problem", [
+        ({"__file__": "<stdin>"}, "and <stdin> is not a file they can read (a script on stdin?)"),
+        ({}, None),  # python -c, an interactive session, a notebook kernel
+        ({"__file__": __file__}, None),  # a script file
+        ({"__file__": "<stdin>", "__spec__": object()}, None),  # python -m: re-imported by name
+    ])
+    def test_problem(self, monkeypatch, attrs, problem):
+        import types
+
+        from bench.executor import main_reimport_problem, plan_workers
+
+        main_ = types.ModuleType("__main__")
+        main_.__spec__ = None
+        for k, v in attrs.items():
+            setattr(main_, k, v)
+        monkeypatch.setitem(__import__("sys").modules, "__main__", main_)
+        found = main_reimport_problem()
+        assert found is None if problem is None else found.endswith(problem)
+        workers, notes = plan_workers(2, 10)
+        if problem is None:
+            assert workers >= 1 and all("cores" in n for n in notes)
+        else:
+            assert workers == 0 and notes[-1].endswith("running in this process, as --workers 0 (workers=0) would")

@@ -163,3 +163,30 @@ def test_an_early_stop_of_the_pool_prints_one_error_line(tmp_path, fault, messag
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("error: ") and "stopped at the first failed pair (--fail-fast)" in lines[0]
     assert message in lines[0] and "Traceback" not in proc.stderr
+
+
+API_SCRIPT = """import bench
+df = bench.run("orb", "gray", {spec!r}, workers=2, out={out!r}, progress=False, verbose=False)
+print("pairs", len(df))
+"""
+
+
+@pytest.mark.parametrize("how", ["stdin", "stdin-guarded", "-c"])
+def test_the_python_api_from_a_script_that_cannot_be_reimported(tmp_path, how):
+    """Issue 39: from stdin (``python - < script.py``), guarded or not, every worker failed
+    to re-import ``<stdin>``, with two tracebacks ending in "worker processes died while
+    starting". Such a run goes on in this process and says so; ``-c`` keeps its workers."""
+    spec = write_pairs(tmp_path / "data", n=3, bad=-1)
+    code = API_SCRIPT.format(spec=str(spec), out=str(tmp_path / "out"))
+    if how == "stdin-guarded":
+        code = "def main():\n" + "".join(f"    {line}\n" for line in code.splitlines()) + \
+            'if __name__ == "__main__":\n    main()\n'
+    argv, stdin = ([sys.executable, "-c", code], None) if how == "-c" else ([sys.executable, "-"], code)
+    proc = subprocess.run(argv, input=stdin, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().endswith("pairs 3") and "Traceback" not in proc.stderr
+    note = "[bench] warning: worker processes re-import the main script, and <stdin> is not a file they can read"
+    if how == "-c":
+        assert "re-import" not in proc.stderr  # nothing to re-import: real worker processes
+    else:
+        assert proc.stderr.count(note) == 1 and "running in this process, as --workers 0" in proc.stderr
