@@ -140,7 +140,7 @@ class TestTraining:
     def test_a_diverged_epoch_stops_the_run_and_leaves_best_as_it_was(self, tmp_path, monkeypatch):
         """Issue 39: NaN weights were validated (0 inliers), saved to latest.pt and the run
         said "training done". Here the estimate turns NaN in epoch 2 (after 3 steps)."""
-        import bench.learn.es as es
+        from bench.learn import es
         from bench.learn.checkpoint import checkpoint_meta
         from bench.learn.loop import TrainingDiverged
         from bench.learn.trainer import train

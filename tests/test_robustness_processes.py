@@ -157,7 +157,7 @@ def test_an_early_stop_of_the_pool_prints_one_error_line(tmp_path, fault, messag
     proc = subprocess.run([sys.executable, "-m", "bench", "run", "--plugin", str(plugin), "--matcher", "faulty",
                            "--matcher-opt", f"fault={fault}", "--dataset", str(spec), "--workers", "2", "--quiet",
                            "--fail-fast", "--out", str(tmp_path / "out")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 1, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if not line.startswith("[bench] ")]  # the run's header line
     assert len(lines) == 1, proc.stderr
@@ -182,7 +182,7 @@ def test_the_python_api_from_a_script_that_cannot_be_reimported(tmp_path, how):
         code = "def main():\n" + "".join(f"    {line}\n" for line in code.splitlines()) + \
             'if __name__ == "__main__":\n    main()\n'
     argv, stdin = ([sys.executable, "-c", code], None) if how == "-c" else ([sys.executable, "-"], code)
-    proc = subprocess.run(argv, input=stdin, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(argv, input=stdin, cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().endswith("pairs 3") and "Traceback" not in proc.stderr
     note = "[bench] warning: worker processes re-import the main script, and <stdin> is not a file they can read"
