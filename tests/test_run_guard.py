@@ -18,21 +18,42 @@ from tests.conftest import ROOT
 from tests.test_portable_runs import write_pairs_dataset
 
 
-def test_script_without_main_guard_is_refused_not_deadlocked(tmp_path):
+def test_script_without_main_guard_runs_in_this_process_and_says_so(tmp_path):
+    """Issue 39: a script calling bench.run at its top level works; its workers would
+    re-run it, so the run goes on in this process, with one warning naming the script."""
     spec = write_pairs_dataset(tmp_path / "data")
     script = tmp_path / "unguarded.py"
     script.write_text(textwrap.dedent(f"""
         import bench
-        bench.run("orb", "gray", {str(spec)!r}, workers=1, out={str(tmp_path / "res")!r}, progress=False)
-        print("finished")
+        df = bench.run("orb", "gray", {str(spec)!r}, workers=2, out={str(tmp_path / "res")!r}, progress=False)
+        print("finished", len(df))
     """))
     t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=240, check=False,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    assert "finished" in proc.stdout and "Traceback" not in proc.stderr
+    note = f'{script} has no `if __name__ == "__main__":` guard, so each would run it again: running in this process'
+    assert proc.stderr.count(note) == 1, proc.stderr
+    assert time.monotonic() - t0 < 200
+
+
+def test_a_guard_that_a_top_level_call_escapes_is_still_refused_with_advice(tmp_path):
+    """A script with a guard that also calls bench.run above it: the workers' own check stops
+    the re-run with advice instead of nesting pools or waiting on the lock."""
+    spec = write_pairs_dataset(tmp_path / "data")
+    script = tmp_path / "half_guarded.py"
+    script.write_text(textwrap.dedent(f"""
+        import bench
+        bench.run("orb", "gray", {str(spec)!r}, workers=1, out={str(tmp_path / "res")!r}, progress=False)
+        if __name__ == "__main__":
+            print("finished")
+    """))
     proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=240, check=False,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode != 0 and "finished" not in proc.stdout
     assert 'Put the call under `if __name__ == "__main__":`' in proc.stderr
     assert str(script) in proc.stderr
-    assert time.monotonic() - t0 < 200
     # The same script with the guard runs.
     script.write_text(textwrap.dedent(f"""
         import bench
