@@ -133,8 +133,10 @@ def run(
     ``lock_timeout`` seconds (None or 0: no limit), then a :class:`ConfigError` says who holds it.
 
     Worker processes re-import the calling script: call this under
-    ``if __name__ == "__main__":`` (a call from a script's top level inside a starting
-    worker is refused with that advice instead of waiting on its parent's lock).
+    ``if __name__ == "__main__":``. A script with no such guard, or one they cannot
+    re-import (stdin), runs in this process, as ``workers=0``, with a warning; a call from
+    a script's top level inside a starting worker is refused with that advice instead of
+    waiting on its parent's lock.
     """
     from bench import report
     from bench.executor import check_not_in_worker, plan_workers
