@@ -133,16 +133,20 @@ def run(
     ``lock_timeout`` seconds (None or 0: no limit), then a :class:`ConfigError` says who holds it.
 
     Worker processes re-import the calling script: call this under
-    ``if __name__ == "__main__":`` (a call from a script's top level inside a starting
-    worker is refused with that advice instead of waiting on its parent's lock).
+    ``if __name__ == "__main__":``. A script with no such guard, or one they cannot
+    re-import (stdin), runs in this process, as ``workers=0``, with a warning; a call from
+    a script's top level inside a starting worker is refused with that advice instead of
+    waiting on its parent's lock.
     """
     from bench import report
     from bench.executor import check_not_in_worker, plan_workers
 
     check_not_in_worker("bench.run")
     plan_workers(workers, 1)  # a bad count fails before any work
-    if pair_timeout is not None and (isinstance(pair_timeout, bool) or not pair_timeout >= 0):
-        raise ConfigError(f"--pair-timeout {pair_timeout}: expected seconds > 0, or 0 for no limit")
+    # Both refused up front, alike: -1 would mean "no limit" while saying "at most -1 s", and NaN compares false.
+    for flag, seconds in (("--pair-timeout", pair_timeout), ("--lock-timeout", lock_timeout)):
+        if seconds is not None and (isinstance(seconds, bool) or not seconds >= 0):
+            raise ConfigError(f"{flag} {seconds}: expected seconds > 0, or 0 for no limit")
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
     check_ground_truth(pairs)

@@ -39,6 +39,7 @@ Robustness of the local pool:
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing as mp
 import os
 import queue
@@ -51,6 +52,7 @@ from collections.abc import Callable, Generator, Hashable, Iterable, Iterator, S
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, Protocol
 
 from bench.config import ConfigError
@@ -80,6 +82,72 @@ def available_memory() -> int | None:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return None
+
+
+def main_reimport_problem() -> str | None:
+    """Why worker processes could not start from this process's main module, or None.
+
+    spawn and forkserver workers re-import the main module: by name (``python -m``), or
+    by the path in its ``__file__``; with neither (``python -c``, an interactive session,
+    a notebook kernel) there is nothing to re-import. A ``__file__`` that is no file on
+    disk (a script read from stdin, ``python - < script.py``: ``<stdin>``) would make
+    every worker fail while starting, and a script without an ``if __name__ ==
+    "__main__":`` guard would run again in every worker."""
+    main = sys.modules.get("__main__")
+    if main is None or getattr(main, "__spec__", None) is not None:
+        return None
+    path = getattr(main, "__file__", None)
+    if path is None:
+        return None
+    if not os.path.isfile(path):
+        return f"worker processes re-import the main script, and {path} is not a file they can read (a script on stdin?)"
+    if not _has_main_guard(os.path.abspath(path)):
+        return (f"worker processes re-import the main script, and {path} has no `if __name__ == \"__main__\":` "
+                "guard, so each would run it again")
+    return None
+
+
+@functools.lru_cache(maxsize=8)
+def _has_main_guard(path: str) -> bool:
+    """Whether the script at ``path`` has a top-level ``if __name__ == "__main__":``; True
+    when it cannot be read or parsed (then the workers' own check, :func:`check_not_in_worker`,
+    still stops a re-run with advice)."""
+    import ast
+
+    try:
+        tree = ast.parse(Path(path).read_text(encoding="utf-8", errors="replace"))
+    except (OSError, SyntaxError, ValueError):
+        return True
+
+    def is_guard(test: ast.expr) -> bool:
+        if not isinstance(test, ast.Compare) or len(test.comparators) != 1:
+            return False
+        sides = [test.left, test.comparators[0]]
+        return (any(isinstance(n, ast.Name) and n.id == "__name__" for n in sides)
+                and any(isinstance(n, ast.Constant) and n.value == "__main__" for n in sides))
+
+    return any(isinstance(node, ast.If) and is_guard(node.test) for node in tree.body)
+
+
+_IN_PROCESS_NOTED = False
+
+
+def in_process_note() -> str:
+    """What :func:`plan_workers` and the local pools say when :func:`main_reimport_problem`
+    makes them run in this process."""
+    return f"{main_reimport_problem()}: running in this process, as --workers 0 (workers=0) would"
+
+
+def _workers_here(workers: int) -> int:
+    """``workers``, or 0 (in this process, said once on stderr) when worker processes
+    could not start from the main module (:func:`main_reimport_problem`)."""
+    global _IN_PROCESS_NOTED
+    if workers > 0 and main_reimport_problem():
+        if not _IN_PROCESS_NOTED:
+            print(f"[bench] warning: {in_process_note()}", file=sys.stderr)
+            _IN_PROCESS_NOTED = True
+        return 0
+    return workers
 
 
 def plan_workers(requested: int | None, items: int, bytes_per_worker: float | None = None,
@@ -113,6 +181,11 @@ def plan_workers(requested: int | None, items: int, bytes_per_worker: float | No
             elif max(1, workers) > fits:
                 notes.append(f"memory: {need}; using {fits} worker(s) instead of {max(1, workers)}. {advice}".rstrip())
                 workers = fits
+    if workers > 0 and main_reimport_problem():
+        global _IN_PROCESS_NOTED
+        notes.append(in_process_note())
+        _IN_PROCESS_NOTED = True  # said here: the pools that follow run in this process without repeating it
+        workers = 0
     return min(workers, max(1, items)) if workers else 0, notes
 
 
@@ -314,7 +387,7 @@ def parallel_imap(
     if backend is not None and workers is None:
         workers = backend.workers
     items = list(items)
-    workers = default_workers() if workers is None else int(workers)
+    workers = _workers_here(default_workers() if workers is None else int(workers))
     bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False, dynamic_ncols=True)
     if affinity is not None:
         from bench.schedule import affinity_units
@@ -410,11 +483,14 @@ class LocalWorkers:
         units = [[i] for i in range(len(items))] if units is None else units
         stream = _pool_stream(fn, items, units, self.size, self.initializer, self.initargs, on_crash, timeout,
                               self._kept)
-        if ordered:
-            yield from _in_order(stream)
-        else:
-            for _, result in stream:
-                yield result
+        try:
+            if ordered:
+                yield from _in_order(stream)
+            else:
+                for _, result in stream:
+                    yield result
+        finally:
+            stream.close()  # a consumer that stops early stops the workers now, not when collected
 
     def close(self) -> None:
         while self._kept:
@@ -431,7 +507,7 @@ def start_workers(workers: int | None, initializer: Callable | None = None, init
         return backend.start(initializer, initargs, workers)
     if backend is not None and workers is None:
         workers = backend.workers
-    workers = default_workers() if workers is None else int(workers)
+    workers = _workers_here(default_workers() if workers is None else int(workers))
     if workers <= 0:
         return InProcessWorkers(initializer, initargs)
     return LocalWorkers(workers, initializer, initargs)
@@ -508,6 +584,13 @@ def _pool_stream(fn, items, units, workers, initializer, initargs, on_crash, tim
                     if not pool.submit(fn, unit, items):
                         queue_.appendleft(unit)  # a kept pool whose worker died between two maps
                 yield from pool.poll(timeout)
+        except GeneratorExit:
+            # The consumer stopped taking results (--fail-fast, an error downstream): stop the
+            # workers and drop what they sent. A closed generator must not yield again (that
+            # printed "Exception ignored ... generator ignored GeneratorExit" before the error).
+            for _ in pool.close():
+                pass
+            raise
         except BaseException:
             yield from pool.close()  # what arrived before the interruption is handed over
             raise

@@ -257,6 +257,30 @@ class TestOneBadPair:
         assert main(["run", "--dataset", str(spec), "--pair-timeout", "-1", "--out", str(tmp_path / "o")]) == 2
         assert capsys.readouterr().err == "error: --pair-timeout -1.0: expected seconds > 0, or 0 for no limit\n"
 
+    @pytest.mark.parametrize("value", ["-1", "nan"])
+    @pytest.mark.parametrize("held", [False, True])
+    def test_bad_lock_timeout_is_an_argument_error_as_the_pair_timeout_is(self, faulty, tmp_path, capsys, value,
+                                                                          held):
+        """Issue 39: --lock-timeout -1 meant "no limit" while printing "(at most -1 s)"; nan
+        was accepted when the folder was free and failed without naming the option when held."""
+        import contextlib
+
+        from bench.store import RunStore
+
+        _, spec = faulty
+        out = tmp_path / "o"
+        args = ["run", "--dataset", str(spec), "--workers", "0", "--quiet", "--out", str(out)]
+        holding = contextlib.nullcontext()
+        if held:  # the run folder held by another run of the same config
+            assert main(args) == 0
+            (run_dir,) = out.iterdir()
+            holding = RunStore(out, run_dir.name, {}, "").lock(wait=False)
+            capsys.readouterr()
+        with holding:
+            assert main([*args, "--lock-timeout", value]) == 2
+        assert capsys.readouterr().err == f"error: --lock-timeout {float(value)}: expected seconds > 0, or 0 for no limit\n"
+        assert held or not out.exists()
+
     def test_one_worker_is_a_worker_process(self, faulty, tmp_path):
         # --workers 1 once ran in the main process, so a plugin's segfault or os._exit ended
         # the whole run silently; 0 is the in-process (debugger) mode.
@@ -301,6 +325,13 @@ class TestPluginExitsAndInterrupts:
         assert kept == ["p0", "p1"]  # the pairs before the interrupted one, and no error record for it
 
 
+class _Flattening:
+    """A transform whose integer path turns every image black."""
+
+    def apply_uint8(self, img1, img2):
+        return np.zeros(img1.shape[:2], np.uint8), np.zeros(img2.shape[:2], np.uint8)
+
+
 class TestTransformOutput:
     """Transform output is checked where it enters the harness, as a MatchResult is."""
 
@@ -331,6 +362,27 @@ class TestTransformOutput:
                               "in it (a degenerate transform or checkpoint?)")
         assert (warn.drop(index="p2") == "").all()
 
+    @pytest.mark.parametrize("transform", ["gray", "sumlog-fixed", "clahe"])
+    def test_a_flat_coloured_image_is_no_transforms_fault(self, transform):
+        """Issue 39: a flat-coloured input (one colour, its channels unequal) got the
+        warning that blames the transform; the README says it is for textured images."""
+        import warnings
+
+        from bench.pair_worker import apply_transform
+
+        flat = np.empty((32, 40, 3), np.uint8)
+        flat[:] = (200, 30, 90)
+        textured = textured_rgb(32, 40, seed=1)
+        t = bench.transform(transform)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # any warning fails the test
+            g1, g2 = apply_transform(t, textured, flat, transform)
+        assert g2.min() == g2.max() and g1.min() != g1.max()  # the flat image's gray is flat, as it should be
+        # a textured image turned flat still warns (test_constant_output_of_a_textured_image_is_a_warning end to end)
+        with pytest.warns(UserWarning, match=r"turned image 1 into a constant gray 0: no feature can be found in it \(a "
+                                             r"degenerate transform or checkpoint\?\)"):
+            apply_transform(_Flattening(), textured, flat, "flattening")
+
     def test_valid_outputs_pass_unchanged(self):
         import torch
 
@@ -360,6 +412,20 @@ class TestTableInput:
         assert main(["table", str(run_dir)]) == 0
         # one run: the row's 2 pairs, and nothing to compare, so nothing bold
         assert "| s0 / - | 2 | 32 (0) |" in capsys.readouterr().out
+
+    @pytest.mark.parametrize("value", ["", " ", ",", " , "])
+    def test_an_empty_metrics_selection_is_refused(self, run_dir, capsys, value):
+        """Issue 39: ``--metrics ''`` exited 0 and printed nothing."""
+        assert main(["table", str(run_dir), "--metrics", value]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err == (f"error: --metrics {value!r}: no table chosen; choose one or more of inliers, "
+                                     "verified, pose (comma-separated), or all\n")
+        assert main(["table", "no-such-run", "--metrics", ""]) == 2  # checked before any folder is read
+        assert "no table chosen" in capsys.readouterr().err
+        from bench.report import tables
+
+        with pytest.raises(ConfigError, match="--metrics: no table chosen"):
+            tables([], metrics=())
 
     def test_pairs_csv_cut_in_half_is_refused(self, run_dir, capsys):
         csv = run_dir / "pairs.csv"
@@ -715,6 +781,10 @@ class TestBrokenPlugins:
         ("import no_such_dependency_xyz\n", (r"ModuleNotFoundError: No module named 'no_such_dependency_xyz' "
                                              r"\(.*bad\.py, line 1\)")),
         ("import os\nos.no_such_function()\n", r"AttributeError: .*no_such_function.* \(.*bad\.py, line 2\)"),
+        # issue 39: SystemExit(7) at import exited 7 with no message
+        ("import sys\nsys.exit(7)\n", (r"SystemExit: 7: it exits while being imported \(sys\.exit\(\) or exit\(\) at "
+                                        r"module level\?\) \(.*bad\.py, line 2\)")),
+        ("raise SystemExit\n", r"SystemExit: None: it exits while being imported"),
         (("from bench.registry import register\nfrom bench.matching import Matcher\n"
          "@register('matcher', 'orb')\nclass Mine(Matcher):\n    description = 'x'\n"),
          (r"registers matcher 'orb', a name already taken by entry point matchers\.orb:ORB; give the plugin another "
@@ -747,6 +817,15 @@ class TestBrokenPlugins:
         err = capsys.readouterr().err
         assert err.startswith("error: plugin module 'half_plugin' cannot be loaded: ModuleNotFoundError: No module "
                               "named 'no_such_dependency_xyz'"), err
+
+    def test_module_that_exits_at_import(self, tmp_path, capsys, monkeypatch):
+        (tmp_path / "exiting_plugin.py").write_text("raise SystemExit(7)\n")
+        monkeypatch.syspath_prepend(str(tmp_path))
+        assert main(["list", "--plugin", "exiting_plugin"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: plugin module 'exiting_plugin' cannot be loaded: SystemExit: 7: it exits while "
+                              "being imported"), err
+        assert len(err.strip().splitlines()) == 1
 
     def test_builtin_module_imported_directly_keeps_its_name(self):
         from bench import registry
@@ -781,6 +860,29 @@ def test_toml_is_imported_in_one_place():
     users = [p.relative_to(root).as_posix() for d in ("bench", "matchers", "transforms") for p in (root / d).rglob("*.py")
              if "import tomllib" in p.read_text() or "import tomli" in p.read_text()]
     assert users == ["bench/config.py"]
+
+
+def test_tests_import_tomllib_only_where_python_has_it():
+    """Issue 39: ``make test`` failed on Python 3.10 (which the README supports): a test
+    imported ``tomllib`` (3.11+) unconditionally. Tests read TOML with
+    ``bench.config.loads_toml`` / ``load_toml``, or import tomllib under a version check or
+    a try."""
+    import ast
+
+    root = Path(__file__).resolve().parent
+    bare = []
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        guarded: set[int] = set()
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.If, ast.Try)):
+                guarded.update(id(n) for n in ast.walk(node) if n is not node)
+        for node in ast.walk(tree):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module] if isinstance(node, ast.ImportFrom) else [])
+            if "tomllib" in names and id(node) not in guarded:
+                bare.append(f"{path.relative_to(root.parent).as_posix()}:{node.lineno}")
+    assert bare == []
 
 
 class TestWorkers:
@@ -992,3 +1094,224 @@ class TestRunFolder:
         assert time.perf_counter() - t0 >= 0.5
         assert "waiting for it to finish, then reusing its records" in capsys.readouterr().err
         assert len((run_dir / "pairs.jsonl").read_text().splitlines()) == 4  # not computed twice
+
+
+# ----------------------------------------------------------------------------- issue 39
+
+
+class TestBooleansAreNotNumbers:
+    """``KEY=VALUE`` options: true/false is refused for a numeric option and a number for
+    a boolean one (``True == 1`` ran ``ratio=true`` as ratio 1.0, outside its range), and
+    every numeric value is checked, ranged or not."""
+
+    @pytest.mark.parametrize("opt, message", [
+        ("ratio=true", "matcher 'orb' option 'ratio': expected float, got true; true/false is not a number"),
+        ("max_features=true", "matcher 'orb' option 'max_features': expected int, got true"),
+        ("max_features=false", "matcher 'orb' option 'max_features': expected int, got false"),
+        ("cross_check=1", "matcher 'orb' option 'cross_check': expected true or false, got 1; a number is not a bool"),
+        ("cross_check=0.0", "matcher 'orb' option 'cross_check': expected true or false, got 0.0"),
+        ("ransac_method=true", "matcher 'orb' option 'ransac_method': expected a string, got true"),
+        ("ratio=nan", "matcher 'orb' option 'ratio': expected a finite number, got nan"),
+        ("max_features=inf", "matcher 'orb' option 'max_features': expected int, got inf"),
+    ])
+    def test_run_refuses_each_kind(self, tmp_path, capsys, opt, message):
+        spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+        assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet",
+                     "--matcher-opt", opt]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {message}"), err
+        assert len(err.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+    def test_python_api_and_toml_values_alike(self):
+        with pytest.raises(ConfigError, match="option 'ratio': expected float, got true"):
+            bench.matcher("orb", ratio=True)
+        with pytest.raises(ConfigError, match="option 'ratio': expected float, got true"):
+            bench.matcher("orb", ratio=np.bool_(True))
+        with pytest.raises(ConfigError, match="option 'cross_check': expected true or false, got '1'"):
+            bench.matcher("orb", cross_check="1")
+        with pytest.raises(ConfigError, match=r"option 'ratio': expected a finite number, got -inf"):
+            bench.matcher("kornia-sift", ratio=float("-inf"))  # no range declared: finite all the same
+        # what stays accepted
+        conf = bench.matcher("orb", ratio="0.5", cross_check="yes", max_features=500.0).conf
+        assert (conf["ratio"], conf["cross_check"], conf["max_features"]) == (0.5, True, 500)
+        assert type(conf["max_features"]) is int
+
+    def test_ranges_check_every_value(self):
+        from bench.config import Range, merge_conf
+
+        ranges = {"ratio": Range(0, 1, high_open=True), "unset": Range(0)}
+        with pytest.raises(ConfigError, match="option 'ratio': true is not a number; expected a number >= 0 and < 1"):
+            merge_conf({"ratio": None}, {"ratio": True}, "m", ranges)  # no default to coerce to
+        with pytest.raises(ConfigError, match="option 'ratio': 'x' is not a number"):
+            merge_conf({"ratio": None}, {"ratio": "x"}, "m", ranges)
+        assert merge_conf({"ratio": 0.8, "unset": None}, {}, "m", ranges) == {"ratio": 0.8, "unset": None}
+
+    @pytest.mark.parametrize("kind", ["matcher", "transform"])
+    def test_every_built_in_option(self, kind):
+        """Property over every built-in plugin's ``default_conf``: a boolean never passes
+        for a number nor a number for a boolean, NaN never for a number, and each default
+        passes its own checks."""
+        from bench import registry
+        from bench.config import merge_conf
+
+        checked = 0
+        for name in registry.names(kind):
+            cls = registry.get(kind, name)
+            if not cls.__module__.startswith(("matchers.", "transforms.")):
+                continue
+            ranges, choices = getattr(cls, "conf_ranges", {}), getattr(cls, "conf_choices", {})
+            assert merge_conf(cls.default_conf, dict(cls.default_conf), name, ranges, choices) == cls.default_conf
+            for key, default in cls.default_conf.items():
+                if isinstance(default, bool):
+                    bad = [1, 0, 1.0, "1"]
+                elif isinstance(default, (int, float)):
+                    bad = [True, False, float("nan"), float("inf")]
+                elif isinstance(default, str):
+                    bad = [True, 1]
+                else:
+                    continue
+                for value in bad:
+                    with pytest.raises(ConfigError, match=f"{name}.* option '{key}': "):
+                        merge_conf(cls.default_conf, {key: value}, f"{kind} {name!r}", ranges, choices)
+                    checked += 1
+        assert checked > (100 if kind == "matcher" else 40)
+
+
+def _pose_routes(root: Path, rows: list[str]) -> tuple[Path, Path]:
+    """A routes spec of one route, one condition and three frames with KITTI poses
+    (``rows``: the pose file's lines) and intrinsics; returns (spec, pose file)."""
+    d = root / "r" / "c"
+    d.mkdir(parents=True)
+    big = textured_rgb(64, 96, seed=5)
+    for k in range(3):
+        cv2.imwrite(str(d / f"{k:03d}.png"), big[:, 4 * k: 4 * k + 80])
+    (root / "r" / "intrinsics.txt").write_text("60 60 40 32 80 64\n")
+    poses = root / "r" / "poses.txt"
+    poses.write_text("\n".join(rows) + "\n")
+    spec = root / "p.toml"
+    spec.write_text('name = "p"\nkind = "routes"\nroot = "."\nroutes = ["r"]\nconditions = ["c"]\n[layout]\n'
+                    'image = "{route}/{condition}/{frame:03d}.png"\nposes = "{route}/poses.txt"\n'
+                    'poses_format = "kitti"\nintrinsics = "{route}/intrinsics.txt"\n[splits]\ntest = ["r"]\n'
+                    '[protocol]\ncondition_pairs = [["c", "c"]]\nquery_offset = 1\n')
+    return spec, poses
+
+
+def _kitti_row(R, t) -> str:
+    return " ".join(f"{v:.9g}" for v in np.c_[np.asarray(R, float), np.asarray(t, float)].ravel())
+
+
+class TestPoseGroundTruth:
+    """Issue 39: pose files were never checked. A NaN dropped a row's mean verified inliers
+    from 220.0 to 70.3; a rotation part that is not a rotation gave 79 and 86 instead of
+    211 and 215, and corrupted the pose AUC, with rc 0."""
+
+    GOOD = [_kitti_row(np.eye(3), [x, 0, 0]) for x in (0.0, 1.0, 2.0)]
+
+    def test_a_proper_file_gives_pose_ground_truth(self, tmp_path):
+        c, s = np.cos(0.1), np.sin(0.1)
+        yaw = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        rows = ["# frame poses", "", self.GOOD[0], _kitti_row(yaw, [1, 0, 0]), self.GOOD[2]]
+        spec, _ = _pose_routes(tmp_path / "d", rows)
+        pairs = bench.dataset(str(spec)).pairs()
+        assert len(pairs) == 2 and pairs[0].gt["type"] == "pose"
+        assert np.allclose(pairs[0].gt["T_wc2"], np.r_[np.c_[yaw, [1, 0, 0]], [[0, 0, 0, 1]]], atol=1e-8)
+
+    @pytest.mark.parametrize("line, row, message", [
+        (2, "1 0 0 0 0 1 0 0 0 0 1 nan",
+         "the pose holds NaN or infinity; expected finite numbers (12 numbers per row, a row-major 3x4"),
+        (3, _kitti_row(2 * np.eye(3), [1, 0, 0]),
+         "its rotation part is not orthonormal (R^T R differs from the identity by up to 3; at most 0.001)"),
+        (3, _kitti_row([[1, 0.2, 0], [0, 1, 0], [0, 0, 1]], [1, 0, 0]), "its rotation part is not orthonormal"),
+        (2, _kitti_row(np.diag([1.0, 1.0, -1.0]), [1, 0, 0]),
+         "its rotation part has determinant -1, a reflection; a rotation has determinant 1"),
+        (3, "1 0 0 0 0 1 0 0 0 0 1", "expected 12 numbers per row (kitti poses), got 11"),
+        (2, "1 0 0 0 0 1 0 x 0 0 1 0", "cannot parse poses: expected numbers, one frame per row"),
+    ])
+    def test_a_bad_row_fails_the_run_naming_file_and_line(self, tmp_path, capsys, line, row, message):
+        rows = ["# comment first: line numbers are the file's", *self.GOOD]
+        rows[line - 1] = row
+        spec, poses = _pose_routes(tmp_path / "d", rows)
+        assert main(["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet", "--workers", "0"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {poses}:{line}: {message}"), err
+        assert len(err.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+    def test_rounded_rotations_pass(self):
+        from bench.geometry import rotation_problem
+
+        c, s = np.cos(0.3), np.sin(0.3)
+        R = np.round([[c, -s, 0], [s, c, 0], [0, 0, 1]], 6)  # six decimals, as files are written
+        assert rotation_problem(R) is None
+        assert "not orthonormal" in rotation_problem(R * 1.01)
+
+    def test_vkitti_extrinsics_are_checked_too(self, tmp_path):
+        from bench.adapters.vkitti import read_extrinsics
+
+        path = tmp_path / "e.txt"
+        good = " ".join(map(str, np.eye(4).ravel()))
+        path.write_text(f"frame r1,1 r1,2\n0 {good}\n1 {' '.join(map(str, (np.eye(4) * 3).ravel()))}\n")
+        with pytest.raises(ConfigError, match=rf"{path}:3: its rotation part is not orthonormal"):
+            read_extrinsics(path, with_camera=False)
+        path.write_text(f"frame r1,1 r1,2\n0 {good}\n1 {good.replace('1.0', 'nan', 1)}\n")
+        with pytest.raises(ConfigError, match=rf"{path}:3: the pose holds NaN or infinity"):
+            read_extrinsics(path, with_camera=False)
+
+
+def test_bench_run_takes_the_short_option_flags_bench_train_takes(tmp_path, capsys):
+    """Issue 39: ``bench train -T KEY=VALUE`` worked, ``bench run -T`` was refused (rc 2, usage)."""
+    spec = write_pairs(tmp_path / "data", n=1, bad=-1)
+    base = ["run", "--dataset", str(spec), "--out", str(tmp_path / "out"), "--quiet", "--workers", "0"]
+    assert main([*base, "--transform", "clahe", "-T", "tile_grid=0"]) == 2  # parsed as --transform-opt: its check
+    assert "error: transform 'clahe' option 'tile_grid': 0 is out of range" in capsys.readouterr().err
+    assert main([*base, "-M", "ratio=5"]) == 2
+    assert "error: matcher 'orb' option 'ratio': 5.0 is out of range" in capsys.readouterr().err
+    assert main([*base, "--transform", "clahe", "-T", "tile_grid=4", "-M", "max_features=300"]) == 0
+    (run_dir,) = (tmp_path / "out").iterdir()
+    config = (run_dir / "config.toml").read_text()
+    assert "tile_grid = 4" in config and "max_features = 300" in config
+
+
+def test_every_command_gives_an_option_flag_its_one_short_form():
+    """Wherever a command takes --matcher-opt or --transform-opt, it takes -M or -T for it,
+    and -M / -T never mean anything else."""
+    from bench.cli import _every_parser, build_parser
+
+    short = {"--matcher-opt": "-M", "--transform-opt": "-T"}
+    seen = 0
+    for parser in _every_parser(build_parser()):
+        for action in parser._actions:
+            for long, flag in short.items():
+                if long in action.option_strings:
+                    seen += 1
+                    assert flag in action.option_strings, f"{parser.prog} {long} has no {flag}"
+                elif flag in action.option_strings:
+                    raise AssertionError(f"{parser.prog} {flag} means {action.option_strings}, not {long}")
+    assert seen >= 5  # run (2), train (2), headroom (2), perf --differentiable's -M
+
+
+class TestMainReimport:
+    """Which main modules worker processes can start from (issue 39: a script on stdin)."""
+
+    @pytest.mark.parametrize("attrs, problem", [
+        ({"__file__": "<stdin>"}, "and <stdin> is not a file they can read (a script on stdin?)"),
+        ({}, None),  # python -c, an interactive session, a notebook kernel
+        ({"__file__": __file__}, None),  # a script file
+        ({"__file__": "<stdin>", "__spec__": object()}, None),  # python -m: re-imported by name
+    ])
+    def test_problem(self, monkeypatch, attrs, problem):
+        import types
+
+        from bench.executor import main_reimport_problem, plan_workers
+
+        main_ = types.ModuleType("__main__")
+        main_.__spec__ = None
+        for k, v in attrs.items():
+            setattr(main_, k, v)
+        monkeypatch.setitem(__import__("sys").modules, "__main__", main_)
+        found = main_reimport_problem()
+        assert found is None if problem is None else found.endswith(problem)
+        workers, notes = plan_workers(2, 10)
+        if problem is None:
+            assert workers >= 1 and all("cores" in n for n in notes)
+        else:
+            assert workers == 0 and notes[-1].endswith("running in this process, as --workers 0 (workers=0) would")
