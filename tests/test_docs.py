@@ -52,7 +52,9 @@ MARKER = re.compile(r"<!--\s*doc-test:\s*(?P<mode>[\w-]+)\s*(?P<reason>.*?)\s*--
 #: Pages written by a generator, and the mode of their blocks: the results page's
 #: commands reproduce its tables from run folders that ``make results`` makes (hours of CPU).
 GENERATED = {"docs/results.md": ("needs-data", "run folders made by `make results` (bench/results_page.py)"),
-             "docs/learning.md": ("needs-data", "run folders made by bench/results_page.py from docs/learning.toml")}
+             "docs/learning.md": ("needs-data", "run folders made by bench/results_page.py from docs/learning.toml"),
+             "docs/results-learned.md": ("needs-data", ("run folders made by `make results-learned` "
+                                                        "(bench/results_page.py from docs/results-learned.toml)"))}
 #: Options whose value is a file or folder that must exist when a block is checked.
 PATH_OPTIONS = {"--config", "--data-root", "--weights", "--baseline"}
 #: Subcommands whose positional arguments are run or grid folders.

@@ -1295,18 +1295,21 @@ class TestMainReimport:
     @pytest.mark.parametrize("attrs, problem", [
         ({"__file__": "<stdin>"}, "and <stdin> is not a file they can read (a script on stdin?)"),
         ({}, None),  # python -c, an interactive session, a notebook kernel
-        ({"__file__": __file__}, None),  # a script file
+        ({"__file__": "guarded.py"}, None),  # a script file with a main guard
+        ({"__file__": "unguarded.py"}, "has no `if __name__ == \"__main__\":` guard, so each would run it again"),
         ({"__file__": "<stdin>", "__spec__": object()}, None),  # python -m: re-imported by name
     ])
-    def test_problem(self, monkeypatch, attrs, problem):
+    def test_problem(self, monkeypatch, tmp_path, attrs, problem):
         import types
 
         from bench.executor import main_reimport_problem, plan_workers
 
+        (tmp_path / "guarded.py").write_text('import bench\nif __name__ == "__main__":\n    bench.run()\n')
+        (tmp_path / "unguarded.py").write_text("import bench\nbench.run()\n")
         main_ = types.ModuleType("__main__")
         main_.__spec__ = None
         for k, v in attrs.items():
-            setattr(main_, k, v)
+            setattr(main_, k, str(tmp_path / v) if k == "__file__" and v.endswith(".py") else v)
         monkeypatch.setitem(__import__("sys").modules, "__main__", main_)
         found = main_reimport_problem()
         assert found is None if problem is None else found.endswith(problem)
