@@ -333,12 +333,18 @@ def _stop(pool: ProcessPoolExecutor, seen: dict | None = None) -> list[int | Non
     pool may already have dropped the dead one from its own table, and its exit code
     (the signal that killed it) is what the crash report names.
     """
-    procs = {**(seen or {}), **(getattr(pool, "_processes", None) or {})}.values()
-    procs = list(procs)
+    procs = list({**(seen or {}), **(getattr(pool, "_processes", None) or {})}.values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
+    # Signal by pid, and read exit codes only once the pool's manager thread has joined
+    # the processes: two threads polling one forkserver process race for its one status
+    # message, and the loser records exit code 255 (which then named the wrong cause).
     for p in procs:
-        if p.is_alive():
-            p.terminate()
+        if getattr(getattr(p, "_popen", None), "returncode", 0) is None:  # not known to be gone
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGTERM)
+    if manager is not None:
+        manager.join(10)
     for p in procs:
         p.join(5)
     return [p.exitcode for p in procs]
