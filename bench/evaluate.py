@@ -107,6 +107,22 @@ def resolve(
     return config, ds, pairs, job
 
 
+def _identify(config: dict, ds: Dataset, pairs: list[Pair], matcher: str, transform: str) -> tuple[str, str]:
+    """``(run id, config hash)`` of a resolved run; records the data's fingerprint and the
+    pairs' digest in ``config``, which the hash covers."""
+    config["dataset"]["fingerprint"] = data_fingerprint(ds, pairs)
+    config["protocol"]["pairs_digest"] = pairs_digest(ds, pairs)
+    config_hash = stable_hash(run_identity(config, ds))
+    return f"{ds.name}-{matcher}-{transform}-{config_hash}", config_hash
+
+
+def run_id(matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None, **kwargs: Any) -> str:
+    """The id (folder name) :func:`run` gives this run, computed without running it
+    (``kwargs`` as :func:`resolve` takes them)."""
+    config, ds, pairs, _ = resolve(matcher, transform, dataset, **kwargs)
+    return _identify(config, ds, pairs, matcher, transform)[0]
+
+
 def run(
     matcher: str = "orb", transform: str = "gray", dataset: str | Dataset | None = None, *, workers: int | None = None,
     out: str | Path = "results", progress: bool = True, verbose: bool = True, fail_fast: bool = False,
@@ -150,10 +166,7 @@ def run(
     config, ds, pairs, job = resolve(matcher, transform, dataset, **kwargs)
     ds.prepare(pairs)
     check_ground_truth(pairs)
-    config["dataset"]["fingerprint"] = data_fingerprint(ds, pairs)
-    config["protocol"]["pairs_digest"] = pairs_digest(ds, pairs)
-    config_hash = stable_hash(run_identity(config, ds))
-    run_id = f"{ds.name}-{matcher}-{transform}-{config_hash}"
+    run_id, config_hash = _identify(config, ds, pairs, matcher, transform)
     store = RunStore(Path(out), run_id, config, config_hash)
     with store.lock(wait=True, timeout=lock_timeout):
         store.open()

@@ -367,7 +367,7 @@ def grid_tables(runs: list[tuple[str, pd.DataFrame]], fmt: str, thresholds=DEFAU
 
 def write_report(folder: Path, cells: pd.DataFrame) -> None:
     """``report.md`` and ``report.tex`` of a grid folder from its ``cells.csv`` rows."""
-    from bench.report import column_labels, load_run
+    from bench.report import headed, load_run
 
     md = [f"# Grid {folder.name}\n", (f"{len(cells)} cells; run folders and timings in `cells.csv`, "
           "figures in `figures/`.\n")]
@@ -376,11 +376,14 @@ def write_report(folder: Path, cells: pd.DataFrame) -> None:
     for (dataset, matcher), sub in cells.groupby(["dataset", "matcher"], sort=False):
         loaded = [load_run(d) for d in sub["run_dir"]]
         # the grid's own label of a transform (one plugin twice, with other options) names its column
-        labels = column_labels([config for _, config, _ in loaded], list(sub["transform"]))
+        configs, names = [config for _, config, _ in loaded], list(sub["transform"])
+        labels, notes = headed(configs, names, "md")
         runs = [(label, pairs) for label, (_, _, pairs) in zip(labels, loaded)]
-        md += [f"## {dataset}, {matcher}\n", grid_tables(runs, "md")]
-        tex += [f"% {dataset}, {matcher}",
-                grid_tables(runs, "tex").replace("\\caption{", f"\\caption{{{_tex(dataset)}, {_tex(matcher)}: ")]
+        md += [f"## {dataset}, {matcher}\n", grid_tables(runs, "md") + (f"\n{notes}" if notes else "")]
+        labels, notes = headed(configs, names, "tex")
+        runs = [(label, pairs) for label, (_, _, pairs) in zip(labels, loaded)]
+        tex += [f"% {dataset}, {matcher}", notes
+                + grid_tables(runs, "tex").replace("\\caption{", f"\\caption{{{_tex(dataset)}, {_tex(matcher)}: ")]
     atomic_write(folder / "report.md", "\n".join(md))
     atomic_write(folder / "report.tex", "\n".join(tex))
 

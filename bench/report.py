@@ -35,7 +35,7 @@ import pandas as pd
 
 from bench.config import ConfigError, load_toml
 from bench.geometry import LOCALISED_DEG, POSE_AUC_THRESHOLDS, SAMPSON_THRESHOLD_PX
-from bench.metrics import DEFAULT_THRESHOLDS, dead_reckoning_table, pose_summary, summarize
+from bench.metrics import DEFAULT_THRESHOLDS, GT_THRESHOLD_PX, dead_reckoning_table, pose_summary, summarize
 
 KEYS = ["sequence", "conditions"]
 #: Mean inliers below this are what F-RANSAC finds among random matches of unrelated
@@ -140,24 +140,30 @@ def run_label(config: dict, name: str | None = None) -> str:
     A part the run's config does not record (weights of an older version) is left out;
     the rest (transform options, the checkpoint's digest) is in the run's ``config.toml``.
     """
+    base, suffix = label_parts(config, name)
+    return base + suffix
+
+
+def label_parts(config: dict, name: str | None = None) -> tuple[str, str]:
+    """:func:`run_label` in two: the transform's name (``sumlog-e+lc``) and what trained its
+    weights (``[kornia-dense-sift teacher,cpu]@viso2/synth``; ``""`` without weights)."""
     if name is None and (config["transform"].get("conf") or {}).get("local_contrast"):
         name = f"{config['transform']['name']}+lc"
     name = str(name or config["transform"]["name"])
     weights = config["transform"].get("weights")
     if not isinstance(weights, dict):  # missing: no weights (TOML has no None)
-        return name
+        return name, ""
     how = [str(weights[k]) for k in ("objective", "preset") if weights.get(k)]
     if weights.get("teacher") and weights.get("objective"):
         how[0] = f"{weights['teacher']} teacher"
     departures = weights.get("departures") or {}
     if departures and weights.get("preset"):
         how[-1] += ":" + ",".join(f"{k}={_option_text(v)}" for k, v in departures.items())
-    if how:
-        name += f"[{','.join(how)}]"
+    suffix = f"[{','.join(how)}]" if how else ""
     trained_for, trained_on = weights.get("trained_for"), weights.get("trained_on")
     if trained_for or trained_on:
-        name += f"@{trained_for or '?'}" + (f"/{trained_on}" if trained_on else "")
-    return name
+        suffix += f"@{trained_for or '?'}" + (f"/{trained_on}" if trained_on else "")
+    return name, suffix
 
 
 def column_labels(configs: list[dict], names: Sequence[str | None] | None = None) -> list[str]:
@@ -172,6 +178,80 @@ def column_labels(configs: list[dict], names: Sequence[str | None] | None = None
     out = [(f"{c['matcher']['name']}/" if many_matchers else "") + run_label(c, n)
            + (f" s{c.get('seed', 0)}" if many_seeds else "") for c, n in zip(configs, names)]
     return unique_labels(out)
+
+
+def transform_options(config: dict) -> dict:
+    """The options of a run's transform that differ from its registered defaults
+    (``local_contrast`` left out: the label says it as ``+lc``); ``{}`` when the
+    transform is not registered here."""
+    from bench import registry
+
+    conf = config["transform"].get("conf") or {}
+    try:
+        default = registry.get("transform", config["transform"]["name"]).default_conf
+    except (KeyError, LookupError, ConfigError):
+        return {}
+    return {k: v for k, v in conf.items() if k != "local_contrast" and k in default and default[k] != v}
+
+
+def short_labels(configs: list[dict], names: Sequence[str | None] | None = None) -> tuple[list[str], list[str]]:
+    """Short column heads for runs side by side, and the notes that give in full what they leave out.
+
+    A head is the transform's name (``sumlog-e+lc``; a grid's label), prefixed ``matcher/``
+    when the runs mix matchers and suffixed `` s<seed>`` when they mix seeds, as in
+    :func:`column_labels`. The learned columns' recipe (what :func:`label_parts` puts
+    after the name) is said once, in the first note, for the recipe most of them share;
+    a column that departs from it (another recipe, or transform options other than its
+    defaults where another column has the same name) gets a mark, `` (a)``, ``(b)``, and
+    a note of its own with its full :func:`run_label`. Heads are unique within a table."""
+    names = list(names) if names is not None else [None] * len(configs)
+    many_matchers = len({c["matcher"]["name"] for c in configs}) > 1
+    many_seeds = len({c.get("seed", 0) for c in configs}) > 1
+    parts = [label_parts(c, n) for c, n in zip(configs, names)]
+    options = [transform_options(c) for c in configs]
+    heads = [(f"{c['matcher']['name']}/" if many_matchers else "") + base
+             + (f" s{c.get('seed', 0)}" if many_seeds else "") for c, (base, _) in zip(configs, parts)]
+    recipes = [suffix for _, suffix in parts if suffix]
+    common = max(recipes, key=recipes.count) if recipes else None  # the first of the most frequent
+    repeated = {h for h in heads if heads.count(h) > 1}
+    first_plain: dict[str, int] = {}  # per repeated head: the column that keeps it unmarked
+    for i, (h, (_, suffix)) in enumerate(zip(heads, parts)):
+        if h in repeated and h not in first_plain and suffix == (common if suffix else "") and not options[i]:
+            first_plain[h] = i
+    for i, h in enumerate(heads):
+        if h in repeated and h not in first_plain:
+            first_plain[h] = i
+    notes, out, letter = [], [], 0
+    for i, (h, (base, suffix)) in enumerate(zip(heads, parts)):
+        departs = bool(suffix) and suffix != common
+        if departs or (h in repeated and first_plain[h] != i):
+            mark = f"({chr(ord('a') + letter)})"
+            letter += 1
+            opts = f", transform options {' '.join(f'{k}={_option_text(v)}' for k, v in options[i].items())}" \
+                if options[i] else ""
+            notes.append(f"{mark} `{run_label(configs[i], names[i])}`{opts}")
+            h = f"{h} {mark}"
+        out.append(h)
+    if common is not None:
+        notes.insert(0, f"Learned columns: trained as `{common}` (objective or teacher front end, preset, "
+                        "@ the front end its epoch was chosen for / the training dataset)"
+                        + (", unless marked" if len(notes) else ""))
+    return unique_labels(out), notes
+
+
+def headed(configs: list[dict], names: Sequence[str | None] | None = None, fmt: str = "md",
+           long_labels: bool = False) -> tuple[list[str], str]:
+    """Column heads of runs side by side, and the text to print under their tables: the
+    :func:`short_labels` and their notes, or with ``long_labels`` (and always in CSV,
+    which is read by programs) every :func:`column_labels` in full and no note."""
+    if long_labels or fmt == "csv":
+        return column_labels(configs, names), ""
+    heads, notes = short_labels(configs, names)
+    if not notes:
+        return heads, ""
+    if fmt == "tex":
+        return heads, "".join(f"% {n}\n" for n in notes)
+    return heads, "Columns: " + "; ".join(notes) + ".\n"
 
 
 def _option_text(value) -> str:
@@ -267,9 +347,12 @@ def _caption(fmt: str, number: str, text: str) -> str:
     return f"Table {number}: {text}" if _STYLE[fmt]["numbered"] else text[:1].upper() + text[1:]
 
 
-def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str, marked: pd.DataFrame | None = None) -> str:
+def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str, marked: pd.DataFrame | None = None,
+           raw: bool = False) -> str:
     """A table of strings as markdown or booktabs LaTeX: ``bold`` cells in bold,
     ``marked`` ones followed by the chance dagger; rows named ``sequence / conditions``.
+    ``raw``: the cells are already written in ``fmt`` (LaTeX: not escaped), as Table II's
+    packed cells with their bold parts.
 
     LaTeX goes through pandas' ``Styler.to_latex``, which escapes every label and cell
     (``_``, ``%``, ``#``, ``&``, ...); ``caption`` is used as it is, so it may hold
@@ -291,7 +374,8 @@ def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str, mark
     table.insert(0, "Test sequence", names)
     styles = pd.DataFrame(bold.to_numpy(), columns=flat_cols).replace({True: "textbf:--rwrap;", False: ""})
     styles.insert(0, "Test sequence", "")
-    st = table.style.hide(axis="index").format(escape="latex").format_index(escape="latex", axis=1)
+    st = table.style.hide(axis="index").format_index(escape="latex", axis=1)
+    st = st.format(escape="latex", subset=["Test sequence"] if raw else None)
     st = st.apply(lambda _: styles, axis=None)
     for i, j in zip(*marked.to_numpy().nonzero()):
         st = st.format(lambda s: f"{s}{_STYLE['tex']['dagger']}", escape="latex", subset=(table.index[i], flat_cols[j]))
@@ -401,8 +485,6 @@ def tables_csv(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOL
     return pd.DataFrame(rows, columns=columns)
 
 
-VERIFIED_TEXT = (f"inliers consistent with the true geometry (Sampson distance at most {SAMPSON_THRESHOLD_PX:g} px), "
-                 "mean (std)")
 GT_CAPTION = "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"
 POSE_CAPTION = (f"Relative pose from the inliers: AUC of the pose error (max of rotation and translation-direction "
                 f"error) up to {', '.join(f'{t:g}' for t in POSE_AUC_THRESHOLDS)} degrees, and the share of pairs "
@@ -423,25 +505,71 @@ def _count_tables(runs, fmt: str, thresholds, inlier_floor: float, count: str) -
     verified = count == "verified_inliers"
     style = _STYLE[fmt]
     number = "I (verified)" if verified else "I"
-    text = VERIFIED_TEXT if verified else "inlier feature matches, mean (std)"
-    text += "; pairs per row"
-    if inlier_floor > 0:
-        text += f"; {style['dagger']} below {inlier_floor:g} inliers, chance level (not localised)"
+    text = _verified_text(runs) if verified else "inlier feature matches, mean (std)"
     cells = _cells_one(means, stds)
     bold = _best(means, True, 0, eligible=means >= inlier_floor)
     marked = means < inlier_floor
-    cells.insert(0, "pairs", _pairs_column(pairs_n))
-    for mask in (bold, marked):
-        mask.insert(0, "pairs", False)
+    pairs = _pairs_column(pairs_n)
+    if len(set(pairs)) == 1:  # the same count on every row and column: said once
+        text += f" over {pairs[0]} pairs per row"
+    else:
+        text += "; pairs per row"
+        cells.insert(0, "pairs", pairs)
+        for mask in (bold, marked):
+            mask.insert(0, "pairs", False)
+    if inlier_floor > 0:
+        text += f"; {style['dagger']} below {inlier_floor:g} inliers, chance level (not localised)"
     out = [render(cells, bold, fmt, _caption(fmt, number, text), marked)]
     dr = table_two(runs, thresholds, count)
     if not dr.empty:
-        cells = dr.map(lambda v: "-" if pd.isna(v) else f"{v:.1f}")
-        what = "verified inliers" if verified else "inliers"
-        text = f"maximum distance on dead reckoning (m) at {style['geq']} N {what}"
-        out.append(render(cells, _best_per_group(dr, 1, larger_is_better=False), fmt,
-                          _caption(fmt, "II (verified)" if verified else "II", text)))
+        out.append(_table_two(dr, thresholds, fmt, "verified inliers" if verified else "inliers",
+                              "II (verified)" if verified else "II"))
     return out
+
+
+def _verified_text(runs: list[tuple[str, pd.DataFrame]]) -> str:
+    """Table I (verified)'s caption: the test each run's ground truth allows (routes: the
+    Sampson distance to the true fundamental matrix; homographies and correspondences:
+    :data:`bench.metrics.GT_THRESHOLD_PX`)."""
+    tests = []
+    if any("pose_error_deg" in pairs for _, pairs in runs):
+        tests.append(f"Sampson distance to the true fundamental matrix at most {SAMPSON_THRESHOLD_PX:g} px")
+    if any("verified_inliers" in pairs and "pose_error_deg" not in pairs for _, pairs in runs):
+        tests.append(f"within {GT_THRESHOLD_PX:g} px of the ground-truth homography, or of the epipolar lines of "
+                     "its correspondences")
+    return f"inliers consistent with the true geometry ({'; '.join(tests)}), mean (std)"
+
+
+def _table_two(dr: pd.DataFrame, thresholds, fmt: str, what: str, number: str) -> str:
+    """Table II with one cell per column, the distances at each threshold packed as
+    ``a / b / c`` (a row's best at a threshold in bold). Rows where every column drives
+    0.0 m at every threshold are named in the caption instead of shown."""
+    best = _best_per_group(dr, 1, larger_is_better=False)
+    zero = dr.notna().all(axis=1) & (dr == 0).all(axis=1)
+    labels = list(dict.fromkeys(dr.columns.get_level_values(1)))
+    strong = "**{}**" if fmt == "md" else r"\textbf{{{}}}"
+
+    def cell(idx, label) -> str:
+        values = []
+        for t in thresholds:
+            v = dr.loc[idx, (t, label)] if (t, label) in dr.columns else float("nan")
+            shown = "-" if pd.isna(v) else f"{v:.1f}"
+            values.append(strong.format(shown) if (t, label) in best.columns and best.loc[idx, (t, label)] else shown)
+        return " / ".join(values)
+
+    rows = dr.index[~zero.to_numpy()]
+    caption = (f"maximum distance on dead reckoning (m) at {_STYLE[fmt]['geq']} "
+               f"{' / '.join(str(t) for t in thresholds)} {what}")
+    if zero.any():
+        names = [" / ".join(map(str, idx)) for idx in dr.index[zero.to_numpy()]]
+        caption += ("; every row" if not len(rows) else "; " + ", ".join(names)) + \
+            ": 0.0 m at every threshold in every column"
+    caption = _caption(fmt, number, caption)
+    if not len(rows):
+        return caption + "\n" if fmt == "md" else "% " + caption + "\n"
+    cells = pd.DataFrame({label: [cell(idx, label) for idx in rows] for label in labels},
+                         index=pd.MultiIndex.from_tuples(list(rows)) if isinstance(rows[0], tuple) else rows)
+    return render(cells, cells.map(lambda _: False), fmt, caption, raw=True)
 
 
 def pose_table(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
@@ -488,9 +616,10 @@ def write_run_summaries(store, pairs: pd.DataFrame, config: dict) -> None:
     if not dr.empty:
         summary = summary.merge(dr, on=KEYS, how="left")
     store.write("summary.csv", summary.to_csv(index=False))
-    label = run_label(config)
+    (label,), _ = headed([config])
     runs = [(label, pairs)]
-    head = f"Run {store.run_id}: matcher {config['matcher']['name']}, transform {label}, dataset {config['dataset']['name']}\n\n"
+    head = (f"Run {store.run_id}: matcher {config['matcher']['name']}, transform {run_label(config)}, "
+            f"dataset {config['dataset']['name']}\n\n")
     metrics = available_metrics(pairs)
     md = tables(runs, "md", metrics=metrics)
     store.write("summary.md", head + md)
@@ -509,6 +638,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--thresholds", type=int, nargs="+", default=list(DEFAULT_THRESHOLDS),
                    help="Table II: inlier counts below which a query frame is on dead reckoning")
     p.add_argument("--output", help="write to this file instead of stdout")
+    p.add_argument("--long-labels", action="store_true",
+                   help="name every column by its full label (transform[how it was trained]@front end/dataset) "
+                        "instead of a short head and a note under the tables; CSV always has the full labels")
     p.add_argument("--inlier-floor", type=float, default=CHANCE_INLIERS,
                    help=f"Table I: mark means below this as chance level, never bold (default {CHANCE_INLIERS}; 0: off)")
     p.add_argument("--metrics", default="inliers", metavar="M[,M...]",
@@ -529,9 +661,10 @@ def main(args: argparse.Namespace) -> int:
     loaded = [load_run(r) for r in args.runs]
     for line in different_pairs_warnings(loaded, args.runs):
         print(f"warning: {line}", file=sys.stderr)
-    labels = column_labels([cfg for _, cfg, _ in loaded])
+    labels, notes = headed([cfg for _, cfg, _ in loaded], fmt=args.format, long_labels=args.long_labels)
     text = tables([(lab, pairs) for lab, (_, _, pairs) in zip(labels, loaded)], args.format, tuple(args.thresholds),
                   args.inlier_floor, metrics)
+    text += ("\n" + notes) if notes else ""
     if args.output:
         from bench.store import atomic_write
 

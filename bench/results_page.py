@@ -39,7 +39,12 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = ROOT / "docs" / "results.toml"
 DEFAULT_OUTPUT = ROOT / "docs" / "results.md"
 #: ``metrics``: which of :data:`bench.report.METRICS` the table shows (default: inliers only)
-TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper", "metrics"}
+#: ``label``: the table's name in the summary matrix (default ``matcher · dataset``)
+TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper", "metrics", "label"}
+#: Top-level fields of a page's config: ``readme_block`` names the generated block of
+#: README.md (``<!-- generated:NAME ... -->`` to ``<!-- /generated:NAME -->``) that gets
+#: the page's summary matrix.
+PAGE_FIELDS = {"title", "intro", "outro", "table", "readme_block"}
 
 
 #: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
@@ -365,6 +370,57 @@ def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
                   "Mean inliers relative to Gray (same pairs, same matcher)")
 
 
+#: The kinds of rows the summary matrix averages over (:func:`bench.datasets.condition_kind`).
+SUMMARY_KINDS = ("cross", "night")
+
+
+def summary_values(rows: pd.DataFrame) -> pd.DataFrame:
+    """The summary matrix's numbers from the Table I rows of every section (``rows``:
+    section, column, sequence, conditions, mean, pairs): per section, column and kind of
+    row (:data:`SUMMARY_KINDS`), the ratio of the column's inliers to Gray's summed over the
+    pairs of those rows (a ratio of means, so a row where Gray has 0 does not divide by
+    zero). Columns: section, column, kind, ratio."""
+    from bench.datasets import condition_kind
+
+    rows = rows.assign(kind=rows["conditions"].map(condition_kind), total=rows["mean"] * rows["pairs"])
+    rows = rows[rows["kind"].isin(SUMMARY_KINDS)]
+    gray = rows[rows["column"] == "gray"].set_index(["section", "sequence", "conditions"])["total"]
+    out = []
+    for (section, column, kind), sub in rows.groupby(["section", "column", "kind"], sort=False):
+        ref = gray.reindex(pd.MultiIndex.from_frame(sub[["section", "sequence", "conditions"]])).to_numpy()
+        ratio = sub["total"].sum() / ref.sum() if ref.sum() > 0 else float("nan")
+        out.append({"section": section, "column": column, "kind": kind, "ratio": ratio})
+    return pd.DataFrame(out, columns=["section", "column", "kind", "ratio"])
+
+
+def summary_matrix(rows: pd.DataFrame, sections: list[str]) -> str:
+    """The summary matrix as markdown: a row per transform column (Gray left out: 1 by
+    definition), a column per section (``sections``, in order), each cell the
+    :func:`summary_values` ratio on the cross-condition rows and on the night rows,
+    ``cross / night`` (``-`` where a section has no such rows or no such column)."""
+    values = summary_values(rows).set_index(["section", "column", "kind"])["ratio"]
+    columns = [c for c in dict.fromkeys(rows["column"]) if c != "gray"]
+
+    def cell(section: str, column: str) -> str:
+        shown = [f"{values[(section, column, k)]:.2f}" if (section, column, k) in values.index
+                 and pd.notna(values[(section, column, k)]) else "-" for k in SUMMARY_KINDS]
+        return " / ".join(shown) if any(v != "-" for v in shown) else "-"
+
+    lines = ["| Transform | " + " | ".join(sections) + " |", "|---|" + "---|" * len(sections)]
+    lines += [f"| {column} | " + " | ".join(cell(s, column) for s in sections) + " |" for column in columns]
+    return "\n".join(lines) + "\n"
+
+
+SUMMARY_CAPTION = (
+    "Inliers relative to Gray, by day across lightings / at night: for each front end and dataset (a "
+    "column) and transform (a row), the transform's inliers over Gray's on the same pairs, summed over "
+    "the cross-condition rows of its section (two lightings by day, e.g. morning-sunset) / over its night "
+    "rows (a dark side: clone-night, RobotCar day-night, HPatches lit-dark); same-condition rows and "
+    "distractors left out; `-`: no such rows or no such column. Above 1 the transform helps. A row's name "
+    "is the sections' column head: a learned `+lc` row was trained for each front end as its section "
+    "says, and (a), (b), (c) are the marked columns of the sections that have them.")
+
+
 def _start_key(recipe: Recipe) -> str:
     # everything but the rate and the epochs: what runs before the first step (the objective
     # and its data draw the random numbers the networks' initial weights come from)
@@ -395,25 +451,27 @@ def check_warm_start(trained: Trained, start: Trained) -> None:
             "history.json); give both recipes the same fields but lr and epochs, and train them with the same code")
 
 
-def _newest_run(results: Path, ds_name: str, table: dict, transform: str, weights: Path | None) -> Path | None:
-    """The newest finished run folder of one column (of ``weights``, for a learned one)."""
-    found = sorted(results.glob(f"{ds_name}-{table['matcher']}-{transform}-*"), key=lambda p: p.stat().st_mtime)
-    if weights is not None:
-        def of_weights(d: Path) -> bool:
-            if not (d / "config.toml").is_file():
-                return False
-            held = (load_toml(d / "config.toml").get("transform", {}).get("weights") or {}).get("path")
-            return bool(held) and Path(held).resolve() == weights.resolve()
+@dataclass
+class Section:
+    """One table's part of the page: its markdown, the seconds spent training for it, and
+    its numbers (``numbers``: :func:`bench.report.tables_csv` with the section's label, the
+    short column heads of the page and each column's full label)."""
 
-        found = [d for d in found if of_weights(d)]
-    return found[-1] if found else None
+    label: str
+    text: str
+    training_seconds: float
+    numbers: pd.DataFrame
 
 
-def build_table(table: dict, results: Path, workers: int | None, run_missing: bool) -> tuple[str, float]:
-    """The page's section for one table, and the seconds spent training for it."""
+def section_label(table: dict) -> str:
+    return str(table.get("label") or f"{table['matcher']} · {table['dataset']}")
+
+
+def build_table(table: dict, results: Path, workers: int | None, run_missing: bool) -> Section:
+    """The page's section for one table."""
     from bench.datasets import load_dataset
-    from bench.evaluate import run
-    from bench.report import column_labels, load_run, tables
+    from bench.evaluate import run, run_id
+    from bench.report import column_labels, headed, load_run, tables, tables_csv
 
     ds = load_dataset(table["dataset"])
     dirs: list[Path] = []
@@ -434,15 +492,18 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
                      weights=str(weights) if weights else None, transform_conf=dict(opts))
             dirs.append(Path(df.attrs["run_dir"]))
         else:
-            found = _newest_run(results, ds.name, table, name, weights)
-            if found is None:
-                raise ConfigError(f"no run folder for {run_command(table, name, opts, weights)} under {results}; "
-                                  "run without --no-run to create it")
+            found = results / run_id(table["matcher"], name, ds, no_train=True, weights=str(weights) if weights else None,
+                                     transform_conf=dict(opts))
+            if not (found / "pairs.csv").is_file():
+                raise ConfigError(f"no finished run folder {found} for {run_command(table, name, opts, weights)} (with "
+                                  "this code and data); run without --no-run to create it")
             dirs.append(found)
         if learned:
             learned_at.append(len(dirs) - 1)
     loaded = [load_run(d) for d in dirs]
-    labels = column_labels([c for _, c, _ in loaded])
+    configs = [c for _, c, _ in loaded]
+    labels, notes = headed(configs)
+    full = column_labels(configs)
     runs = [(label, pairs) for label, (_, _, pairs) in zip(labels, loaded)]
     commits, reused, total = [], 0, 0
     for d in dirs:
@@ -452,11 +513,14 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
         reused += int(prov.get("pairs_reused", 0))
         total += int(prov.get("pairs_reused", 0)) + int(prov.get("pairs_evaluated", 0))
     cmd_table = "python -m bench table " + " ".join(shlex.quote(str(d.relative_to(results.parent)) if d.is_relative_to(results.parent) else str(d)) for d in dirs)
+    label = section_label(table)
     parts = [f"## {table['heading']}\n"]
     if table.get("text"):
         parts.append(table["text"].strip() + "\n")
-    parts.append(tables(runs, "md", metrics=table["metrics"]))
     parts.append(ratios_to_gray(runs))
+    parts.append(tables(runs, "md", metrics=table["metrics"]))
+    if notes:
+        parts.append(notes)
     started = warm_starts(table["columns"])
     learned_of = {column: t for t, column in zip(trained, learned_at)}
     for i, j in started.items():
@@ -465,17 +529,53 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
         parts.append(ratios(runs, {labels[i]: labels[j] for i, j in started.items()},
                             "Mean inliers relative to the warm start (the column of the same transform and "
                             "options at epoch 0, `epochs = 0`): what training added"))
-    if trained:
-        parts.append("How the learned columns were trained (the evaluation pairs and protocol are the other "
-                     "columns'):\n\n" + "\n".join(training_record(t, table["matcher"], labels[i]) for t, i in zip(trained, learned_at)) + "\n")
     if table.get("paper"):
         parts.append("The paper's figures for comparison (Clement et al., RA-L 2020):\n\n" + table["paper"].strip() + "\n")
+    details = []
+    if trained:
+        details.append("How the learned columns were trained (the evaluation pairs and protocol are the other "
+                       "columns'):\n\n" + "\n".join(training_record(t, table["matcher"], full[i])
+                                                     for t, i in zip(trained, learned_at)) + "\n")
     # A run folder is keyed by its config, not by the code: pairs reused from an earlier
     # run were computed by whatever commit wrote them, so say how many there are.
     reuse = f"; {reused} of {total} pairs reused from earlier runs of the same configs" if reused else ""
-    parts.append("Produced by (runs at commit " + ", ".join(sorted(set(commits))) + reuse + "):\n\n```bash\n"
-                 + "\n".join(commands) + "\n" + cmd_table + "\n```\n")
-    return "\n".join(parts), sum(t.seconds_now for t in trained)
+    details.append("Produced by (runs at commit " + ", ".join(sorted(set(commits))) + reuse + "):\n\n```bash\n"
+                   + "\n".join(commands) + "\n" + cmd_table + "\n```\n")
+    summary = "How the columns were made: training records and commands" if trained else "Commands"
+    parts.append(f"<details><summary>{summary}</summary>\n\n" + "\n".join(details) + "\n</details>\n")
+    numbers = tables_csv(runs, metrics=table["metrics"])
+    numbers.insert(0, "section", label)
+    numbers["label"] = numbers["column"].map(dict(zip(labels, full)))
+    return Section(label, "\n".join(parts), sum(t.seconds_now for t in trained), numbers)
+
+
+def summary_rows(numbers: pd.DataFrame) -> pd.DataFrame:
+    """The Table I means and pair counts of :attr:`Section.numbers` (one or many sections),
+    as :func:`summary_values` takes them."""
+    one = numbers[(numbers["table"] == "I") & numbers["figure"].isin(["mean", "pairs"])]
+    wide = one.pivot_table(index=["section", "column", "sequence", "conditions"], columns="figure", values="value",
+                           sort=False).reset_index()
+    return wide.rename_axis(None, axis=1)
+
+
+def readme_block(readme: str, name: str, body: str) -> str:
+    """``readme`` with the generated block ``name`` replaced by ``body``."""
+    import re
+
+    pattern = re.compile(rf"(<!-- generated:{re.escape(name)}\b[^>]*-->\n)(.*?)(<!-- /generated:{re.escape(name)} -->)",
+                         re.DOTALL)
+    if not pattern.search(readme):
+        raise ConfigError(f"README.md has no generated block {name!r}: add the lines "
+                          f"`<!-- generated:{name} (bench/results_page.py; do not edit) -->` and "
+                          f"`<!-- /generated:{name} -->` where it goes")
+    return pattern.sub(lambda m: m.group(1) + body + m.group(3), readme, count=1)
+
+
+def headline(sections: list[Section], page: str) -> str:
+    """The summary matrix for README.md: the matrix, its caption, and where it comes from."""
+    rows = summary_rows(pd.concat([s.numbers for s in sections]))
+    return (summary_matrix(rows, [s.label for s in sections]) + "\n" + SUMMARY_CAPTION
+            + f" From [{page}]({page}), generated from run folders by its build; details per section there.\n")
 
 
 def _shown(path: Path) -> str:
@@ -491,20 +591,24 @@ def page_command(config_path: Path, output: Path) -> str:
 
 
 def build_page(config_path: Path, results: Path, workers: int | None, run_missing: bool,
-               command: str = "make results") -> str:
+               command: str = "make results") -> tuple[str, list[Section]]:
     """The page of the tables of ``config_path`` (its ``title``, default "Results"), which
-    says that ``command`` (:func:`page_command`) generated it."""
+    says that ``command`` (:func:`page_command`) generated it, and its sections. The page
+    opens with the summary matrix (:func:`summary_matrix`) of every section."""
     t0 = time.monotonic()
     config = load_toml(config_path)
+    unknown = set(config) - PAGE_FIELDS
+    if unknown:
+        raise ConfigError(f"{config_path}: unknown fields {sorted(unknown)}; allowed: {sorted(PAGE_FIELDS)}")
     tables = _tables(config, config_path)
     git = git_state()
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    built = [build_table(t, results, workers, run_missing) for t in tables]
-    body = [text for text, _ in built]
-    training = sum(seconds for _, seconds in built)
+    sections = [build_table(t, results, workers, run_missing) for t in tables]
+    training = sum(s.training_seconds for s in sections)
     took = time.monotonic() - t0
     source = _shown(config_path)
     generator = f"`{command}`" + (" (python -m bench.results_page)" if command == "make results" else "")
+    rows = summary_rows(pd.concat([s.numbers for s in sections]))
     head = [
         f"# {config.get('title', 'Results')}",
         "",
@@ -519,11 +623,27 @@ def build_page(config_path: Path, results: Path, workers: int | None, run_missin
          + (" (--no-run: existing run folders and checkpoints read, nothing run)." if not run_missing else
             " (finished runs and checkpoints are reused, so a rebuild takes less than a first build).")),
         "",
+        "## Summary",
+        "",
+        summary_matrix(rows, [s.label for s in sections]),
+        SUMMARY_CAPTION + " The numbers of every table are in the CSV beside this page.",
+        "",
+        "Sections: " + ", ".join(f"[{s.label}](#{_anchor(t['heading'])})" for s, t in zip(sections, tables)) + ".",
+        "",
     ]
     if config.get("intro"):
-        head += [config["intro"].strip(), ""]
+        head += ["## About these tables", "", config["intro"].strip(), ""]
     tail = [config["outro"].strip() + "\n"] if config.get("outro") else []
-    return "\n".join(head) + "\n" + "\n".join(body) + ("\n" + "\n".join(tail) if tail else "")
+    body = [s.text for s in sections]
+    return "\n".join(head) + "\n" + "\n".join(body) + ("\n" + "\n".join(tail) if tail else ""), sections
+
+
+def _anchor(heading: str) -> str:
+    """GitHub's anchor of a markdown heading."""
+    import re
+
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -534,15 +654,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--no-run", action="store_true",
                    help="only read existing run folders (newest per column) and finished checkpoints; train nothing")
+    p.add_argument("--readme", type=Path, default=ROOT / "README.md",
+                   help="README whose generated block the config's readme_block names (default README.md)")
     args = p.parse_args(argv)
     try:
-        text = build_page(args.config, args.results.resolve(), args.workers, not args.no_run,
-                          page_command(args.config, args.output))
+        text, sections = build_page(args.config, args.results.resolve(), args.workers, not args.no_run,
+                                    page_command(args.config, args.output))
+        block = load_toml(args.config).get("readme_block")
+        readme = (readme_block(args.readme.read_text(), block, headline(sections, _shown(args.output)))
+                  if block else None)
     except (ConfigError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     atomic_write(args.output, text)
-    print(f"wrote {args.output}", file=sys.stderr)
+    atomic_write(args.output.with_suffix(".csv"),
+                 pd.concat([s.numbers for s in sections]).to_csv(index=False, float_format="%.6g"))
+    if readme is not None:
+        atomic_write(args.readme, readme)
+    print(f"wrote {args.output} and {args.output.with_suffix('.csv')}" + (f", {args.readme}" if readme else ""),
+          file=sys.stderr)
     return 0
 
 

@@ -164,8 +164,8 @@ class TestRunGrid:
             assert (Path(d) / "summary.csv").is_file()
         md = (folder / "report.md").read_text()
         # the learned column says what trained it, as bench table's does
-        assert "| Test sequence | pairs | gray | clahe | sumlog[proxy,quick]@orb/tiny |" in md
-        assert "| r1 / day-day | 5 |" in md
+        assert "| Test sequence | gray | clahe | sumlog |" in md and "over 5 pairs per row" in md
+        assert "Learned columns: trained as `[proxy,quick]@orb/tiny`" in md
         gray = pd.read_csv(Path(cells.loc[0, "run_dir"]) / "pairs.csv")
         dd = gray.loc[gray["conditions"] == "day-day", "inliers"]
         assert f"{dd.mean():.0f} ({dd.std(ddof=0):.0f})" in md
@@ -207,7 +207,7 @@ class TestRunGrid:
                    "--no-figures"])
         assert rc == 0
         text = capsys.readouterr().out
-        assert "## tiny, orb" in text and "| pairs | gray | equalize |" in text
+        assert "## tiny, orb" in text and "| Test sequence | gray | equalize |" in text
         (folder,) = (tmp_path / "r").glob("grid-*")
         assert len(pd.read_csv(folder / "cells.csv")) == 2 and not (folder / "figures").exists()
 
@@ -332,7 +332,7 @@ def test_bench_table_and_bench_grid_print_the_same_tables(tmp_path, capsys):
             grid = grid.replace("\\caption{digits, level-count: ", "\\caption{")
         assert printed.strip() and printed in grid, (printed, grid)
     tex = (folder / "report.tex").read_text()
-    assert "Maximum distance on dead reckoning (m) at $\\geq$ N inliers" in tex and ">=" not in tex
+    assert "Maximum distance on dead reckoning (m) at $\\geq$ 10 / 20 / 30 inliers" in tex and ">=" not in tex
     assert "Table I" not in tex
     md = (folder / "report.md").read_text()
     assert "| 0001 / day-day | 5 | **55 (7)** | " in md  # levels 45..65 as inliers: mean 55, std 7.1

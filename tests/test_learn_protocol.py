@@ -87,13 +87,17 @@ class TestCheckpointsAreAuthoritative:
         want = "sumlog[direct,quick:epochs=2]@orb/synth"
         capsys.readouterr()
         assert main(["table", learned, gray]) == 0
+        short = capsys.readouterr().out  # a short head, and what trained it said once under the tables
+        assert "| sumlog | gray |" in short and "Learned columns: trained as `[direct,quick:epochs=2]@orb/synth`" in short
+        assert main(["table", learned, gray, "--long-labels"]) == 0
         assert f"| {want} | gray |" in capsys.readouterr().out
         assert f"transform {want}, dataset" in (Path(learned) / "summary.md").read_text()
         assert [r.label for r in load_runs([learned, gray])] == [want, "gray"]
         cells = pd.DataFrame({"dataset": ["d"] * 2, "matcher": ["test-orb-tiny"] * 2, "transform": ["mine", "gray"],
                               "seed": [0, 0], "run_dir": [learned, gray]})
         write_report(tmp_path, cells)  # a grid's own label names the transform
-        assert "| mine[direct,quick:epochs=2]@orb/synth | gray |" in (tmp_path / "report.md").read_text()
+        report = (tmp_path / "report.md").read_text()
+        assert "| mine | gray |" in report and "trained as `[direct,quick:epochs=2]@orb/synth`" in report
 
     def test_no_train_refuses_when_none_exists(self, tmp_path):
         spec = write_routes(tmp_path / "d")

@@ -83,7 +83,7 @@ class TestResultsPage:
         (tmp_path / "c.toml").write_text(CONFIG)
         base = ["--config", str(tmp_path / "c.toml"), "--output", str(tmp_path / "p.md"), "--results", str(tmp_path)]
         assert results_page.main([*base, "--no-run"]) == 2
-        assert "no run folder for python -m bench run --dataset robotcar-pairs" in capsys.readouterr().err
+        assert "no finished run folder" in capsys.readouterr().err
         (tmp_path / "c.toml").write_text(CONFIG.replace('["gray", "clahe"]', '["clahe"]'))
         assert results_page.main(base) == 2
         assert "must include 'gray'" in capsys.readouterr().err
@@ -207,16 +207,19 @@ class TestLearnedColumns:
             means[t] = pd.read_csv(run_dir / "pairs.csv").groupby("conditions")["inliers"].mean()
         assert means["gray"]["clone-overcast"] > 15  # numbers a wrong column would not reproduce
         text = learned_page["first"]
-        row = next(ln for ln in text.splitlines() if ln.startswith("| route1 / clone-overcast | 3 |"))
-        assert row.split("|")[4].strip().strip("*").split(" ")[0] == f"{means['sumlog-e']['clone-overcast']:.0f}"
+        table_one = text[text.index("Table I: inlier feature matches, mean (std) over 3 pairs per row"):]
+        row = next(ln for ln in table_one.splitlines() if ln.startswith("| route1 / clone-overcast |"))
+        assert row.split("|")[3].strip().strip("*").split(" ")[0] == f"{means['sumlog-e']['clone-overcast']:.0f}"
         ratio = next(ln for ln in text.splitlines() if ln.startswith("| route1 / clone-overcast |") and ln.endswith("x |"))
         want = means["sumlog-e"]["clone-overcast"] / means["gray"]["clone-overcast"]
         assert ratio.split("|")[2].strip() == f"{want:.2f}x"
 
     def test_the_page_labels_the_column_with_what_ran_and_records_its_training(self, learned_page):
         text = learned_page["first"]
-        header = next(ln for ln in text.splitlines() if ln.startswith("| Test sequence"))
-        assert f"| {LABEL} |" in header and "| gray |" in header
+        table_one = text[text.index("Table I:"):]
+        header = next(ln for ln in table_one.splitlines() if ln.startswith("| Test sequence"))
+        assert header == "| Test sequence | gray | sumlog-e+lc |"  # a short head, the recipe said once below
+        assert f"Learned columns: trained as `{LABEL[len('sumlog-e+lc'):]}`" in text
         record = next(ln for ln in text.splitlines() if ln.startswith(f"- `{LABEL}`"))
         assert "objective direct through teacher kornia-dense-sift (max_features=300)" in record
         assert "best epoch on orb's real inliers of the validation pairs" in record and "preset cpu" in record
@@ -584,3 +587,31 @@ def test_a_tables_metrics_add_the_verified_tables_and_are_checked(tmp_path, caps
     for bad in ('metrics = ["verified"]', 'metrics = ["inliers", "speed"]', 'metrics = "pose"'):
         rc, text, err = build(bad)
         assert rc == 2 and "table[0] field 'metrics'" in err and text == "", err
+
+
+class TestSummary:
+    """The summary matrix that opens the page and the README's headline block."""
+
+    ROWS = pd.DataFrame({
+        "section": ["s"] * 8,
+        "column": ["gray", "clahe"] * 4,
+        "sequence": ["r"] * 8,
+        "conditions": ["a-a", "a-a", "a-b", "a-b", "a-c", "a-c", "a-night", "a-night"],
+        "mean": [100, 300, 10, 30, 40, 40, 0, 5],
+        "pairs": [2, 2, 2, 2, 1, 1, 3, 3]})
+
+    def test_ratios_of_summed_inliers_per_kind(self):
+        values = results_page.summary_values(self.ROWS).set_index(["column", "kind"])["ratio"]
+        # cross: (30*2 + 40*1) / (10*2 + 40*1) = 100 / 60; the same-condition row a-a is left out
+        assert values[("clahe", "cross")] == pytest.approx(100 / 60) and values[("gray", "cross")] == 1.0
+        # night: Gray's 0 inliers give no ratio rather than a division by zero
+        assert pd.isna(values[("clahe", "night")])
+        md = results_page.summary_matrix(self.ROWS, ["s"])
+        assert md.splitlines() == ["| Transform | s |", "|---|---|", "| clahe | 1.67 / - |"]
+
+    def test_readme_block_is_replaced_between_its_markers_only(self):
+        readme = "intro\n<!-- generated:headline (x) -->\nold 1.00\n<!-- /generated:headline -->\nrest 2.00\n"
+        out = results_page.readme_block(readme, "headline", "new\n")
+        assert out == "intro\n<!-- generated:headline (x) -->\nnew\n<!-- /generated:headline -->\nrest 2.00\n"
+        with pytest.raises(ConfigError, match="no generated block 'other'"):
+            results_page.readme_block(readme, "other", "new\n")

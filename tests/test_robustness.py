@@ -411,7 +411,8 @@ class TestTableInput:
     def test_a_whole_run_gives_a_table(self, run_dir, capsys):
         assert main(["table", str(run_dir)]) == 0
         # one run: the row's 2 pairs, and nothing to compare, so nothing bold
-        assert "| s0 / - | 2 | 32 (0) |" in capsys.readouterr().out
+        out = capsys.readouterr().out
+        assert "over 2 pairs per row" in out and "| s0 / - | 32 (0) |" in out
 
     @pytest.mark.parametrize("value", ["", " ", ",", " , "])
     def test_an_empty_metrics_selection_is_refused(self, run_dir, capsys, value):
@@ -511,7 +512,7 @@ class TestEveryPairFailed:
         capsys.readouterr()
         assert main(["table", str(run_dir)]) == 0
         out = capsys.readouterr().out
-        assert "| s0 / - | 0 | - |" in out and "faulty-t: 4 failed pair(s) left out of these numbers" in out
+        assert "over 0 pairs per row" in out and "| s0 / - | - |" in out and "faulty-t: 4 failed pair(s) left out of these numbers" in out
 
 
 class TestCheckMatchResult:
@@ -651,13 +652,13 @@ class TestChanceLevel:
         from bench.report import tables
 
         md = tables(self.runs(), "md")
-        assert "| night / a-b | 2 | 8 (0)† | 10 (0)† |" in md  # both at chance level: marked, none bold
-        assert "| day / a-b | 2 | **40 (0)** | 30 (0) |" in md
+        assert "| night / a-b | 8 (0)† | 10 (0)† |" in md  # both at chance level: marked, none bold
+        assert "| day / a-b | **40 (0)** | 30 (0) |" in md
         assert "† below 15 inliers, chance level" in md
         tex = tables(self.runs(), "tex")
-        assert r"night / a-b & 2 & 8 (0)$\dag$ & 10 (0)$\dag$ \\" in tex
+        assert r"night / a-b & 8 (0)$\dag$ & 10 (0)$\dag$ \\" in tex
         off = tables(self.runs(), "md", inlier_floor=0)
-        assert "| night / a-b | 2 | 8 (0) | **10 (0)** |" in off
+        assert "| night / a-b | 8 (0) | **10 (0)** |" in off
         csv = pd.read_csv(io.StringIO(tables(self.runs(), "csv")))  # numbers, the mark a column of its own
         night = csv[(csv["sequence"] == "night") & (csv["figure"] == "mean")].set_index("column")
         assert night["value"].to_dict() == {"gray": 8.0, "clahe": 10.0}

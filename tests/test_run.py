@@ -139,7 +139,9 @@ def test_table_command_merges_runs(routes_spec, tmp_path, capsys):
     capsys.readouterr()
     assert main(["table", *dirs, "--format", "md"]) == 0
     md = capsys.readouterr().out
-    assert "| Test sequence | pairs | gray | clahe |" in md and "**" in md and "Table II" in md
+    # the constant pair count goes into the caption; Table II packs the thresholds into one cell
+    assert "| Test sequence | gray | clahe |" in md and "over 5 pairs per row" in md and "**" in md
+    assert "Table II: maximum distance on dead reckoning (m) at >= 10 / 20 / 30 inliers" in md
     assert main(["table", *dirs, "--format", "tex"]) == 0
     tex = capsys.readouterr().out
     assert "\\toprule" in tex and "\\textbf{" in tex
@@ -147,6 +149,15 @@ def test_table_command_merges_runs(routes_spec, tmp_path, capsys):
     csv = pd.read_csv(io.StringIO(capsys.readouterr().out), dtype={"sequence": str})
     assert list(csv.columns) == ["table", "sequence", "conditions", "column", "figure", "value", "best", "below_floor"]
     assert set(csv["column"]) == {"gray", "clahe"} and {"I", "II"} <= set(csv["table"])
+    two = csv[csv["table"] == "II"].set_index(["sequence", "conditions", "column", "figure"])["value"]
+    plain = md.replace("**", "")
+    for (sequence, conditions), rows in two.groupby(level=[0, 1]):
+        if (rows == 0).all():
+            assert f"{sequence} / {conditions}" in plain.split("Table II")[1].splitlines()[0]  # named in the caption
+            continue
+        cells = [" / ".join(f"{two[(sequence, conditions, col, f'>={t}')]:.1f}" for t in (10, 20, 30))
+                 for col in ("gray", "clahe")]
+        assert f"| {sequence} / {conditions} | {cells[0]} | {cells[1]} |" in plain
 
 
 def test_table_two_from_a_run(routes_spec, tmp_path):

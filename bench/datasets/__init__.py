@@ -17,7 +17,7 @@ load_dataset, Pair, ...``); each concern has one module:
 - :mod:`~bench.datasets.routes`, :mod:`~bench.datasets.pairs`: the two built-in kinds.
 """
 
-from bench.datasets.base import DISTRACTOR, PAIR_TEXT_COLUMNS, Dataset, Pair, is_distractor
+from bench.datasets.base import DISTRACTOR, PAIR_TEXT_COLUMNS, Dataset, Pair, condition_kind, is_distractor
 from bench.datasets.cache import DIGEST_CACHE, cache_dir, file_digests
 from bench.datasets.loader import load_dataset
 from bench.datasets.overrides import apply_overrides, parse_overrides
@@ -26,7 +26,26 @@ from bench.datasets.routes import GEOMETRY_NOTE, RoutesDataset, TraversalGeometr
 from bench.datasets.specs import SPEC_DIR, SpecReader, expand_env, resolve_spec, spec_paths
 
 __all__ = [
-    "DIGEST_CACHE", "DISTRACTOR", "GEOMETRY_NOTE", "PAIR_TEXT_COLUMNS", "SPEC_DIR", "Dataset", "Pair", "PairsDataset",
-    "RoutesDataset", "SpecReader", "TraversalGeometry", "apply_overrides", "cache_dir", "expand_env", "file_digests",
-    "is_distractor", "load_dataset", "parse_overrides", "read_poses", "resolve_spec", "spec_paths",
+    "DIGEST_CACHE",
+    "DISTRACTOR",
+    "GEOMETRY_NOTE",
+    "PAIR_TEXT_COLUMNS",
+    "SPEC_DIR",
+    "Dataset",
+    "Pair",
+    "PairsDataset",
+    "RoutesDataset",
+    "SpecReader",
+    "TraversalGeometry",
+    "apply_overrides",
+    "cache_dir",
+    "condition_kind",
+    "expand_env",
+    "file_digests",
+    "is_distractor",
+    "load_dataset",
+    "parse_overrides",
+    "read_poses",
+    "resolve_spec",
+    "spec_paths",
 ]

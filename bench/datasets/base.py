@@ -64,6 +64,26 @@ def is_distractor(conditions: Any) -> bool:
     return str(conditions).strip().lower() == DISTRACTOR
 
 
+#: Condition names that mean darkness (a query at night, an HPatches image taken in the dark).
+DARK_CONDITIONS = ("night", "dark")
+
+
+def condition_kind(conditions: Any) -> str:
+    """What a pair's ``conditions`` label (``"map-query"``) compares, for the summaries that
+    average over rows: ``"distractor"`` (two places, :data:`DISTRACTOR`), ``"same"`` (one
+    condition, or a label that names no condition pair, e.g. HPatches' ``viewpoint``),
+    ``"night"`` (either side dark, :data:`DARK_CONDITIONS`), else ``"cross"`` (two lightings
+    by day)."""
+    if is_distractor(conditions):
+        return "distractor"
+    parts = str(conditions).strip().lower().split("-")
+    if len(parts) != 2 or parts[0] == parts[1]:
+        return "same"
+    if any(dark in part for part in parts for dark in DARK_CONDITIONS):
+        return "night"
+    return "cross"
+
+
 
 #: Columns of pairs.csv that are text even when they look like numbers ("0001", "000123").
 PAIR_TEXT_COLUMNS = ("pair_id", "sequence", "conditions", "image1", "image2", "map_frame", "query_frame")
