@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # that ships on the CI/dev machines instead of pulling a CUDA build.
 TORCH ?= torch>=2.3,<2.14
 
-.PHONY: run test lint imports typecheck format results results-learned install install-dev perf clean weights
+.PHONY: run test lint imports typecheck format format-check results results-learned install install-dev perf clean weights
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -50,10 +50,17 @@ imports: install-dev
 typecheck: install-dev
 	$(PY) -m mypy
 
-# Rewrites files in place; CI does not check formatting yet (see CONTRIBUTING.md).
+# `make format` applies ruff's fixes for the rules `make lint` checks, and nothing else.
+# The project has no `ruff format` style: the code keeps its own layout (aligned comments,
+# long tables of constants, README code blocks), and reformatting matchers/ and transforms/
+# would change their code identity, so every run id (see CONTRIBUTING.md, Before you push).
+# `make format-check` (run by CI) is the same command with --diff: it changes nothing, and
+# fails, showing the diff, when `make format` would change a file.
+FORMAT = $(PY) -m ruff check --fix
 format: install-dev
-	$(PY) -m ruff format .
-	$(PY) -m ruff check --fix .
+	$(FORMAT) .
+format-check: install-dev
+	$(FORMAT) --diff .
 
 # Runs the tables of docs/results.toml (finished run folders under results/ are
 # reused) and regenerates docs/results.md. Never edit that page by hand.
