@@ -21,7 +21,7 @@ import pandas as pd
 from bench import registry
 from bench.config import ConfigError, check_seed, stable_hash
 from bench.datasets import Dataset, Pair, RoutesDataset, load_dataset
-from bench.executor import parallel_imap
+from bench.executor import duration, parallel_imap
 from bench.identity import code_identity, data_fingerprint, pairs_digest, plugin_provenance, run_identity
 from bench.images import ResizePolicy
 from bench.metrics import check_ground_truth
@@ -141,6 +141,7 @@ def run(
     from bench import report
     from bench.executor import check_not_in_worker, plan_workers
 
+    started = time.perf_counter()
     check_not_in_worker("bench.run")
     plan_workers(workers, 1)  # a bad count fails before any work
     # Both refused up front, alike: -1 would mean "no limit" while saying "at most -1 s", and NaN compares false.
@@ -171,6 +172,7 @@ def run(
         t0 = time.perf_counter()
         _warm_up_once(matcher, n_workers, len(todo))
         failed: list[dict] = []
+        computed = 0
 
         def crashed(pair: Pair, message: str) -> dict:  # message: "WorkerDied: ..." or "PairTimeout: ..."
             return error_record(pair, matcher, transform, message)
@@ -179,6 +181,7 @@ def run(
                                  progress=progress, ordered=False, on_crash=crashed, affinity=pair_images,
                                  timeout=pair_timeout or None):
             store.append([rec])  # one line per pair, flushed: an interruption loses nothing finished
+            computed += 1
             if rec.get("error"):
                 failed.append(rec)
                 if fail_fast:
@@ -197,8 +200,9 @@ def run(
             # whatever executor or schedule produced them.
             store.rewrite_records(r for r in rows if r is not None)
         table = pd.DataFrame([_table_row(r) for r in rows if r is not None])
+        eval_seconds = time.perf_counter() - t0
         store.write("provenance.json", _json(provenance(kwargs.get("seed", 0), {
-            "run_id": store.run_id, "config_hash": config_hash, "wall_seconds": time.perf_counter() - t0,
+            "run_id": store.run_id, "config_hash": config_hash, "wall_seconds": eval_seconds,
             "pairs_evaluated": len(todo), "pairs_reused": len(pairs) - len(todo), "pairs_failed": len(failed),
             "workers": n_workers, "fail_fast": fail_fast,
             "plugins": plugin_provenance(matcher, transform),
@@ -215,6 +219,9 @@ def run(
             store.remove(*SUMMARY_FILES)
     table.attrs["run_dir"] = str(store.dir)
     table.attrs["run_id"] = store.run_id
+    if verbose:  # after the progress bar closed: the run's last line
+        print(finished_line(store.run_id, len(pairs), len(pairs) - len(todo), computed, len(failed),
+                            time.perf_counter() - started, eval_seconds), file=sys.stderr)
     if failed:
         first = failed[0]
         what = "stopped at the first failed pair (--fail-fast)" if stopped else \
@@ -224,6 +231,16 @@ def run(
             f"{first['error']}. Every failure with its traceback: {store.dir / 'errors.txt'}; rerun the same command "
             "to retry only the failed pairs", table, failed)
     return table
+
+
+def finished_line(run_id: str, pairs: int, reused: int, computed: int, failed: int, seconds: float,
+                  eval_seconds: float) -> str:
+    """The line a finished run ends with: its pairs, how many were reused (and failed),
+    the time of the whole call (resolving, data checks and any training included) and
+    the evaluation's time per pair computed in this call."""
+    failures = f", {failed} failed" if failed else ""
+    per_pair = f" ({eval_seconds / computed:.3g} s per computed pair)" if computed else ""
+    return f"[bench] run {run_id}: {pairs} pairs ({reused} reused{failures}) in {duration(seconds)}{per_pair}"
 
 
 WORKER_BASE_BYTES = 400 * 2**20  # a worker with torch, OpenCV and the plugins imported (measured ~370 MB)

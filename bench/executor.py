@@ -422,6 +422,22 @@ def parallel_imap(
         bar.close()
 
 
+def duration(seconds: float) -> str:
+    """A duration as the lines printed after a progress bar say it: ``0.4 s``, ``42 s``,
+    ``3 min 12 s``, ``2 h 05 min``."""
+    if not seconds >= 0:  # NaN, negative: nothing measured
+        return "? s"
+    if seconds < 9.95:
+        return f"{seconds:.1f} s"
+    whole = round(seconds)
+    if whole < 60:
+        return f"{whole} s"
+    if whole < 3600:
+        return f"{whole // 60} min {whole % 60} s"
+    minutes = round(seconds / 60)
+    return f"{minutes // 60} h {minutes % 60:02d} min"
+
+
 def _in_order(stream: Iterable[tuple[int, Any]]) -> Iterator[Any]:
     """The results of ``(index, result)`` pairs that arrive in any order, in index order."""
     ready: dict[int, Any] = {}

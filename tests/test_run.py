@@ -3,6 +3,7 @@
 import io
 import json
 import os
+import re
 import signal
 import textwrap
 import time
@@ -101,6 +102,61 @@ def test_run_writes_store_and_resumes(routes_spec, tmp_path, capsys):
     other = bench.run("orb", "gray", str(routes_spec), workers=0, out=out, progress=False,
                       matcher_conf={"max_features": 100})
     assert other.attrs["run_dir"] != df.attrs["run_dir"]
+
+
+
+class TestFinishedLine:
+    """``bench run`` ends, after its progress bar, with its pairs, the reused ones and its time."""
+
+    LINE = (r"\[bench\] run (tiny-orb-gray-\w+): 10 pairs \((\d+) reused\) in (\d+\.\d|\d+) s"
+            r"(?: \(([\d.e-]+) s per computed pair\))?")
+
+    def _last_line(self, args, capsys):
+        assert main(args) == 0
+        last = capsys.readouterr().err.splitlines()[-1]
+        found = re.fullmatch(self.LINE, last)
+        assert found, last
+        return found
+
+    def test_counts_and_time_per_computed_pair(self, routes_spec, tmp_path, capsys):
+        out = tmp_path / "results"
+        args = ["run", "--matcher", "orb", "--transform", "gray", "--dataset", str(routes_spec), "--workers", "0",
+                "--out", str(out), "--quiet"]
+        first = self._last_line(args, capsys)
+        run_dir = out / first[1]
+        assert first[2] == "0" and first[4]
+        # interrupted after 4 pairs: the rerun reuses those and computes the other 6
+        records = run_dir / "pairs.jsonl"
+        records.write_text("".join(records.read_text().splitlines(keepends=True)[:4]))
+        resumed = self._last_line(args, capsys)
+        assert resumed[1] == first[1] and resumed[2] == "4"
+        prov = json.loads((run_dir / "provenance.json").read_text())
+        assert prov["pairs_evaluated"] == 6  # the figure is per computed pair, not per pair of the run
+        assert float(resumed[4]) == pytest.approx(prov["wall_seconds"] / 6, rel=5e-3)
+        # nothing computed: no time per pair
+        again = self._last_line(args, capsys)
+        assert again[2] == "10" and again[4] is None
+
+    def test_failed_pairs_are_counted_before_the_error(self, routes_spec, tmp_path, capsys):
+        # day frame 3 of the test route is in day-day 2-3 and 3-4 and in day-dusk 3-4
+        (routes_spec.parent / "r1" / "day" / "003.png").write_bytes(b"not a png")
+        rc = main(["run", "--matcher", "orb", "--transform", "gray", "--dataset", str(routes_spec), "--workers", "0",
+                   "--out", str(tmp_path), "--quiet"])
+        assert rc == 1
+        err = capsys.readouterr().err.splitlines()
+        assert re.fullmatch(r"\[bench\] run tiny-orb-gray-\w+: 10 pairs \(0 reused, 3 failed\) in .* s "
+                            r"\([\d.e-]+ s per computed pair\)", err[-2]), err[-2]
+        assert err[-1].startswith("error: ") and "3 of 10 pairs failed" in err[-1]
+
+
+@pytest.mark.parametrize(("seconds", "text"), [
+    (0.042, "0.0 s"), (0.42, "0.4 s"), (9.9, "9.9 s"), (42.4, "42 s"), (59.6, "1 min 0 s"), (192, "3 min 12 s"),
+    (3599.4, "59 min 59 s"), (3600, "1 h 00 min"), (7530, "2 h 06 min"), (float("nan"), "? s"),
+])
+def test_durations_read_as_a_person_says_them(seconds, text):
+    from bench.executor import duration
+
+    assert duration(seconds) == text
 
 
 def test_results_do_not_depend_on_worker_count(routes_spec, tmp_path):

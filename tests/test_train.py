@@ -1,5 +1,7 @@
 import argparse
 import json
+import re
+import time
 
 import numpy as np
 import pytest
@@ -265,6 +267,25 @@ def test_workers_mean_what_they_mean_for_run(tmp_path, cache):
     args.workers, args.dataset = -1, str(tmp_path / "no-such-spec.toml")
     with pytest.raises(ConfigError, match=r"^--workers -1"):  # before the (missing) dataset is read
         train_cli.main(args)
+
+
+def test_train_ends_with_its_time(tmp_path, cache, monkeypatch, capsys):
+    import bench
+
+    def train(cfg):  # a checkpoint "trained" in half a second
+        time.sleep(0.5)
+        return C.save_checkpoint(tmp_path / "best.pt", bench.transform(cfg.transform), {"matcher": cfg.matcher})
+
+    monkeypatch.setattr(train_cli, "train", train)
+    args = train_cli.configure_parser(argparse.ArgumentParser()).parse_args(
+        ["--matcher", "orb", "--transform", "sumlog", "--workers", "0"])
+    assert train_cli.main(args) == 0
+    captured = capsys.readouterr()
+    assert f"best checkpoint: {tmp_path / 'best.pt'}" in captured.out
+    last = captured.err.splitlines()[-1]
+    found = re.fullmatch(r"\[bench\] train sumlog for orb \(proxy, quick preset\): done in (\d\.\d) s", last)
+    assert found, last
+    assert 0.5 <= float(found[1]) < 9
 
 
 def test_perf_training_figures_time_the_trainers_public_steps(tmp_path, cache):

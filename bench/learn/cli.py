@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+import time
 
 from bench.config import parse_options
 from bench.learn.checkpoint import checkpoint_meta
@@ -70,6 +72,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
 
 def main(args: argparse.Namespace) -> int:
     """Entry of ``python -m bench train``; returns the exit status."""
+    started = time.perf_counter()
     lr = args.lr
     cfg = TrainConfig(
         transform=args.transform, matcher=args.matcher,
@@ -88,6 +91,7 @@ def main(args: argparse.Namespace) -> int:
     if args.surrogate_grid:
         return _tune(cfg, args.surrogate_grid)
     from bench.backends import executor_from_args
+    from bench.executor import duration
 
     with executor_from_args(args):  # the label workers run there
         path = train(cfg)
@@ -100,6 +104,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"{estimate} fidelity on held-out Gray pairs: {describe(fid_gray)}")
     if fid:
         print(f"{estimate} fidelity on held-out {args.transform} outputs: {describe(fid)}")
+    # the command's last line, as a finished `bench run` ends with its time
+    print(f"[bench] train {args.transform} for {args.matcher} ({args.objective}, {args.preset} preset): "
+          f"done in {duration(time.perf_counter() - started)}", file=sys.stderr)
     return 0
 
 
