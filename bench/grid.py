@@ -39,7 +39,9 @@ import argparse
 import contextlib
 import io
 import json
+import statistics
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -49,6 +51,7 @@ from typing import Any
 import pandas as pd
 
 from bench.config import ConfigError, dump_toml, load_toml, stable_hash
+from bench.executor import duration
 from bench.metrics import DEFAULT_THRESHOLDS
 from bench.store import atomic_write
 
@@ -256,18 +259,58 @@ def _mean(values) -> float:
     return round(float(values.mean()), 3) if len(values) else float("nan")
 
 
+class _CellClock:
+    """The grid's "cell k of N" lines, with an ETA from the mean time of the cells computed
+    so far in this call (a cell whose every pair was reused does not count). Thread-safe:
+    on Ray several cells run at once, and the ETA divides by how many."""
+
+    def __init__(self, spec: GridSpec, total: int, log) -> None:
+        self.total, self.log = total, log
+        self.started = 0
+        self.computed: list[float] = []
+        self.parallel = 1
+        self.shown = [name for name, values in (("dataset", spec.datasets), ("seed", spec.seeds)) if len(values) > 1]
+        self._lock = threading.Lock()
+
+    def start(self, cell: Cell) -> None:
+        with self._lock:
+            self.started += 1
+            k = self.started
+            left = self.total - k + 1  # this cell and those after it
+            eta = (f" (ETA {duration(statistics.fmean(self.computed) * left / min(left, self.parallel))})"
+                   if self.computed else "")
+        what = {"dataset": cell.dataset, "matcher": cell.matcher.label or cell.matcher.name,
+                "transform": cell.transform.label or cell.transform.name, "seed": cell.seed}
+        names = [n for n in what if n in ("matcher", "transform") or n in self.shown]
+        self.log(f"cell {k} of {self.total}: {' '.join(f'{n}={what[n]}' for n in names)}{eta}")
+
+    def done(self, row: dict) -> None:
+        if row.get("pairs_evaluated"):
+            with self._lock:
+                self.computed.append(float(row["cell_seconds"]))
+
+
 def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[str, dict]:
     """``cells.csv`` rows of every cell. The first cell of each dataset runs alone: it
     renders or checks the data the others then share. The rest run one after another
     on the local pool, or side by side on Ray, whose scheduler hands free CPUs to
-    whichever cell has work. Keyed by :attr:`Cell.key` (unique: labels are)."""
+    whichever cell has work. Keyed by :attr:`Cell.key` (unique: labels are). Each cell
+    is announced as "cell k of N", in the order they start."""
     from bench.executor import active
+
+    clock = _CellClock(spec, len(cells), log)
+
+    def run_one(cell: Cell, progress: bool, workers: int | None = None) -> dict:
+        clock.start(cell)
+        row = run_cell(spec, cell, progress, workers)
+        clock.done(row)
+        return row
 
     rows: dict[str, dict] = {}
     first = {c.dataset: c for c in reversed(cells)}
     rest = [c for c in cells if first[c.dataset] is not c]
     for cell in first.values():
-        rows[cell.key] = run_cell(spec, cell, progress)
+        rows[cell.key] = run_one(cell, progress)
     backend = active()
     parallel = 1
     if backend is not None and backend.name == "ray" and rest:
@@ -277,12 +320,13 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[st
         # another one holds.
         share = max(1, backend.cluster_cpus() // parallel)
         log(f"evaluating {len(rest)} cells side by side on Ray ({parallel} at a time, {share} CPUs each)")
+        clock.parallel = parallel
         with ThreadPoolExecutor(parallel) as pool:
-            for cell, row in zip(rest, pool.map(lambda c: run_cell(spec, c, False, workers=share), rest)):
+            for cell, row in zip(rest, pool.map(lambda c: run_one(c, False, workers=share), rest)):
                 rows[cell.key] = row
     else:
         for cell in rest:
-            rows[cell.key] = run_cell(spec, cell, progress)
+            rows[cell.key] = run_one(cell, progress)
     return rows
 
 
@@ -338,8 +382,11 @@ def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log
         train_seconds[cell.key] = round(time.perf_counter() - t0, 3)
 
     # Each run's own summary would go to stdout; the grid prints one report at the end.
+    t0 = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         rows = _evaluate(spec, cells, progress, log)
+    reused = sum(not rows[c.key]["pairs_evaluated"] for c in cells)
+    log(f"{len(cells)} cells ({reused} reused) evaluated in {duration(time.perf_counter() - t0)}")
     table = pd.DataFrame([{**rows[c.key], "train_seconds": train_seconds.get(c.key, 0.0)} for c in cells])
     atomic_write(folder / "cells.csv", table.to_csv(index=False))
     write_report(folder, table)

@@ -1,5 +1,6 @@
 """``bench grid``: experiment files and flags, training first, reuse, resume, report folder."""
 
+import re
 import textwrap
 from pathlib import Path
 
@@ -188,6 +189,48 @@ class TestRunGrid:
         run_grid(spec, progress=False, figures=False, log=lambda m: None)
         cells3 = pd.read_csv(folder / "cells.csv")
         assert cells3["pairs_evaluated"].tolist() == [0, 6, 0]
+
+    def test_each_cell_is_announced_as_k_of_n(self, routes_spec, tmp_path):
+        spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "clahe", "equalize"], "limit": 2,
+                                "datasets": [str(routes_spec)], "out": str(tmp_path), "workers": 0})
+        lines = []
+        run_grid(spec, progress=False, figures=False, log=lines.append)
+        announced = [m for m in lines if m.startswith("cell ")]
+        # the first has no cell computed before it, so no ETA; the later ones have one
+        assert announced[0] == "cell 1 of 3: matcher=orb transform=gray"
+        assert re.fullmatch(r"cell 2 of 3: matcher=orb transform=clahe \(ETA \d+\.\d s\)", announced[1]), announced
+        assert re.fullmatch(r"cell 3 of 3: matcher=orb transform=equalize \(ETA \d+\.\d s\)", announced[2]), announced
+        assert len(announced) == 3 and lines[-1].startswith("report: ")
+        assert re.fullmatch(r"3 cells \(0 reused\) evaluated in \d+\.\d s", lines[-2]), lines
+        # again: every cell reused, none computed, so nothing to take a mean of
+        lines.clear()
+        run_grid(spec, progress=False, figures=False, log=lines.append)
+        assert [m for m in lines if m.startswith("cell ")] == [
+            "cell 1 of 3: matcher=orb transform=gray", "cell 2 of 3: matcher=orb transform=clahe",
+            "cell 3 of 3: matcher=orb transform=equalize"]
+        assert re.fullmatch(r"3 cells \(3 reused\) evaluated in \d+\.\d s", lines[-2]), lines
+
+    def test_eta_is_the_mean_of_the_computed_cells_times_the_cells_left(self, monkeypatch):
+        import bench.grid as G
+
+        # cell seconds by transform; "b" is reused (no pair evaluated), so it is left out of the mean
+        took = {"a": (60.0, 10), "b": (1.0, 0), "c": (120.0, 10), "d": (30.0, 10)}
+        monkeypatch.setattr(G, "run_cell", lambda spec, cell, progress, workers=None: {
+            "cell_seconds": took[cell.transform.name][0], "pairs_evaluated": took[cell.transform.name][1]})
+        spec = load_spec(None, {"matchers": ["orb"], "transforms": list(took), "datasets": ["x", "y"], "seeds": [0, 1]})
+        lines = []
+        G._evaluate(spec, spec.cells(), False, lines.append)
+        assert len(lines) == 16 and all(m.startswith(f"cell {k} of 16: ") for k, m in enumerate(lines, 1))
+        # the first cell of each dataset runs first (the others share its data); the grid has several
+        # datasets and seeds, so the lines name them
+        assert lines[:4] == ["cell 1 of 16: dataset=y matcher=orb transform=a seed=0",
+                             "cell 2 of 16: dataset=x matcher=orb transform=a seed=0 (ETA 15 min 0 s)",
+                             "cell 3 of 16: dataset=x matcher=orb transform=b seed=0 (ETA 14 min 0 s)",
+                             "cell 4 of 16: dataset=x matcher=orb transform=c seed=0 (ETA 13 min 0 s)"]
+        # computed before it: a, a (60 s each), c (120 s), b reused: mean 80 s, this and 11 more cells left
+        assert lines[4] == "cell 5 of 16: dataset=x matcher=orb transform=d seed=0 (ETA 16 min 0 s)"
+        # before the last: 11 cells computed (4 x 60, 4 x 120, 3 x 30 s; the 4 b cells reused), mean 73.6 s
+        assert lines[-1] == "cell 16 of 16: dataset=y matcher=orb transform=d seed=1 (ETA 1 min 14 s)"
 
     def test_missing_checkpoint_with_no_train_fails_before_evaluating(self, routes_spec, tmp_path):
         import cv2

@@ -165,6 +165,8 @@ def test_grid_cells_side_by_side_on_ray_match_a_local_grid(ray_local, routes_spe
     local, _, lf = grid(tmp_path / "local", None, 0)
     remote, logs, rf = grid(tmp_path / "ray", ray_local, 2)
     assert any("side by side on Ray (2 at a time, 1 CPUs each)" in m for m in logs)
+    # numbered as they start, the two side by side too
+    assert sorted(m.split(":")[0] for m in logs if m.startswith("cell ")) == ["cell 1 of 3", "cell 2 of 3", "cell 3 of 3"]
     assert local["run_id"].tolist() == remote["run_id"].tolist()
     for a, b in zip(local["run_dir"], remote["run_dir"]):
         assert _records(a) == _records(b)
