@@ -305,6 +305,18 @@ def pose_ground_truth(T_wc1: np.ndarray, T_wc2: np.ndarray, K1: np.ndarray, hw1:
             "K2": np.asarray(K2, float).tolist(), "size2": [int(hw2[0]), int(hw2[1])]}
 
 
+def pose_match_errors(gt: dict, pts1: np.ndarray, pts2: np.ndarray, used1: tuple[int, int],
+                      used2: tuple[int, int]) -> np.ndarray:
+    """``(K,)`` pixel error of each match ``(pts1_k, pts2_k)`` of a route pair (``gt["type"] ==
+    "pose"``, pixels of the images as matched, sizes ``used``) against its true geometry: the
+    Sampson distance to the true fundamental matrix, or the transfer distance under the
+    rotation homography for a pair without baseline (what :func:`pose_metrics` counts
+    within its threshold as verified)."""
+    K1 = scaled_intrinsics(np.array(gt["K1"]), tuple(gt["size1"]), used1)
+    K2 = scaled_intrinsics(np.array(gt["K2"]), tuple(gt["size2"]), used2)
+    return geometry_errors(geometry_from_poses(np.array(gt["T_wc1"]), np.array(gt["T_wc2"]), K1, K2), pts1, pts2)
+
+
 def pose_metrics(gt: dict, pts1: np.ndarray, pts2: np.ndarray, used1: tuple[int, int], used2: tuple[int, int],
                  threshold_px: float = SAMPSON_THRESHOLD_PX) -> dict:
     """The ground-truth columns of one route pair (``gt["type"] == "pose"``) from its inliers
@@ -323,7 +335,7 @@ def pose_metrics(gt: dict, pts1: np.ndarray, pts2: np.ndarray, used1: tuple[int,
     K1 = scaled_intrinsics(np.array(gt["K1"]), tuple(gt["size1"]), used1)
     K2 = scaled_intrinsics(np.array(gt["K2"]), tuple(gt["size2"]), used2)
     T1, T2 = np.array(gt["T_wc1"]), np.array(gt["T_wc2"])
-    err = geometry_errors(geometry_from_poses(T1, T2, K1, K2), pts1, pts2)
+    err = pose_match_errors(gt, pts1, pts2, used1, used2)
     nan = float("nan")
     out = {"verified_inliers": int(np.sum(err <= threshold_px)),
            "gt_consistent": float(np.mean(err <= threshold_px)) if len(err) else nan,

@@ -15,6 +15,7 @@ from bench.geometry import (
     POSE_AUC_THRESHOLDS,
     SAMPSON_THRESHOLD_PX,
     pose_auc,
+    pose_match_errors,
     pose_metrics,
     transfer_errors,
 )
@@ -313,18 +314,9 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
     """
     if not gt:
         return {}
-    kind = gt["type"]
-    if kind == "pose":
+    if gt["type"] == "pose":
         return pose_metrics(gt, pts1, pts2, used1, used2, threshold_px or SAMPSON_THRESHOLD_PX)
-    threshold_px = threshold_px or GT_THRESHOLD_PX
-    if kind in ("identity", "homography"):
-        H = np.eye(3) if kind == "identity" else read_homography(Path(gt["file"]))
-        err = transfer_errors(scaled_homography(H, native1, used1, native2, used2), pts1, pts2)
-    elif kind == "correspondences":
-        F = correspondence_fundamental(Path(gt["file"]))
-        err = epipolar_errors(scaled_fundamental(F, native1, used1, native2, used2), pts1, pts2)
-    else:
-        raise ValueError(f"unknown ground-truth type {kind!r}")
+    err, threshold_px = ground_truth_errors(gt, pts1, pts2, native1, used1, native2, used2, threshold_px)
     ok = err <= threshold_px
     nan = float("nan")
     return {
@@ -333,6 +325,27 @@ def ground_truth_metrics(gt: dict | None, pts1: np.ndarray, pts2: np.ndarray, na
         "gt_error_px": float(err.mean()) if len(err) else nan,
         "gt_median_error_px": float(np.median(err)) if len(err) else nan,
     }
+
+
+def ground_truth_errors(gt: dict, pts1: np.ndarray, pts2: np.ndarray, native1, used1, native2, used2,
+                        threshold_px: float | None = None) -> tuple[np.ndarray, float]:
+    """``(errors, threshold)``: the ``(K,)`` pixel error of each match ``(pts1_k, pts2_k)``
+    against the pair's ground truth ``gt`` (as :func:`ground_truth_metrics` measures it,
+    sizes ``(H, W)``) and the error up to which a match is verified (``threshold_px``, by
+    default :data:`GT_THRESHOLD_PX`, route pairs :data:`bench.geometry.SAMPSON_THRESHOLD_PX`):
+    ``verified_inliers`` counts the inliers with ``errors <= threshold``."""
+    kind = gt["type"]
+    if kind == "pose":
+        return pose_match_errors(gt, pts1, pts2, used1, used2), threshold_px or SAMPSON_THRESHOLD_PX
+    if kind in ("identity", "homography"):
+        H = np.eye(3) if kind == "identity" else read_homography(Path(gt["file"]))
+        err = transfer_errors(scaled_homography(H, native1, used1, native2, used2), pts1, pts2)
+    elif kind == "correspondences":
+        F = correspondence_fundamental(Path(gt["file"]))
+        err = epipolar_errors(scaled_fundamental(F, native1, used1, native2, used2), pts1, pts2)
+    else:
+        raise ValueError(f"unknown ground-truth type {kind!r}")
+    return err, threshold_px or GT_THRESHOLD_PX
 
 
 def check_ground_truth(pairs: list[Pair]) -> None:

@@ -18,7 +18,7 @@ from bench import registry
 from bench.datasets import Pair
 from bench.executor import interrupted_by_user
 from bench.images import ImageError, ResizePolicy, read_rgb, resize_rgb
-from bench.matching import FeatureCache, Matcher
+from bench.matching import FeatureCache, Matcher, MatchResult
 from bench.metrics import ground_truth_metrics
 from bench.plugins import build_matcher
 from bench.validation import check_match_result, check_transform_output
@@ -86,8 +86,7 @@ def evaluate_pair(pair: Pair) -> dict:
     before = cache.extractions if cache is not None else 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        gray1, gray2 = apply_transform(_STATE["transform"], img1, img2, _STATE["names"][1])
-        result = _STATE["matcher"].match(gray1, gray2, cache=cache)
+        gray1, gray2, result = transform_and_match(img1, img2, cache)
     check_match_result(result, gray1.shape, gray2.shape, _STATE["names"][0])
     extractions = cache.extractions - before if cache is not None and _STATE["matcher"].splits() else 2
     record = {
@@ -112,6 +111,15 @@ def evaluate_pair(pair: Pair) -> dict:
         record.update(ground_truth_metrics(pair.gt, p1, p2, native1, img1.shape[:2], native2, img2.shape[:2]))
     record["seconds"] = time.perf_counter() - t0  # the ground-truth checks included
     return record
+
+
+def transform_and_match(img1: np.ndarray, img2: np.ndarray, cache: FeatureCache | None = None,
+                        ) -> tuple[np.ndarray, np.ndarray, MatchResult]:
+    """``(gray1, gray2, result)``: this worker's transform on a pair's two RGB images
+    (:func:`apply_transform`) and its matcher on the two grays, what :func:`evaluate_pair`
+    scores; ``bench plot --figure matches`` draws the same from a run's config."""
+    gray1, gray2 = apply_transform(_STATE["transform"], img1, img2, _STATE["names"][1])
+    return gray1, gray2, _STATE["matcher"].match(gray1, gray2, cache=cache)
 
 
 def apply_transform(transform, img1: np.ndarray, img2: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
