@@ -14,15 +14,33 @@ Pairs (one pair per sequence and condition pair: ``robotcar-pairs``, ``hpatches-
 * ``pairs-<dataset>-<matcher>``: one bar per pair and transform (verified inliers
   hatched where the pair has ground truth), the best transform of each true pair in
   bold; distractor pairs (two different places, :data:`bench.datasets.DISTRACTOR`)
-  drawn apart on grey, their best count as the chance line, and left out of the best
-  and of the mean in the legend.
+  drawn apart on grey, their best count as the chance line (without distractors the
+  inlier floor of the tables, :data:`bench.report.CHANCE_INLIERS`), and left out of the
+  best and of the legend's means, one per sequence (Table I row).
 
 Every dataset:
 
 * ``outputs-<dataset>``: RGB and every transform's output for a map and a query image
   of sample pairs (the paper's Fig. 5);
 * ``proxy-<dataset>-<matcher>-<transform>[-direct]``: proxy estimate vs actual inliers, copied
-  from the training folder of the run's checkpoint (drawn there by ``bench train``).
+  from the training folder of the run's checkpoint (drawn there by ``bench train``);
+* ``summary-<dataset>`` (``--figure summary``, over many runs): per front end a group of
+  bars, one per transform, its inliers over Gray's on the same pairs (the ratio of the
+  means, with a paired bootstrap 95% interval over pairs), the cross-condition rows (map
+  condition differs from query condition, neither night) and the night rows (a
+  condition whose name contains "night") in their own panels; beside them the longest
+  distance on dead reckoning at night per transform (Table II's, at 10/20/30 inliers).
+  With ``summary-<dataset>.caption.md``: the recipe of every transform, how the ratio
+  and its interval are computed, the run ids and the values drawn;
+* ``matches-<dataset>-<pair>`` (``--figure matches --pair PAIR_ID``, not drawn by
+  default): the two gray images the matcher saw side by side (map left, query right),
+  one row per run, its inliers in green and its outliers (matched, rejected by RANSAC)
+  in vermillion; where the pair has ground truth, the inliers it does not verify dashed
+  yellow. The matches are computed again from each run's ``config.toml``
+  (:func:`rebuild_run`, through :func:`bench.evaluate.resolve` and the workers' own
+  :func:`bench.pair_worker.transform_and_match`); a count that differs from the run's
+  ``pairs.csv`` is a warning. Without ``--pair``: a same-condition pair and the pair
+  with the fewest inliers (:func:`default_match_pairs`).
 
 PNG (200 dpi) and PDF in one style (:func:`figure_style`, :func:`save_figure`, also
 used for the proxy scatter ``bench train`` draws); sized for a paper column (3.5 in) or
@@ -36,27 +54,39 @@ run's figures never replace another's.
 from __future__ import annotations
 
 import argparse
+import functools
 import shutil
 import sys
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
+from bench.config import ConfigError
 from bench.figstyle import COLUMN_IN, PAGE_IN, figure_style, save_figure
 from bench.metrics import DEFAULT_THRESHOLDS
+from bench.report import CHANCE_INLIERS
+
+if TYPE_CHECKING:
+    from bench.datasets import Dataset, Pair
+    from bench.images import ResizePolicy
+    from bench.matching import MatchResult
+
+#: At most this many Table I rows get their own mean in a pairs figure's legend.
+LEGEND_ROW_MEANS = 4
 
 #: Fixed colours of the built-in transforms (colour-blind-safe Okabe-Ito and Tol
 #: hues); other names get a stable colour from their name's hash.
 TRANSFORM_COLOURS = {
     "gray": "#666666", "clahe": "#882255", "equalize": "#999933",
     "sumlog-theory": "#56B4E9", "sumlog-fixed": "#88CCEE", "sumlog": "#0072B2", "sumlog-e": "#009E73",
-    "mlp": "#E69F00", "mlp-e": "#D55E00",
+    "mlp": "#E69F00", "mlp-e": "#D55E00", "gray-lc": "#F0E442",
 }
-_FALLBACK = ["#117733", "#999933", "#DDCC77", "#CC6677", "#44AA99", "#332288", "#661100", "#6699CC"]
+_FALLBACK = ["#117733", "#AA4499", "#DDCC77", "#CC6677", "#44AA99", "#332288", "#661100", "#6699CC"]
 
 
 def transform_colour(name: str, objective: str | None = None) -> str:
@@ -165,6 +195,307 @@ def _legend(fig, runs: list[RunInfo], title: str, ncol: int | None = None) -> No
                handlelength=1.2, columnspacing=1.0, title=title, title_fontsize=7)
 
 
+# ----------------------------------------------------------------------------- a run rebuilt from its folder
+
+
+def resize_policy(config: dict) -> ResizePolicy:
+    """The resize policy a run's ``config.toml`` records (``[dataset.resize]``)."""
+    from bench.images import ResizePolicy
+
+    # Unset fields are missing (TOML has no None); run folders written by 0.2 store "none".
+    stored = {k: v for k, v in config["dataset"]["resize"].items() if v != "none"}
+    return ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in stored.items()})
+
+
+def rebuild_run(run: RunInfo, pair_ids: Sequence[str] = ()) -> tuple[Dataset, list[Pair], dict, list[str]]:
+    """``(dataset, pairs, worker job, notes)`` of a run folder, from its ``config.toml``
+    through :func:`bench.evaluate.resolve`, the call ``bench run`` makes: the same
+    matcher and options, transform and options or checkpoint, dataset spec and split,
+    resize policy, plugins and seed, never training. The images are read from the
+    dataset root the run recorded where it still exists (``$BENCH_CACHE`` may point
+    elsewhere now). A run of one condition pair outside the spec's protocol
+    (``--map-condition``) is listed with it when ``pair_ids`` are not among the
+    protocol's pairs. ``notes``: a line for each plugin whose code is not the run's
+    (:func:`bench.identity.code_identity`): its counts may then differ."""
+    from bench.datasets import load_dataset
+    from bench.evaluate import resolve
+
+    cfg = run.config
+    resize = resize_policy(cfg)
+    ds = load_dataset(cfg["dataset"]["spec"], resize=resize)
+    recorded = Path(str(cfg["dataset"].get("root", "")))
+    if cfg["dataset"].get("root") and recorded.is_dir() and recorded.resolve() != ds.root.resolve():
+        ds.root = recorded  # the data the run read (root is a cached property of the spec's text)
+    protocol = cfg.get("protocol") or {}
+    weights = run.checkpoint
+    kwargs: dict[str, Any] = {
+        "split": str(cfg.get("split", "test")), "query_offset": protocol.get("query_offset"),
+        "matcher_conf": dict(cfg["matcher"].get("conf") or {}), "transform_conf": dict(cfg["transform"].get("conf") or {}),
+        "weights": str(weights) if weights else None, "seed": int(cfg.get("seed", 0)), "resize": resize,
+        "plugins": tuple(cfg.get("plugins", [])), "no_train": True}
+    config, ds, pairs, job = resolve(run.matcher, run.transform, ds, **kwargs)
+    listed = {p.pair_id for p in pairs}
+    one = protocol.get("condition_pairs") or []
+    if any(p not in listed for p in pair_ids) and len(one) == 1 and str(one[0]).count("-") == 1:
+        map_condition, query_condition = str(one[0]).split("-")
+        config, ds, pairs, job = resolve(run.matcher, run.transform, ds, map_condition=map_condition,
+                                         query_condition=query_condition, **kwargs)
+    notes = []
+    for kind in ("matcher", "transform"):
+        was, now = cfg[kind].get("code"), config[kind].get("code")
+        if was and now and was != now:
+            notes.append(f"the {kind} {cfg[kind]['name']!r} runs other code than the run did "
+                         f"({was.get('code_sha1', was)} then, {now.get('code_sha1', now)} now)")
+    return ds, pairs, job, notes
+
+
+# ----------------------------------------------------------------------------- match pictures
+
+#: Colours of a match picture (Okabe-Ito): inliers green, inliers the ground truth does
+#: not confirm yellow (dashed), outliers (matched, rejected by RANSAC) vermillion.
+MATCH_COLOURS = {"inlier": "#009E73", "unverified": "#F0E442", "outlier": "#D55E00"}
+
+
+@dataclass
+class PairMatches:
+    """One pair of a run matched again from its config (:func:`recompute_matches`)."""
+
+    run: RunInfo
+    pair: Pair
+    gray1: np.ndarray  # (H, W) uint8: the map image as the matcher saw it
+    gray2: np.ndarray  # the query image
+    result: MatchResult
+    verified: np.ndarray | None  # (inliers,) bool in inlier order: within the ground truth's threshold
+    gt_threshold: float | None  # pixels, where the pair has ground truth
+    recorded: dict[str, float]  # the run's pairs.csv counts of the pair: inliers, verified_inliers
+
+    @property
+    def inliers(self) -> int:
+        return self.result.num_inliers
+
+    @property
+    def num_verified(self) -> int | None:
+        return None if self.verified is None else int(self.verified.sum())
+
+    def disagreements(self) -> list[str]:
+        """A line for each count that differs from the run's ``pairs.csv``."""
+        out = []
+        for what, now in (("inliers", self.inliers), ("verified_inliers", self.num_verified)):
+            was = self.recorded.get(what)
+            if now is not None and was is not None and now != was:
+                out.append(f"{what}: {now} recomputed, {was:g} in the run's pairs.csv")
+        return out
+
+
+def recompute_matches(run: RunInfo, pair_ids: Sequence[str], log: Callable[[str], None] | None = None,
+                      ) -> list[PairMatches]:
+    """The pairs ``pair_ids`` of ``run`` matched again as the run matched them
+    (:func:`rebuild_run`, then :func:`bench.pair_worker.transform_and_match`, the code of
+    ``bench run``'s workers), their inliers checked against the ground truth
+    (:func:`bench.metrics.ground_truth_errors`, which the run's ``verified_inliers``
+    counts). A count that differs from the run's ``pairs.csv`` is a warning through
+    ``log`` (default: standard error), with the reason when a plugin's code changed."""
+    from bench.metrics import ground_truth_errors
+    from bench.pair_worker import init_worker, load_image, transform_and_match
+
+    say = log or (lambda line: print(line, file=sys.stderr))
+    ds, pairs, job, notes = rebuild_run(run, pair_ids)
+    listed = {p.pair_id: p for p in pairs}
+    missing = [p for p in pair_ids if p not in listed]
+    if missing:
+        raise ConfigError(f"{run.run_dir}: pair(s) {', '.join(missing)} are not among the {len(pairs)} pairs its "
+                          "config.toml lists now (the dataset's spec changed since the run?)")
+    chosen = [listed[p] for p in pair_ids]
+    ds.prepare(chosen)
+    init_worker(job)
+    table = run.pairs.assign(pair_id=run.pairs["pair_id"].astype(str)).drop_duplicates("pair_id").set_index("pair_id")
+    out = []
+    for pair in chosen:
+        img1, native1 = load_image(pair.image1)
+        img2, native2 = load_image(pair.image2)
+        gray1, gray2, result = transform_and_match(img1, img2)
+        verified = threshold = None
+        if pair.gt:
+            pts1, pts2 = result.inlier_points()
+            err, threshold = ground_truth_errors(pair.gt, pts1, pts2, native1, img1.shape[:2], native2, img2.shape[:2])
+            verified = err <= threshold
+        row = table.loc[pair.pair_id] if pair.pair_id in table.index else pd.Series(dtype=float)
+        recorded = {k: float(row[k]) for k in ("inliers", "verified_inliers") if k in row and pd.notna(row[k])}
+        m = PairMatches(run, pair, gray1, gray2, result, verified, threshold, recorded)
+        differs = m.disagreements()
+        if differs:
+            say(f"[plot] warning: {run.run_dir.name}, pair {pair.pair_id}: " + "; ".join(differs)
+                + (f" ({'; '.join(notes)})" if notes else
+                   " (the same code and config: the matcher is not deterministic here, or the data changed)"))
+        out.append(m)
+    return out
+
+
+def _same_condition(conditions: str) -> bool:
+    """Whether a ``map-query`` label names one condition twice (``clone-clone``, also
+    for names with hyphens: ``a-b-a-b``)."""
+    return any(conditions[:i] == conditions[i + 1:] for i, ch in enumerate(conditions) if ch == "-")
+
+
+def row_kind(conditions: Any) -> str | None:
+    """What a Table I row is by its condition-pair label, for the summary figure:
+    ``"night"`` (a condition whose name contains "night"), ``"cross-condition"`` (map
+    and query under two conditions, neither night), or None: one condition twice, a
+    label that names no pair of conditions (HPatches' ``viewpoint``), a distractor."""
+    from bench.datasets import is_distractor
+
+    label = str(conditions)
+    if is_distractor(label):
+        return None
+    if "night" in label.lower():
+        return "night"
+    return "cross-condition" if "-" in label and not _same_condition(label) else None
+
+
+def default_match_pairs(runs: list[RunInfo]) -> list[str]:
+    """The pairs a match picture shows without ``--pair``: a same-condition pair that is
+    not night (``day-day``, ``clone-clone``) of median inliers, and the true pair with
+    the fewest inliers; counts are means over ``runs``, on the pairs every run has, ties
+    go to the first in ``pairs.csv``. Without a same-condition pair, the true pair with
+    the most inliers stands in for it. Distractors never."""
+    from bench.datasets import is_distractor
+
+    tables = [r.pairs.assign(pair_id=r.pairs["pair_id"].astype(str)) for r in runs]
+    both = pd.concat([t[["pair_id", "conditions", "inliers"]] for t in tables])
+    stats = both.groupby("pair_id", sort=False).agg(conditions=("conditions", "first"), inliers=("inliers", "mean"),
+                                                     runs=("inliers", "count"))
+    stats = stats[(stats["runs"] == len(runs)) & ~stats["conditions"].map(is_distractor).astype(bool)]
+    if stats.empty:
+        return []
+    stats = stats.assign(order=np.arange(len(stats)))
+    ranked = stats.sort_values(["inliers", "order"], kind="stable")
+    same = ranked[ranked["conditions"].map(lambda c: _same_condition(str(c)) and "night" not in str(c).lower())]
+    if len(same):
+        easy = str(same.index[(len(same) - 1) // 2])
+    else:
+        easy = str(stats.sort_values(["inliers", "order"], ascending=[False, True], kind="stable").index[0])
+    hard = next((str(p) for p in ranked.index if str(p) != easy), None)
+    return [easy] + ([hard] if hard else [])
+
+
+def _gt_text(pair: Pair, threshold: float) -> str:
+    """What verified an inlier of ``pair`` (:func:`bench.metrics.ground_truth_errors`), for a legend."""
+    kind = (pair.gt or {}).get("type")
+    how = {"pose": "Sampson distance to the true geometry", "homography": "transfer error under the true homography",
+           "identity": "transfer error", "correspondences": "epipolar distance (clicked points)"}.get(str(kind), "error")
+    return f"{how} <= {threshold:g} px"
+
+
+def _draw_matches(ax, m: PairMatches) -> None:
+    from matplotlib.collections import LineCollection
+
+    r = m.result
+    w1 = m.gray1.shape[1]
+    ax.imshow(np.hstack([m.gray1, m.gray2]), cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    ax.axvline(w1 - 0.5, color="white", linewidth=0.8)
+    segments = np.stack([r.keypoints1[r.matches[:, 0]], r.keypoints2[r.matches[:, 1]] + [w1, 0]], axis=1) \
+        if len(r.matches) else np.zeros((0, 2, 2))
+    inl = np.asarray(r.inlier_mask, bool)
+    # (name, which matches, line style, width, opacity), drawn in this order: outliers under
+    # the inliers (each kind as much of the picture as it has matches), the unverified on top.
+    if m.verified is None:
+        kinds = [("outlier", ~inl, "solid", 0.3, 0.8), ("inlier", inl, "solid", 0.3, 0.7)]
+    else:
+        verified = np.zeros(len(inl), bool)
+        verified[np.flatnonzero(inl)[m.verified]] = True
+        kinds = [("outlier", ~inl, "solid", 0.3, 0.8), ("inlier", verified, "solid", 0.3, 0.7),
+                 ("unverified", inl & ~verified, (0, (2, 1.5)), 0.6, 1.0)]
+    for name, mask, style, width, alpha in kinds:
+        if mask.any():
+            ax.add_collection(LineCollection(segments[mask], colors=MATCH_COLOURS[name], linestyles=style,
+                                             linewidths=width, alpha=alpha))
+    ax.set_xlim(-0.5, m.gray1.shape[1] + m.gray2.shape[1] - 0.5)
+    ax.set_ylim(m.gray1.shape[0] - 0.5, -0.5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    for s in ax.spines.values():
+        s.set_visible(False)
+    text = f"{m.run.label} ({m.run.matcher}): {m.inliers} inliers of {r.num_matches} matches"
+    if m.num_verified is not None:
+        text += f", {m.num_verified} verified"
+    if m.disagreements():
+        text += f" (run: {m.recorded.get('inliers', float('nan')):g} inliers)"
+    ax.set_title(text, fontsize=7, pad=2, loc="left")
+
+
+def match_figure(dataset: str, rows: list[PairMatches]):
+    """The picture of one pair: a row per run, the map image (left) beside the query
+    image (right) as its matcher saw them, with its matches drawn across."""
+    from matplotlib.lines import Line2D
+
+    plt = figure_style()
+    pair = rows[0].pair
+    width = PAGE_IN
+    heights = [width * m.gray1.shape[0] / (m.gray1.shape[1] + m.gray2.shape[1]) for m in rows]
+    title_in, legend_in = 0.17, 0.42
+    fig_h = legend_in + sum(h + title_in for h in heights)
+    fig = plt.figure(figsize=(width, fig_h))
+    y = fig_h - legend_in
+    for m, h in zip(rows, heights):
+        y -= title_in + h
+        _draw_matches(fig.add_axes((0.0, y / fig_h, 1.0, h / fig_h)), m)
+    with_gt = [m for m in rows if m.verified is not None]
+    inlier = "inlier (kept by RANSAC)"
+    if with_gt:
+        inlier = f"inlier, verified: {_gt_text(pair, with_gt[0].gt_threshold or 0)}"
+    handles = [Line2D([], [], color=MATCH_COLOURS["inlier"], linewidth=1.0, label=inlier)]
+    if with_gt:
+        handles.append(Line2D([], [], color=MATCH_COLOURS["unverified"], linewidth=1.0, linestyle=(0, (2, 1.5)),
+                              label="inlier, not verified"))
+    handles.append(Line2D([], [], color=MATCH_COLOURS["outlier"], linewidth=1.0, label="outlier (rejected by RANSAC)"))
+    if pair.map_condition and pair.query_condition:
+        sides = f"map: {pair.map_condition} (left), query: {pair.query_condition} (right)"
+    else:
+        sides = f"{pair.conditions}: map (left), query (right)"
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=len(handles), frameon=False,
+               handlelength=1.6, columnspacing=1.2, title=f"pair {pair.pair_id} ({dataset}); {sides}", title_fontsize=7)
+    return fig
+
+
+def match_pictures(runs: list[RunInfo], out: Path, pairs: Sequence[str] | None = None) -> list[Path]:
+    """``matches-<dataset>-<pair>``: each chosen pair matched again from each run's config
+    (:func:`recompute_matches`), a row per run (:func:`match_figure`). ``pairs``: pair
+    ids (``--pair``); default :func:`default_match_pairs` of each dataset's runs."""
+    plt = figure_style()
+    asked = [str(p) for p in pairs or []]
+    known = {str(p) for r in runs for p in r.pairs["pair_id"]}
+    unknown = [p for p in asked if p not in known]
+    if unknown:
+        sample = ", ".join(sorted(known)[:3])
+        raise ConfigError(f"--pair {', '.join(unknown)}: no such pair in the runs given; their pairs.csv list "
+                          f"pair_id values such as {sample}")
+    by_dataset: dict[str, list[RunInfo]] = {}
+    for r in runs:
+        by_dataset.setdefault(r.dataset, []).append(r)
+    written = []
+    for dataset, group in by_dataset.items():
+        wanted = [p for p in asked if any(p in set(r.pairs["pair_id"].astype(str)) for r in group)] if asked \
+            else default_match_pairs(group)
+        drawn: dict[str, list[PairMatches]] = {p: [] for p in wanted}
+        for r in group:
+            own = set(r.pairs["pair_id"].astype(str))
+            ids = [p for p in wanted if p in own]
+            if not ids:
+                continue
+            try:
+                for m in recompute_matches(r, ids):
+                    drawn[m.pair.pair_id].append(m)
+            except (ConfigError, OSError, ImportError, RuntimeError, ValueError) as exc:
+                print(f"[plot] matches-{dataset}: {r.run_dir.name} left out, its pairs cannot be matched again "
+                      f"here ({exc})", file=sys.stderr)
+        for pid, rows in drawn.items():
+            if rows:
+                fig = match_figure(dataset, rows)
+                written += save_figure(fig, out, f"matches-{_safe(dataset)}-{_safe(pid)}")
+                plt.close(fig)
+    return written
+
+
 # ----------------------------------------------------------------------------- box plots
 
 
@@ -210,13 +541,17 @@ def box_plots(runs: list[RunInfo], out: Path) -> list[Path]:
 # ----------------------------------------------------------------------------- pairs
 
 
-def pair_bars(runs: list[RunInfo], out: Path, floor: float = DEFAULT_THRESHOLDS[0]) -> list[Path]:
+def pair_bars(runs: list[RunInfo], out: Path, floor: float = CHANCE_INLIERS) -> list[Path]:
     """Inliers of every pair, a bar per transform: pairs datasets only.
 
     True pairs on top, the best transform of each in bold; distractors (two different
     places) below on grey, never bold, their best count drawn across the true pairs as
-    the chance line (without distractors: the ``floor`` of Table I). Verified inliers
-    (ground truth) are the hatched part of a bar. The legend's mean is over true pairs.
+    the chance line (without distractors: the ``floor`` of Table I,
+    :data:`bench.report.CHANCE_INLIERS`). Verified inliers (ground truth) are the hatched
+    part of a bar. The legend gives each transform's mean per Table I row (sequence and
+    condition pair: HPatches' lit-dark and viewpoint sequences apart) over its true
+    pairs, where a row has more than one pair and there are at most
+    :data:`LEGEND_ROW_MEANS` rows; else no mean (a one-pair row's mean is its bar).
     """
     from matplotlib.patches import Patch
 
@@ -273,16 +608,29 @@ def pair_bars(runs: list[RunInfo], out: Path, floor: float = DEFAULT_THRESHOLDS[
         ax.set_xlabel("inliers" + (" (hatched: verified by ground truth)" if any(
             "verified_inliers" in t for t in values.values()) else ""))
         ax.grid(axis="x", linewidth=0.3, alpha=0.5)
+        sequences = {str(p): str(q) for r in group for p, q in zip(r.pairs["pair_id"], r.pairs["sequence"])}
+        rows: dict[tuple[str, str], list[str]] = {}
+        for p in true:
+            rows.setdefault((sequences[p], conditions[p]), []).append(p)
+        by_row = max((len(v) for v in rows.values()), default=0) > 1 and len(rows) <= LEGEND_ROW_MEANS
+        shared = len({seq for seq, _ in rows}) < len(rows)  # a sequence in two rows: name its condition pair too
         handles = []
         for r in group:
             own = values[r.label]
-            mean = own.loc[[p for p in true if p in own.index], "inliers"].astype(float).mean()
-            handles.append(Patch(facecolor=r.colour, edgecolor="black", linewidth=0.5,
-                                 label=f"{r.label}: mean {mean:.1f}"))
+            text = r.label
+            if by_row:
+                means = [own.loc[[p for p in members if p in own.index], "inliers"].astype(float).mean()
+                         for members in rows.values()]
+                text += ": mean " + ", ".join(f"{seq}{'/' + cond if shared else ''} {m:.1f}"
+                                             for (seq, cond), m in zip(rows, means))
+            handles.append(Patch(facecolor=r.colour, edgecolor="black", linewidth=0.5, label=text))
         conds = sorted({conditions[p] for p in true})
-        fig.legend(handles=handles, loc="outside upper center", ncol=min(n, 3), frameon=False, handlelength=1.2,
-                   title=f"inliers per pair: {dataset}, {matcher}; mean over {len(true)} true pairs"
-                         + (f" ({', '.join(conds)})" if len(conds) == 1 else ""), title_fontsize=7)
+        title = f"inliers per pair: {dataset}, {matcher}"
+        if by_row:
+            title += f"; mean per sequence over its true pairs ({len(true)} in all)"
+        fig.legend(handles=handles, loc="outside upper center", ncol=1 if by_row else min(n, 3), frameon=False,
+                   handlelength=1.2, title=title + (f" ({', '.join(conds)})" if len(conds) == 1 else ""),
+                   title_fontsize=7)
         written += save_figure(fig, out, f"pairs-{_safe(dataset)}-{_safe(matcher)}")
         plt.close(fig)
     return written
@@ -395,7 +743,7 @@ def _sample_pairs(runs: list[RunInfo], n: int) -> list[str]:
 def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
     """RGB and each transform's output (rows) for map and query images of sample pairs."""
     from bench.datasets import load_dataset
-    from bench.images import ResizePolicy, read_rgb, resize_rgb
+    from bench.images import read_rgb, resize_rgb
     from bench.learn.checkpoint import load_transform
     from bench.report import run_label, unique_labels
 
@@ -406,11 +754,8 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
         by_ds.setdefault(r.dataset, []).append(r)
     for dataset, group in by_ds.items():
         cfg = group[0].config
-        # Unset fields are missing (TOML has no None); run folders written by 0.2 store "none".
-        stored = {k: v for k, v in cfg["dataset"]["resize"].items() if v != "none"}
-        resize = ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in stored.items()})
         try:
-            ds = load_dataset(cfg["dataset"]["spec"], resize=resize)
+            ds = load_dataset(cfg["dataset"]["spec"], resize=resize_policy(cfg))
             wanted = _sample_pairs(group, n_pairs)
             pairs = {p.pair_id: p for p in ds.pairs(cfg.get("split", "test"))}
             chosen = [pairs[w] for w in wanted if w in pairs]
@@ -503,15 +848,287 @@ def proxy_figures(runs: list[RunInfo], out: Path) -> list[Path]:
     return written
 
 
+# ----------------------------------------------------------------------------- summary
+
+#: The row kinds of the summary figure (:func:`row_kind`), each its own panel.
+SUMMARY_ROWS = ("cross-condition", "night")
+#: Resamples of the summary's bootstrap interval (paired, over pairs), and its seed.
+N_BOOTSTRAP = 2000
+BOOTSTRAP_SEED = 0
+SUMMARY_COLUMNS = ["dataset", "matcher", "transform", "label", "rows", "conditions", "ratio", "low", "high", "pairs",
+                   "mean", "gray_mean", "run", "gray_run"]
+
+
+def ratio_of_means(values, reference, n_boot: int = N_BOOTSTRAP, seed: int = BOOTSTRAP_SEED,
+                   ) -> tuple[float, float, float]:
+    """``(ratio, low, high)`` of paired per-pair counts: ``sum(values) / sum(reference)``
+    (the ratio of their means) and its 95% percentile bootstrap interval, the pairs
+    resampled with replacement ``n_boot`` times, the same pairs for both (a resample
+    whose reference sums to 0 is left out). All NaN without pairs or when the
+    reference sums to 0."""
+    x, g = np.asarray(values, float), np.asarray(reference, float)
+    nan = float("nan")
+    if len(x) == 0 or g.sum() <= 0:
+        return nan, nan, nan
+    rng = np.random.default_rng(seed)
+    draws = []
+    for start in range(0, n_boot, 256):  # in blocks: 2000 x 10,000 pairs would be 160 MB at once
+        idx = rng.integers(0, len(x), (min(256, n_boot - start), len(x)))
+        xs, gs = x[idx].sum(axis=1), g[idx].sum(axis=1)
+        draws.append(np.where(gs > 0, xs / np.where(gs > 0, gs, 1.0), np.nan))
+    ratios = np.concatenate(draws) if draws else np.zeros(0)
+    if not np.isfinite(ratios).any():
+        return float(x.sum() / g.sum()), nan, nan
+    low, high = np.nanpercentile(ratios, [2.5, 97.5])
+    return float(x.sum() / g.sum()), float(low), float(high)
+
+
+def _is_gray(run: RunInfo) -> bool:
+    return run.transform == "gray" and not (run.config["transform"].get("conf") or {}).get("local_contrast")
+
+
+def _bar_key(run: RunInfo) -> str:
+    """A transform's bar in the summary: its column label without the front end and
+    dataset it was trained for (``@disk-lightglue/synth``), so one recipe is one bar
+    across front ends."""
+    import re
+
+    return re.sub(r"@\S+", "", run.label)
+
+
+def _gray_of(run: RunInfo, grays: list[RunInfo]) -> RunInfo:
+    """The Gray run ``run`` is compared with: the one of the same seed, else the first."""
+    return next((g for g in grays if g.config.get("seed", 0) == run.config.get("seed", 0)), grays[0])
+
+
+def summary_values(runs: list[RunInfo], n_boot: int = N_BOOTSTRAP, seed: int = BOOTSTRAP_SEED) -> pd.DataFrame:
+    """The bars of the summary figure's ratio panels, a row per (dataset, front end,
+    transform, row kind): each run's inliers over its Gray run's (same dataset and
+    front end, same seed where there is one) on the pairs both evaluated, pooled over
+    the rows of a kind (:data:`SUMMARY_ROWS`, :func:`row_kind`), by
+    :func:`ratio_of_means`. Columns: :data:`SUMMARY_COLUMNS`."""
+    rows = []
+    for (dataset, matcher), group in _groups(runs).items():
+        grays = [r for r in group if _is_gray(r)]
+        if not grays:
+            continue
+        for r in group:
+            if _is_gray(r):
+                continue
+            gray = _gray_of(r, grays)
+            own = r.pairs.assign(pair_id=r.pairs["pair_id"].astype(str))[["pair_id", "conditions", "inliers"]]
+            ref = gray.pairs.assign(pair_id=gray.pairs["pair_id"].astype(str))[["pair_id", "inliers"]]
+            joined = own.merge(ref.rename(columns={"inliers": "gray"}), on="pair_id").dropna(subset=["inliers", "gray"])
+            kinds = joined["conditions"].map(row_kind)
+            for kind in SUMMARY_ROWS:
+                sub = joined[kinds == kind]
+                if sub.empty:
+                    continue
+                ratio, low, high = ratio_of_means(sub["inliers"], sub["gray"], n_boot, seed)
+                rows.append({"dataset": dataset, "matcher": matcher, "transform": _bar_key(r), "label": r.label,
+                             "rows": kind, "conditions": ", ".join(dict.fromkeys(sub["conditions"].astype(str))),
+                             "ratio": ratio, "low": low, "high": high, "pairs": len(sub),
+                             "mean": float(sub["inliers"].mean()), "gray_mean": float(sub["gray"].mean()),
+                             "run": r.run_dir.name, "gray_run": gray.run_dir.name})
+    return pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+
+
+def night_dead_reckoning(runs: list[RunInfo], thresholds=DEFAULT_THRESHOLDS) -> pd.DataFrame:
+    """The summary figure's dead-reckoning panel: per run and Table II threshold the
+    maximum distance on dead reckoning (m, :func:`bench.metrics.dead_reckoning_table`)
+    of its night rows (:func:`row_kind`), the largest over them; runs without positions
+    or night rows have none. Columns: dataset, matcher, transform, label, threshold,
+    max_dr_m, length_m (of the row it is on), where (that row), run."""
+    from bench.metrics import dead_reckoning_table
+
+    rows = []
+    for r in runs:
+        dr = dead_reckoning_table(r.pairs, thresholds)
+        if dr.empty:
+            continue
+        night = dr[dr["conditions"].map(row_kind) == "night"].reset_index(drop=True)
+        for t in thresholds if len(night) else ():
+            i = int(night[f"max_dr_{t}"].to_numpy(float).argmax())
+            rows.append({"dataset": r.dataset, "matcher": r.matcher, "transform": _bar_key(r), "label": r.label,
+                         "threshold": t, "max_dr_m": float(night.loc[i, f"max_dr_{t}"]),
+                         "length_m": float(night.loc[i, "length_m"]),
+                         "where": f"{night.loc[i, 'sequence']} / {night.loc[i, 'conditions']}", "run": r.run_dir.name})
+    return pd.DataFrame(rows, columns=["dataset", "matcher", "transform", "label", "threshold", "max_dr_m", "length_m",
+                                       "where", "run"])
+
+
+def _bar_layout(keys_by_group: list[list[str]]) -> tuple[float, dict[tuple[int, str], float]]:
+    """Bar width and x of each (group, key): the bars of a group side by side around its x."""
+    most = max((len(k) for k in keys_by_group), default=1) or 1
+    width = 0.8 / most
+    return width, {(g, k): g + width * (j - (len(keys) - 1) / 2) for g, keys in enumerate(keys_by_group)
+                   for j, k in enumerate(keys)}
+
+
+def _recipe(run: RunInfo) -> str:
+    """A transform's recipe for a caption: its registry name and options, and the checkpoint it ran with."""
+    conf = run.config["transform"].get("conf") or {}
+    text = run.transform + (f" ({', '.join(f'{k}={v}' for k, v in conf.items())})" if conf else " (no options)")
+    w = run.config["transform"].get("weights")
+    if isinstance(w, dict):
+        parts = [f"{k} {w[k]}" for k in ("objective", "teacher", "preset", "epoch", "trained_for", "trained_on") if w.get(k)]
+        text += f"; weights `{w.get('path', '?')}` (sha1 {w.get('sha1', '?')}; {', '.join(parts)})"
+    return text
+
+
+def _summary_caption(dataset: str, group: list[RunInfo], values: pd.DataFrame, dr: pd.DataFrame, stem: str) -> str:
+    kinds = [k for k in SUMMARY_ROWS if (values["rows"] == k).any()]
+    lines = [f"# {stem}", "",
+             f"Inliers of each transform relative to Gray's on the same pairs, per front end, dataset `{dataset}`"
+             + "".join(f"; {k} rows" for k in kinds)
+             + ("; and the longest distance driven on dead reckoning at night" if not dr.empty else "") + ".", ""]
+    for kind in kinds:
+        conds = ", ".join(dict.fromkeys(c for cs in values.loc[values["rows"] == kind, "conditions"]
+                                        for c in cs.split(", ")))
+        what = ("map condition differs from query condition, neither is night" if kind == "cross-condition"
+                else "a condition whose name contains \"night\"")
+        lines.append(f"- **{kind} rows** ({what}): {conds}.")
+    lines += [
+        ("- **Ratio**: the ratio of means, the sum of the transform's inliers over the sum of Gray's on the same "
+         "pairs (the pairs both runs evaluated, failed pairs left out), pooled over every row of the kind; the dashed "
+         "line at 1 is Gray. Not a mean of pair-by-pair ratios: Gray may have 0 inliers on a pair (at night, often)."),
+        (f"- **Error bars**: 95% percentile interval of a paired bootstrap over pairs ({N_BOOTSTRAP} resamples, seed "
+         f"{BOOTSTRAP_SEED}): pairs drawn with replacement, the same pairs for the transform and Gray. Pairs along a "
+         "route are consecutive frames and not independent, so the interval is narrower than one over independent "
+         "places would be."),
+        "- Same-condition rows (no appearance change) and distractors (two different places) are left out.",
+    ]
+    if not dr.empty:
+        lines.append("- **Dead reckoning at night**: Table II's maximum distance (m) driven on dead reckoning along a "
+                     f"night row, query frames below {' / '.join(map(str, DEFAULT_THRESHOLDS))} inliers (bars overlaid, "
+                     "darker = lower threshold), the largest over the night rows; smaller is better.")
+    lines += ["", "## Transforms", "", "| bar | front end | column label | recipe |", "|---|---|---|---|"]
+    lines += [f"| {_bar_key(r)} | {r.matcher} | {r.label} | {_recipe(r)} |" for r in group]
+    lines += ["", "## Runs", "", "| run id | front end | transform | pairs |", "|---|---|---|---|"]
+    lines += [f"| `{r.run_dir.name}` | {r.matcher} | {r.label} | {len(r.pairs)} |" for r in group]
+    if not values.empty:
+        lines += ["", "## Values", "", "| front end | transform | rows | ratio to Gray | 95% interval | pairs | mean | Gray's mean |",
+                  "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {v.matcher} | {v.transform} | {v.rows} | {v.ratio:.3f} | {v.low:.3f}-{v.high:.3f} | {v.pairs} | "
+                  f"{v.mean:.1f} | {v.gray_mean:.1f} |" for v in values.itertuples()]
+    if not dr.empty:
+        heads = " / ".join(f">={t}" for t in DEFAULT_THRESHOLDS)
+        lines += ["", f"| front end | transform | night max dead reckoning (m) at {heads} inliers | row | length (m) |",
+                  "|---|---|---|---|---|"]
+        for (matcher, key), d in dr.groupby(["matcher", "transform"], sort=False):
+            d = d.set_index("threshold")
+            distances = " / ".join(f"{d.loc[t, 'max_dr_m']:.1f}" for t in DEFAULT_THRESHOLDS)
+            lines.append(f"| {matcher} | {key} | {distances} | {d['where'].iloc[0]} | {d['length_m'].iloc[0]:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def summary_figures(runs: list[RunInfo], out: Path) -> list[Path]:
+    """``summary-<dataset>``: per front end a group of bars, one per transform: its
+    inliers over Gray's (:func:`summary_values`) on the cross-condition rows and on the
+    night rows, each its own panel, with bootstrap intervals; and, where the runs have
+    positions, the longest distance on dead reckoning at night per transform
+    (:func:`night_dead_reckoning`). PNG, PDF and ``summary-<dataset>.caption.md`` (the
+    recipe of every transform, how the ratio and its interval are computed, the run ids
+    and the values drawn)."""
+    from matplotlib.patches import Patch
+
+    from bench.store import atomic_write
+
+    plt = figure_style()
+    values, dr = summary_values(runs), night_dead_reckoning(runs)
+    written = []
+    for dataset in dict.fromkeys(r.dataset for r in runs):
+        v, d = values[values["dataset"] == dataset], dr[dr["dataset"] == dataset]
+        if v.empty:
+            print(f"[plot] summary-{_safe(dataset)}: skipped, no run of a front end has both Gray and another transform "
+                  "(its ratios are to Gray)", file=sys.stderr)
+            continue
+        group = [r for r in runs if r.dataset == dataset and r.matcher in set(v["matcher"])]
+        matchers = list(dict.fromkeys(r.matcher for r in group))
+        keys = list(dict.fromkeys(_bar_key(r) for r in group))
+        colour = {}
+        for r in group:
+            colour.setdefault(_bar_key(r), r.colour)
+        seen: dict[str, int] = {}
+        hatch = {}
+        for k in keys:  # two bars of one colour (another preset of one transform): the second hatched
+            seen[colour[k]] = seen.get(colour[k], 0) + 1
+            hatch[k] = ["", "////", "....", "xxxx"][min(seen[colour[k]] - 1, 3)]
+        panels = [k for k in SUMMARY_ROWS if (v["rows"] == k).any()] + (["dead reckoning"] if not d.empty else [])
+        fig, axes = plt.subplots(1, len(panels), figsize=(PAGE_IN if len(panels) > 1 else COLUMN_IN, 2.2),
+                                 squeeze=False, layout="constrained")
+        for ax, panel in zip(axes[0], panels):
+            table = d if panel == "dead reckoning" else v[v["rows"] == panel]
+            per_group = [[k for k in keys if ((table["matcher"] == m) & (table["transform"] == k)).any()] for m in matchers]
+            width, x_of = _bar_layout(per_group)
+            label_bars = sum(map(len, per_group)) <= 10
+            for (g, key), x in x_of.items():
+                sub = table[(table["matcher"] == matchers[g]) & (table["transform"] == key)]
+                if panel == "dead reckoning":
+                    shades = np.linspace(0.25, 0.9, len(DEFAULT_THRESHOLDS))  # as the route figure: darker = lower
+                    for t, alpha in zip(sorted(DEFAULT_THRESHOLDS, reverse=True), shades):
+                        height = float(sub.loc[sub["threshold"] == t, "max_dr_m"].iloc[0])
+                        ax.bar(x, height, width * 0.9, color=colour[key], alpha=float(alpha), hatch=hatch[key],
+                               edgecolor="black", linewidth=0.4)
+                    if not sub["max_dr_m"].any():  # never on dead reckoning: no bar to see
+                        ax.text(x, 0, "0", ha="center", va="bottom", fontsize=5.5)
+                    continue
+                row = sub.iloc[0]
+                if not np.isfinite(row["ratio"]):
+                    ax.text(x, 0, "n/a", ha="center", va="bottom", fontsize=5.5, rotation=90)
+                    continue
+                err = np.array([[row["ratio"] - row["low"]], [row["high"] - row["ratio"]]])
+                ax.bar(x, row["ratio"], width * 0.9, color=colour[key], hatch=hatch[key], edgecolor="black",
+                       linewidth=0.4, yerr=np.nan_to_num(err), error_kw={"elinewidth": 0.6, "capsize": 1.5})
+                if label_bars:
+                    ax.text(x, row["high"] if np.isfinite(row["high"]) else row["ratio"], f"{row['ratio']:.2f}",
+                            ha="center", va="bottom", fontsize=5.5)
+            if panel == "dead reckoning":
+                ax.set_title("night: max dead reckoning", loc="left", pad=2)
+                ax.set_ylabel("distance (m)")
+                ax.legend(handles=[Patch(facecolor="0.2", alpha=float(a), label=f">={t}") for t, a in
+                                   zip(sorted(DEFAULT_THRESHOLDS, reverse=True), np.linspace(0.25, 0.9, len(DEFAULT_THRESHOLDS)))],
+                          title="below N inliers", fontsize=5.5, title_fontsize=5.5, frameon=False, loc="upper right")
+            else:
+                ax.axhline(1.0, color="0.3", linestyle=(0, (3, 2)), linewidth=0.7)
+                ax.set_title(f"{panel} rows: inliers / Gray's", loc="left", pad=2)
+                ax.set_ylabel("ratio to Gray (95% CI)")
+            ax.set_xticks(range(len(matchers)))
+            pairs_n = [int(table.loc[table["matcher"] == m, "pairs"].max()) if "pairs" in table and
+                       (table["matcher"] == m).any() else None for m in matchers]
+            ax.set_xticklabels([m if n is None else f"{m}\n({n} pairs)" for m, n in zip(matchers, pairs_n)])
+            ax.set_xlim(-0.6, len(matchers) - 0.4)
+            ax.set_ylim(bottom=0)
+            ax.grid(axis="y", linewidth=0.3, alpha=0.5)
+        handles = [Patch(facecolor=colour[k], hatch=hatch[k], edgecolor="black", linewidth=0.5, label=k) for k in keys]
+        fig.legend(handles=handles, loc="outside upper center", ncol=min(len(keys), 4), frameon=False, handlelength=1.2,
+                   title=f"{dataset}: ratio to Gray on the same pairs (ratio of means, bootstrap 95% interval)",
+                   title_fontsize=7)
+        stem = f"summary-{_safe(dataset)}"
+        written += save_figure(fig, out, stem)
+        plt.close(fig)
+        caption = out / f"{stem}.caption.md"
+        atomic_write(caption, _summary_caption(dataset, [r for r in runs if r.dataset == dataset], v, d, stem))
+        written.append(caption)
+    return written
+
+
 # ----------------------------------------------------------------------------- entry points
 
 FIGURES: dict[str, Callable[[list[RunInfo], Path], list[Path]]] = {
     "box": box_plots, "route": route_plots, "pairs": pair_bars, "outputs": output_grid, "proxy": proxy_figures,
+    "summary": summary_figures, "matches": match_pictures,
 }
+#: What ``bench plot`` draws without ``--figure`` (and a grid's report): every kind but
+#: ``matches``, which matches its pairs again (seconds a pair, the data and the front
+#: end's weights at hand).
+DEFAULT_FIGURES = tuple(k for k in FIGURES if k != "matches")
 
 
-def draw(paths: list[str | Path], out: Path, kinds=tuple(FIGURES), progress: bool = False) -> list[Path]:
-    """Every figure of ``kinds`` for run or grid folders ``paths`` into ``out``."""
+def draw(paths: list[str | Path], out: Path, kinds=DEFAULT_FIGURES, progress: bool = False,
+         pairs: Sequence[str] | None = None) -> list[Path]:
+    """Every figure of ``kinds`` for run or grid folders ``paths`` into ``out``;
+    ``pairs``: the pair ids of the match pictures (default: :func:`default_match_pairs`)."""
     from tqdm import tqdm
 
     runs = load_runs(paths)
@@ -521,7 +1138,8 @@ def draw(paths: list[str | Path], out: Path, kinds=tuple(FIGURES), progress: boo
     bar = tqdm(kinds, desc="figures", unit="kind", disable=not progress, file=sys.stderr)
     for kind in bar:
         bar.set_postfix_str(kind)
-        written += FIGURES[kind](runs, out)
+        figure = functools.partial(match_pictures, pairs=pairs) if kind == "matches" else FIGURES[kind]
+        written += figure(runs, out)
     return written
 
 
@@ -547,14 +1165,24 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="figures folder (default: RUN/figures or GRID/figures for one folder, else "
                                  "results/figures/runs-<hash> of the folders given)")
     p.add_argument("--figure", action="append", choices=sorted(FIGURES), default=[],
-                   help="which figures (repeatable; default all that fit each dataset: box and route for routes, "
-                        "pairs for pairs datasets, outputs and proxy for both)")
+                   help="which figures (repeatable; default all that fit each dataset but matches: box and route for "
+                        "routes, pairs for pairs datasets, outputs, proxy and summary for both). summary: per front end "
+                        "the ratio of each transform's inliers to Gray's on the cross-condition and the night rows, "
+                        "with bootstrap intervals, and the dead-reckoning distance at night, with a caption file; "
+                        "matches: the matches of chosen pairs (--pair), matched again from each run's config")
+    p.add_argument("--pair", action="append", default=[], metavar="PAIR_ID",
+                   help="a pair for --figure matches, by its pair_id in pairs.csv (repeatable; alone it implies "
+                        "--figure matches; default: a same-condition pair of median inliers and the pair with the "
+                        "fewest)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
+    kinds = tuple(args.figure) or (("matches",) if args.pair else DEFAULT_FIGURES)
+    if args.pair and "matches" not in kinds:
+        raise ConfigError(f"--pair is for the match picture; add --figure matches (asked for: {', '.join(kinds)})")
     out = Path(args.out) if args.out else default_out(args.runs)
-    written = draw(args.runs, out, tuple(args.figure) or tuple(FIGURES), progress=not args.quiet)
+    written = draw(args.runs, out, kinds, progress=not args.quiet, pairs=args.pair or None)
     for path in written:
         print(path)
     print(f"[plot] {len(written)} figure files in {out}", file=sys.stderr)  # stdout: the files, one a line

@@ -49,6 +49,8 @@ def test_pairs_dataset_gets_bars_with_distractors_out_of_best_and_mean(tmp_path,
     conds = ["day-night", "day-night", "distractor"]
     runs = [_run(tmp_path, "pairs", "gray", [12, 30, 40], conds, verified=[5, 25, 0]),
             _run(tmp_path, "pairs", "clahe", [20, 10, 15], conds)]
+    for r in runs:  # the two true pairs are one Table I row (a sequence), the distractor another
+        r.pairs["sequence"] = ["s", "s", "d"]
     for kind in ("box", "route", "pairs"):
         plot.FIGURES[kind](runs, tmp_path)
     assert list(captured) == ["pairs-ds-orb"]  # no box of one pair, no route of one dot
@@ -56,7 +58,7 @@ def test_pairs_dataset_gets_bars_with_distractors_out_of_best_and_mean(tmp_path,
     bold = sorted(t.get_text().strip() for t in _texts(fig) if t.get_fontweight() == "bold")
     assert bold == ["20", "30"]  # best of each true pair; the distractor's 40 is not bold
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert legend == ["gray: mean 21.0", "clahe: mean 15.0"]  # over the two true pairs only
+    assert legend == ["gray: mean s 21.0", "clahe: mean s 15.0"]  # over the two true pairs only
     texts = [t.get_text() for t in _texts(fig)]
     assert "best distractor: 40" in texts
     assert any("distractors below" in t for t in texts)
