@@ -23,11 +23,15 @@ def _has_colour(png: Path, hex_colour: str, min_pixels: int = 20) -> bool:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, bench_cache):
     root = tmp_path_factory.mktemp("plot")
     spec = write_routes(root / "data")
-    return [bench.run("orb", t, str(spec), workers=0, out=root / "results", progress=False, verbose=False).attrs["run_dir"]
-            for t in ("gray", "clahe")]
+    # A module fixture runs before the per-test cache isolation (conftest): without this, its
+    # runs would write their image digests into ~/.cache/matchbench.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("BENCH_CACHE", str(bench_cache))
+        return [bench.run("orb", t, str(spec), workers=0, out=root / "results", progress=False,
+                          verbose=False).attrs["run_dir"] for t in ("gray", "clahe")]
 
 
 class TestColours:
