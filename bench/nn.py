@@ -157,7 +157,7 @@ class PixelMLP(nn.Module):
     the forward pass is matrix products over pixel blocks of :attr:`block` pixels in
     channels-last order: each block's activations stay in cache, where the 1x1
     convolutions on whole ``(B, 16, H, W)`` maps are memory-bound on a CPU (the MLP-E
-    training step's speed-up is in the README's *Training throughput*); the same
+    training step's speed-up: docs/experiments/2026-12-16-training-throughput.md); the same
     function to float rounding. A context vector enters as a per-image bias of the first
     layer, ``W_x x + (W_c c + b)``, instead of being broadcast to every pixel first.
     """

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The README's "training through kornia-sift, proxy vs direct": SumLog-E trained for
+# docs/experiments/2026-12-16-kornia-sift-proxy-vs-direct.md: SumLog-E trained for
 # kornia-sift with the proxy and directly, evaluated with kornia-sift, OpenCV SIFT and
 # viso2 against Gray on the first 50 frames of synth route2 at offset +1. About 50 min on
 # 2 CPU cores. Tables: python -m bench table $OUT/runs/synth-<matcher>-*

@@ -1,7 +1,7 @@
 """Every command block of the README and the docs runs or is checked as written.
 
-The fenced blocks of README.md, CONTRIBUTING.md, datasets_spec/README.md and docs/*.md
-are read by language:
+The fenced blocks of README.md, CONTRIBUTING.md, datasets_spec/README.md, docs/*.md and
+docs/experiments/*.md (the experiment log) are read by language:
 
 * ``bash``: each command line is checked: ``python -m bench ...`` parses with the real
   argument parser, the files and folders it names exist, a dataset name is a known spec;
@@ -44,7 +44,8 @@ from bench.config import loads_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ["README.md", "CONTRIBUTING.md", "datasets_spec/README.md",
-        *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md"))]
+        *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md")),
+        *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs" / "experiments").glob("*.md"))]
 LANGUAGES = {"bash", "python", "toml", "text", "mermaid"}
 MODES = {"check", "run", "synopsis", "needs-data", "tested-by"}
 FENCE = re.compile(r"^```(?P<lang>[\w-]*)\n(?P<body>.*?)^```\s*$", re.DOTALL | re.MULTILINE)

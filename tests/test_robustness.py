@@ -365,7 +365,7 @@ class TestTransformOutput:
     @pytest.mark.parametrize("transform", ["gray", "sumlog-fixed", "clahe"])
     def test_a_flat_coloured_image_is_no_transforms_fault(self, transform):
         """Issue 39: a flat-coloured input (one colour, its channels unequal) got the
-        warning that blames the transform; the README says it is for textured images."""
+        warning that blames the transform; docs/cli.md says it is for textured images."""
         import warnings
 
         from bench.pair_worker import apply_transform
