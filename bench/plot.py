@@ -26,9 +26,9 @@ Every dataset:
   from the training folder of the run's checkpoint (drawn there by ``bench train``);
 * ``summary-<dataset>`` (``--figure summary``, over many runs): per front end a group of
   bars, one per transform, its inliers over Gray's on the same pairs (the ratio of the
-  means, with a paired bootstrap 95% interval over pairs), the cross-condition rows (map
-  condition differs from query condition, neither night) and the night rows (a
-  condition whose name contains "night") in their own panels; beside them the longest
+  means, with a paired bootstrap 95% interval over pairs), the cross-condition rows (two
+  lightings by day) and the night rows (a dark side: night, dark) in their own panels
+  (:func:`bench.datasets.condition_kind`); beside them the longest
   distance on dead reckoning at night per transform (Table II's, at 10/20/30 inliers).
   With ``summary-<dataset>.caption.md``: the recipe of every transform, how the ratio
   and its interval are computed, the run ids and the values drawn;
@@ -67,6 +67,7 @@ import numpy as np
 import pandas as pd
 
 from bench.config import ConfigError
+from bench.datasets import condition_kind
 from bench.figstyle import COLUMN_IN, PAGE_IN, figure_style, save_figure
 from bench.metrics import DEFAULT_THRESHOLDS
 from bench.report import CHANCE_INLIERS
@@ -331,27 +332,6 @@ def recompute_matches(run: RunInfo, pair_ids: Sequence[str], log: Callable[[str]
     return out
 
 
-def _same_condition(conditions: str) -> bool:
-    """Whether a ``map-query`` label names one condition twice (``clone-clone``, also
-    for names with hyphens: ``a-b-a-b``)."""
-    return any(conditions[:i] == conditions[i + 1:] for i, ch in enumerate(conditions) if ch == "-")
-
-
-def row_kind(conditions: Any) -> str | None:
-    """What a Table I row is by its condition-pair label, for the summary figure:
-    ``"night"`` (a condition whose name contains "night"), ``"cross-condition"`` (map
-    and query under two conditions, neither night), or None: one condition twice, a
-    label that names no pair of conditions (HPatches' ``viewpoint``), a distractor."""
-    from bench.datasets import is_distractor
-
-    label = str(conditions)
-    if is_distractor(label):
-        return None
-    if "night" in label.lower():
-        return "night"
-    return "cross-condition" if "-" in label and not _same_condition(label) else None
-
-
 def default_match_pairs(runs: list[RunInfo]) -> list[str]:
     """The pairs a match picture shows without ``--pair``: a same-condition pair that is
     not night (``day-day``, ``clone-clone``) of median inliers, and the true pair with
@@ -369,7 +349,8 @@ def default_match_pairs(runs: list[RunInfo]) -> list[str]:
         return []
     stats = stats.assign(order=np.arange(len(stats)))
     ranked = stats.sort_values(["inliers", "order"], kind="stable")
-    same = ranked[ranked["conditions"].map(lambda c: _same_condition(str(c)) and "night" not in str(c).lower())]
+    same = ranked[ranked["conditions"].map(lambda c: condition_kind(c) == "same" and "-" in str(c)
+                                              and "night" not in str(c).lower())]
     if len(same):
         easy = str(same.index[(len(same) - 1) // 2])
     else:
@@ -850,8 +831,8 @@ def proxy_figures(runs: list[RunInfo], out: Path) -> list[Path]:
 
 # ----------------------------------------------------------------------------- summary
 
-#: The row kinds of the summary figure (:func:`row_kind`), each its own panel.
-SUMMARY_ROWS = ("cross-condition", "night")
+#: The row kinds of the summary figure (:func:`bench.datasets.condition_kind`), each its own panel.
+SUMMARY_ROWS = ("cross", "night")
 #: Resamples of the summary's bootstrap interval (paired, over pairs), and its seed.
 N_BOOTSTRAP = 2000
 BOOTSTRAP_SEED = 0
@@ -905,7 +886,7 @@ def summary_values(runs: list[RunInfo], n_boot: int = N_BOOTSTRAP, seed: int = B
     """The bars of the summary figure's ratio panels, a row per (dataset, front end,
     transform, row kind): each run's inliers over its Gray run's (same dataset and
     front end, same seed where there is one) on the pairs both evaluated, pooled over
-    the rows of a kind (:data:`SUMMARY_ROWS`, :func:`row_kind`), by
+    the rows of a kind (:data:`SUMMARY_ROWS`, :func:`bench.datasets.condition_kind`), by
     :func:`ratio_of_means`. Columns: :data:`SUMMARY_COLUMNS`."""
     rows = []
     for (dataset, matcher), group in _groups(runs).items():
@@ -919,7 +900,7 @@ def summary_values(runs: list[RunInfo], n_boot: int = N_BOOTSTRAP, seed: int = B
             own = r.pairs.assign(pair_id=r.pairs["pair_id"].astype(str))[["pair_id", "conditions", "inliers"]]
             ref = gray.pairs.assign(pair_id=gray.pairs["pair_id"].astype(str))[["pair_id", "inliers"]]
             joined = own.merge(ref.rename(columns={"inliers": "gray"}), on="pair_id").dropna(subset=["inliers", "gray"])
-            kinds = joined["conditions"].map(row_kind)
+            kinds = joined["conditions"].map(condition_kind)
             for kind in SUMMARY_ROWS:
                 sub = joined[kinds == kind]
                 if sub.empty:
@@ -936,7 +917,7 @@ def summary_values(runs: list[RunInfo], n_boot: int = N_BOOTSTRAP, seed: int = B
 def night_dead_reckoning(runs: list[RunInfo], thresholds=DEFAULT_THRESHOLDS) -> pd.DataFrame:
     """The summary figure's dead-reckoning panel: per run and Table II threshold the
     maximum distance on dead reckoning (m, :func:`bench.metrics.dead_reckoning_table`)
-    of its night rows (:func:`row_kind`), the largest over them; runs without positions
+    of its night rows (:func:`bench.datasets.condition_kind`), the largest over them; runs without positions
     or night rows have none. Columns: dataset, matcher, transform, label, threshold,
     max_dr_m, length_m (of the row it is on), where (that row), run."""
     from bench.metrics import dead_reckoning_table
@@ -946,7 +927,7 @@ def night_dead_reckoning(runs: list[RunInfo], thresholds=DEFAULT_THRESHOLDS) -> 
         dr = dead_reckoning_table(r.pairs, thresholds)
         if dr.empty:
             continue
-        night = dr[dr["conditions"].map(row_kind) == "night"].reset_index(drop=True)
+        night = dr[dr["conditions"].map(condition_kind) == "night"].reset_index(drop=True)
         for t in thresholds if len(night) else ():
             i = int(night[f"max_dr_{t}"].to_numpy(float).argmax())
             rows.append({"dataset": r.dataset, "matcher": r.matcher, "transform": _bar_key(r), "label": r.label,
@@ -985,8 +966,8 @@ def _summary_caption(dataset: str, group: list[RunInfo], values: pd.DataFrame, d
     for kind in kinds:
         conds = ", ".join(dict.fromkeys(c for cs in values.loc[values["rows"] == kind, "conditions"]
                                         for c in cs.split(", ")))
-        what = ("map condition differs from query condition, neither is night" if kind == "cross-condition"
-                else "a condition whose name contains \"night\"")
+        what = ("two lightings by day: map condition differs from query condition, neither dark" if kind == "cross"
+                else "a dark side: a condition name containing night or dark")
         lines.append(f"- **{kind} rows** ({what}): {conds}.")
     lines += [
         ("- **Ratio**: the ratio of means, the sum of the transform's inliers over the sum of Gray's on the same "
@@ -1091,7 +1072,7 @@ def summary_figures(runs: list[RunInfo], out: Path) -> list[Path]:
                           title="below N inliers", fontsize=5.5, title_fontsize=5.5, frameon=False, loc="upper right")
             else:
                 ax.axhline(1.0, color="0.3", linestyle=(0, (3, 2)), linewidth=0.7)
-                ax.set_title(f"{panel} rows: inliers / Gray's", loc="left", pad=2)
+                ax.set_title(f"{'cross-condition' if panel == 'cross' else panel} rows: inliers / Gray's", loc="left", pad=2)
                 ax.set_ylabel("ratio to Gray (95% CI)")
             ax.set_xticks(range(len(matchers)))
             pairs_n = [int(table.loc[table["matcher"] == m, "pairs"].max()) if "pairs" in table and

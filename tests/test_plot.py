@@ -230,9 +230,9 @@ class TestSummary:
         gray = _fake_run(tmp_path, "gray", [10, 20, 0, 5, 100], conds)
         clahe = _fake_run(tmp_path, "clahe", [20, 20, 5, 5, 1], conds)
         values = summary_values([gray, clahe]).set_index("rows")
-        assert values.loc["cross-condition", "ratio"] == pytest.approx(40 / 30)
+        assert values.loc["cross", "ratio"] == pytest.approx(40 / 30)
         assert values.loc["night", "ratio"] == pytest.approx(10 / 5)
-        assert values.loc["cross-condition", "pairs"] == values.loc["night", "pairs"] == 2  # day-day left out
+        assert values.loc["cross", "pairs"] == values.loc["night", "pairs"] == 2  # day-day left out
         written = summary_figures([gray, clahe], tmp_path)
         fig = drawn["summary-ds"]
         heights = [sorted(round(p.get_height(), 6) for p in ax.patches) for ax in fig.axes[:2]]

@@ -69,3 +69,13 @@ def test_the_verified_caption_names_the_test_of_its_ground_truth():
     assert "within 3 px of the ground-truth homography" in pairs_only and "Sampson" not in pairs_only
     routes_only = tables([("gray", route)], "md", metrics=("inliers", "verified"))
     assert "Sampson distance to the true fundamental matrix at most 1 px" in routes_only and "3 px" not in routes_only
+
+
+def test_condition_kinds_of_the_rows_summaries_average():
+    from bench.datasets import condition_kind
+
+    kinds = {c: condition_kind(c) for c in ("clone-clone", "morning-sunset", "clone-night", "day-night", "lit-dark",
+                                            "viewpoint", "distractor", "a-b-a-b", "sun-set-overcast")}
+    assert kinds == {"clone-clone": "same", "morning-sunset": "cross", "clone-night": "night", "day-night": "night",
+                     "lit-dark": "night", "viewpoint": "same", "distractor": "distractor", "a-b-a-b": "same",
+                     "sun-set-overcast": "cross"}

@@ -71,15 +71,17 @@ DARK_CONDITIONS = ("night", "dark")
 def condition_kind(conditions: Any) -> str:
     """What a pair's ``conditions`` label (``"map-query"``) compares, for the summaries that
     average over rows: ``"distractor"`` (two places, :data:`DISTRACTOR`), ``"same"`` (one
-    condition, or a label that names no condition pair, e.g. HPatches' ``viewpoint``),
-    ``"night"`` (either side dark, :data:`DARK_CONDITIONS`), else ``"cross"`` (two lightings
-    by day)."""
+    condition twice, also for names with hyphens, ``a-b-a-b``; or a label that names no
+    condition pair, e.g. HPatches' ``viewpoint``), ``"night"`` (a dark side,
+    :data:`DARK_CONDITIONS`: ``clone-night``, ``day-night``, ``lit-dark``), else ``"cross"``
+    (two lightings by day)."""
     if is_distractor(conditions):
         return "distractor"
-    parts = str(conditions).strip().lower().split("-")
-    if len(parts) != 2 or parts[0] == parts[1]:
+    label = str(conditions).strip().lower()
+    same = any(label[:i] == label[i + 1:] for i, ch in enumerate(label) if ch == "-")
+    if "-" not in label or same:
         return "same"
-    if any(dark in part for part in parts for dark in DARK_CONDITIONS):
+    if any(dark in label for dark in DARK_CONDITIONS):
         return "night"
     return "cross"
 
