@@ -233,7 +233,7 @@ def short_labels(configs: list[dict], names: Sequence[str | None] | None = None)
             h = f"{h} {mark}"
         out.append(h)
     if common is not None:
-        notes.insert(0, f"Learned columns: trained as `{common}` (objective or teacher front end, preset, "
+        notes.insert(0, f"The learned columns were trained as `{common}` (objective or teacher front end, preset, "
                         "@ the front end its epoch was chosen for / the training dataset)"
                         + (", unless marked" if len(notes) else ""))
     return unique_labels(out), notes
@@ -251,7 +251,7 @@ def headed(configs: list[dict], names: Sequence[str | None] | None = None, fmt: 
         return heads, ""
     if fmt == "tex":
         return heads, "".join(f"% {n}\n" for n in notes)
-    return heads, "Columns: " + "; ".join(notes) + ".\n"
+    return heads, "; ".join(notes) + ".\n"
 
 
 def _option_text(value) -> str:
@@ -433,8 +433,8 @@ def tables(runs: list[tuple[str, pd.DataFrame]], fmt: str = "md", thresholds=DEF
         if pose.empty:
             out.append(_absent("relative pose errors", fmt))
         else:
-            cells = pose.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}")
-            out.append(render(cells, _best_per_group(pose, 2, larger_is_better=True), fmt, POSE_CAPTION))
+            cells = _packed_cells(pose, _best_per_group(pose, 2, larger_is_better=True), fmt, 2, "{} / {} / {} ({})")
+            out.append(render(cells, cells.map(lambda _: False), fmt, POSE_CAPTION, raw=True))
     return "\n".join(out)
 
 
@@ -487,8 +487,9 @@ def tables_csv(runs: list[tuple[str, pd.DataFrame]], thresholds=DEFAULT_THRESHOL
 
 GT_CAPTION = "Inliers consistent with the ground truth (fraction of all inliers of the sequence)"
 POSE_CAPTION = (f"Relative pose from the inliers: AUC of the pose error (max of rotation and translation-direction "
-                f"error) up to {', '.join(f'{t:g}' for t in POSE_AUC_THRESHOLDS)} degrees, and the share of pairs "
-                f"localised (pose error at most {LOCALISED_DEG:g} degrees; a failed pose counts as not localised)")
+                f"error) up to {' / '.join(f'{t:g}' for t in POSE_AUC_THRESHOLDS)} degrees (in brackets: the share "
+                f"of pairs localised, pose error at most {LOCALISED_DEG:g} degrees; a failed pose counts as not "
+                "localised)")
 
 
 def _gt_consistent(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
@@ -540,35 +541,44 @@ def _verified_text(runs: list[tuple[str, pd.DataFrame]]) -> str:
     return f"inliers consistent with the true geometry ({'; '.join(tests)}), mean (std)"
 
 
+def _packed_cells(values: pd.DataFrame, best: pd.DataFrame, fmt: str, decimals: int,
+                  pattern: str = "{}") -> pd.DataFrame:
+    """One cell per column label of ``values`` (columns ``(figure, label)``), its figures
+    in order joined by " / " (``pattern`` places them, e.g. ``"{} / {} / {} ({})"``), a
+    row's best at a figure (``best``) in bold, ``-`` where a figure is missing."""
+    strong = "**{}**" if fmt == "md" else r"\textbf{{{}}}"
+    figures = list(dict.fromkeys(values.columns.get_level_values(0)))
+    labels = list(dict.fromkeys(values.columns.get_level_values(1)))
+    if pattern == "{}":
+        pattern = " / ".join(["{}"] * len(figures))
+
+    def cell(idx, label) -> str:
+        shown = []
+        for f in figures:
+            v = values.loc[idx, (f, label)] if (f, label) in values.columns else float("nan")
+            text = "-" if pd.isna(v) else f"{v:.{decimals}f}"
+            shown.append(strong.format(text) if (f, label) in best.columns and best.loc[idx, (f, label)] else text)
+        return pattern.format(*shown)
+
+    return pd.DataFrame({label: [cell(idx, label) for idx in values.index] for label in labels}, index=values.index)
+
+
 def _table_two(dr: pd.DataFrame, thresholds, fmt: str, what: str, number: str) -> str:
     """Table II with one cell per column, the distances at each threshold packed as
     ``a / b / c`` (a row's best at a threshold in bold). Rows where every column drives
     0.0 m at every threshold are named in the caption instead of shown."""
     best = _best_per_group(dr, 1, larger_is_better=False)
-    zero = dr.notna().all(axis=1) & (dr == 0).all(axis=1)
-    labels = list(dict.fromkeys(dr.columns.get_level_values(1)))
-    strong = "**{}**" if fmt == "md" else r"\textbf{{{}}}"
-
-    def cell(idx, label) -> str:
-        values = []
-        for t in thresholds:
-            v = dr.loc[idx, (t, label)] if (t, label) in dr.columns else float("nan")
-            shown = "-" if pd.isna(v) else f"{v:.1f}"
-            values.append(strong.format(shown) if (t, label) in best.columns and best.loc[idx, (t, label)] else shown)
-        return " / ".join(values)
-
-    rows = dr.index[~zero.to_numpy()]
+    zero = (dr.notna().all(axis=1) & (dr == 0).all(axis=1)).to_numpy()
     caption = (f"maximum distance on dead reckoning (m) at {_STYLE[fmt]['geq']} "
                f"{' / '.join(str(t) for t in thresholds)} {what}")
     if zero.any():
-        names = [" / ".join(map(str, idx)) for idx in dr.index[zero.to_numpy()]]
-        caption += ("; every row" if not len(rows) else "; " + ", ".join(names)) + \
+        names = [" / ".join(map(str, idx)) for idx in dr.index[zero]]
+        caption += ("; every row" if zero.all() else "; " + ", ".join(names)) + \
             ": 0.0 m at every threshold in every column"
     caption = _caption(fmt, number, caption)
-    if not len(rows):
+    if zero.all():
         return caption + "\n" if fmt == "md" else "% " + caption + "\n"
-    cells = pd.DataFrame({label: [cell(idx, label) for idx in rows] for label in labels},
-                         index=pd.MultiIndex.from_tuples(list(rows)) if isinstance(rows[0], tuple) else rows)
+    cells = _packed_cells(dr, best, fmt, 1)[~zero]
     return render(cells, cells.map(lambda _: False), fmt, caption, raw=True)
 
 

@@ -417,8 +417,14 @@ SUMMARY_CAPTION = (
     "the cross-condition rows of its section (two lightings by day, e.g. morning-sunset) / over its night "
     "rows (a dark side: clone-night, RobotCar day-night, HPatches lit-dark); same-condition rows and "
     "distractors left out; `-`: no such rows or no such column. Above 1 the transform helps. A row's name "
-    "is the sections' column head: a learned `+lc` row was trained for each front end as its section "
-    "says, and (a), (b), (c) are the marked columns of the sections that have them.")
+    "is the sections' column head: a learned row was trained for each front end as its section says.")
+MARKED_CAPTION = " A marked row, (a), (b), ..., is the column its section marks so and explains."
+
+
+def summary_caption(rows: pd.DataFrame) -> str:
+    """:data:`SUMMARY_CAPTION`, and what a mark means where a row has one."""
+    marked = rows["column"].astype(str).str.contains(r" \([a-z]\)$").any()
+    return SUMMARY_CAPTION + (MARKED_CAPTION if marked else "")
 
 
 def _start_key(recipe: Recipe) -> str:
@@ -571,10 +577,11 @@ def readme_block(readme: str, name: str, body: str) -> str:
     return pattern.sub(lambda m: m.group(1) + body + m.group(3), readme, count=1)
 
 
-def headline(sections: list[Section], page: str) -> str:
-    """The summary matrix for README.md: the matrix, its caption, and where it comes from."""
-    rows = summary_rows(pd.concat([s.numbers for s in sections]))
-    return (summary_matrix(rows, [s.label for s in sections]) + "\n" + SUMMARY_CAPTION
+def headline(numbers: pd.DataFrame, page: str) -> str:
+    """The summary matrix for README.md from a page's numbers (its CSV, :attr:`Section.numbers`
+    of every section): the matrix, its caption, and where it comes from."""
+    rows = summary_rows(numbers)
+    return (summary_matrix(rows, list(dict.fromkeys(numbers["section"]))) + "\n" + summary_caption(rows)
             + f" From [{page}]({page}), generated from run folders by its build; details per section there.\n")
 
 
@@ -626,7 +633,7 @@ def build_page(config_path: Path, results: Path, workers: int | None, run_missin
         "## Summary",
         "",
         summary_matrix(rows, [s.label for s in sections]),
-        SUMMARY_CAPTION + " The numbers of every table are in the CSV beside this page.",
+        summary_caption(rows) + " The numbers of every table are in the CSV beside this page.",
         "",
         "Sections: " + ", ".join(f"[{s.label}](#{_anchor(t['heading'])})" for s, t in zip(sections, tables)) + ".",
         "",
@@ -661,14 +668,14 @@ def main(argv: list[str] | None = None) -> int:
         text, sections = build_page(args.config, args.results.resolve(), args.workers, not args.no_run,
                                     page_command(args.config, args.output))
         block = load_toml(args.config).get("readme_block")
-        readme = (readme_block(args.readme.read_text(), block, headline(sections, _shown(args.output)))
+        numbers = pd.concat([s.numbers for s in sections])
+        readme = (readme_block(args.readme.read_text(), block, headline(numbers, _shown(args.output)))
                   if block else None)
     except (ConfigError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     atomic_write(args.output, text)
-    atomic_write(args.output.with_suffix(".csv"),
-                 pd.concat([s.numbers for s in sections]).to_csv(index=False, float_format="%.6g"))
+    atomic_write(args.output.with_suffix(".csv"), numbers.to_csv(index=False))
     if readme is not None:
         atomic_write(args.readme, readme)
     print(f"wrote {args.output} and {args.output.with_suffix('.csv')}" + (f", {args.readme}" if readme else ""),

@@ -297,13 +297,13 @@ class TestTables:
         capsys.readouterr()  # the runs' own summaries
         assert main(["table", route, "--metrics", "verified,pose"]) == 0
         out = capsys.readouterr().out
-        assert "Table I (verified)" in out and "AUC@5" in out and "localised" in out
+        assert "Table I (verified)" in out and "AUC of the pose error" in out and "localised" in out
         assert "Table I: inlier" not in out  # only what was asked for
         assert main(["table", pairs, "--metrics", "pose"]) == 0
         assert "No relative pose errors in these runs" in capsys.readouterr().out
         assert main(["table", route, "--metrics", "inliers,posee"]) == 2
         assert "posee" in capsys.readouterr().err
         summary = (Path(route) / "summary.md").read_text()
-        assert "Table I (verified)" in summary and "AUC@10" in summary
+        assert "Table I (verified)" in summary and "up to 5 / 10 / 20 degrees" in summary
         csv = pd.read_csv(Path(route) / "summary.csv")
         assert {"mean_verified", "pose_auc_5", "pose_auc_10", "pose_auc_20", "localised"} <= set(csv.columns)

@@ -166,7 +166,7 @@ class TestRunGrid:
         md = (folder / "report.md").read_text()
         # the learned column says what trained it, as bench table's does
         assert "| Test sequence | gray | clahe | sumlog |" in md and "over 5 pairs per row" in md
-        assert "Learned columns: trained as `[proxy,quick]@orb/tiny`" in md
+        assert "The learned columns were trained as `[proxy,quick]@orb/tiny`" in md
         gray = pd.read_csv(Path(cells.loc[0, "run_dir"]) / "pairs.csv")
         dd = gray.loc[gray["conditions"] == "day-day", "inliers"]
         assert f"{dd.mean():.0f} ({dd.std(ddof=0):.0f})" in md
@@ -280,8 +280,10 @@ def test_grid_report_shows_verified_and_pose_tables_where_the_dataset_has_geomet
     (folder,) = out.glob("grid-*")
     report = (folder / "report.md").read_text()
     synth, tiny = report.split("## tiny, orb")
-    assert "Table I (verified)" in synth and "AUC@5" in synth
-    assert "| Test sequence | AUC@5 gray | AUC@5 clahe |" in synth  # one column per cell, figure by figure
+    assert "Table I (verified)" in synth and "up to 5 / 10 / 20 degrees" in synth
+    pose = synth[synth.index("Relative pose"):]
+    assert pose.splitlines()[2] == "| Test sequence | gray | clahe |"  # one cell per column, the figures packed
+    assert re.fullmatch(r"\| .+ \| (\**[\d.]+\** / ){2}\**[\d.]+\** \(\**[\d.]+\**\) \| .+ \|", pose.splitlines()[4])
     assert "verified" not in tiny and "AUC" not in tiny  # positions only: counts alone
     assert "Relative pose" in (folder / "report.tex").read_text()
 
@@ -378,9 +380,9 @@ def test_bench_table_and_bench_grid_print_the_same_tables(tmp_path, capsys):
     assert "Maximum distance on dead reckoning (m) at $\\geq$ 10 / 20 / 30 inliers" in tex and ">=" not in tex
     assert "Table I" not in tex
     md = (folder / "report.md").read_text()
-    assert "| 0001 / day-day | 5 | **55 (7)** | " in md  # levels 45..65 as inliers: mean 55, std 7.1
+    assert "| 0001 / day-day | **55 (7)** | " in md and "over 5 pairs per row" in md  # levels 45..65: mean 55, std 7.1
     night = next(line for line in md.splitlines() if line.startswith("| 0001 / day-night |"))
-    assert night.startswith("| 0001 / day-night | 5 | 8 (1)†")  # 9, 7, 8, 6, 9: chance level, marked
+    assert night.startswith("| 0001 / day-night | 8 (1)†")  # 9, 7, 8, 6, 9: chance level, marked
     assert "**" not in night
     csv = tmp_path / "tables.csv"
     assert main(["table", *run_dirs, "--format", "csv", "--output", str(csv)]) == 0

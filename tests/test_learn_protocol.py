@@ -88,7 +88,7 @@ class TestCheckpointsAreAuthoritative:
         capsys.readouterr()
         assert main(["table", learned, gray]) == 0
         short = capsys.readouterr().out  # a short head, and what trained it said once under the tables
-        assert "| sumlog | gray |" in short and "Learned columns: trained as `[direct,quick:epochs=2]@orb/synth`" in short
+        assert "| sumlog | gray |" in short and "The learned columns were trained as `[direct,quick:epochs=2]@orb/synth`" in short
         assert main(["table", learned, gray, "--long-labels"]) == 0
         assert f"| {want} | gray |" in capsys.readouterr().out
         assert f"transform {want}, dataset" in (Path(learned) / "summary.md").read_text()

@@ -26,7 +26,7 @@ class TestShortLabels:
                    _config("sumlog", TEACHER, {**lc, "init_weights": [-0.4, 0.2, 0.4]})]
         heads, notes = short_labels(configs)
         assert heads == ["gray", "clahe", "sumlog+lc", "mlp-e+lc", "mlp-e+lc (a)", "sumlog+lc (b)"]
-        assert notes[0].startswith("Learned columns: trained as `[kornia-dense-sift teacher,cpu]@orb/synth`")
+        assert notes[0].startswith("The learned columns were trained as `[kornia-dense-sift teacher,cpu]@orb/synth`")
         assert notes[1] == "(a) `mlp-e+lc[kornia-dense-sift teacher,cpu:lr=0.01]@orb/synth`"
         assert notes[2] == ("(b) `sumlog+lc[kornia-dense-sift teacher,cpu]@orb/synth`, "
                             "transform options init_weights=-0.4x0.2x0.4")

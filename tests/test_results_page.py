@@ -219,7 +219,7 @@ class TestLearnedColumns:
         table_one = text[text.index("Table I:"):]
         header = next(ln for ln in table_one.splitlines() if ln.startswith("| Test sequence"))
         assert header == "| Test sequence | gray | sumlog-e+lc |"  # a short head, the recipe said once below
-        assert f"Learned columns: trained as `{LABEL[len('sumlog-e+lc'):]}`" in text
+        assert f"The learned columns were trained as `{LABEL[len('sumlog-e+lc'):]}`" in text
         record = next(ln for ln in text.splitlines() if ln.startswith(f"- `{LABEL}`"))
         assert "objective direct through teacher kornia-dense-sift (max_features=300)" in record
         assert "best epoch on orb's real inliers of the validation pairs" in record and "preset cpu" in record
