@@ -370,6 +370,28 @@ def ratios_to_gray(runs: list[tuple[str, pd.DataFrame]]) -> str:
                   "Mean inliers relative to Gray (same pairs, same matcher)")
 
 
+#: The untrained pipelines a learned column must beat to earn its place: per row, the
+#: better of these (those the table has) is the reference of "learned / best untrained".
+UNTRAINED_BASELINES = ("clahe", "gray-lc")
+
+
+def ratios_to_best_untrained(runs: list[tuple[str, pd.DataFrame]], learned: list[str]) -> str:
+    """Markdown table: each ``learned`` column's mean inliers over the best of the
+    :data:`UNTRAINED_BASELINES` on the same row (empty text when the table has none)."""
+    from bench.report import render, table_one
+
+    means = table_one(runs)[0]
+    baselines = [b for b in UNTRAINED_BASELINES if b in means.columns]
+    if not baselines or not learned:
+        return ""
+    best = means[baselines].max(axis=1)
+    ratio = pd.DataFrame({c: means[c] / best.where(best > 0) for c in learned})
+    cells = ratio.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}x")
+    return render(cells, cells.map(lambda _: False), "md",
+                  f"Learned / best untrained: each learned column's mean inliers over the better of "
+                  f"{' and '.join(baselines)} on the same row (what learning adds to the best pipeline without it)")
+
+
 #: The kinds of rows the summary matrix averages over (:func:`bench.datasets.condition_kind`).
 SUMMARY_KINDS = ("cross", "night")
 
@@ -524,6 +546,7 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     if table.get("text"):
         parts.append(table["text"].strip() + "\n")
     parts.append(ratios_to_gray(runs))
+    parts.append(ratios_to_best_untrained(runs, [labels[i] for i in learned_at]))
     parts.append(tables(runs, "md", metrics=table["metrics"]))
     if notes:
         parts.append(notes)
@@ -552,7 +575,7 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     numbers = tables_csv(runs, metrics=table["metrics"])
     numbers.insert(0, "section", label)
     numbers["label"] = numbers["column"].map(dict(zip(labels, full)))
-    return Section(label, "\n".join(parts), sum(t.seconds_now for t in trained), numbers)
+    return Section(label, "\n".join(p for p in parts if p), sum(t.seconds_now for t in trained), numbers)
 
 
 def summary_rows(numbers: pd.DataFrame) -> pd.DataFrame:

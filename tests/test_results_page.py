@@ -615,3 +615,14 @@ class TestSummary:
         assert out == "intro\n<!-- generated:headline (x) -->\nnew\n<!-- /generated:headline -->\nrest 2.00\n"
         with pytest.raises(ConfigError, match="no generated block 'other'"):
             results_page.readme_block(readme, "other", "new\n")
+
+
+def test_learned_over_the_best_untrained_pipeline_per_row():
+    def run(values):
+        return pd.DataFrame({"sequence": ["r", "r"], "conditions": ["a-b", "a-c"], "inliers": values, "matches": [99, 99]})
+
+    runs = [("gray", run([10, 10])), ("clahe", run([20, 5])), ("gray-lc", run([15, 8])), ("mlp+lc", run([30, 16]))]
+    md = results_page.ratios_to_best_untrained(runs, ["mlp+lc"])
+    # per row the better of clahe and gray-lc: 20 on a-b, 8 on a-c
+    assert "| r / a-b | 1.50x |" in md and "| r / a-c | 2.00x |" in md and "better of clahe and gray-lc" in md
+    assert results_page.ratios_to_best_untrained(runs[:1] + runs[3:], ["mlp+lc"]) == ""
