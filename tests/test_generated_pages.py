@@ -32,7 +32,7 @@ def _numbers(page: str) -> pd.DataFrame:
 
 
 def _block(text: str, name: str) -> str:
-    match = re.search(rf"<!-- generated:{re.escape(name)}\b[^>]*-->\n(.*?)<!-- /generated:{re.escape(name)} -->", text, re.S)
+    match = re.search(rf"<!-- generated:{re.escape(name)}\b[^>]*-->\n(.*?)<!-- /generated:{re.escape(name)} -->", text, re.DOTALL)
     assert match, f"no generated block {name!r}"
     return match.group(1)
 
@@ -65,7 +65,7 @@ def test_the_summary_matrix_is_the_csv_s(page):
     want = results_page.summary_matrix(results_page.summary_rows(numbers), list(dict.fromkeys(numbers["section"])))
     summary = text[text.index("## Summary"):]
     assert want in summary, "the page's summary matrix differs from its CSV: rebuild the page, never edit it"
-    assert text.index("## Summary") < min(m.start() for m in re.finditer(r"^## (?!Summary)", text, re.M))
+    assert text.index("## Summary") < min(m.start() for m in re.finditer(r"^## (?!Summary)", text, re.MULTILINE))
 
 
 @pytest.mark.parametrize("page", PAGES)
@@ -78,7 +78,7 @@ def test_the_readme_headline_block_is_the_csv_s(page):
 
 def test_the_readme_holds_no_measured_table_outside_generated_blocks():
     text = (ROOT / "README.md").read_text()
-    outside = re.sub(r"<!-- generated:(\S+)\b[^>]*-->.*?<!-- /generated:\1 -->", "", text, flags=re.S)
+    outside = re.sub(r"<!-- generated:(\S+)\b[^>]*-->.*?<!-- /generated:\1 -->", "", text, flags=re.DOTALL)
     figures = [ln for _, lines in _tables(outside) for ln in lines[2:] if re.search(r"\|\s*\**\d+(\.\d+)?", ln)]
     assert not figures, f"README.md has measured figures outside its generated blocks: {figures[:3]}"
 
@@ -87,7 +87,7 @@ def test_the_readme_holds_no_measured_table_outside_generated_blocks():
 def test_every_table_one_cell_is_the_csv_s(page):
     numbers = _numbers(page).set_index(["section", "table", "sequence", "conditions", "column", "figure"])["value"]
     text = (ROOT / page).read_text()
-    sections = re.split(r"^## ", text, flags=re.M)
+    sections = re.split(r"^## ", text, flags=re.MULTILINE)
     labels = list(dict.fromkeys(_numbers(page)["section"]))
     bodies = [s for s in sections if s.startswith(("Synthetic", "Transfer"))]
     assert len(bodies) == len(labels)
@@ -118,6 +118,6 @@ def test_tables_are_narrow_and_their_heads_short(page):
     for caption, lines in _tables(text):
         wide = max(lines, key=len)
         assert len(wide) <= MAX_WIDTH, f"{page}: a table {len(wide)} characters wide under {caption[:60]!r}"
-        if caption.startswith("Table I") or caption.startswith("Table II"):
+        if caption.startswith(("Table I", "Table II")):
             long = [h for h in _cells(lines[0]) if len(h) > MAX_HEAD]
             assert not long, f"{page}: header cells longer than {MAX_HEAD} characters: {long}"
