@@ -489,6 +489,8 @@ class Section:
     text: str
     training_seconds: float
     numbers: pd.DataFrame
+    run_dirs: list[Path] = field(default_factory=list)
+    learned_dirs: list[Path] = field(default_factory=list)
 
 
 def section_label(table: dict) -> str:
@@ -575,7 +577,8 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     numbers = tables_csv(runs, metrics=table["metrics"])
     numbers.insert(0, "section", label)
     numbers["label"] = numbers["column"].map(dict(zip(labels, full)))
-    return Section(label, "\n".join(p for p in parts if p), sum(t.seconds_now for t in trained), numbers)
+    return Section(label, "\n".join(p for p in parts if p), sum(t.seconds_now for t in trained), numbers, dirs,
+                   [dirs[i] for i in learned_at])
 
 
 def summary_rows(numbers: pd.DataFrame) -> pd.DataFrame:
@@ -620,11 +623,36 @@ def page_command(config_path: Path, output: Path) -> str:
     return f"python -m bench.results_page --config {_shown(config_path)} --output {_shown(output)}"
 
 
+def page_figures(sections: list[Section], folder: Path, page: Path) -> list[str]:
+    """Draw the page's figures into ``folder`` (:mod:`bench.plot`): the summary figure of
+    every section's runs, and the match pictures of the first section's Gray and first
+    learned column on its default pairs; the markdown lines that show them on ``page``."""
+    import os
+
+    from bench.plot import draw
+
+    written = draw([d for s in sections for d in s.run_dirs], folder, kinds=("summary",))
+    first = sections[0]
+    pictured = [first.run_dirs[0], *first.learned_dirs[:1]]
+    written += draw(pictured, folder, kinds=("matches",))
+    lines = []
+    for path in written:
+        if path.suffix == ".png":
+            rel = Path(os.path.relpath(path, page.parent)).as_posix()
+            kind = "Match picture" if path.name.startswith("matches") else "Summary figure"
+            caption = path.with_suffix(".caption.md")
+            more = f" ([caption]({Path(os.path.relpath(caption, page.parent)).as_posix()}))" if caption.is_file() else ""
+            lines.append(f"![{kind}: {path.stem}]({rel}){more}")
+    return lines
+
+
 def build_page(config_path: Path, results: Path, workers: int | None, run_missing: bool,
-               command: str = "make results") -> tuple[str, list[Section]]:
+               command: str = "make results", figures: Path | None = None,
+               page: Path = DEFAULT_OUTPUT) -> tuple[str, list[Section]]:
     """The page of the tables of ``config_path`` (its ``title``, default "Results"), which
     says that ``command`` (:func:`page_command`) generated it, and its sections. The page
-    opens with the summary matrix (:func:`summary_matrix`) of every section."""
+    opens with the summary matrix (:func:`summary_matrix`) of every section, and with
+    ``figures`` (a folder) the figures of :func:`page_figures` drawn there."""
     t0 = time.monotonic()
     config = load_toml(config_path)
     unknown = set(config) - PAGE_FIELDS
@@ -661,6 +689,8 @@ def build_page(config_path: Path, results: Path, workers: int | None, run_missin
         "Sections: " + ", ".join(f"[{s.label}](#{_anchor(t['heading'])})" for s, t in zip(sections, tables)) + ".",
         "",
     ]
+    if figures is not None:
+        head += ["\n\n".join(page_figures(sections, figures, page)), ""]
     if config.get("intro"):
         head += ["## About these tables", "", config["intro"].strip(), ""]
     tail = [config["outro"].strip() + "\n"] if config.get("outro") else []
@@ -684,12 +714,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--no-run", action="store_true",
                    help="only read existing run folders (newest per column) and finished checkpoints; train nothing")
+    p.add_argument("--no-figures", action="store_true",
+                   help="leave out the figures (drawn into figures/<page name>/ beside the page)")
     p.add_argument("--readme", type=Path, default=ROOT / "README.md",
                    help="README whose generated block the config's readme_block names (default README.md)")
     args = p.parse_args(argv)
     try:
         text, sections = build_page(args.config, args.results.resolve(), args.workers, not args.no_run,
-                                    page_command(args.config, args.output))
+                                    page_command(args.config, args.output),
+                                    None if args.no_figures else args.output.parent / "figures" / args.output.stem,
+                                    args.output)
         block = load_toml(args.config).get("readme_block")
         numbers = pd.concat([s.numbers for s in sections])
         readme = (readme_block(args.readme.read_text(), block, headline(numbers, _shown(args.output)))
