@@ -76,8 +76,19 @@ class TestResultsPage:
         root, text, args = page
         out = root / "again.md"
         assert results_page.main([*args[:2], "--output", str(out), *args[4:], "--no-run"]) == 0
-        strip = lambda s: re.sub(r"This page took .*", "", re.sub(r"Generated .*", "", s))
+        def strip(s):
+            s = re.sub(r"figures/(results|again)/", "figures/PAGE/", s)  # each page draws into its own folder
+            return re.sub(r"This page took .*", "", re.sub(r"Generated .*", "", s))
+
         assert strip(out.read_text()) == strip(text)
+
+    def test_the_page_shows_the_figures_it_drew(self, page):
+        root, text, _ = page
+        shown = re.findall(r"!\[[^]]*\]\((figures/results/[^)]+\.png)\)", text)
+        assert "figures/results/summary-robotcar-pairs.png" in shown
+        assert any(s.startswith("figures/results/matches-robotcar-pairs-") for s in shown)
+        assert all((root / s).is_file() and (root / s).stat().st_size > 10_000 for s in shown)
+        assert text.index("figures/results/summary") < text.index("\n## Shipped")  # beside the summary, first
 
     def test_missing_runs_and_bad_config_are_errors(self, tmp_path, capsys):
         (tmp_path / "c.toml").write_text(CONFIG)
@@ -153,7 +164,7 @@ def learned_page(tmp_path_factory, bench_cache, synth_tiny):
     root = tmp_path_factory.mktemp("learned")
     spec = tiny_spec(root)
     (root / "results.toml").write_text(learned_config(spec))
-    args = ["--config", str(root / "results.toml"), "--results", str(root / "results"), "--workers", "0"]
+    args = ["--config", str(root / "results.toml"), "--results", str(root / "results"), "--workers", "0", "--no-figures"]
     fake = FakeTrain({"commit": "0123456789abcdef0123", "dirty": False})
     runs: list[dict] = []
     real_run = bench.evaluate.run
