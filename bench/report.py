@@ -12,16 +12,18 @@ sample of a larger one, and a one-pair row has a std (0) rather than none. A mea
 the inlier floor (default :data:`CHANCE_INLIERS`, ``--inlier-floor``) is at chance level:
 fundamental-matrix RANSAC finds 7-10 "inliers" among random matches of unrelated images,
 so such a cell is marked with a dagger and never bolded. Table II: maximum distance on
-dead reckoning at >= 10, 20, 30 inliers, one column per transform per threshold (best =
-smallest). The best value of a row is bold, unless the row has nothing to compare (one
-value, or all equal as shown).
+dead reckoning at >= 10, 20, 30 inliers, the three in one cell per transform (best =
+smallest; rows at 0.0 everywhere are named in the caption). The best value of a row is
+bold, unless the row has nothing to compare (one value, or all equal as shown).
 
 Rendered as markdown, booktabs LaTeX (captions numbered by LaTeX itself), or CSV: one
 long table of numbers (:func:`tables_csv`) that reads back with pandas.
 
 A column's name comes from one place, :func:`column_labels` (each run's
-:func:`run_label`), for the tables here and for the figures of :mod:`bench.plot`: a
-learned column says what trained it (objective, preset, front end, dataset).
+:func:`run_label`), for the CSV here and for the figures of :mod:`bench.plot`: a
+learned column says what trained it (objective, preset, front end, dataset). The md and
+LaTeX tables head a column with its short form (:func:`short_labels`, :func:`headed`)
+and say the recipe once in a note under them.
 """
 
 from __future__ import annotations
