@@ -350,11 +350,11 @@ def _caption(fmt: str, number: str, text: str) -> str:
 
 
 def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str, marked: pd.DataFrame | None = None,
-           raw: bool = False) -> str:
+           raw: bool = False, corner: str = "Test sequence") -> str:
     """A table of strings as markdown or booktabs LaTeX: ``bold`` cells in bold,
     ``marked`` ones followed by the chance dagger; rows named ``sequence / conditions``.
     ``raw``: the cells are already written in ``fmt`` (LaTeX: not escaped), as Table II's
-    packed cells with their bold parts.
+    packed cells with their bold parts. ``corner``: the head of the row names' column.
 
     LaTeX goes through pandas' ``Styler.to_latex``, which escapes every label and cell
     (``_``, ``%``, ``#``, ``&``, ...); ``caption`` is used as it is, so it may hold
@@ -370,14 +370,14 @@ def render(cells: pd.DataFrame, bold: pd.DataFrame, fmt: str, caption: str, mark
 
         body = [f"| {name} | " + " | ".join(cell(v, b, m) for v, b, m in zip(row, brow, mrow)) + " |"
                 for name, row, brow, mrow in zip(names, cells.to_numpy(), bold.to_numpy(), marked.to_numpy())]
-        head = "| Test sequence | " + " | ".join(flat_cols) + " |"
+        head = f"| {corner} | " + " | ".join(flat_cols) + " |"
         return f"{caption}\n\n" + "\n".join([head, "|---|" + "---|" * len(flat_cols), *body]) + "\n"
     table = pd.DataFrame(cells.to_numpy(), columns=flat_cols)
-    table.insert(0, "Test sequence", names)
+    table.insert(0, corner, names)
     styles = pd.DataFrame(bold.to_numpy(), columns=flat_cols).replace({True: "textbf:--rwrap;", False: ""})
-    styles.insert(0, "Test sequence", "")
+    styles.insert(0, corner, "")
     st = table.style.hide(axis="index").format_index(escape="latex", axis=1)
-    st = st.format(escape="latex", subset=["Test sequence"] if raw else None)
+    st = st.format(escape="latex", subset=[corner] if raw else None)
     st = st.apply(lambda _: styles, axis=None)
     for i, j in zip(*marked.to_numpy().nonzero()):
         st = st.format(lambda s: f"{s}{_STYLE['tex']['dagger']}", escape="latex", subset=(table.index[i], flat_cols[j]))
@@ -581,6 +581,11 @@ def _table_two(dr: pd.DataFrame, thresholds, fmt: str, what: str, number: str) -
     if zero.all():
         return caption + "\n" if fmt == "md" else "% " + caption + "\n"
     cells = _packed_cells(dr, best, fmt, 1)[~zero]
+    if len(cells) < len(cells.columns):
+        # Fewer rows left than columns (most rows drive 0.0 m): a row per column reads narrower.
+        names = [" / ".join(map(str, idx if isinstance(idx, tuple) else (idx,))) for idx in cells.index]
+        cells = pd.DataFrame(cells.to_numpy().T, index=list(cells.columns), columns=names)
+        return render(cells, cells.map(lambda _: False), fmt, caption, raw=True, corner="Column")
     return render(cells, cells.map(lambda _: False), fmt, caption, raw=True)
 
 

@@ -57,8 +57,9 @@ class TestTableTwo:
         caption = two.splitlines()[0]
         assert "at >= 10 / 20 / 30 inliers" in caption and "r / a-a: 0.0 m at every threshold in every column" in caption
         # gray: frames 1-2 below 20 and 30 (4 m after frame 0); clahe: frame 2 below 30 only (from frame 1, 2 m)
-        assert "| r / a-n | 0.0 / 4.0 / 4.0 | 0.0 / **0.0** / **2.0** |" in two
-        assert "| r / a-a |" not in two
+        # one row left and two columns: a row per column reads narrower
+        assert "| Column | r / a-n |" in two and "| gray | 0.0 / 4.0 / 4.0 |" in two
+        assert "| clahe | 0.0 / **0.0** / **2.0** |" in two and "r / a-a |" not in two
 
 
 def test_the_verified_caption_names_the_test_of_its_ground_truth():
