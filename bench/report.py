@@ -514,7 +514,7 @@ def _count_tables(runs, fmt: str, thresholds, inlier_floor: float, count: str) -
     marked = means < inlier_floor
     pairs = _pairs_column(pairs_n)
     if len(set(pairs)) == 1:  # the same count on every row and column: said once
-        text += f" over {pairs[0]} pairs per row"
+        text += f" over {pairs[0]} pair{'' if pairs[0] == '1' else 's'} per row"
     else:
         text += "; pairs per row"
         cells.insert(0, "pairs", pairs)

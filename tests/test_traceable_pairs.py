@@ -45,4 +45,4 @@ def test_bench_table_keeps_sequence_names_as_text(tmp_path, capsys):
     capsys.readouterr()
     assert main(["table", df.attrs["run_dir"]]) == 0
     out = capsys.readouterr().out
-    assert "| 0001 / day-night | 1 | 30 (0) |" in out and "| 1 / day-night" not in out  # row name, then its pairs
+    assert "| 0001 / day-night | 30 (0) |" in out and "over 1 pair per row" in out and "| 1 / day-night" not in out  # row name, then its pairs
