@@ -400,8 +400,9 @@ def summary_values(rows: pd.DataFrame) -> pd.DataFrame:
     """The summary matrix's numbers from the Table I rows of every section (``rows``:
     section, column, sequence, conditions, mean, pairs): per section, column and kind of
     row (:data:`SUMMARY_KINDS`), the ratio of the column's inliers to Gray's summed over the
-    pairs of those rows (a ratio of means, so a row where Gray has 0 does not divide by
-    zero). Columns: section, column, kind, ratio."""
+    pairs of those rows (a ratio of means, so one row where Gray has 0 does not divide by
+    zero; where Gray has none on all of them, ``inf`` if the column has some, else NaN).
+    Columns: section, column, kind, ratio."""
     from bench.datasets import condition_kind
 
     rows = rows.assign(kind=rows["conditions"].map(condition_kind), total=rows["mean"] * rows["pairs"])
@@ -410,7 +411,8 @@ def summary_values(rows: pd.DataFrame) -> pd.DataFrame:
     out = []
     for (section, column, kind), sub in rows.groupby(["section", "column", "kind"], sort=False):
         ref = gray.reindex(pd.MultiIndex.from_frame(sub[["section", "sequence", "conditions"]])).to_numpy()
-        ratio = sub["total"].sum() / ref.sum() if ref.sum() > 0 else float("nan")
+        total = sub["total"].sum()
+        ratio = total / ref.sum() if ref.sum() > 0 else float("inf") if total > 0 else float("nan")
         out.append({"section": section, "column": column, "kind": kind, "ratio": ratio})
     return pd.DataFrame(out, columns=["section", "column", "kind", "ratio"])
 
@@ -424,8 +426,11 @@ def summary_matrix(rows: pd.DataFrame, sections: list[str]) -> str:
     columns = [c for c in dict.fromkeys(rows["column"]) if c != "gray"]
 
     def cell(section: str, column: str) -> str:
-        shown = [f"{values[(section, column, k)]:.2f}" if (section, column, k) in values.index
-                 and pd.notna(values[(section, column, k)]) else "-" for k in SUMMARY_KINDS]
+        def text(v: float) -> str:
+            return "-" if pd.isna(v) else "∞" if v == float("inf") else f"{v:.2f}"
+
+        shown = [text(values[(section, column, k)]) if (section, column, k) in values.index else "-"
+                 for k in SUMMARY_KINDS]
         return " / ".join(shown) if any(v != "-" for v in shown) else "-"
 
     lines = ["| Transform | " + " | ".join(sections) + " |", "|---|" + "---|" * len(sections)]
@@ -438,7 +443,8 @@ SUMMARY_CAPTION = (
     "column) and transform (a row), the transform's inliers over Gray's on the same pairs, summed over "
     "the cross-condition rows of its section (two lightings by day, e.g. morning-sunset) / over its night "
     "rows (a dark side: clone-night, RobotCar day-night, HPatches lit-dark); same-condition rows and "
-    "distractors left out; `-`: no such rows or no such column. Above 1 the transform helps. A row's name "
+    "distractors left out; `-`: no such rows or no such column; ∞: Gray has no inliers on those rows and the "
+    "transform has some. Above 1 the transform helps. A row's name "
     "is the sections' column head: a learned row was trained for each front end as its section says.")
 MARKED_CAPTION = " A marked row, (a), (b), ..., is the column its section marks so and explains."
 

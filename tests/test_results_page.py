@@ -615,10 +615,10 @@ class TestSummary:
         values = results_page.summary_values(self.ROWS).set_index(["column", "kind"])["ratio"]
         # cross: (30*2 + 40*1) / (10*2 + 40*1) = 100 / 60; the same-condition row a-a is left out
         assert values[("clahe", "cross")] == pytest.approx(100 / 60) and values[("gray", "cross")] == 1.0
-        # night: Gray's 0 inliers give no ratio rather than a division by zero
-        assert pd.isna(values[("clahe", "night")])
+        # night: Gray has 0 inliers and clahe some: infinitely better, not a division by zero nor a blank
+        assert values[("clahe", "night")] == float("inf") and pd.isna(values[("gray", "night")])
         md = results_page.summary_matrix(self.ROWS, ["s"])
-        assert md.splitlines() == ["| Transform | s |", "|---|---|", "| clahe | 1.67 / - |"]
+        assert md.splitlines() == ["| Transform | s |", "|---|---|", "| clahe | 1.67 / ∞ |"]
 
     def test_readme_block_is_replaced_between_its_markers_only(self):
         readme = "intro\n<!-- generated:headline (x) -->\nold 1.00\n<!-- /generated:headline -->\nrest 2.00\n"
