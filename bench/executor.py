@@ -749,6 +749,12 @@ class Executor(Protocol):
     and the items must be picklable; results come back to the calling process."""
 
     name: str
+    #: Whether independent maps may run at once, each on a share of :meth:`cpus` (a cluster:
+    #: a grid evaluates cells side by side); a local pool already uses every core per map.
+    concurrent_maps: bool
+
+    def cpus(self) -> int:
+        """The CPUs this backend maps on (a cluster's, or this machine's cores in use)."""
 
     def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
              initargs: tuple = (), desc: str | None = None, progress: bool = True,
@@ -766,9 +772,13 @@ class LocalExecutor:
     """The local process pool of :func:`parallel_imap` (``workers`` None: all cores)."""
 
     name = "local"
+    concurrent_maps = False
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers
+
+    def cpus(self) -> int:
+        return self.workers or default_workers()
 
     def imap(self, fn, items, initializer=None, initargs=(), desc=None, progress=True, workers=None):
         with use(self):

@@ -313,12 +313,12 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log) -> dict[st
         rows[cell.key] = run_one(cell, progress)
     backend = active()
     parallel = 1
-    if backend is not None and backend.name == "ray" and rest:
-        parallel = min(len(rest), backend.cluster_cpus())
+    if backend is not None and backend.concurrent_maps and rest:
+        parallel = min(len(rest), backend.cpus())
     if parallel > 1:
         # CPUs split between the cells running at once: no cell waits for actors
         # another one holds.
-        share = max(1, backend.cluster_cpus() // parallel)
+        share = max(1, backend.cpus() // parallel)
         log(f"evaluating {len(rest)} cells side by side on Ray ({parallel} at a time, {share} CPUs each)")
         clock.parallel = parallel
         with ThreadPoolExecutor(parallel) as pool:

@@ -138,6 +138,7 @@ class RayExecutor:
     """
 
     name = "ray"
+    concurrent_maps = True
 
     def __init__(self, address: str | None = None, workers: int | None = None, plugins: Sequence[str] = (),
                  min_batch: int = 4) -> None:
@@ -173,7 +174,8 @@ class RayExecutor:
         self._ray = ray
         return ray
 
-    def cluster_cpus(self) -> int:
+    def cpus(self) -> int:
+        """The cluster's CPUs (connecting first)."""
         ray = self._connect()
         return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
@@ -198,7 +200,7 @@ class RayExecutor:
               workers: int | None = None) -> RayWorkers:
         """Actors kept for many maps (the training labels): ``workers`` of them (None or 0:
         the executor's ``workers``, else one per CPU of the cluster)."""
-        return RayWorkers(self, initializer, initargs, workers or self.workers or self.cluster_cpus())
+        return RayWorkers(self, initializer, initargs, workers or self.workers or self.cpus())
 
     def imap(self, fn: Callable[[Any], Any], items: Sequence[Any], initializer: Callable | None = None,
              initargs: tuple = (), desc: str | None = None, progress: bool = True,
@@ -211,7 +213,7 @@ class RayExecutor:
         items = list(items)
         if not items:
             return
-        n_actors = min(workers or self.workers or self.cluster_cpus(), len(items))
+        n_actors = min(workers or self.workers or self.cpus(), len(items))
         n_actors = min(n_actors, math.ceil(len(items) / self.batch_size(len(items), n_actors)))
         actors = RayWorkers(self, initializer, initargs, n_actors)
         bar = tqdm(total=len(items), desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
@@ -303,7 +305,7 @@ def compare_executors(matcher: str = "orb", transform: str = "gray", dataset: st
     workers = workers or default_workers()
     t0 = time.perf_counter()
     ray_ex = RayExecutor(workers=workers)
-    ray_ex.cluster_cpus()
+    ray_ex.cpus()
     ray_start = time.perf_counter() - t0
     times: dict[str, list[float]] = {"local": [], "ray": []}
     tables = {}

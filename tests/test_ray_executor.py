@@ -26,7 +26,7 @@ def ray_local(tmp_path_factory):
     # Workers inherit the environment Ray starts with: the tests' temporary cache.
     os.environ["BENCH_CACHE"] = str(tmp_path_factory.getbasetemp() / "bench-cache")
     ex = RayExecutor(workers=2)
-    ex.cluster_cpus()
+    ex.cpus()
     yield ex
     ex.close()
 
