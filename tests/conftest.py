@@ -145,3 +145,19 @@ class CountBright(Matcher):
         pts = np.zeros((n, 2), np.float32)
         return MatchResult.from_point_matches(pts, pts, np.ones(n, bool))
 '''
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """The figures bench.plot draws, by file stem, kept instead of written (captions are still written)."""
+    from bench import plot
+
+    figs = {}
+
+    def keep(fig, out, stem):
+        figs[stem] = fig
+        return [Path(out) / f"{stem}.png"]
+
+    monkeypatch.setattr(plot, "save_figure", keep)
+    monkeypatch.setattr(plot.figure_style(), "close", lambda fig: None)
+    return figs

@@ -90,22 +90,6 @@ class TestFigures:
 # ----------------------------------------------------------------------------- match pictures, summary, floor
 
 
-@pytest.fixture
-def drawn(monkeypatch):
-    """The figures drawn, by file stem, instead of files (captions are still written)."""
-    from bench import plot
-
-    figs = {}
-
-    def keep(fig, out, stem):
-        figs[stem] = fig
-        return [Path(out) / f"{stem}.png"]
-
-    monkeypatch.setattr(plot, "save_figure", keep)
-    monkeypatch.setattr(plot.figure_style(), "close", lambda fig: None)
-    return figs
-
-
 def _fake_run(tmp_path, transform: str, inliers: list[float], conditions: list[str], kind: str = "routes",
               sequences: list[str] | None = None, qx: list[float] | None = None):
     """A run folder's :class:`RunInfo` made up in memory: pairs p0, p1, ... of ``conditions``."""

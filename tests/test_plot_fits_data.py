@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pytest
 from PIL import Image
 
 from bench import plot
@@ -27,25 +26,11 @@ def _run(tmp_path: Path, kind: str, transform: str, inliers: list[float], condit
     return RunInfo(tmp_path / f"{kind}-{transform}", config, pairs, transform)
 
 
-@pytest.fixture
-def captured(monkeypatch):
-    """The figures drawn, by file stem, instead of files."""
-    figs = {}
-
-    def keep(fig, out, stem):
-        figs[stem] = fig
-        return [Path(out) / f"{stem}.png"]
-
-    monkeypatch.setattr(plot, "save_figure", keep)
-    monkeypatch.setattr(plot.figure_style(), "close", lambda fig: None)
-    return figs
-
-
 def _texts(fig) -> list:
     return [t for ax in fig.axes for t in ax.texts]
 
 
-def test_pairs_dataset_gets_bars_with_distractors_out_of_best_and_mean(tmp_path, captured):
+def test_pairs_dataset_gets_bars_with_distractors_out_of_best_and_mean(tmp_path, drawn):
     conds = ["day-night", "day-night", "distractor"]
     runs = [_run(tmp_path, "pairs", "gray", [12, 30, 40], conds, verified=[5, 25, 0]),
             _run(tmp_path, "pairs", "clahe", [20, 10, 15], conds)]
@@ -53,8 +38,8 @@ def test_pairs_dataset_gets_bars_with_distractors_out_of_best_and_mean(tmp_path,
         r.pairs["sequence"] = ["s", "s", "d"]
     for kind in ("box", "route", "pairs"):
         plot.FIGURES[kind](runs, tmp_path)
-    assert list(captured) == ["pairs-ds-orb"]  # no box of one pair, no route of one dot
-    fig = captured["pairs-ds-orb"]
+    assert list(drawn) == ["pairs-ds-orb"]  # no box of one pair, no route of one dot
+    fig = drawn["pairs-ds-orb"]
     bold = sorted(t.get_text().strip() for t in _texts(fig) if t.get_fontweight() == "bold")
     assert bold == ["20", "30"]  # best of each true pair; the distractor's 40 is not bold
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
@@ -66,13 +51,13 @@ def test_pairs_dataset_gets_bars_with_distractors_out_of_best_and_mean(tmp_path,
     assert sorted(p.get_width() for p in hatched) == [0, 5, 25]  # verified inliers, gray only
 
 
-def test_routes_get_box_and_route_plots_not_pair_bars(tmp_path, captured):
+def test_routes_get_box_and_route_plots_not_pair_bars(tmp_path, drawn):
     routes = [_run(tmp_path, "routes", "gray", [30, 31, 5, 40], ["day-night"] * 4)]
     for r in routes:
         r.pairs["sequence"] = "r1"
     for kind in ("box", "route", "pairs"):
         plot.FIGURES[kind](routes, tmp_path)
-    assert sorted(captured) == ["box-ds-orb", "route-ds-orb-r1"]
+    assert sorted(drawn) == ["box-ds-orb", "route-ds-orb-r1"]
 
 
 def test_unknown_kind_is_told_by_its_data(tmp_path):
@@ -101,8 +86,8 @@ def test_cli_plot_of_two_runs_keeps_both_figure_sets(tmp_path, monkeypatch, caps
     for d in dirs:
         assert main(["plot", d, "--figure", "pairs", "--quiet"]) == 0
         assert (Path(d) / "figures" / "pairs-tiny-pairs-orb.png").is_file()
-    captured = capsys.readouterr()
-    assert f"figure files in {Path(dirs[1]) / 'figures'}" in captured.err
+    drawn = capsys.readouterr()
+    assert f"figure files in {Path(dirs[1]) / 'figures'}" in drawn.err
     # Each run keeps its own figure: the second did not replace the first.
     first, second = (Image.open(Path(d) / "figures" / "pairs-tiny-pairs-orb.png") for d in dirs)
     assert np.asarray(first).shape == np.asarray(second).shape and (np.asarray(first) != np.asarray(second)).any()
