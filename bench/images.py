@@ -29,6 +29,13 @@ class ResizePolicy:
     width_multiple: int = 1
 
     @classmethod
+    def from_record(cls, record: dict) -> ResizePolicy:
+        """The policy as a run records it (``[dataset.resize]`` of ``config.toml``, a worker's
+        job): unset fields missing (TOML has no None) or, in run folders of 0.2, ``"none"``."""
+        stored = {k: v for k, v in record.items() if v is not None and v != "none"}
+        return cls(**{k: (tuple(v) if k == "size" and v else v) for k, v in stored.items()})
+
+    @classmethod
     def parse(cls, resize: str | None = None, height: int | None = None, width_multiple: int = 1, where: str = "resize") -> ResizePolicy:
         if resize is not None and height is not None:
             raise ConfigError(f"{where}: give either resize = 'HxW' or height = H, not both")

@@ -33,7 +33,7 @@ def init_worker(job: dict) -> None:
     from bench.learn.checkpoint import load_transform
 
     registry.load_plugins(job["plugins"])
-    _STATE["resize"] = ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in job["resize"].items()})
+    _STATE["resize"] = ResizePolicy.from_record(job["resize"])
     _STATE["bayer"] = job["bayer"]
     _STATE["transform"] = load_transform(job["transform"], job["transform_conf"], job["weights"])
     _STATE["matcher"] = build_matcher(job["matcher"], job["seed"], job["matcher_conf"])

@@ -69,12 +69,12 @@ import pandas as pd
 from bench.config import ConfigError
 from bench.datasets import condition_kind
 from bench.figstyle import COLUMN_IN, PAGE_IN, figure_style, save_figure
+from bench.images import ResizePolicy
 from bench.metrics import DEFAULT_THRESHOLDS
 from bench.report import CHANCE_INLIERS
 
 if TYPE_CHECKING:
     from bench.datasets import Dataset, Pair
-    from bench.images import ResizePolicy
     from bench.matching import MatchResult
 
 #: At most this many Table I rows get their own mean in a pairs figure's legend.
@@ -199,15 +199,6 @@ def _legend(fig, runs: list[RunInfo], title: str, ncol: int | None = None) -> No
 # ----------------------------------------------------------------------------- a run rebuilt from its folder
 
 
-def resize_policy(config: dict) -> ResizePolicy:
-    """The resize policy a run's ``config.toml`` records (``[dataset.resize]``)."""
-    from bench.images import ResizePolicy
-
-    # Unset fields are missing (TOML has no None); run folders written by 0.2 store "none".
-    stored = {k: v for k, v in config["dataset"]["resize"].items() if v != "none"}
-    return ResizePolicy(**{k: (tuple(v) if k == "size" and v else v) for k, v in stored.items()})
-
-
 def rebuild_run(run: RunInfo, pair_ids: Sequence[str] = ()) -> tuple[Dataset, list[Pair], dict, list[str]]:
     """``(dataset, pairs, worker job, notes)`` of a run folder, from its ``config.toml``
     through :func:`bench.evaluate.resolve`, the call ``bench run`` makes: the same
@@ -222,7 +213,7 @@ def rebuild_run(run: RunInfo, pair_ids: Sequence[str] = ()) -> tuple[Dataset, li
     from bench.evaluate import resolve
 
     cfg = run.config
-    resize = resize_policy(cfg)
+    resize = ResizePolicy.from_record(cfg["dataset"]["resize"])
     ds = load_dataset(cfg["dataset"]["spec"], resize=resize)
     recorded = Path(str(cfg["dataset"].get("root", "")))
     if cfg["dataset"].get("root") and recorded.is_dir() and recorded.resolve() != ds.root.resolve():
@@ -736,7 +727,7 @@ def output_grid(runs: list[RunInfo], out: Path, n_pairs: int = 2) -> list[Path]:
     for dataset, group in by_ds.items():
         cfg = group[0].config
         try:
-            ds = load_dataset(cfg["dataset"]["spec"], resize=resize_policy(cfg))
+            ds = load_dataset(cfg["dataset"]["spec"], resize=ResizePolicy.from_record(cfg["dataset"]["resize"]))
             wanted = _sample_pairs(group, n_pairs)
             pairs = {p.pair_id: p for p in ds.pairs(cfg.get("split", "test"))}
             chosen = [pairs[w] for w in wanted if w in pairs]

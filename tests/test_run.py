@@ -442,3 +442,11 @@ def test_labels_say_what_trained_a_transform():
     assert column_labels([own, learned("orb", "mlp-e", seed=1)]) == ["mlp-e[proxy,quick]@orb/synth s0",
                                                                        "mlp-e[proxy,quick]@orb/synth s1"]
     assert column_labels([fixed, fixed, fixed]) == ["gray", "gray (2)", "gray (3)"]
+
+
+def test_resize_policy_reads_back_as_runs_record_it():
+    from bench.images import ResizePolicy
+
+    assert ResizePolicy.from_record({"size": [192, 640], "width_multiple": 1}) == ResizePolicy((192, 640))
+    assert ResizePolicy.from_record({"height": 384, "width_multiple": 8}) == ResizePolicy(None, 384, 8)
+    assert ResizePolicy.from_record({"size": "none", "height": "none", "width_multiple": 1}) == ResizePolicy()  # 0.2
