@@ -67,20 +67,24 @@ def code_identity(kind: str, name: str) -> dict:
 
 
 def plugin_code_files(cls: type) -> list[Path]:
-    """The source files behind a plugin class: every ``.py`` file of the package it
-    belongs to (``matchers/`` for ``orb``: its own file, the OpenCV glue, the viso2
-    kernels), or for a module outside any package (a ``--plugin`` file) that file and
-    the modules it imported from its own folder."""
+    """The source files behind a plugin class. For a class in a package (``matchers/``,
+    ``transforms/``, an installed plugin package): its module and every module of that
+    package it imports, directly or through another, at module level or inside a function,
+    with the ``__init__.py`` of each package on the way (:func:`package_import_closure`);
+    so editing ``matchers/viso2/`` leaves ``orb``'s runs valid, while editing
+    ``matchers/_opencv.py``, which ``orb`` imports, gives it new ones. For a module outside any package (a ``--plugin``
+    file): that file and the modules it imported from its own folder."""
     import inspect
 
     try:
         own = Path(inspect.getfile(cls)).resolve()
     except (TypeError, OSError):
         return []
-    package = sys.modules.get(cls.__module__.split(".")[0])
+    top = cls.__module__.split(".")[0]
+    package = sys.modules.get(top)
     folders = [Path(p).resolve() for p in getattr(package, "__path__", [])]
     if folders:
-        return sorted({f.resolve() for d in folders for f in d.rglob("*.py")} | {own})
+        return package_import_closure(own, cls.__module__, top, folders)
     # Thousands of modules are loaded (torch alone brings over a thousand): each of their
     # folders is compared with the plugin's by identity (one stat) instead of resolving
     # every file's path; a file is resolved only in the plugin's folder or where it is a link.
@@ -102,6 +106,70 @@ def plugin_code_files(cls: type) -> list[Path]:
             if path.parent == own.parent:
                 near.add(path)
     return sorted({f for f in near if f.suffix == ".py" and f.is_file()} | {own})
+
+
+def package_import_closure(start: Path, module: str, top: str, folders: list[Path]) -> list[Path]:
+    """``start`` (the file of ``module``) and the files of package ``top`` (found in
+    ``folders``) that it imports, transitively, read from the source (every ``import``
+    statement, wherever it stands), plus each package's ``__init__.py`` above them. A
+    module that imports by computed name (``importlib``, ``__import__``) cannot be traced:
+    then the whole package counts, as it did before this was narrowed."""
+    import ast
+
+    def file_of(name: str) -> Path | None:
+        parts = name.split(".")
+        if parts[0] != top:
+            return None
+        for folder in folders:
+            base = folder.joinpath(*parts[1:])
+            for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+                if candidate.is_file():
+                    return candidate.resolve()
+        return None
+
+    def whole_package() -> list[Path]:
+        return sorted({f.resolve() for d in folders for f in d.rglob("*.py")} | {start})
+
+    seen: dict[Path, str] = {}
+    todo = [(start, module)]
+    while todo:
+        path, name = todo.pop()
+        if path in seen:
+            continue
+        seen[path] = name
+        is_package = path.name == "__init__.py"
+        parents = name.split(".")
+        for i in range(1, len(parents)):  # the packages above run first
+            init = file_of(".".join(parents[:i]))
+            if init is not None:
+                todo.append((init, ".".join(parents[:i])))
+        try:
+            tree = ast.parse(path.read_bytes(), filename=str(path))
+        except (OSError, SyntaxError, ValueError):
+            return whole_package()
+        here = name if is_package else name.rpartition(".")[0]
+        for node in ast.walk(tree):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+                if "importlib" in targets:
+                    return whole_package()
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    anchor = here.split(".")[: len(here.split(".")) - (node.level - 1)]
+                    base = ".".join(anchor + ([node.module] if node.module else []))
+                else:
+                    base = node.module or ""
+                if base == "importlib" or base.startswith("importlib."):
+                    return whole_package()
+                targets = [base] + [f"{base}.{a.name}" for a in node.names]  # a submodule or a name in base
+            elif isinstance(node, ast.Name) and node.id == "__import__":
+                return whole_package()
+            for target in targets:
+                found = file_of(target)
+                if found is not None:
+                    todo.append((found, target))
+    return sorted(seen)
 
 
 def data_fingerprint(ds: Dataset, pairs: list[Pair]) -> str:

@@ -563,28 +563,60 @@ class TestRunIdentity:
         (folder / "grid_helper.py").write_text("STEP = 8\n")
         assert run() != first
 
-    def test_editing_a_module_of_a_plugin_package_gives_a_new_run(self, tmp_path, monkeypatch):
+    def test_editing_a_module_a_package_plugin_imports_gives_a_new_run(self, tmp_path, monkeypatch):
         from bench.identity import code_identity
 
         pkg = tmp_path / "pkgroot" / "mymatchers"
-        pkg.mkdir(parents=True)
+        (pkg / "sub").mkdir(parents=True)
         (pkg / "__init__.py").write_text("")
+        (pkg / "sub" / "__init__.py").write_text("")
         (pkg / "_glue.py").write_text("RATIO = 0.8\n")
-        (pkg / "m.py").write_text(FAULTY.replace('"faulty"', '"pkg-faulty"'))
+        (pkg / "sub" / "deep.py").write_text("STEP = 1\n")
+        (pkg / "_unused.py").write_text("X = 1\n")
+        # _glue at module level, sub.deep inside a function through a relative import
+        (pkg / "m.py").write_text(FAULTY.replace('"faulty"', '"pkg-faulty"').replace(
+            "import os\n", "import os\nfrom mymatchers._glue import RATIO\n\n\ndef _late():\n    from .sub import deep\n", 1))
         monkeypatch.syspath_prepend(str(tmp_path / "pkgroot"))
         bench.registry.load_plugin("mymatchers.m")
-        before = code_identity("matcher", "pkg-faulty")
-        (pkg / "_glue.py").write_text("RATIO = 0.7\n")  # not even imported by m.py: the package's code changed
-        after = code_identity("matcher", "pkg-faulty")
-        assert before["module"] == "mymatchers.m" and before["code_files"] == 3
-        assert before["code_sha1"] != after["code_sha1"]
+        ident = lambda: code_identity("matcher", "pkg-faulty")
+        before = ident()
+        assert before["module"] == "mymatchers.m" and before["code_files"] == 5  # __init__, sub/__init__, m, _glue, deep
+        (pkg / "_unused.py").write_text("X = 2\n")  # not imported: the plugin's code is unchanged
+        assert ident() == before
+        (pkg / "_glue.py").write_text("RATIO = 0.7\n")
+        after_glue = ident()
+        assert after_glue["code_sha1"] != before["code_sha1"]
+        (pkg / "sub" / "deep.py").write_text("STEP = 2\n")
+        assert ident()["code_sha1"] != after_glue["code_sha1"]
 
-    def test_built_in_identity_covers_the_shared_glue(self):
+    def test_a_package_that_imports_by_computed_name_counts_whole(self, tmp_path, monkeypatch):
+        from bench.identity import code_identity
+
+        pkg = tmp_path / "pkgroot" / "dynmatchers"
+        pkg.mkdir(parents=True)
+        (pkg / "__init__.py").write_text("")
+        (pkg / "_other.py").write_text("X = 1\n")
+        (pkg / "m.py").write_text(FAULTY.replace('"faulty"', '"dyn-faulty"').replace(
+            "import os\n", "import importlib\nimport os\n", 1))
+        monkeypatch.syspath_prepend(str(tmp_path / "pkgroot"))
+        bench.registry.load_plugin("dynmatchers.m")
+        before = code_identity("matcher", "dyn-faulty")
+        assert before["code_files"] == 3
+        (pkg / "_other.py").write_text("X = 2\n")
+        assert code_identity("matcher", "dyn-faulty")["code_sha1"] != before["code_sha1"]
+
+    def test_built_in_identity_covers_what_the_plugin_imports_and_no_more(self):
         from bench.identity import plugin_code_files
         from bench.registry import get
 
-        names = {f.relative_to(Path(__file__).resolve().parents[1]).as_posix() for f in plugin_code_files(get("matcher", "orb"))}
-        assert {"matchers/orb.py", "matchers/_opencv.py", "matchers/viso2/flow.py"} <= names
+        root = Path(__file__).resolve().parents[1]
+        names = lambda kind, name: {f.relative_to(root).as_posix() for f in plugin_code_files(get(kind, name))}
+        assert names("matcher", "orb") == {"matchers/__init__.py", "matchers/orb.py", "matchers/_opencv.py"}
+        viso2 = names("matcher", "viso2")
+        assert {"matchers/viso2/__init__.py", "matchers/viso2/pipeline.py", "matchers/viso2/ransac.py",
+                "matchers/viso2/delaunay.py"} <= viso2
+        assert not any(n.startswith("matchers/viso2/") for n in names("matcher", "sift"))
+        assert "transforms/gray.py" in names("transform", "clahe") and "transforms/mlp.py" not in names("transform", "clahe")
 
 
 class TestDataIdentity:
