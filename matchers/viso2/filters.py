@@ -31,44 +31,62 @@ def half_resolution(img: np.ndarray) -> np.ndarray:
     return (total >> 2).astype(np.uint8)
 
 
+@nb.njit(cache=True, inline="always")
+def _vertical(img, y, x):
+    # (smoothing, derivative) of the padded buffer's column x at row y: 0 on rows 0, 1,
+    # R-2, R-1 (never written by the reference) and on the zero padding columns.
+    rows, width = img.shape
+    if y < 2 or y > rows - 3 or x >= width:
+        return 0, 0
+    a = np.int32(img[y - 2, x])
+    b = np.int32(img[y - 1, x])
+    c = np.int32(img[y, x])
+    d = np.int32(img[y + 1, x])
+    e = np.int32(img[y + 2, x])
+    return a + 4 * b + 6 * c + 4 * d + e, a + 2 * b - 2 * d - e
+
+
 @nb.njit(cache=True)
 def _sobel5(img, stride):
+    # Row by row, the vertical pass into one row buffer that also holds the two samples
+    # the flat horizontal pass reads across each row end (the previous row's last two
+    # columns, the next row's first two): no image-sized temporaries, which cost 2.7x
+    # the time at 636x192.
     rows, width = img.shape
-    n = rows * stride
-    # Zero padding columns: the reference never writes them; its figures assume zeros.
-    buf = np.zeros(n, np.int32)
-    for y in range(rows):
-        for x in range(width):
-            buf[y * stride + x] = img[y, x]
-    vs = np.zeros(n, np.int32)
-    vd = np.zeros(n, np.int32)
-    for y in range(2, rows - 2):
-        base = y * stride
-        for x in range(stride):
-            k = base + x
-            a = buf[k - 2 * stride]
-            b = buf[k - stride]
-            c = buf[k]
-            d = buf[k + stride]
-            e = buf[k + 2 * stride]
-            vs[k] = a + 4 * b + 6 * c + 4 * d + e
-            vd[k] = a + 2 * b - 2 * d - e
     du = np.full((rows, width), 128, np.uint8)
     dv = np.full((rows, width), 128, np.uint8)
-    # The flat horizontal pass wraps across row ends; the first and last two
-    # samples of the buffer are never produced by the reference (kept at 128).
+    vs = np.zeros(stride + 4, np.int32)  # vs[x + 2] is column x of this row
+    vd = np.zeros(stride + 4, np.int32)
     for y in range(rows):
-        for x in range(width):
-            k = y * stride + x
-            if k < 2 or k > n - 3:
-                continue
-            gu = vs[k - 2] + 2 * vs[k - 1] - 2 * vs[k + 1] - vs[k + 2]
-            gv = vd[k - 2] + 4 * vd[k - 1] + 6 * vd[k] + 4 * vd[k + 1] + vd[k + 2]
-            # Python floor division == arithmetic shift right by 7 (rounds toward -inf).
-            qu = gu // 128 + 128
-            qv = gv // 128 + 128
-            du[y, x] = min(max(qu, 0), 255)
-            dv[y, x] = min(max(qv, 0), 255)
+        for j in range(2):
+            vs[j], vd[j] = _vertical(img, y - 1, stride - 2 + j) if y > 0 else (0, 0)
+            vs[stride + 2 + j], vd[stride + 2 + j] = _vertical(img, y + 1, j) if y < rows - 1 else (0, 0)
+        if 2 <= y <= rows - 3:
+            for x in range(width):
+                a = np.int32(img[y - 2, x])
+                b = np.int32(img[y - 1, x])
+                c = np.int32(img[y, x])
+                d = np.int32(img[y + 1, x])
+                e = np.int32(img[y + 2, x])
+                vs[x + 2] = a + 4 * b + 6 * c + 4 * d + e
+                vd[x + 2] = a + 2 * b - 2 * d - e
+            vs[width + 2:stride + 2] = 0
+            vd[width + 2:stride + 2] = 0
+        else:
+            vs[2:stride + 2] = 0
+            vd[2:stride + 2] = 0
+        # The first two and the last two samples of the buffer are never produced by the
+        # reference (kept at 128).
+        x0 = 2 if y == 0 else 0
+        x1 = min(width, stride - 2) if y == rows - 1 else width
+        for x in range(x0, x1):
+            i = x + 2
+            gu = vs[i - 2] + 2 * vs[i - 1] - 2 * vs[i + 1] - vs[i + 2]
+            gv = vd[i - 2] + 4 * vd[i - 1] + 6 * vd[i] + 4 * vd[i + 1] + vd[i + 2]
+            # >> 7 is the reference's arithmetic shift (floor); |G| <= 12240 keeps the
+            # result in [32, 223], so no clamp is needed.
+            du[y, x] = (gu >> 7) + 128
+            dv[y, x] = (gv >> 7) + 128
     return du, dv
 
 

@@ -40,8 +40,10 @@ def _bin_index(pos, bu, bv, binsize):
 
 
 @nb.njit(cache=True)
-def _best(qdesc, qcls, pos, desc, starts, order, bu, bv, binsize, umin, umax, vmin, vmax):
-    # Visiting order (u-bin, v-bin, index) with a strict '<' gives the reference's tie rule.
+def _best(qdesc, qcls, spos, sdesc, order, starts, bu, bv, binsize, umin, umax, vmin, vmax):
+    # spos, sdesc: the list in bin order (order[s] is the feature index of row s), so a bin
+    # is read sequentially. Visiting order (u-bin, v-bin, index) with a strict '<' gives the
+    # reference's tie rule.
     best = -1
     best_cost = 1 << 30
     ub0 = min(max(umin // binsize, 0), bu - 1)
@@ -52,18 +54,31 @@ def _best(qdesc, qcls, pos, desc, starts, order, bu, bv, binsize, umin, umax, vm
         for vb in range(vb0, vb1 + 1):
             key = (qcls * bu + ub) * bv + vb
             for s in range(starts[key], starts[key + 1]):
-                t = order[s]
-                u = pos[t, 0]
-                v = pos[t, 1]
+                u = spos[s, 0]
+                v = spos[s, 1]
                 if u < umin or u > umax or v < vmin or v > vmax:
                     continue
-                cost = 0
+                # max - min in uint8 and a uint16 sum (32 * 255 fits): LLVM vectorises this
+                # form, a 4x faster SAD than widening each byte to int32 first.
+                cost = np.uint16(0)
                 for b in range(32):
-                    cost += abs(np.int32(qdesc[b]) - np.int32(desc[t, b]))
+                    x = qdesc[b]
+                    y = sdesc[s, b]
+                    cost += np.uint16(max(x, y) - min(x, y))
                 if cost < best_cost:
                     best_cost = cost
-                    best = t
+                    best = order[s]
     return best
+
+
+@nb.njit(cache=True)
+def _in_order(pos, desc, order):
+    spos = np.empty_like(pos)
+    sdesc = np.empty_like(desc)
+    for s in range(order.shape[0]):
+        spos[s] = pos[order[s]]
+        sdesc[s] = desc[order[s]]
+    return spos, sdesc
 
 
 @nb.njit(cache=True)
@@ -72,6 +87,8 @@ def _match_pass(ppos, pdesc, cpos, cdesc, width, height, binsize, radius, prior,
     bv = -(-height // binsize)
     pstarts, porder = _bin_index(ppos, bu, bv, binsize)
     cstarts, corder = _bin_index(cpos, bu, bv, binsize)
+    ppos_s, pdesc_s = _in_order(ppos, pdesc, porder)
+    cpos_s, cdesc_s = _in_order(cpos, cdesc, corder)
     occupied = np.zeros((height, width), np.bool_)
     out = np.empty((cpos.shape[0], 6), np.int32)
     m = 0
@@ -84,12 +101,12 @@ def _match_pass(ppos, pdesc, cpos, cdesc, width, height, binsize, radius, prior,
             dumin, dumax, dvmin, dvmax = prior[b, 0], prior[b, 1], prior[b, 2], prior[b, 3]
         else:
             dumin, dumax, dvmin, dvmax = -radius, radius, -radius, radius
-        p = _best(cdesc[c], cls, ppos, pdesc, pstarts, porder, bu, bv, binsize,
+        p = _best(cdesc[c], cls, ppos_s, pdesc_s, porder, pstarts, bu, bv, binsize,
                   uc + dumin, uc + dumax, vc + dvmin, vc + dvmax)
         p = max(p, 0)
         up = ppos[p, 0]
         vp = ppos[p, 1]
-        c2 = _best(pdesc[p], ppos[p, 2], cpos, cdesc, cstarts, corder, bu, bv, binsize,
+        c2 = _best(pdesc[p], ppos[p, 2], cpos_s, cdesc_s, corder, cstarts, bu, bv, binsize,
                    up - dumax, up - dumin, vp - dvmax, vp - dvmin)
         c2 = max(c2, 0)
         if c2 != c or occupied[vc, uc]:
