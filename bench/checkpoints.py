@@ -12,11 +12,17 @@ Checkpoints travel between people, so reading one never runs code from it: files
 read with ``torch.load(weights_only=True)``, which rebuilds only tensors and plain data
 (dicts, lists, numbers, strings) plus the few numpy types of :func:`metadata_types`,
 and refuses anything else before it is called.
+
+The checkpoints shipped with matchbench (``bench/pretrained/``, :func:`shipped_checkpoint`)
+hold no pickle at all: a JSON file (the transform, its conf, the training's ``meta`` and
+where that training's own ``best.pt`` would lie) beside an ``.npz`` of its tensors, read
+with ``allow_pickle=False``. :func:`load_checkpoint` reads either form.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 from os import PathLike
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,6 +38,10 @@ PathArg = str | PathLike[str]
 # /2: transforms gained the rescale and log_floor options (a /1 checkpoint was trained
 # with Eq. 6 and the 1e-3 clamp, and would load with the new defaults): retrain.
 CHECKPOINT_FORMAT = "matchbench-transform/2"
+#: The shipped form of a /2 checkpoint: JSON + npz, no pickle.
+SHIPPED_FORMAT = "matchbench-transform-shipped/1"
+#: Where the shipped checkpoints lie (package data).
+SHIPPED_DIR = Path(__file__).resolve().parent / "pretrained"
 
 
 def metadata_types() -> list:
@@ -95,9 +105,59 @@ def _unsafe_globals(path: Path) -> list[str]:
 
 def is_finished(best: Path) -> bool:
     """Whether the training whose ``best.pt`` is at ``best`` completed: its ``latest.pt``
-    says so (a run stopped midway has a ``best.pt`` too)."""
+    says so (a run stopped midway has a ``best.pt`` too). A shipped checkpoint is finished."""
+    if best.suffix == ".json":
+        return best.is_file()
     latest = best.parent / "latest.pt"
     return best.is_file() and latest.is_file() and bool(load_checkpoint(latest).get("state", {}).get("finished"))
+
+
+def training_key(best: Path) -> str:
+    """What identifies the training behind ``best`` (a path :func:`bench.learn.paths.best_checkpoint`
+    gives): its folder below the models root, ``<dataset id>/<matcher>-<conf hash>/<transform folder>``."""
+    return "/".join(best.parent.parts[-3:])
+
+
+def shipped_checkpoint(best: Path) -> Path | None:
+    """The checkpoint shipped with matchbench for the training whose ``best.pt`` would
+    be ``best`` (same training data, front end and options, recipe and seed), or None."""
+    key = training_key(best)
+    for path in sorted(SHIPPED_DIR.glob("*.json")):
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue  # a damaged file is reported by the test of the shipped files, not at every run
+        if isinstance(doc, dict) and doc.get("training") == key:
+            return path
+    return None
+
+
+def _read_shipped(path: Path) -> dict[str, Any]:
+    """A shipped checkpoint as :func:`load_checkpoint` returns a ``.pt`` one."""
+    import numpy as np
+    import torch
+
+    try:
+        doc = json.loads(path.read_text())
+    except ValueError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc}); expected a checkpoint shipped with matchbench") from None
+    if not isinstance(doc, dict) or doc.get("format") != SHIPPED_FORMAT:
+        found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise ConfigError(f"{path}: not a shipped matchbench checkpoint (format {found}, expected {SHIPPED_FORMAT})")
+    weights = path.with_suffix(".npz")
+    if not weights.is_file():
+        raise ConfigError(f"{path}: its weights file {weights.name} is missing beside it; reinstall matchbench")
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
+    if digest != doc.get("weights_sha256"):
+        raise ConfigError(f"{weights}: SHA-256 {digest[:12]}... differs from the {str(doc.get('weights_sha256'))[:12]}... "
+                          f"that {path.name} records (a damaged or edited file); reinstall matchbench")
+    try:
+        with np.load(weights, allow_pickle=False) as arrays:
+            state = {k: torch.from_numpy(arrays[k].copy()) for k in arrays.files}
+    except ValueError as exc:
+        raise ConfigError(f"{weights}: not a readable weights file ({exc})") from None
+    return {"format": CHECKPOINT_FORMAT, "transform": doc.get("transform"), "transform_conf": doc.get("transform_conf"),
+            "transform_state": state, "meta": doc.get("meta")}
 
 
 def load_checkpoint(path: PathArg) -> dict[str, Any]:
@@ -105,7 +165,7 @@ def load_checkpoint(path: PathArg) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist; train one with `python -m bench train`")
-    obj = torch_load_safely(path)
+    obj = _read_shipped(path) if path.suffix == ".json" else torch_load_safely(path)
     if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
         found = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
         raise ConfigError(f"{path}: not a matchbench transform checkpoint (format {found}, expected {CHECKPOINT_FORMAT})")
@@ -178,8 +238,13 @@ def checkpoint_transform(path: PathArg) -> str:
 
 
 def checkpoint_digest(path: PathArg) -> str:
-    """Content digest of a checkpoint file (part of a run's identity)."""
-    return hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
+    """Content digest of a checkpoint (part of a run's identity): of its file, and for a
+    shipped checkpoint of its JSON and weights together."""
+    path = Path(path)
+    data = path.read_bytes()
+    if path.suffix == ".json":
+        data += path.with_suffix(".npz").read_bytes()
+    return hashlib.sha1(data).hexdigest()[:12]
 
 
 def load_trained_transform(path: PathArg, device: str = "cpu", expected: str | None = None) -> Transform:

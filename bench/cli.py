@@ -172,6 +172,9 @@ def configure_run(p: argparse.ArgumentParser) -> None:
                    help="transform option (repeatable)")
     p.add_argument("--weights", help="checkpoint of a trainable transform")
     p.add_argument("--no-train", action="store_true", help="fail instead of training a missing checkpoint")
+    p.add_argument("--no-pretrained", action="store_true",
+                   help="set aside the checkpoints shipped with matchbench (bench/pretrained/): use one trained on "
+                        "this machine, training it now if need be")
     p.add_argument("--train-dataset", help="where a learned transform is trained (default: this dataset if it has "
                    "a 'train' split, else synth)")
     p.add_argument("--workers", type=int, default=None,
@@ -221,7 +224,7 @@ def main_run(args: argparse.Namespace) -> int:
             query_condition=args.query_condition, query_offset=args.query_offset,
             matcher_conf=matcher_conf,
             transform_conf=parse_options(args.transform_opt, "--transform-opt"), weights=args.weights,
-            no_train=args.no_train, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
+            no_train=args.no_train, pretrained=not args.no_pretrained, workers=args.workers, seed=args.seed, out=args.out, data_root=args.data_root,
             resize=ResizePolicy.parse(args.resize, args.height, where="--resize/--height"), limit=args.limit,
             plugins=tuple(args.plugin), progress=not args.quiet, train_dataset=args.train_dataset,
             fail_fast=args.fail_fast,

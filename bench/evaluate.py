@@ -42,13 +42,15 @@ def resolve(
     matcher_conf: dict | None = None, transform_conf: dict | None = None, weights: str | None = None,
     seed: int = 0, data_root: str | None = None, resize: ResizePolicy | None = None, plugins: tuple = (),
     no_train: bool = False, limit: int | None = None, train_dataset: str | Dataset | None = None,
-    executor: Executor | None = None,
+    executor: Executor | None = None, pretrained: bool = True,
 ) -> tuple[dict, Dataset, list[Pair], dict]:
     """Resolve everything a run depends on: ``(config, dataset, pairs, worker job)``.
 
     A learned transform uses ``weights`` when given, else the checkpoint trained for
     this matcher on ``train_dataset`` (default: this dataset when it has a ``train``
-    split, else ``synth``), training it first unless ``no_train``, with its labels
+    split, else ``synth``) with the pair's default recipe: finished in the model cache,
+    else shipped with matchbench (not with ``pretrained=False``), else trained first
+    unless ``no_train``, with its labels
     counted on ``executor`` (None: the local pool). Either way its training images must
     not be among the evaluated ones.
     """
@@ -74,7 +76,8 @@ def resolve(
         from bench.learn.find import find_or_train
 
         weights = str(find_or_train(transform, matcher, m_conf, ds, transform_conf or {}, weights=weights,
-                                    no_train=no_train, seed=seed, train_dataset=train_dataset, eval_split=split,
+                                    no_train=no_train, pretrained=pretrained, seed=seed,
+                                    train_dataset=train_dataset, eval_split=split,
                                     eval_pairs=pairs, executor=executor))
     from bench.checkpoints import load_transform
 

@@ -31,9 +31,10 @@ from typing import Any
 
 import pandas as pd
 
-from bench.config import ConfigError, load_toml, merge_conf
+from bench.config import ConfigError, load_toml
 from bench.learn import objectives
 from bench.learn.config import TrainConfig
+from bench.learn.recipes import Recipe, command_options, options_text, parse_recipe, train_command, train_config
 from bench.store import atomic_write, git_state
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,59 +49,9 @@ TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper", 
 PAGE_FIELDS = {"title", "intro", "outro", "table", "readme_block"}
 
 
-#: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
-#: each a ``bench train`` option: ``name`` the transform, the rest as ``--objective``,
-#: ``--teacher``, ``--preset``, ``--lr``, ``--epochs``, ``--select``, ``--transform-opt``, ``--teacher-opt``,
-#: ``--surrogate-opt``, ``--es-opt``.
-RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str, "preset": str, "lr": float,
-                                  "epochs": int, "select": str, "transform_opt": dict, "teacher_opt": dict, "surrogate_opt": dict,
-                                  "es_opt": dict}
-
-
-@dataclass(frozen=True)
-class Recipe:
-    """How a learned column of the page is trained: the ``bench train`` options that
-    ``docs/results.toml`` gives it (a bare learned name: the defaults, as ``bench run``
-    trains it). Options hold the given keys only: a transform's folder is keyed by them."""
-
-    name: str
-    objective: str = objectives.DEFAULT
-    teacher: str | None = None
-    preset: str = "quick"
-    lr: float | None = None  # the preset's when None
-    epochs: int | None = None  # the preset's when None
-    select: str = "all"  # bench train --select: what the best checkpoint is chosen on
-    transform_opt: dict[str, Any] = field(default_factory=dict)
-    teacher_opt: dict[str, Any] = field(default_factory=dict)
-    surrogate_opt: dict[str, Any] = field(default_factory=dict)
-    es_opt: dict[str, Any] = field(default_factory=dict)
-
-
-def _option_value(value: Any) -> str:
-    """A recipe option as ``KEY=VALUE`` writes it (:func:`bench.config.parse_value` reads it back)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (list, tuple)):
-        return ",".join(_option_value(v) for v in value)
-    return str(value)
-
-
-def _options(opts: dict[str, Any]) -> str:
-    return " ".join(f"{k}={_option_value(v)}" for k, v in sorted(opts.items()))
-
-
-def _checked_options(given: Any, default: dict, ranges: dict, choices: dict, where: str) -> dict[str, Any]:
-    """``given`` coerced by :func:`bench.config.merge_conf` (unknown keys refused), given keys only."""
-    if not isinstance(given, dict):
-        raise ConfigError(f"{where}: expected an inline table of options, e.g. {{ key = value }}; got {given!r}")
-    merged = merge_conf(default, given, where, ranges, choices)
-    return {k: merged[k] for k in given}
-
-
 def _recipe(entry: Any, where: str) -> str | Recipe:
     """A ``transforms`` entry: a fixed transform's name, else the learned column's :class:`Recipe`."""
-    from bench.learn.config import PRESETS, SELECTIONS
-    from bench.plugins import differentiable_matcher_class, learned_transform_class, transform_class
+    from bench.plugins import transform_class
 
     if isinstance(entry, str):
         try:
@@ -108,67 +59,7 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
         except (ConfigError, KeyError, LookupError) as exc:
             raise ConfigError(f"{where}: {exc}") from None
         return Recipe(entry) if trainable else entry
-    if not isinstance(entry, dict):
-        raise ConfigError(f"{where}: expected a transform name or an inline table {{ name = ..., ... }}; got {entry!r}")
-    unknown = set(entry) - set(RECIPE_FIELDS)
-    if unknown:
-        raise ConfigError(f"{where}: unknown fields {sorted(unknown)}; allowed: {sorted(RECIPE_FIELDS)}")
-    if "name" not in entry:
-        raise ConfigError(f"{where}: field 'name' is missing (the learned transform, e.g. name = \"sumlog-e\")")
-    for key, kind in RECIPE_FIELDS.items():
-        if key in entry and kind in (int, float):
-            value = entry[key]
-            numeric = isinstance(value, int) if kind is int else isinstance(value, (int, float))
-            # epochs = 0 is the warm start alone (epoch 0 of every training), the column training is measured against
-            if isinstance(value, bool) or not numeric or value < 0 or (value == 0 and kind is float):
-                expected = ("a whole number, 0 for the warm start alone (e.g. 8)" if kind is int
-                            else "a positive number (e.g. 1e-2)")
-                raise ConfigError(f"{where}: field {key!r} is {value!r}; expected {expected}")
-        elif key in entry and not isinstance(entry[key], kind):
-            raise ConfigError(f"{where}: field {key!r} is {entry[key]!r}; expected a"
-                              f"{'string' if kind is str else 'n inline table'}")
-    try:
-        cls = learned_transform_class(entry["name"])
-    except (ConfigError, KeyError, LookupError) as exc:
-        raise ConfigError(f"{where}: field 'name': {exc}") from None
-    objective, preset = entry.get("objective", objectives.DEFAULT), entry.get("preset", "quick")
-    try:
-        chosen = objectives.get(objective)
-    except ConfigError:
-        raise ConfigError(f"{where}: field 'objective' is {objective!r}; expected one of "
-                          f"{', '.join(objectives.names())}") from None
-    if preset not in PRESETS:
-        raise ConfigError(f"{where}: field 'preset' is {preset!r}; expected one of {', '.join(sorted(PRESETS))}")
-    select = entry.get("select", "all")
-    if select not in SELECTIONS:
-        raise ConfigError(f"{where}: field 'select' is {select!r}; expected one of {', '.join(SELECTIONS)}")
-    teacher = entry.get("teacher")
-    for other in map(objectives.get, objectives.names()):
-        stray = [f for f in other.recipe_fields if f in entry]
-        if other is not chosen and stray:
-            fields = ("field " if len(stray) == 1 else "fields ") + ", ".join(repr(f) for f in stray)
-            raise ConfigError(f"{where}: {fields} {'holds' if len(stray) == 1 else 'hold'} options of the "
-                              f"{other.name} objective; add objective = \"{other.name}\"")
-    if "teacher_opt" in entry and teacher is None:
-        raise ConfigError(f"{where}: field 'teacher_opt' without a 'teacher'")
-    teacher_opt: dict[str, Any] = {}
-    if teacher is not None:
-        try:
-            tcls = differentiable_matcher_class(teacher)
-        except (ConfigError, KeyError, LookupError) as exc:
-            raise ConfigError(f"{where}: field 'teacher': {exc}") from None
-        teacher_opt = _checked_options(entry.get("teacher_opt", {}), tcls.default_conf, tcls.conf_ranges,
-                                       tcls.conf_choices, f"{where}: field 'teacher_opt'")
-    return Recipe(
-        name=entry["name"], objective=objective, teacher=teacher, preset=preset, teacher_opt=teacher_opt,
-        lr=float(entry["lr"]) if "lr" in entry else None, epochs=entry.get("epochs"), select=select,
-        transform_opt=_checked_options(entry.get("transform_opt", {}), cls.default_conf, cls.conf_ranges,
-                                       cls.conf_choices, f"{where}: field 'transform_opt'"),
-        surrogate_opt=_checked_options(entry.get("surrogate_opt", {}), objectives.get("direct").default_conf, {}, {},
-                                       f"{where}: field 'surrogate_opt'"),
-        es_opt=_checked_options(entry.get("es_opt", {}), objectives.get("es").default_conf, {}, {},
-                                f"{where}: field 'es_opt'"),
-    )
+    return parse_recipe(entry, where)
 
 
 def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
@@ -203,36 +94,12 @@ def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
     return out
 
 
-def _command_options(flag: str, opts: dict[str, Any]) -> str:
-    return "".join(f" {flag} {shlex.quote(f'{k}={_option_value(v)}')}" for k, v in sorted(opts.items()))
-
-
 def run_command(table: dict, transform: str, transform_opt: dict[str, Any] | None = None,
                 weights: Path | None = None) -> str:
     """The ``bench run`` command line that produces one column of ``table``."""
     cmd = (f"python -m bench run --dataset {shlex.quote(table['dataset'])} --matcher {shlex.quote(table['matcher'])} "
-           f"--transform {shlex.quote(transform)}" + _command_options("--transform-opt", transform_opt or {}))
+           f"--transform {shlex.quote(transform)}" + command_options("--transform-opt", transform_opt or {}))
     return cmd + (f" --weights {_shell_path(weights)}" if weights is not None else "")
-
-
-def train_command(recipe: Recipe, matcher: str, dataset: str) -> str:
-    """The ``bench train`` command line that trains ``recipe``'s checkpoint for ``matcher`` on ``dataset``."""
-    cmd = (f"python -m bench train --dataset {shlex.quote(dataset)} --matcher {shlex.quote(matcher)} "
-           f"--transform {shlex.quote(recipe.name)}")
-    if recipe.objective != objectives.DEFAULT:
-        cmd += f" --objective {recipe.objective}"
-    if recipe.teacher:
-        cmd += f" --teacher {shlex.quote(recipe.teacher)}" + _command_options("--teacher-opt", recipe.teacher_opt)
-    cmd += _command_options("--surrogate-opt", recipe.surrogate_opt) + _command_options("--es-opt", recipe.es_opt)
-    if recipe.preset != "quick":
-        cmd += f" --preset {recipe.preset}"
-    if recipe.lr is not None:
-        cmd += f" --lr {recipe.lr:g}"
-    if recipe.epochs is not None:
-        cmd += f" --epochs {recipe.epochs}"
-    if recipe.select != "all":
-        cmd += f" --select {recipe.select}"
-    return cmd + _command_options("--transform-opt", recipe.transform_opt)
 
 
 def _shell_path(path: Path) -> str:
@@ -262,18 +129,6 @@ class Trained:
         """The rows of its ``history.json`` (epoch 0 is the start), ``[]`` without one."""
         path = self.best.parent / "history.json"
         return json.loads(path.read_text()) if path.is_file() else []
-
-
-def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_split: str,
-                 workers: int | None) -> TrainConfig:
-    """The :class:`TrainConfig` of ``recipe`` for ``matcher`` on ``train_ds``'s ``train_split``."""
-    return TrainConfig(transform=recipe.name, matcher=matcher, transform_conf=dict(recipe.transform_opt),
-                       dataset=str(train_ds.spec_path), train_split=train_split, test_split=test_split,
-                       preset=recipe.preset, objective=recipe.objective, teacher=recipe.teacher,
-                       teacher_conf=dict(recipe.teacher_opt), surrogate_conf=dict(recipe.surrogate_opt),
-                       es_conf=dict(recipe.es_opt),
-                       lr=recipe.lr, proxy_lr=recipe.lr, epochs=recipe.epochs, select=recipe.select,
-                       workers=workers)  # as bench train --lr sets both rates
 
 
 def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_missing: bool) -> Trained:
@@ -333,20 +188,20 @@ def training_record(trained: Trained, matcher: str, label: str) -> str:
     from bench.learn.config import PRESETS
 
     options = objective.options(TrainConfig(r.name, matcher, surrogate_conf=r.surrogate_opt, es_conf=r.es_opt))
-    how = f"objective {r.objective}" + objective.recipe_note(matcher, _options(options), r.lr)
+    how = f"objective {r.objective}" + objective.recipe_note(matcher, options_text(options), r.lr)
     pairs = "cross-condition validation pairs" if r.select == "cross-condition" else "validation pairs"
     if r.teacher:
-        how += (f" through teacher {r.teacher}" + (f" ({_options(r.teacher_opt)})" if r.teacher_opt else "")
+        how += (f" through teacher {r.teacher}" + (f" ({options_text(r.teacher_opt)})" if r.teacher_opt else "")
                 + f", best epoch on {matcher}'s real inliers of the {pairs}")
     elif r.select == "cross-condition":
         how += f", best epoch on the real inliers of the {pairs}"
     if r.surrogate_opt:
-        how += f", surrogate {_options(r.surrogate_opt)}"
+        how += f", surrogate {options_text(r.surrogate_opt)}"
     if r.lr is not None and objective.default_lr is None:  # an objective with its own step describes it itself
         how += f", learning rate {r.lr:g} (the preset's is {PRESETS[r.preset]['lr']:g})"
     if r.epochs is not None:
         how += f", {r.epochs} epochs (the preset's are {PRESETS[r.preset]['epochs']})"
-    opts = f", transform options {_options(r.transform_opt)}" if r.transform_opt else ""
+    opts = f", transform options {options_text(r.transform_opt)}" if r.transform_opt else ""
     epoch = meta.get("epoch")
     chosen = ("the warm start alone, epoch 0" if r.epochs == 0
               else "best epoch 0: the warm start, no epoch beat it on validation" if epoch == 0

@@ -293,7 +293,8 @@ class TestLearnedColumns:
         from bench.checkpoints import load_checkpoint
         from bench.learn.checkpoint import torch_save_atomic
         from bench.learn.paths import best_checkpoint, dataset_id
-        from bench.results_page import Recipe, Trained, training_record
+        from bench.learn.recipes import Recipe
+        from bench.results_page import Trained, training_record
 
         call = learned_page["fake"].calls[0]
         best = best_checkpoint(call["cfg"], dataset_id(call["dataset"]))
@@ -314,7 +315,8 @@ class TestLearnedColumns:
         from bench.checkpoints import load_checkpoint
         from bench.learn.checkpoint import torch_save_atomic
         from bench.learn.paths import best_checkpoint, dataset_id
-        from bench.results_page import Recipe, Trained, training_record
+        from bench.learn.recipes import Recipe
+        from bench.results_page import Trained, training_record
 
         call = learned_page["fake"].calls[0]
         copy = learned_page["root"] / "taught" / "best.pt"
@@ -358,7 +360,8 @@ def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, ca
 
 def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
     """``lr`` is ``bench train --lr``: both rates of the config, the command and the record."""
-    from bench.results_page import _recipe, train_command, train_config
+    from bench.learn.recipes import train_command, train_config
+    from bench.results_page import _recipe
 
     recipe = _recipe({"name": "mlp-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
                       "lr": 1e-2}, "here")
@@ -376,7 +379,8 @@ def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
 def test_an_es_recipe_trains_and_reads_as_bench_train_would():
     """``objective = "es"`` with ``es_opt``: the command, the config, the record's step."""
     from bench.learn.objectives.es import ES_LR
-    from bench.results_page import _recipe, train_command, train_config
+    from bench.learn.recipes import train_command, train_config
+    from bench.results_page import _recipe
 
     recipe = _recipe({"name": "mlp", "objective": "es", "preset": "cpu", "es_opt": {"sigma": 0.2}}, "here")
     assert recipe.es_opt == {"sigma": 0.2}
@@ -392,7 +396,8 @@ def test_an_es_recipe_trains_and_reads_as_bench_train_would():
 
 def test_a_recipes_epochs_train_and_read_as_bench_train_would():
     """``epochs`` is ``bench train --epochs``: the transform's epochs only, the rates stay the preset's."""
-    from bench.results_page import _recipe, train_command, train_config
+    from bench.learn.recipes import train_command, train_config
+    from bench.results_page import _recipe
 
     recipe = _recipe({"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
                       "epochs": 8}, "here")
@@ -411,7 +416,8 @@ def test_a_recipes_epochs_train_and_read_as_bench_train_would():
 def test_a_recipes_select_trains_and_reads_as_bench_train_would(tmp_path):
     """``select`` is ``bench train --select``: the config, the command, the record, its own folder."""
     from bench.learn.paths import transform_dir
-    from bench.results_page import _recipe, train_command, train_config
+    from bench.learn.recipes import train_command, train_config
+    from bench.results_page import _recipe
 
     entry = {"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
     recipe = _recipe({**entry, "select": "cross-condition"}, "here")
@@ -429,7 +435,8 @@ def test_a_recipes_select_trains_and_reads_as_bench_train_would(tmp_path):
 
 
 def test_an_epochs_0_recipe_is_the_warm_start_of_the_trained_recipes_of_its_transform_and_options():
-    from bench.results_page import _recipe, train_command, warm_starts
+    from bench.learn.recipes import train_command
+    from bench.results_page import _recipe, warm_starts
 
     base = {"objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
     columns = ["gray", "clahe",

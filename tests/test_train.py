@@ -285,7 +285,7 @@ def test_train_ends_with_its_time(tmp_path, cache, monkeypatch, capsys):
     captured = capsys.readouterr()
     assert f"best checkpoint: {tmp_path / 'best.pt'}" in captured.out
     last = captured.err.splitlines()[-1]
-    found = re.fullmatch(r"\[bench\] train sumlog for orb \(proxy, quick preset\): done in (\d\.\d) s", last)
+    found = re.fullmatch(r"\[bench\] train sumlog for orb \(direct, cpu preset\): done in (\d\.\d) s", last)
     assert found, last
     assert 0.5 <= float(found[1]) < 9
 

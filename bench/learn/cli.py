@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 
@@ -12,6 +13,7 @@ from bench.learn import objectives
 from bench.learn.config import PRESETS, SELECTIONS, TrainConfig
 from bench.learn.fidelity import describe
 from bench.learn.objectives.direct import SURROGATE_CONF
+from bench.learn.recipes import Recipe, default_recipe
 from bench.learn.runner import train
 
 
@@ -23,10 +25,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--transform-opt", "-T", action="append", default=[], metavar="KEY=VALUE", help="transform option")
     parser.add_argument("--dataset", default="synth", help="dataset name or spec path (default: synth)")
     parser.add_argument("--data-root", default=None, help="root for relative dataset paths")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick",
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
                         help="quick: 192 training pairs, 3 epochs (tests and smoke runs); cpu: the teacher route's, "
-                             "twice quick's pairs, 4 epochs; paper: Adam lr 1e-4, batch 8, 10 epochs, all pairs. The "
-                             "line before training gives this machine's estimate")
+                             "twice quick's pairs, 4 epochs; paper: Adam lr 1e-4, batch 8, 10 epochs, all pairs "
+                             "(default: the pair's default recipe's, else quick). The line before training gives "
+                             "this machine's estimate")
     parser.add_argument("--epochs", type=int, default=None, help="transform epochs (stage 2)")
     parser.add_argument("--proxy-epochs", type=int, default=None, help="proxy pre-training epochs (stage 1)")
     parser.add_argument("--batch-size", type=int, default=None, help="pairs per training step (preset default)")
@@ -38,13 +41,16 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument("--max-pairs", type=int, default=None, help="subsample training pairs (0 = all)")
     parser.add_argument("--max-val-pairs", type=int, default=None,
                         help="subsample the validation pairs the best epoch is chosen on (0 = all)")
-    parser.add_argument("--select", choices=SELECTIONS, default="all",
-                        help="choose the best checkpoint on the mean real inliers of all validation pairs (default), "
-                             "or of the cross-condition ones only (the appearance change being trained for)")
+    parser.add_argument("--select", choices=SELECTIONS, default=None,
+                        help="choose the best checkpoint on the mean real inliers of all validation pairs, or of the "
+                             "cross-condition ones only (the appearance change being trained for); default: the pair's "
+                             "default recipe's, else all")
     parser.add_argument("--max-fidelity-pairs", type=int, default=None,
                         help="subsample the held-out pairs fidelity is reported on (0 = all)")
-    parser.add_argument("--objective", choices=objectives.names(), default=objectives.DEFAULT,
-                        help="; ".join(f"{name}: {objectives.get(name).description}" for name in objectives.names()))
+    parser.add_argument("--objective", choices=objectives.names(), default=None,
+                        help="; ".join(f"{name}: {objectives.get(name).description}" for name in objectives.names())
+                        + f" (default: the pair's default recipe's, else {objectives.DEFAULT}; another objective than "
+                          "the default recipe's sets that recipe aside)")
     parser.add_argument("--teacher", default=None,
                         help="with --objective direct: train through this differentiable front end's surrogate "
                              "(e.g. kornia-dense-sift) and choose the best epoch on --matcher's real validation "
@@ -75,23 +81,42 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     return parser
 
 
+def recipe_of(args: argparse.Namespace) -> Recipe:
+    """The recipe ``bench train`` trains: the pair's default recipe
+    (:func:`bench.learn.recipes.default_recipe`), each recipe option given replacing its
+    field; an ``--objective`` other than the default recipe's sets the recipe aside
+    (its teacher and schedule belong to its objective), as does a pair without one."""
+    default = default_recipe(args.transform, args.matcher)
+    if args.objective is not None and args.objective != default.objective:
+        default = Recipe(args.transform, objective=args.objective)
+    teacher_opt = parse_options(args.teacher_opt, "--teacher-opt")
+    teacher = args.teacher if args.teacher is not None else default.teacher
+    return dataclasses.replace(
+        default, objective=args.objective or default.objective, teacher=teacher,
+        teacher_opt=teacher_opt if (teacher_opt or args.teacher is not None) else default.teacher_opt,
+        preset=args.preset or default.preset, select=args.select or default.select,
+        lr=args.lr if args.lr is not None else default.lr, epochs=args.epochs if args.epochs is not None else default.epochs,
+        surrogate_opt=_objective_conf(args.surrogate_opt, "direct") or default.surrogate_opt,
+        es_opt=_objective_conf(args.es_opt, "es") or default.es_opt)
+
+
 def main(args: argparse.Namespace) -> int:
     """Entry of ``python -m bench train``; returns the exit status."""
     started = time.perf_counter()
-    lr = args.lr
+    recipe = recipe_of(args)  # the plan line before training says what it is (bench.learn.timings)
+    lr = recipe.lr
     cfg = TrainConfig(
         transform=args.transform, matcher=args.matcher,
         matcher_conf=parse_options(args.matcher_opt, "--matcher-opt"),
-        transform_conf=parse_options(args.transform_opt, "--transform-opt"),
-        dataset=args.dataset, data_root=args.data_root, preset=args.preset, seed=args.seed, device=args.device,
-        workers=args.workers, epochs=args.epochs, proxy_epochs=args.proxy_epochs, batch_size=args.batch_size,
+        transform_conf={**recipe.transform_opt, **parse_options(args.transform_opt, "--transform-opt")},
+        dataset=args.dataset, data_root=args.data_root, preset=recipe.preset, seed=args.seed, device=args.device,
+        workers=args.workers, epochs=recipe.epochs, proxy_epochs=args.proxy_epochs, batch_size=args.batch_size,
         lr=lr, proxy_lr=args.proxy_lr if args.proxy_lr is not None else lr, max_train_pairs=args.max_pairs,
         max_val_pairs=args.max_val_pairs, max_fidelity_pairs=args.max_fidelity_pairs,
         cross_weight=args.cross_weight,
-        out=args.out, resume=not args.no_resume, objective=args.objective,
-        surrogate_conf=_objective_conf(args.surrogate_opt, "direct"),
-        es_conf=_objective_conf(args.es_opt, "es"), teacher=args.teacher,
-        teacher_conf=parse_options(args.teacher_opt, "--teacher-opt"), select=args.select,
+        out=args.out, resume=not args.no_resume, objective=recipe.objective,
+        surrogate_conf=dict(recipe.surrogate_opt), es_conf=dict(recipe.es_opt), teacher=recipe.teacher,
+        teacher_conf=dict(recipe.teacher_opt), select=recipe.select,
         memory_limit=args.memory_limit,
     )
     if args.surrogate_grid:
@@ -104,13 +129,13 @@ def main(args: argparse.Namespace) -> int:
     fid = meta.get("fidelity", {})
     fid_gray = meta.get("fidelity_gray", {})
     print(f"best checkpoint: {path}")
-    estimate = objectives.get(args.objective).estimate
+    estimate = objectives.get(cfg.objective).estimate
     if fid_gray:
         print(f"{estimate} fidelity on held-out Gray pairs: {describe(fid_gray)}")
     if fid:
         print(f"{estimate} fidelity on held-out {args.transform} outputs: {describe(fid)}")
     # the command's last line, as a finished `bench run` ends with its time
-    print(f"[bench] train {args.transform} for {args.matcher} ({args.objective}, {args.preset} preset): "
+    print(f"[bench] train {args.transform} for {args.matcher} ({cfg.objective}, {cfg.preset} preset): "
           f"done in {duration(time.perf_counter() - started)}", file=sys.stderr)
     return 0
 

@@ -7,11 +7,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.checkpoints import checkpoint_transform, is_finished
+from bench.checkpoints import checkpoint_transform, is_finished, shipped_checkpoint
 from bench.config import ConfigError
 from bench.learn.config import TrainConfig
 from bench.learn.pairsets import assert_disjoint, training_split_pairs
 from bench.learn.paths import best_checkpoint, dataset_id
+from bench.learn.recipes import Recipe, default_recipe, train_command, train_config
 from bench.learn.runner import train
 
 if TYPE_CHECKING:
@@ -51,31 +52,48 @@ def training_dataset(eval_dataset: str | Path | Dataset,
     return _dataset(DEFAULT_TRAIN_DATASET), "train", "test"
 
 
+def training_config(transform_name: str, matcher_name: str, matcher_conf: dict[str, Any] | None,
+                    train_ds: Dataset, transform_conf: dict[str, Any] | None = None, *, recipe: Recipe | None = None,
+                    seed: int = 0, device: str = "auto", train_split: str = "train",
+                    test_split: str = "test") -> TrainConfig:
+    """What a run of ``transform_name`` for ``matcher_name`` trains on ``train_ds``:
+    ``recipe``, else the default recipe of the pair (:func:`bench.learn.recipes.default_recipe`),
+    with ``transform_conf`` (the run's ``--transform-opt``) over its transform options."""
+    recipe = recipe or default_recipe(transform_name, matcher_name)
+    if recipe.name != transform_name:
+        raise ConfigError(f"recipe of {recipe.name!r} given to train {transform_name!r}")
+    return train_config(recipe, matcher_name, train_ds, train_split, test_split, None, matcher_conf=matcher_conf,
+                        transform_conf=transform_conf, seed=seed, device=device)
+
+
 def expected_checkpoint(transform_name: str, matcher_name: str, matcher_conf: dict[str, Any] | None,
                         dataset: str | Path | Dataset, transform_conf: dict[str, Any] | None = None, *,
-                        seed: int = 0, preset: str = "quick", train_split: str = "train") -> Path:
+                        recipe: Recipe | None = None, seed: int = 0, train_split: str = "train") -> Path:
     """Where :func:`~bench.learn.runner.train` puts ``best.pt`` for this combination
     (``dataset``: the training dataset; the file may not exist)."""
-    cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=matcher_conf or {},
-                      transform_conf=transform_conf or {}, preset=preset, seed=seed, train_split=train_split)
-    return best_checkpoint(cfg, dataset_id(_dataset(dataset)))
+    train_ds = _dataset(dataset)
+    cfg = training_config(transform_name, matcher_name, matcher_conf, train_ds, transform_conf, recipe=recipe,
+                          seed=seed, train_split=train_split)
+    return best_checkpoint(cfg, dataset_id(train_ds))
 
 
 def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict[str, Any] | None,
                   dataset: str | Path | Dataset, transform_conf: dict[str, Any] | None = None, *,
                   weights: str | os.PathLike[str] | None = None, no_train: bool = False, seed: int = 0,
-                  device: str = "auto", preset: str = "quick",
+                  device: str = "auto", recipe: Recipe | None = None, pretrained: bool = True,
                   train_dataset: str | Path | Dataset | None = None, eval_split: str = "test",
                   eval_pairs: Sequence[Any] | None = None, log: Log = print, executor: Executor | None = None) -> Path:
     """The checkpoint ``bench run`` loads for a learned transform.
 
     ``weights`` wins when given (it must hold ``transform_name``). Otherwise the
-    checkpoint trained for (training dataset, matcher, conf, preset, seed) is used when
-    finished; else it is trained now (resuming a partial run), unless ``no_train``,
-    which raises. ``dataset`` is the evaluation dataset; the training dataset is
-    :func:`training_dataset`'s choice. ``eval_pairs``: the pairs the run evaluates; a
-    training set that shares an image with them is refused, found or not. ``executor``:
-    where a training counts its labels (None: the local pool).
+    checkpoint of ``recipe`` (default: the pair's default recipe) for (training dataset,
+    matcher, conf, seed) is used: from the model cache when finished there, else the one
+    shipped with matchbench for exactly that training (:func:`bench.checkpoints.shipped_checkpoint`;
+    not with ``pretrained=False``), else trained now (resuming a partial run), unless
+    ``no_train``, which raises. ``dataset`` is the evaluation dataset; the training
+    dataset is :func:`training_dataset`'s choice. ``eval_pairs``: the pairs the run
+    evaluates; a training set that shares an image with them is refused, found or not.
+    ``executor``: where a training counts its labels (None: the local pool).
     """
     if weights:
         p = Path(weights)
@@ -90,18 +108,22 @@ def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict[str
     if eval_pairs:
         train_pairs, val_pairs = training_split_pairs(train_ds, train_split, seed)
         assert_disjoint(train_pairs + val_pairs, eval_pairs, f"training split of {train_ds.name!r} vs the evaluation pairs")
-    path = expected_checkpoint(transform_name, matcher_name, matcher_conf, train_ds, transform_conf, seed=seed,
-                               preset=preset, train_split=train_split)
+    cfg = training_config(transform_name, matcher_name, matcher_conf, train_ds, transform_conf, recipe=recipe,
+                          seed=seed, device=device, train_split=train_split, test_split=test_split)
+    path = best_checkpoint(cfg, dataset_id(train_ds))
     if is_finished(path):
         return path
+    shipped = shipped_checkpoint(path) if pretrained else None
+    if shipped is not None:
+        log(f"{transform_name} for {matcher_name}: the checkpoint shipped with matchbench ({shipped.name}, trained "
+            f"as {path.parent.name} on {train_ds.name}); --no-pretrained trains one here instead")
+        return shipped
+    used = recipe or default_recipe(transform_name, matcher_name)
     if no_train:
         raise ConfigError(
             f"no trained {transform_name!r} checkpoint for matcher {matcher_name!r} on {train_ds.name!r} ({path}); "
-            f"train one with `python -m bench train --matcher {matcher_name} --transform {transform_name} "
-            f"--dataset {train_ds.name}` or pass --weights PATH (--no-train forbids training now)")
+            f"train one with `{train_command(used, matcher_name, train_ds.name)}` "
+            "or pass --weights PATH (--no-train forbids training now)")
     log(f"no trained {transform_name} for matcher {matcher_name} on {train_ds.name} yet: training it now "
-        f"({preset} preset); it is saved to {path.parent} and reused next time")
-    cfg = TrainConfig(transform=transform_name, matcher=matcher_name, matcher_conf=dict(matcher_conf or {}),
-                      transform_conf=dict(transform_conf or {}), dataset=str(train_ds.spec_path), preset=preset,
-                      seed=seed, device=device, train_split=train_split, test_split=test_split)
+        f"({used.preset} preset); it is saved to {path.parent} and reused next time")
     return train(cfg, dataset=train_ds, log=log, executor=executor)  # eval_pairs were checked above, found or not
