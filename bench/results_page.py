@@ -34,7 +34,15 @@ import pandas as pd
 from bench.config import ConfigError, load_toml
 from bench.learn import objectives
 from bench.learn.config import TrainConfig
-from bench.learn.recipes import Recipe, command_options, options_text, parse_recipe, train_command, train_config
+from bench.learn.recipes import (
+    Recipe,
+    command_options,
+    default_recipe,
+    options_text,
+    parse_recipe,
+    train_command,
+    train_config,
+)
 from bench.store import atomic_write, git_state
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,8 +57,10 @@ TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper", 
 PAGE_FIELDS = {"title", "intro", "outro", "table", "readme_block"}
 
 
-def _recipe(entry: Any, where: str) -> str | Recipe:
-    """A ``transforms`` entry: a fixed transform's name, else the learned column's :class:`Recipe`."""
+def _recipe(entry: Any, where: str, matcher: str | None = None) -> str | Recipe:
+    """A ``transforms`` entry: a fixed transform's name, else the learned column's
+    :class:`Recipe`; a bare learned name is the recipe ``bench run`` trains for the
+    table's ``matcher`` (:func:`bench.learn.recipes.default_recipe`)."""
     from bench.plugins import transform_class
 
     if isinstance(entry, str):
@@ -58,7 +68,9 @@ def _recipe(entry: Any, where: str) -> str | Recipe:
             trainable = transform_class(entry).trainable
         except (ConfigError, KeyError, LookupError) as exc:
             raise ConfigError(f"{where}: {exc}") from None
-        return Recipe(entry) if trainable else entry
+        if not trainable:
+            return entry
+        return default_recipe(entry, matcher) if matcher else Recipe(entry)
     return parse_recipe(entry, where)
 
 
@@ -84,7 +96,7 @@ def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
                 or any(m not in METRICS for m in metrics)):
             raise ConfigError(f"{path}: table[{i}] field 'metrics': expected a list holding 'inliers' and any of "
                               f"{', '.join(repr(m) for m in METRICS if m != 'inliers')}, got {metrics!r}")
-        columns = [_recipe(e, f"{path}: table[{i}] transforms[{j}]") for j, e in enumerate(t["transforms"])]
+        columns = [_recipe(e, f"{path}: table[{i}] transforms[{j}]", t["matcher"]) for j, e in enumerate(t["transforms"])]
         if "gray" not in columns:
             raise ConfigError(f"{path}: table[{i}] must include 'gray' (the ratios are to Gray)")
         twice = sorted({c.name if isinstance(c, Recipe) else c for c in columns if columns.count(c) > 1})

@@ -184,3 +184,10 @@ class TestFindOrTrain:
         _finished(expected.parent, build_transform("sumlog"), {"matcher": "test-orb-tiny"})
         assert find.find_or_train("sumlog", "test-orb-tiny", {}, train_ds, train_dataset=train_ds,
                                   no_train=True) == expected
+
+
+def test_a_bare_learned_name_on_a_results_page_is_the_default_recipe():
+    from bench.results_page import _recipe
+
+    assert _recipe("mlp-e", "here", "orb") == default_recipe("mlp-e", "orb")
+    assert _recipe("clahe", "here", "orb") == "clahe"

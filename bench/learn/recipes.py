@@ -31,9 +31,9 @@ RECIPE_FIELDS: dict[str, type] = {"name": str, "objective": str, "teacher": str,
 
 @dataclass(frozen=True)
 class Recipe:
-    """How a learned column of the page is trained: the ``bench train`` options that
-    ``docs/results.toml`` gives it (a bare learned name: the defaults, as ``bench run``
-    trains it). Options hold the given keys only: a transform's folder is keyed by them."""
+    """How a learned transform is trained: the ``bench train`` options that a learned
+    column of ``docs/results.toml`` or an entry of :data:`DEFAULT_RECIPES` gives it. Options
+    hold the given keys only: a transform's folder is keyed by them."""
 
     name: str
     objective: str = objectives.DEFAULT
