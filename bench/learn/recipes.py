@@ -194,13 +194,10 @@ TEACHER_ROUTE: dict[str, Any] = {
 #: recipe option: of the recipes ``docs/results.toml`` trains for that pair, the one whose
 #: best checkpoint scored highest on the validation pairs of the training routes (the
 #: mean real inliers of the cross-condition validation pairs, each checkpoint's
-#: ``history.json``), never on the test route. For ORB (synth, seed 0):
-#: - sumlog: the teacher route from init_weights (-0.4, 0.2, 0.4): 145.8, against 109.5;
-#: - sumlog-e: the same start: 143.9, against 116.6 (and 115.8 without the stage);
-#: - mlp-e: the teacher route at lr 1e-2: 142.2, against 107.7 at the preset's 1e-3;
-#: - mlp: the teacher route, the only recipe tried (112.0).
-#: viso2 and SIFT have one recipe each on the page, the teacher route
-#: (docs/training.md, "Default recipes").
+#: ``history.json``), never on the test route. For ORB that is the teacher route from
+#: init_weights (-0.4, 0.2, 0.4) for sumlog and sumlog-e, and at lr 1e-2 for mlp-e; the
+#: other pairs have one recipe on the page. The scores the choice was made on:
+#: docs/experiments/2026-12-25-default-recipes.md.
 DEFAULT_RECIPES: dict[tuple[str, str], dict[str, Any]] = {
     **{(t, m): TEACHER_ROUTE for t in ("sumlog", "sumlog-e", "mlp", "mlp-e") for m in ("viso2", "orb", "sift")},
     ("sumlog", "orb"): {**TEACHER_ROUTE, "transform_opt": {"local_contrast": True, "init_weights": [-0.4, 0.2, 0.4]}},
