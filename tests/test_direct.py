@@ -1,5 +1,7 @@
 """The direct objective: ground-truth geometry of pairs and the smooth inlier surrogate."""
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -292,6 +294,10 @@ class TestDirectTraining:
         assert train(self._cfg(tmp_path), dataset=ds, log=logs.append).is_file()  # the default limit: it fits
         said = [m for m in logs if m.startswith("memory:")]
         assert len(said) == 1 and "at the peak of a step of 2 pairs" in said[0] and "per pair through" in said[0]
+        # and the time the steps should take, from the same measured pair (no earlier training to go by)
+        timed = [m for m in logs if m.startswith("time: about")]
+        assert len(timed) == 1 and re.search(r"\(1 epoch\(s\) of 2 pairs, from one pair's step measured now: "
+                                             r"\d+\.\d\d s\)", timed[0]), timed
 
     @pytest.mark.usefixtures("synth_tiny")
     @pytest.mark.slow

@@ -27,6 +27,7 @@ routes) or homographies give the geometry; others cannot be trained this way.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -295,6 +296,8 @@ class DirectTrainer(TransformTrainer):
         self.surrogate_of = f"{teacher} surrogate" + (f", {cfg.matcher} inliers" if cfg.teacher else "")
         #: pairs per backward pass of a step (None: the whole batch), from :meth:`plan_memory`
         self.chunk: int | None = None
+        #: seconds of one training pair's counts and backward pass, measured by :meth:`plan_memory`
+        self.pair_step_seconds: float | None = None
         self.geo = {name: _Geometries(ds, ps) for name, ps in (("train", train), ("val", val), ("held", heldout))}
 
     # -- real counts and surrogate counts ----------------------------------------------------
@@ -399,8 +402,16 @@ class DirectTrainer(TransformTrainer):
         return self.fit(transform, {"t_opt": opt})
 
     def begin(self, transform: LearnedTransform, start_epoch: int, history: list[dict[str, Any]], best: float) -> float:
-        if any(not self._epoch_reused(epoch) for epoch in range(start_epoch, scheduled(self.cfg.epochs, "epochs"))):
+        trained = [e for e in range(start_epoch, scheduled(self.cfg.epochs, "epochs")) if not self._epoch_reused(e)]
+        if trained:
             self.chunk = self.plan_memory(transform)
+            if self.pair_step_seconds is not None:
+                from bench.executor import duration
+
+                steps = self.pair_step_seconds * len(self.train_set) * len(trained)
+                self.log(f"time: about {duration(steps)} of training steps ({len(trained)} epoch(s) of "
+                         f"{len(self.train_set)} pairs, from one pair's step measured now: "
+                         f"{self.pair_step_seconds:.2f} s); each epoch's validation comes on top")
         self.gray = self.validation_counts(None)
         self.log(f"direct: Gray on validation: real cross-pair inliers {self.gray['actual']:.1f} ({self.cfg.matcher}), "
                  f"surrogate {self.gray['pred']:.1f} ({self.surrogate_of})")
@@ -440,8 +451,10 @@ class DirectTrainer(TransformTrainer):
         rng_state, was_training = torch.random.get_rng_state(), transform.training
         transform.eval()  # one pair: BatchNorm's batch statistics need two
         idx = np.arange(1)
+        started = time.perf_counter()
         o1, o2 = transform(*self.train_set.rgb_batch(idx, self.device))
         soft_counts(self.front_end, o1, o2, self.geo["train"][idx], cfg.surrogate_conf).sum().backward()
+        self.pair_step_seconds = time.perf_counter() - started
         del o1, o2
         transform.zero_grad(set_to_none=True)
         for p in getattr(self.front_end, "module", torch.nn.Module()).parameters():
