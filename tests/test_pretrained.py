@@ -16,7 +16,13 @@ import numpy as np
 import pytest
 import torch
 
-from bench.checkpoints import SHIPPED_DIR, checkpoint_digest, load_checkpoint, load_trained_transform, shipped_checkpoint
+from bench.checkpoints import (
+    SHIPPED_DIR,
+    checkpoint_digest,
+    load_checkpoint,
+    load_trained_transform,
+    shipped_checkpoint,
+)
 from bench.config import ConfigError
 from bench.learn.checkpoint import save_checkpoint
 from bench.learn.recipes import DEFAULT_RECIPES, TEACHER_ROUTE, default_recipe
@@ -145,8 +151,8 @@ class TestFindOrTrain:
     @pytest.fixture
     def shipped_here(self, tmp_path, monkeypatch):
         """A shipped folder holding the checkpoint of (sumlog, test-orb-tiny)'s training on a tiny dataset."""
-        from bench import checkpoints
         import bench
+        from bench import checkpoints
         from bench.learn.find import expected_checkpoint
         from tests.test_learn_protocol import write_routes
 
@@ -157,12 +163,12 @@ class TestFindOrTrain:
                            build_transform("sumlog", {"init_weights": [0.2, 0.5, 0.3]}),
                            {"matcher": "test-orb-tiny", "dataset": {"name": train_ds.name}})
         monkeypatch.setattr(checkpoints, "SHIPPED_DIR", tmp_path / "shipped")
-        return ship(source, tmp_path / "shipped"), spec, train_ds, expected
+        return ship(source, tmp_path / "shipped"), train_ds, expected
 
     def test_the_shipped_checkpoint_is_used_instead_of_training(self, shipped_here):
         from bench.learn import find
 
-        shipped, spec, train_ds, expected = shipped_here
+        shipped, train_ds, expected = shipped_here
         said: list[str] = []
         found = find.find_or_train("sumlog", "test-orb-tiny", {}, train_ds, train_dataset=train_ds, no_train=True,
                                    log=said.append)
@@ -172,7 +178,7 @@ class TestFindOrTrain:
     def test_no_pretrained_sets_it_aside(self, shipped_here):
         from bench.learn import find
 
-        shipped, spec, train_ds, expected = shipped_here
+        _, train_ds, _ = shipped_here
         with pytest.raises(ConfigError, match="no trained 'sumlog' checkpoint"):
             find.find_or_train("sumlog", "test-orb-tiny", {}, train_ds, train_dataset=train_ds, no_train=True,
                                pretrained=False)
@@ -180,7 +186,7 @@ class TestFindOrTrain:
     def test_a_finished_checkpoint_in_the_cache_comes_first(self, shipped_here):
         from bench.learn import find
 
-        shipped, spec, train_ds, expected = shipped_here
+        _, train_ds, expected = shipped_here
         _finished(expected.parent, build_transform("sumlog"), {"matcher": "test-orb-tiny"})
         assert find.find_or_train("sumlog", "test-orb-tiny", {}, train_ds, train_dataset=train_ds,
                                   no_train=True) == expected
