@@ -14,11 +14,14 @@ from __future__ import annotations
 
 import shlex
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.config import ConfigError, merge_conf
 from bench.learn import objectives
 from bench.learn.config import TrainConfig
+
+if TYPE_CHECKING:
+    from bench.datasets import Dataset
 
 #: Fields of a learned column's recipe in docs/results.toml (``transforms = [{ name = ... }]``),
 #: each a ``bench train`` option: ``name`` the transform, the rest as ``--objective``,
@@ -140,7 +143,7 @@ def parse_recipe(entry: Any, where: str) -> Recipe:
     )
 
 
-def train_config(recipe: Recipe, matcher: str, train_ds, train_split: str, test_split: str,
+def train_config(recipe: Recipe, matcher: str, train_ds: Dataset, train_split: str, test_split: str,
                  workers: int | None, *, matcher_conf: dict[str, Any] | None = None,
                  transform_conf: dict[str, Any] | None = None, seed: int = 0, device: str = "auto") -> TrainConfig:
     """The :class:`TrainConfig` of ``recipe`` for ``matcher`` on ``train_ds``'s
