@@ -553,7 +553,8 @@ def test_another_config_names_its_own_command_and_title(tmp_path):
     ('{ name = "mlp", es_opt = { sigma = 0.2 } }', "field 'es_opt' holds options of the es objective; add objective"),
     ('{ name = "mlp", objective = "es", es_opt = { width = 2 } }', "field 'es_opt': unknown option 'width'"),
     ('"no-such-transform"', "transforms[1]: "),
-    ('{ name = "sumlog-e", preset = "quick" }, "sumlog-e"', "lists sumlog-e more than once"),
+    ('{ name = "sumlog-e", preset = "quick" }, { name = "sumlog-e", preset = "quick" }', "lists sumlog-e more than once"),
+    ('"sumlog-e", "sumlog-e"', "lists sumlog-e more than once"),
 ])
 def test_bad_recipes_are_refused_naming_the_file_table_and_field(tmp_path, capsys, column, error):
     config = tmp_path / "results.toml"
