@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from os import PathLike
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -154,8 +155,8 @@ def _read_shipped(path: Path) -> dict[str, Any]:
     try:
         with np.load(weights, allow_pickle=False) as arrays:
             state = {k: torch.from_numpy(arrays[k].copy()) for k in arrays.files}
-    except ValueError as exc:
-        raise ConfigError(f"{weights}: not a readable weights file ({exc})") from None
+    except (ValueError, OSError, zipfile.BadZipFile) as exc:  # np.load's errors for a file that is no npz
+        raise ConfigError(f"{weights}: not a readable weights file ({exc}); reinstall matchbench") from None
     return {"format": CHECKPOINT_FORMAT, "transform": doc.get("transform"), "transform_conf": doc.get("transform_conf"),
             "transform_state": state, "meta": doc.get("meta")}
 
