@@ -119,6 +119,19 @@ def training_key(best: Path) -> str:
     return "/".join(best.parent.parts[-3:])
 
 
+def shipped_front_ends(transform: str) -> list[str]:
+    """The front ends that matchbench ships a trained ``transform`` for (``bench list`` says them)."""
+    out = set()
+    for path in SHIPPED_DIR.glob("*.json"):
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(doc, dict) and doc.get("transform") == transform:
+            out.add(str((doc.get("meta") or {}).get("matcher")))
+    return sorted(out)
+
+
 def shipped_checkpoint(best: Path) -> Path | None:
     """The checkpoint shipped with matchbench for the training whose ``best.pt`` would
     be ``best`` (same training data, front end and options, recipe and seed), or None."""

@@ -52,6 +52,7 @@ def main_list(args: argparse.Namespace) -> int:
     import fnmatch
 
     from bench import registry
+    from bench.checkpoints import shipped_front_ends
     from bench.config import load_toml
     from bench.datasets import spec_paths
     from bench.learn import objectives
@@ -102,6 +103,9 @@ def main_list(args: argparse.Namespace) -> int:
         flags = ["trainable" if cls.trainable else "fixed", "pairwise" if cls.pairwise else "per-image",
                  "differentiable" if cls.differentiable else "not differentiable"]
         print(f"  {name:{width}s}{cls.description}")
+        shipped = shipped_front_ends(name) if cls.trainable else []
+        if shipped:
+            flags.append(f"trained checkpoints shipped for {', '.join(shipped)}")
         print(f"  {'':{width}s}[{'; '.join(flags)}] {'available' if not reason else 'UNAVAILABLE: ' + reason}")
     if found["dataset"]:
         heading("Dataset kinds")

@@ -197,3 +197,14 @@ def test_a_bare_learned_name_on_a_results_page_is_the_default_recipe():
 
     assert _recipe("mlp-e", "here", "orb") == default_recipe("mlp-e", "orb")
     assert _recipe("clahe", "here", "orb") == "clahe"
+
+
+def test_bench_list_says_which_front_ends_a_transform_ships_for(capsys):
+    from bench.cli import main
+
+    assert main(["list", "sumlog*"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    flags = lines[lines.index(next(ln for ln in lines if ln.split()[:1] == ["sumlog"])) + 1]
+    assert "trained checkpoints shipped for orb, sift, viso2" in flags
+    # sumlog-e, sumlog-fixed, sumlog-theory: none ship
+    assert sum("trained checkpoints shipped" in ln for ln in lines) == 1
