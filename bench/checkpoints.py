@@ -119,31 +119,31 @@ def training_key(best: Path) -> str:
     return "/".join(best.parent.parts[-3:])
 
 
-def shipped_front_ends(transform: str) -> list[str]:
-    """The front ends that matchbench ships a trained ``transform`` for (``bench list`` says them)."""
-    out = set()
-    for path in SHIPPED_DIR.glob("*.json"):
+def _shipped() -> list[tuple[Path, dict[str, Any]]]:
+    """``(path, document)`` of every shipped checkpoint's JSON; a damaged one is left out
+    here (``tests/test_pretrained.py`` reports it) rather than failing every run."""
+    out = []
+    for path in sorted(SHIPPED_DIR.glob("*.json")):
         try:
             doc = json.loads(path.read_text())
         except (OSError, ValueError):
             continue
-        if isinstance(doc, dict) and doc.get("transform") == transform:
-            out.add(str((doc.get("meta") or {}).get("matcher")))
-    return sorted(out)
+        if isinstance(doc, dict):
+            out.append((path, doc))
+    return out
+
+
+def shipped_front_ends(transform: str) -> list[str]:
+    """The front ends that matchbench ships a trained ``transform`` for (``bench list`` says them)."""
+    return sorted({str((doc.get("meta") or {}).get("matcher")) for _, doc in _shipped()
+                   if doc.get("transform") == transform})
 
 
 def shipped_checkpoint(best: Path) -> Path | None:
     """The checkpoint shipped with matchbench for the training whose ``best.pt`` would
     be ``best`` (same training data, front end and options, recipe and seed), or None."""
     key = training_key(best)
-    for path in sorted(SHIPPED_DIR.glob("*.json")):
-        try:
-            doc = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue  # a damaged file is reported by the test of the shipped files, not at every run
-        if isinstance(doc, dict) and doc.get("training") == key:
-            return path
-    return None
+    return next((path for path, doc in _shipped() if doc.get("training") == key), None)
 
 
 def _read_shipped(path: Path) -> dict[str, Any]:
