@@ -1,4 +1,5 @@
-"""The learned front ends (DISK / ALIKED + LightGlue) with their real weights, and the
+"""The learned front ends (DISK / ALIKED + LightGlue, XFeat with mutual nearest neighbours
+or LighterGlue) with their real weights, and the
 weights machinery that gets and checks them (:mod:`bench.weights`).
 
 CI fetches the weights with ``make weights`` (``python -m bench weights fetch``) before
@@ -22,7 +23,8 @@ from bench.config import load_toml
 from bench.registry import get
 from tests.conftest import ROOT
 
-LEARNED = ["disk-lightglue", "aliked-lightglue"]
+LIGHTGLUE = ["disk-lightglue", "aliked-lightglue", "xfeat-lighterglue"]
+LEARNED = [*LIGHTGLUE, "xfeat"]
 
 
 def _missing(name):
@@ -60,7 +62,19 @@ class TestHPatchesKnownAnswers:
         assert pool["inliers"].mean() >= 15, pool["inliers"].tolist()
         assert _pooled_consistency(pool) >= 0.8
 
-    @pytest.mark.parametrize("name", LEARNED)
+    def test_xfeat_localises_lit_to_dark(self, runs):
+        """XFeat's mutual nearest neighbours are a looser match than LightGlue's: fewer of
+        its inliers agree with the homography (0.71 and 0.86 measured), still far above
+        SIFT's chance level on i_pool."""
+        for name in ("xfeat", "xfeat-lighterglue"):
+            pool = runs[name].query("sequence == 'i_pool'")
+            assert pool["inliers"].mean() >= 50, (name, pool["inliers"].tolist())
+            assert _pooled_consistency(pool) >= 0.6, name
+        dog = runs["xfeat"].query("sequence == 'v_dogman'")
+        assert dog["inliers"].mean() >= runs["sift"].query("sequence == 'v_dogman'")["inliers"].mean()
+        assert _pooled_consistency(dog) >= 0.8
+
+    @pytest.mark.parametrize("name", LIGHTGLUE)
     def test_viewpoint_at_least_sift(self, runs, name):
         dog = runs[name].query("sequence == 'v_dogman'")
         sift = runs["sift"].query("sequence == 'v_dogman'")
@@ -74,7 +88,7 @@ class TestHPatchesKnownAnswers:
         assert (df["keypoints1"] <= 2048).all() and df["keypoints1"].min() > 100
         scores = df["match_score"].dropna()
         assert len(scores) >= 8 and ((scores > 0) & (scores <= 1)).all()
-        # LightGlue is surer of the viewpoint pairs than of the lit-dark ones.
+        # The matcher is surer of the viewpoint pairs than of the lit-dark ones.
         assert df.query("sequence == 'v_dogman'")["match_score"].mean() > df.query("sequence == 'i_pool'")["match_score"].mean()
 
     @pytest.mark.parametrize("name", LEARNED)
@@ -91,17 +105,19 @@ class TestHPatchesKnownAnswers:
 
 
 @needs_weights
-def test_synth_night_pair_beats_orb(synth_tiny, tmp_path):
-    """A rendered clone -> night pair of synth-tiny: DISK + LightGlue finds several times
-    ORB's inliers, and they agree with the true relative pose."""
+@pytest.mark.parametrize(("name", "consistent"), [("disk-lightglue", 0.8), ("xfeat", 0.6)])
+def test_synth_night_pair_beats_orb(synth_tiny, tmp_path, name, consistent):
+    """A rendered clone -> night pair of synth-tiny: a learned front end finds several
+    times ORB's inliers, and they agree with the true relative pose (XFeat's mutual
+    nearest neighbours less often: 0.73 of them measured, DISK + LightGlue's 0.91)."""
     kw = {"workers": 0, "out": tmp_path, "progress": False, "verbose": False, "map_condition": "clone",
           "query_condition": "night"}
-    learned = bench.run("disk-lightglue", "gray", "synth-tiny", **kw)
+    learned = bench.run(name, "gray", "synth-tiny", **kw)
     orb = bench.run("orb", "gray", "synth-tiny", **kw)
     assert len(learned) == len(orb) >= 2
     assert learned["inliers"].mean() >= max(30, 2 * orb["inliers"].mean()), (learned["inliers"].tolist(),
                                                                                orb["inliers"].tolist())
-    assert _pooled_consistency(learned) >= 0.8
+    assert _pooled_consistency(learned) >= consistent
 
 
 @needs_weights
@@ -127,6 +143,35 @@ def test_same_seed_same_inliers_and_batch_equals_single(name):
     np.testing.assert_array_equal(batch[0].matches, a.matches)
     np.testing.assert_array_equal(batch[0].inlier_mask, a.inlier_mask)
     assert batch[1].num_inliers >= 40
+
+
+@needs_weights
+def test_xfeat_keeps_mutual_nearest_neighbours_above_the_cosine_threshold():
+    """Known answer of XFeat's matching rule on made-up unit descriptors: image 2 holds
+    image 1's descriptors permuted, one of them turned away (cosine 0.6 < 0.82), and one
+    extra that is nobody's mutual neighbour."""
+    import torch
+
+    from matchers._lightglue import LearnedFeatures
+
+    rng = np.random.default_rng(3)
+    d1 = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(6, 64)).astype(np.float32)), dim=1)
+    perm = [4, 0, 5, 1, 3, 2]  # image 2's keypoint j holds image 1's descriptor perm[j]
+    d2 = d1[perm].clone()
+    turned = torch.nn.functional.normalize(torch.randn(64, generator=torch.Generator().manual_seed(1)), dim=0)
+    turned = turned - (turned @ d2[2]) * d2[2]
+    d2[2] = 0.6 * d2[2] + 0.8 * torch.nn.functional.normalize(turned, dim=0)  # cosine 0.6 with d1[5]
+    d2 = torch.cat([d2, torch.nn.functional.normalize(d1[0] + d1[1], dim=0)[None]])  # near two, mutual with none
+    xy1 = rng.uniform(0, 100, (6, 2)).astype(np.float32)
+    xy2 = np.concatenate([xy1[perm] + 3, [[50, 50]]]).astype(np.float32)
+    f1 = LearnedFeatures(xy1, d1, np.ones(6, np.float32), (128, 96))
+    f2 = LearnedFeatures(xy2, d2, np.ones(7, np.float32), (128, 96))
+    r = bench.matcher("xfeat", device="cpu")._match_features(f1, f2)
+    expected = sorted((perm[j], j) for j in range(6) if j != 2)
+    assert r.matches.tolist() == [list(m) for m in expected]
+    np.testing.assert_allclose(r.info["match_scores"], 1.0, atol=1e-5)
+    loose = bench.matcher("xfeat", device="cpu", min_cossim=0.5)._match_features(f1, f2)
+    assert len(loose.matches) == 6 and [5, 2] in loose.matches.tolist()
 
 
 @needs_weights
@@ -173,7 +218,8 @@ def test_cli_without_weights_fails_clearly(empty_weights):
     assert listing.returncode == 0
     assert listing.stdout.count("weights: NOT PRESENT") == 2 and "bench weights fetch" in listing.stdout
     status = _bench("weights", env=env)
-    assert status.returncode == 1 and status.stdout.count("MISSING") == 4
+    # one line per front end and file: DISK's 2, ALIKED's 2, XFeat's 1, LighterGlue's 2
+    assert status.returncode == 1 and status.stdout.count("MISSING") == 7
 
 
 def test_partial_and_corrupt_files_are_refused(empty_weights):

@@ -62,7 +62,7 @@ def test_cpu_half_runs_every_front_end_and_objective(capsys, synth_tiny):
     assert cli.main(["perf", "--gpu-check", "--device", "cpu", "--pairs", "1"]) == 0
     out = capsys.readouterr().out
     assert "every part agrees" in out
-    for name in ("kornia-sift", "kornia-dense-sift", "disk-lightglue", "aliked-lightglue",
+    for name in ("kornia-sift", "kornia-dense-sift", "disk-lightglue", "aliked-lightglue", "xfeat", "xfeat-lighterglue",
                  "proxy (orb)", "direct (orb, teacher kornia-dense-sift)", "es (orb)"):
         line = next(line for line in out.splitlines() if re.match(rf"(front end|training)\s+{re.escape(name)}\s", line))
         assert line.endswith("ok"), line
