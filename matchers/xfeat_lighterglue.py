@@ -8,14 +8,22 @@ LighterGlue's own settings are kornia's preset for ``"xfeat"``: no early stoppin
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 from bench.config import Range
 from bench.registry import register
 from bench.weights import WeightFile
 from matchers._lightglue import LIGHTGLUE_CONF, LIGHTGLUE_RANGES, LightGlueMatcher
-from matchers.xfeat import (XFEAT_DETECTOR_CONF, XFEAT_DETECTOR_RANGES, XFEAT_LICENCE, XFEAT_MEMBER, XFEAT_WEIGHTS,
-                            XFEAT_WHEEL, build_xfeat, detect_xfeat)
+from matchers.xfeat import (
+    XFEAT_DETECTOR_CONF,
+    XFEAT_DETECTOR_RANGES,
+    XFEAT_LICENCE,
+    XFEAT_MEMBER,
+    XFEAT_WEIGHTS,
+    XFEAT_WHEEL,
+    build_xfeat,
+    detect_xfeat,
+)
 
 LIGHTERGLUE_WEIGHTS = WeightFile(
     name="xfeat-lighterglue.pt", sha256="766102df37f11189efe5b0811d1f47c72b22629b79bfabfcfff9d2a2f84654b8",
@@ -30,7 +38,7 @@ class XFeatLighterGlue(LightGlueMatcher):
     conf_ranges = {**LIGHTGLUE_RANGES, **XFEAT_DETECTOR_RANGES,
                    "depth_confidence": Range(-1, 1, note="-1 disables early stopping, LighterGlue's setting")}
     features_kind = "xfeat"
-    kornia_modules = ("XFeat", "LightGlue")
+    kornia_modules: ClassVar[tuple[str, ...]] = ("XFeat", "LightGlue")
     weights = (XFEAT_WEIGHTS, LIGHTERGLUE_WEIGHTS)
     # one worker's peak at 192x640 was 532 MiB (bench perf, 2026-12-25): this, over the pool's base
     memory_per_pixel = 1100.0
