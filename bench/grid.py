@@ -30,13 +30,23 @@ The experiment file (TOML; every key optional, command-line flags override it)::
 
 A matcher or transform is a registry name, or a table with ``name`` and optionally
 ``conf`` (options merged over its ``default_conf``), ``label`` (column name in the
-report) and, for a transform, ``weights`` (a checkpoint; skips training).
+report) and, for a transform, ``weights`` (a checkpoint; skips training). A learned
+transform's table may instead carry its training recipe, in the form ``docs/results.toml``
+writes a learned column (:func:`bench.learn.recipes.parse_recipe`: ``objective``,
+``teacher``, ``preset``, ``lr``, ``epochs``, ``select``, ``transform_opt`` as its
+options, ...)::
+
+    transforms = ["gray", { name = "sumlog-e", objective = "direct", teacher = "kornia-dense-sift", preset = "cpu", transform_opt = { local_contrast = true }, label = "sumlog-e+lc" }]
+
+Without one, a learned transform trains its front end's default recipe, as ``bench run``
+does. Training goes through the training runner (:func:`bench.learn.find.find_or_train`).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import statistics
@@ -52,8 +62,12 @@ import pandas as pd
 
 from bench.config import ConfigError, dump_toml, load_toml, stable_hash
 from bench.executor import Executor, duration
+from bench.learn.recipes import RECIPE_FIELDS, Recipe, parse_recipe
 from bench.metrics import DEFAULT_THRESHOLDS
 from bench.store import atomic_write
+
+#: A recipe's field values that the table of a recipe leaves out (:class:`Recipe`'s defaults).
+RECIPE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Recipe) if f.default is not dataclasses.MISSING}
 
 GRID_KEYS = {"datasets", "seeds", "split", "limit", "matchers", "transforms", "query_offset", "resize", "height",
              "data_root", "plugins", "out", "workers", "no_train"}
@@ -61,19 +75,31 @@ GRID_KEYS = {"datasets", "seeds", "split", "limit", "matchers", "transforms", "q
 
 @dataclass(frozen=True)
 class Component:
-    """A matcher or transform of the grid: registry name, options, optional weights."""
+    """A matcher or transform of the grid: registry name, options, optional weights or,
+    for a learned transform, its training recipe (its ``transform_opt`` are ``conf``)."""
 
     name: str
     conf: tuple = ()  # sorted (key, value) items: hashable, order-free
     weights: str | None = None
     label: str | None = None
+    recipe: Recipe | None = field(default=None, compare=False, hash=False)
 
     @property
     def conf_dict(self) -> dict:
         return dict(self.conf)
 
+    def recipe_fields(self) -> dict:
+        """The recipe as its table writes it, less ``name`` and ``transform_opt`` (in ``conf``)."""
+        if self.recipe is None:
+            return {}
+        return {k: v for k, v in dataclasses.asdict(self.recipe).items()
+                if k not in ("name", "transform_opt") and v not in (None, {}) and v != RECIPE_DEFAULTS.get(k)}
+
     def ident(self) -> dict:
-        return {"name": self.name, "conf": self.conf_dict, "weights": self.weights}
+        ident = {"name": self.name, "conf": self.conf_dict, "weights": self.weights}
+        if self.recipe is not None:  # only then, so grids without recipes keep their hashes
+            ident["recipe"] = self.recipe_fields()
+        return ident
 
 
 @dataclass(frozen=True)
@@ -133,6 +159,9 @@ class GridSpec:
                 d["label"] = c.label
             if with_weights and c.weights:
                 d["weights"] = c.weights
+            if c.recipe is not None:
+                d.update(c.recipe_fields())
+                d["transform_opt"] = d.pop("conf", {})
             return d
 
         spec = {"datasets": self.datasets, "seeds": self.seeds, "split": self.split, "limit": self.limit or 0,
@@ -147,8 +176,17 @@ def _component(entry: Any, where: str, allow_weights: bool) -> Component:
         return Component(entry)
     if not isinstance(entry, dict) or "name" not in entry:
         raise ConfigError(f"{where}: expected a registry name or a table with 'name' (and optional conf, label"
-                          + (", weights" if allow_weights else "") + f"), got {entry!r}")
-    allowed = {"name", "conf", "label"} | ({"weights"} if allow_weights else set())
+                          + (", weights or a training recipe" if allow_weights else "") + f"), got {entry!r}")
+    recipe_keys = set(RECIPE_FIELDS) - {"name"}
+    if allow_weights and set(entry) & recipe_keys:
+        clash = sorted(set(entry) & {"conf", "weights"})
+        if clash:
+            raise ConfigError(f"{where}: a training recipe ({', '.join(sorted(set(entry) & recipe_keys))}) with "
+                              f"{' and '.join(clash)}: give the transform's options as transform_opt, and either a "
+                              "recipe to train or weights to load")
+        recipe = parse_recipe({k: v for k, v in entry.items() if k != "label"}, where)
+        return Component(recipe.name, tuple(sorted(recipe.transform_opt.items())), None, entry.get("label"), recipe)
+    allowed = {"name", "conf", "label"} | ({"weights"} | recipe_keys if allow_weights else set())
     unknown = set(entry) - allowed
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
@@ -199,13 +237,17 @@ def load_spec(path: str | Path | None = None, overrides: dict | None = None) -> 
 # ----------------------------------------------------------------------------- running
 
 
-def _run_kwargs(spec: GridSpec, cell: Cell) -> dict:
+def _resize(spec: GridSpec):
     from bench.images import ResizePolicy
 
+    return ResizePolicy.parse(spec.resize, spec.height, where="grid resize/height")
+
+
+def _run_kwargs(spec: GridSpec, cell: Cell, weights: str | None = None) -> dict:
     return {"split": spec.split, "query_offset": spec.query_offset, "matcher_conf": cell.matcher.conf_dict,
-                "transform_conf": cell.transform.conf_dict, "weights": cell.transform.weights, "seed": cell.seed,
-                "data_root": spec.data_root, "resize": ResizePolicy.parse(spec.resize, spec.height, where="grid resize/height"),
-                "plugins": tuple(spec.plugins), "limit": spec.limit, "no_train": spec.no_train}
+            "transform_conf": cell.transform.conf_dict, "weights": weights or cell.transform.weights,
+            "seed": cell.seed, "data_root": spec.data_root, "resize": _resize(spec),
+            "plugins": tuple(spec.plugins), "limit": spec.limit, "no_train": spec.no_train}
 
 
 def _needs_training(cell: Cell) -> bool:
@@ -217,27 +259,33 @@ def _needs_training(cell: Cell) -> bool:
 def train_cell(spec: GridSpec, cell: Cell, executor: Executor | None = None) -> str:
     """Train (or find) the checkpoint of a learned transform cell; returns its path.
 
-    The only place the grid reaches training: through the evaluation's own
-    find-or-train step (:func:`bench.evaluate.resolve`), so a grid trains exactly
-    what ``bench run`` of the same cell would, its labels counted on ``executor``.
+    The only place the grid reaches training: the training runner's find-or-train step
+    (:func:`bench.learn.find.find_or_train`), which ``bench run`` of the same cell takes
+    too: the cell's recipe, else its front end's default recipe; a finished or shipped
+    checkpoint is used as it is. Its labels are counted on ``executor``; a training set
+    that shares an image with the cell's evaluation pairs is refused.
     """
-    from bench.evaluate import resolve
+    from bench.datasets import load_dataset
+    from bench.learn import find
 
-    kwargs = {**_run_kwargs(spec, cell), "limit": 1, "executor": executor}
-    config = resolve(cell.matcher.name, cell.transform.name, cell.dataset, **kwargs)[0]
-    return config["transform"]["weights"]["path"]
+    ds = load_dataset(cell.dataset, spec.data_root, _resize(spec))
+    pairs = ds.pairs(spec.split, None, spec.query_offset)[: spec.limit or None]
+    return str(find.find_or_train(cell.transform.name, cell.matcher.name, cell.matcher.conf_dict, ds,
+                                  cell.transform.conf_dict, recipe=cell.transform.recipe, no_train=spec.no_train,
+                                  seed=cell.seed, eval_split=spec.split, eval_pairs=pairs, executor=executor))
 
 
 def run_cell(spec: GridSpec, cell: Cell, progress: bool, workers: int | None = None,
-             executor: Executor | None = None) -> dict:
-    """Evaluate one cell (resuming its run folder) on ``executor`` (None: the local pool);
-    one row of ``cells.csv``."""
+             executor: Executor | None = None, weights: str | None = None) -> dict:
+    """Evaluate one cell (resuming its run folder) on ``executor`` (None: the local pool)
+    with ``weights`` (what :func:`train_cell` gave; default the cell's own); one row of
+    ``cells.csv``."""
     from bench.datasets import is_distractor
     from bench.evaluate import run
 
     t0 = time.perf_counter()
     table = run(cell.matcher.name, cell.transform.name, cell.dataset, workers=workers or spec.workers, out=spec.out,
-                progress=progress, verbose=True, executor=executor, **_run_kwargs(spec, cell))
+                progress=progress, verbose=True, executor=executor, **_run_kwargs(spec, cell, weights))
     run_dir = Path(table.attrs["run_dir"])
     prov = json.loads((run_dir / "provenance.json").read_text())
     config = load_toml(run_dir / "config.toml")
@@ -293,7 +341,7 @@ class _CellClock:
 
 
 def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log,
-              executor: Executor | None = None) -> dict[str, dict]:
+              executor: Executor | None = None, trained: dict[str, str] | None = None) -> dict[str, dict]:
     """``cells.csv`` rows of every cell. The first cell of each dataset runs alone: it
     renders or checks the data the others then share. The rest run one after another
     on the local pool, or side by side on an executor that declares concurrent maps
@@ -303,7 +351,7 @@ def _evaluate(spec: GridSpec, cells: list[Cell], progress: bool, log,
 
     def run_one(cell: Cell, progress: bool, workers: int | None = None) -> dict:
         clock.start(cell)
-        row = run_cell(spec, cell, progress, workers, executor)
+        row = run_cell(spec, cell, progress, workers, executor, weights=(trained or {}).get(cell.key))
         clock.done(row)
         return row
 
@@ -377,17 +425,18 @@ def run_grid(spec: GridSpec, *, progress: bool = True, figures: bool = True, log
         f"{len(spec.transforms)} transforms x {len(spec.seeds)} seeds)")
 
     train_seconds: dict[str, float] = {}
+    trained: dict[str, str] = {}
     to_train = [c for c in cells if _needs_training(c)]
     for i, cell in enumerate(to_train, 1):
         log(f"training {i}/{len(to_train)}: {cell.key}")
         t0 = time.perf_counter()
-        train_cell(spec, cell, executor)
+        trained[cell.key] = train_cell(spec, cell, executor)
         train_seconds[cell.key] = round(time.perf_counter() - t0, 3)
 
     # Each run's own summary would go to stdout; the grid prints one report at the end.
     t0 = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
-        rows = _evaluate(spec, cells, progress, log, executor)
+        rows = _evaluate(spec, cells, progress, log, executor, trained)
     reused = sum(not rows[c.key]["pairs_evaluated"] for c in cells)
     log(f"{len(cells)} cells ({reused} reused) evaluated in {duration(time.perf_counter() - t0)}")
     table = pd.DataFrame([{**rows[c.key], "train_seconds": train_seconds.get(c.key, 0.0)} for c in cells])

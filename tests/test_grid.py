@@ -56,6 +56,39 @@ class TestSpec:
         again = load_spec(f)
         assert again.grid_hash == spec.grid_hash and again.cells() == spec.cells()
 
+    def test_a_transform_entry_carries_its_training_recipe(self, tmp_path):
+        """A learned column written as docs/results.toml writes it: parsed by the recipe
+        parser, its transform_opt the transform's options; it changes the grid's hash, a
+        plain entry's identity has no recipe (so existing grid folders keep theirs), and
+        grid.toml writes it back."""
+        entry = {"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
+                 "teacher_opt": {"max_features": 1000}, "transform_opt": {"local_contrast": True}, "label": "lc"}
+        spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "sumlog-e", entry]})
+        plain, learned = spec.transforms[1], spec.transforms[2]
+        assert plain.recipe is None and "recipe" not in plain.ident()
+        assert learned.label == "lc" and learned.conf_dict == {"local_contrast": True}
+        r = learned.recipe
+        assert (r.objective, r.teacher, r.preset, r.teacher_opt) == ("direct", "kornia-dense-sift", "cpu",
+                                                                      {"max_features": 1000})
+        assert learned.ident()["recipe"] == {"objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
+                                             "teacher_opt": {"max_features": 1000}}
+        other = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "sumlog-e", {**entry, "preset": "quick"}]})
+        assert other.grid_hash != spec.grid_hash
+        f = tmp_path / "grid.toml"
+        f.write_text(spec.to_toml())
+        again = load_spec(f)
+        assert again.grid_hash == spec.grid_hash and again.transforms[2].recipe == r
+
+    @pytest.mark.parametrize("entry, match", [
+        ({"name": "sumlog", "objective": "nope"}, r"transforms\[0\]: field 'objective' is 'nope'"),
+        ({"name": "sumlog", "preset": "cpu", "weights": "x.pt"}, r"transforms\[0\]: a training recipe.*weights"),
+        ({"name": "sumlog", "preset": "cpu", "conf": {"lr_scale": 2}}, r"transforms\[0\].*transform_opt"),
+        ({"name": "gray", "preset": "cpu"}, r"transforms\[0\]: field 'name'"),
+    ])
+    def test_a_bad_recipe_names_its_entry_and_field(self, entry, match):
+        with pytest.raises(ConfigError, match=match):
+            load_spec(None, {"matchers": ["orb"], "transforms": [entry]})
+
     def test_documented_example_parses(self):
         spec = load_spec(ROOT / "docs" / "grid-example.toml")
         assert {m.name for m in spec.matchers} >= {"orb", "viso2"} and any(t.name == "mlp-e" for t in spec.transforms)
@@ -194,6 +227,33 @@ class TestRunGrid:
         cells3 = pd.read_csv(folder / "cells.csv")
         assert cells3["pairs_evaluated"].tolist() == [0, 6, 0]
 
+    def test_a_recipe_cell_trains_its_recipe_and_evaluates_that_checkpoint(self, routes_spec, tmp_path,
+                                                                             monkeypatch):
+        """The grid trains through the training runner's find-or-train with the cell's
+        recipe (a plain learned entry: None, its front end's default), with the cell's
+        evaluation pairs for the leakage check, and evaluates the checkpoint it returned."""
+        import bench.learn.find as T
+
+        ckpt = _checkpoint(tmp_path)
+        calls = []
+
+        def find_or_train(transform, matcher, matcher_conf, ds, transform_conf=None, **kw):
+            if kw.get("weights"):  # the evaluation loading what training gave
+                return Path(kw["weights"])
+            calls.append((transform, transform_conf, kw["recipe"], len(kw["eval_pairs"])))
+            return ckpt
+
+        monkeypatch.setattr(T, "find_or_train", find_or_train)
+        entry = {"name": "sumlog", "objective": "direct", "teacher": "kornia-dense-sift", "epochs": 0,
+                 "transform_opt": {"local_contrast": True}, "label": "sumlog+lc"}
+        spec = load_spec(None, {"matchers": ["orb"], "transforms": ["sumlog", entry], "limit": 2,
+                                "datasets": [str(routes_spec)], "out": str(tmp_path / "results"), "workers": 0})
+        folder = run_grid(spec, progress=False, figures=False, log=lambda m: None)
+        assert [c[:2] for c in calls] == [("sumlog", {}), ("sumlog", {"local_contrast": True})]
+        assert calls[0][2] is None and calls[1][2] == spec.transforms[1].recipe and calls[1][3] == 2
+        cells = pd.read_csv(folder / "cells.csv")
+        assert list(cells["transform"]) == ["sumlog", "sumlog+lc"] and (cells["checkpoint"] == str(ckpt)).all()
+
     def test_each_cell_is_announced_as_k_of_n(self, routes_spec, tmp_path):
         spec = load_spec(None, {"matchers": ["orb"], "transforms": ["gray", "clahe", "equalize"], "limit": 2,
                                 "datasets": [str(routes_spec)], "out": str(tmp_path), "workers": 0})
@@ -219,7 +279,7 @@ class TestRunGrid:
 
         # cell seconds by transform; "b" is reused (no pair evaluated), so it is left out of the mean
         took = {"a": (60.0, 10), "b": (1.0, 0), "c": (120.0, 10), "d": (30.0, 10)}
-        monkeypatch.setattr(G, "run_cell", lambda spec, cell, progress, workers=None, executor=None: {
+        monkeypatch.setattr(G, "run_cell", lambda spec, cell, progress, workers=None, executor=None, weights=None: {
             "cell_seconds": took[cell.transform.name][0], "pairs_evaluated": took[cell.transform.name][1]})
         spec = load_spec(None, {"matchers": ["orb"], "transforms": list(took), "datasets": ["x", "y"], "seeds": [0, 1]})
         lines = []
