@@ -584,19 +584,27 @@ def _anchor(heading: str) -> str:
     return text.replace(" ", "-")
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.results_page", description=__doc__.splitlines()[0])
+def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="tables to show (default docs/results.toml)")
     p.add_argument("--output", type=Path, default=DEFAULT_OUTPUT, help="page to write (default docs/results.md)")
     p.add_argument("--results", type=Path, default=ROOT / "results", help="run folders (default results/)")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="worker processes per run (default: sized by the cores and the memory; 0: in this process)")
     p.add_argument("--no-run", action="store_true",
                    help="only read existing run folders (newest per column) and finished checkpoints; train nothing")
     p.add_argument("--no-figures", action="store_true",
                    help="leave out the figures (drawn into figures/<page name>/ beside the page)")
     p.add_argument("--readme", type=Path, default=ROOT / "README.md",
                    help="README whose generated block the config's readme_block names (default README.md)")
-    args = p.parse_args(argv)
+
+
+def main(argv: list[str] | argparse.Namespace | None = None) -> int:
+    """``bench results`` (``argv`` its parsed options) or ``python -m bench.results_page``."""
+    if isinstance(argv, argparse.Namespace):
+        args = argv
+    else:
+        p = argparse.ArgumentParser(prog="python -m bench.results_page", description=__doc__.splitlines()[0])
+        configure_parser(p)
+        args = p.parse_args(argv)
     try:
         text, sections = build_page(args.config, args.results.resolve(), args.workers, not args.no_run,
                                     page_command(args.config, args.output),

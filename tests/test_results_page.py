@@ -82,6 +82,19 @@ class TestResultsPage:
 
         assert strip(out.read_text()) == strip(text)
 
+    def test_bench_results_is_the_same_page(self, page):
+        """``bench results`` is the results page's subcommand: the same page as
+        ``python -m bench.results_page`` from the same run folders."""
+        from bench.cli import main
+
+        root, text, args = page
+        out = root / "again.md"
+        assert main(["results", *args[:2], "--output", str(out), *args[4:], "--no-run", "--no-figures"]) == 0
+        def tables(s):
+            return [ln for ln in s.splitlines() if ln.startswith("|")]
+
+        assert tables(out.read_text()) == tables(text) and len(tables(text)) > 8
+
     def test_the_page_shows_the_figures_it_drew(self, page):
         root, text, _ = page
         shown = re.findall(r"!\[[^]]*\]\((figures/results/[^)]+\.png)\)", text)
