@@ -19,7 +19,9 @@ says what trained it (:func:`training_record`) under its column's label
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import io
 import json
 import platform
 import shlex
@@ -144,13 +146,16 @@ class Trained:
 
 
 def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_missing: bool) -> Trained:
-    """Train ``recipe`` for the table's matcher (or reuse its finished checkpoint) on the
-    training split that ``bench run`` would choose for ``ds``'s test split
-    (:func:`bench.learn.find.training_dataset`); without ``run_missing`` only a finished
-    checkpoint is accepted."""
-    from bench.checkpoints import is_finished
+    """Train ``recipe`` for the table's matcher on the training split that ``bench run``
+    would choose for ``ds``'s test split (:func:`bench.learn.find.training_dataset`), as
+    ``bench grid`` trains a cell (:func:`bench.grid.train_cell`): a finished checkpoint in
+    the model cache is reused, else the one shipped with matchbench for exactly that
+    training, else it is trained now. Without ``run_missing`` nothing is trained: a
+    finished or shipped checkpoint is required."""
+    from bench.checkpoints import is_finished, shipped_checkpoint
+    from bench.grid import train_cell
     from bench.learn.find import training_dataset
-    from bench.learn.runner import train
+    from bench.learn.paths import best_checkpoint, dataset_id
 
     def log(message: str) -> None:
         print(message, file=sys.stderr)
@@ -158,21 +163,36 @@ def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_mis
     train_ds, train_split, test_split = training_dataset(ds, None, "test", log)
     dataset_arg = table["dataset"] if train_ds is ds else train_ds.name  # as `bench train --dataset` takes it
     cfg = train_config(recipe, table["matcher"], train_ds, train_split, test_split, workers)
-    from bench.learn.paths import best_checkpoint, dataset_id
-
     expected = best_checkpoint(cfg, dataset_id(train_ds))
     reused = is_finished(expected)
+    best = expected if reused else shipped_checkpoint(expected)
+    found_before = best is not None  # finished in the cache, or shipped
     seconds = 0.0
-    if not reused and not run_missing:
+    if best is None and not run_missing:
         raise ConfigError(f"no finished checkpoint for the {recipe.name} column ({expected}); train it with "
                           f"`{train_command(recipe, table['matcher'], dataset_arg)}`, or run without --no-run")
     if run_missing:
+        spec, cell = table_grid(table, [recipe], workers)
         t0 = time.monotonic()
-        best = train(cfg, dataset=train_ds, eval_pairs=ds.pairs("test"), log=log)
-        seconds = 0.0 if reused else time.monotonic() - t0
-        if Path(best).resolve() != expected.resolve():
-            raise RuntimeError(f"training returned {best}, not {expected} (bench.learn.paths.best_checkpoint)")
-    return Trained(recipe, expected, dataset_arg, train_split, seconds, reused)
+        trained = Path(train_cell(spec, cell[0]))
+        seconds = 0.0 if found_before else time.monotonic() - t0
+        if trained.resolve() != (best or expected).resolve():
+            raise RuntimeError(f"training returned {trained}, not {best or expected} (bench.learn.paths.best_checkpoint)")
+        best = trained
+    return Trained(recipe, Path(best or expected), dataset_arg, train_split, seconds, found_before)
+
+
+def table_grid(table: dict, columns: list[str | Recipe], workers: int | None, results: Path | None = None):
+    """``(spec, cells)``: the table's ``columns`` as a ``bench grid`` of one dataset and one
+    front end (:class:`bench.grid.GridSpec`), so a page's columns are trained and evaluated
+    as a grid's cells are."""
+    from bench.grid import Component, GridSpec
+
+    transforms = [Component(c.name, tuple(sorted(c.transform_opt.items())), recipe=c) if isinstance(c, Recipe)
+                  else Component(c) for c in columns]
+    spec = GridSpec(matchers=[Component(table["matcher"])], transforms=transforms, datasets=[table["dataset"]],
+                    out=str(results or ROOT / "results"), workers=workers)
+    return spec, spec.cells()
 
 
 def training_record(trained: Trained, matcher: str, label: str) -> str:
@@ -378,7 +398,8 @@ def section_label(table: dict) -> str:
 def build_table(table: dict, results: Path, workers: int | None, run_missing: bool) -> Section:
     """The page's section for one table."""
     from bench.datasets import load_dataset
-    from bench.evaluate import run, run_id
+    from bench.evaluate import run_id
+    from bench.grid import run_cell
     from bench.report import column_labels, headed, load_run, tables, tables_csv
 
     ds = load_dataset(table["dataset"])
@@ -396,9 +417,10 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
             commands.append(train_command(column, table["matcher"], learned.train_dataset))
         commands.append(run_command(table, name, opts, weights))
         if run_missing:
-            df = run(table["matcher"], name, ds, out=results, workers=workers, progress=False, no_train=True,
-                     weights=str(weights) if weights else None, transform_conf=dict(opts))
-            dirs.append(Path(df.attrs["run_dir"]))
+            spec, (cell,) = table_grid(table, [column], workers, results)
+            with contextlib.redirect_stdout(io.StringIO()):  # each run's summary; the page is the report
+                row = run_cell(spec, cell, progress=False, weights=str(weights) if weights else None)
+            dirs.append(Path(row["run_dir"]))
         else:
             found = results / run_id(table["matcher"], name, ds, no_train=True, weights=str(weights) if weights else None,
                                      transform_conf=dict(opts))

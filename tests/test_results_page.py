@@ -173,6 +173,7 @@ class FakeTrain:
 @pytest.fixture(scope="module")
 def learned_page(tmp_path_factory, bench_cache, synth_tiny):
     import bench.evaluate
+    import bench.learn.find
     import bench.learn.runner
 
     root = tmp_path_factory.mktemp("learned")
@@ -181,20 +182,26 @@ def learned_page(tmp_path_factory, bench_cache, synth_tiny):
     args = ["--config", str(root / "results.toml"), "--results", str(root / "results"), "--workers", "0", "--no-figures"]
     fake = FakeTrain({"commit": "0123456789abcdef0123", "dirty": False})
     runs: list[dict] = []
-    real_run = bench.evaluate.run
+    found: list[dict] = []
+    real_run, real_find = bench.evaluate.run, bench.learn.find.find_or_train
 
     def spy(*a, **kw):
         runs.append({"args": a, **kw})
         return real_run(*a, **kw)
 
+    def find_spy(*a, **kw):  # the grid's find-or-train step, which checks the evaluation pairs
+        found.append({"args": a, **kw})
+        return real_find(*a, **kw)
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("BENCH_CACHE", str(bench_cache))
         mp.setattr(bench.learn.runner, "train", fake)
+        mp.setattr(bench.learn.find, "find_or_train", find_spy)
         mp.setattr(bench.evaluate, "run", spy)
         assert results_page.main([*args, "--output", str(root / "first.md")]) == 0
         first_runs = list(runs)
         assert results_page.main([*args, "--output", str(root / "second.md")]) == 0
-    return {"root": root, "spec": spec, "args": args, "fake": fake, "runs": first_runs,
+    return {"root": root, "spec": spec, "args": args, "fake": fake, "runs": first_runs, "found": found,
             "first": (root / "first.md").read_text(), "second": (root / "second.md").read_text()}
 
 
@@ -210,7 +217,8 @@ class TestLearnedColumns:
         # synth-tiny has a train split: it trains there, refusing the test pairs it is evaluated on
         assert (cfg.dataset, cfg.train_split, cfg.test_split) == (str(learned_page["spec"]), "train", "test")
         test_ids = [p.pair_id for p in bench.dataset(str(learned_page["spec"])).pairs("test")]
-        assert [p.pair_id for p in call["eval_pairs"]] == test_ids and len(test_ids) == 18
+        eval_pairs = learned_page["found"][0]["eval_pairs"]
+        assert [p.pair_id for p in eval_pairs] == test_ids and len(test_ids) == 18
 
     def test_the_learned_run_loads_the_trained_weights_with_the_recipes_options(self, learned_page):
         from bench.learn.paths import best_checkpoint, dataset_id

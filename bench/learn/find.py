@@ -13,7 +13,7 @@ from bench.learn.config import TrainConfig
 from bench.learn.pairsets import assert_disjoint, training_split_pairs
 from bench.learn.paths import best_checkpoint, dataset_id
 from bench.learn.recipes import Recipe, default_recipe, train_command, train_config
-from bench.learn.runner import train
+from bench.learn import runner
 
 if TYPE_CHECKING:
     from bench.datasets import Dataset
@@ -126,4 +126,4 @@ def find_or_train(transform_name: str, matcher_name: str, matcher_conf: dict[str
             "or pass --weights PATH (--no-train forbids training now)")
     log(f"no trained {transform_name} for matcher {matcher_name} on {train_ds.name} yet: training it now "
         f"({used.preset} preset); it is saved to {path.parent} and reused next time")
-    return train(cfg, dataset=train_ds, log=log, executor=executor)  # eval_pairs were checked above, found or not
+    return runner.train(cfg, dataset=train_ds, log=log, executor=executor)  # eval_pairs were checked above, found or not
