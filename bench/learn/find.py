@@ -9,11 +9,11 @@ from typing import TYPE_CHECKING, Any
 
 from bench.checkpoints import checkpoint_transform, is_finished, shipped_checkpoint
 from bench.config import ConfigError
+from bench.learn import runner
 from bench.learn.config import TrainConfig
 from bench.learn.pairsets import assert_disjoint, training_split_pairs
 from bench.learn.paths import best_checkpoint, dataset_id
 from bench.learn.recipes import Recipe, default_recipe, train_command, train_config
-from bench.learn import runner
 
 if TYPE_CHECKING:
     from bench.datasets import Dataset
