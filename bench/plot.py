@@ -216,7 +216,12 @@ def rebuild_run(run: RunInfo, pair_ids: Sequence[str] = ()) -> tuple[Dataset, li
 
     cfg = run.config
     resize = ResizePolicy.from_record(cfg["dataset"]["resize"])
-    ds = load_dataset(cfg["dataset"]["spec"], resize=resize)
+    spec = cfg["dataset"]["spec"]
+    if not Path(str(spec)).is_file() and cfg["dataset"].get("name"):
+        # made in another checkout (run folders move between them): the spec of that name
+        # here; a pair it no longer lists is an error below, a count it changed a warning
+        spec = cfg["dataset"]["name"]
+    ds = load_dataset(spec, resize=resize)
     recorded = Path(str(cfg["dataset"].get("root", "")))
     if cfg["dataset"].get("root") and recorded.is_dir() and recorded.resolve() != ds.root.resolve():
         ds.root = recorded  # the data the run read (root is a cached property of the spec's text)

@@ -156,6 +156,25 @@ class TestMatchPicture:
             assert lines.get(green, 0) == row["inliers"] and lines.get(red, 0) == row["matches"] - row["inliers"]
             assert f"{int(row['inliers'])} inliers of {int(row['matches'])} matches" in ax.get_title(loc="left")
 
+    def test_a_run_made_in_another_checkout_is_matched_with_the_spec_of_its_name(self, tmp_path):
+        """A run folder whose config.toml names a spec path that is gone (made in another
+        checkout, then moved): the built-in spec of the recorded dataset name is used, and
+        the counts are the run's."""
+        from bench.config import dump_toml, load_toml
+        from bench.plot import load_runs, recompute_matches
+
+        run_dir = Path(bench.run("orb", "gray", "hpatches-pairs", workers=0, out=tmp_path / "results", limit=2,
+                                 progress=False, verbose=False).attrs["run_dir"])
+        config = load_toml(run_dir / "config.toml")
+        assert config["dataset"]["name"] == "hpatches-pairs"
+        config["dataset"]["spec"] = str(tmp_path / "gone-checkout" / "datasets_spec" / "hpatches-pairs.toml")
+        (run_dir / "config.toml").write_text(dump_toml(config))
+        run = load_runs([run_dir])[0]
+        pid = str(run.pairs["pair_id"].iloc[0])
+        lines: list[str] = []
+        (m,) = recompute_matches(run, [pid], log=lines.append)
+        assert m.inliers == int(_csv(run_dir).set_index("pair_id").loc[pid, "inliers"]) > 0 and lines == []
+
     def test_verified_inliers_against_the_ground_truth(self, tmp_path):
         from bench.plot import load_runs, recompute_matches
         from tests.test_portable_runs import write_pairs_dataset
