@@ -145,13 +145,15 @@ class Trained:
         return json.loads(path.read_text()) if path.is_file() else []
 
 
-def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_missing: bool) -> Trained:
+def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_missing: bool,
+                   grid_cell: tuple) -> Trained:
     """Train ``recipe`` for the table's matcher on the training split that ``bench run``
     would choose for ``ds``'s test split (:func:`bench.learn.find.training_dataset`), as
     ``bench grid`` trains a cell (:func:`bench.grid.train_cell`): a finished checkpoint in
     the model cache is reused, else the one shipped with matchbench for exactly that
     training, else it is trained now. Without ``run_missing`` nothing is trained: a
-    finished or shipped checkpoint is required."""
+    finished or shipped checkpoint is required. ``grid_cell``: ``(spec, cell)`` of the
+    column in its table's grid (:func:`table_grid`)."""
     from bench.checkpoints import is_finished, shipped_checkpoint
     from bench.grid import train_cell
     from bench.learn.find import training_dataset
@@ -172,9 +174,9 @@ def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_mis
         raise ConfigError(f"no finished checkpoint for the {recipe.name} column ({expected}); train it with "
                           f"`{train_command(recipe, table['matcher'], dataset_arg)}`, or run without --no-run")
     if run_missing:
-        spec, cell = table_grid(table, [recipe], workers)
+        spec, cell = grid_cell
         t0 = time.monotonic()
-        trained = Path(train_cell(spec, cell[0]))
+        trained = Path(train_cell(spec, cell))
         seconds = 0.0 if found_before else time.monotonic() - t0
         if trained.resolve() != (best or expected).resolve():
             raise RuntimeError(f"training returned {trained}, not {best or expected} (bench.learn.paths.best_checkpoint)")
@@ -407,8 +409,10 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     learned_at: list[int] = []  # the columns of the learned transforms, in ``trained``'s order
     trained: list[Trained] = []
     commands: list[str] = []
-    for column in table["columns"]:
-        learned = learned_column(column, table, ds, workers, run_missing) if isinstance(column, Recipe) else None
+    spec, cells = table_grid(table, table["columns"], workers, results)
+    for column, cell in zip(table["columns"], cells):
+        learned = (learned_column(column, table, ds, workers, run_missing, (spec, cell)) if isinstance(column, Recipe)
+                   else None)
         name = column.name if isinstance(column, Recipe) else column
         opts = column.transform_opt if isinstance(column, Recipe) else {}
         weights = learned.best if learned else None
@@ -417,7 +421,6 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
             commands.append(train_command(column, table["matcher"], learned.train_dataset))
         commands.append(run_command(table, name, opts, weights))
         if run_missing:
-            spec, (cell,) = table_grid(table, [column], workers, results)
             with contextlib.redirect_stdout(io.StringIO()):  # each run's summary; the page is the report
                 row = run_cell(spec, cell, progress=False, weights=str(weights) if weights else None)
             dirs.append(Path(row["run_dir"]))
