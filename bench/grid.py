@@ -208,16 +208,28 @@ def load_spec(path: str | Path | None = None, overrides: dict | None = None) -> 
     """A :class:`GridSpec` from an experiment file and/or overrides (CLI flags win)."""
     raw: dict[str, Any] = load_toml(path) if path else {}
     where = str(path) if path else "bench grid"
+    if "table" in raw:
+        raise ConfigError(f"{where} is a results page: each of its [[table]] sections is a grid of one dataset and "
+                          f"one front end; build the page with `python -m bench results --config {path}`")
     unknown = set(raw) - GRID_KEYS
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; an experiment file may hold {sorted(GRID_KEYS)}")
     raw.update({k: v for k, v in (overrides or {}).items() if v not in (None, [], ())})
+    return spec_from_dict(raw, where)
+
+
+def spec_from_dict(raw: dict[str, Any], where: str, distinct_names: bool = True) -> GridSpec:
+    """A :class:`GridSpec` from an experiment's keys (:data:`GRID_KEYS`, already checked),
+    as an experiment file or a results page's ``[[table]]`` section writes them; ``where``
+    names the source in errors. ``distinct_names``: each component's label (else name)
+    once, as the keys of ``cells.csv`` need; a page labels its columns by what ran
+    instead, so two recipes of one transform may share its name there."""
     matchers = [_component(e, f"{where}: matchers[{i}]", False) for i, e in enumerate(_list(raw.get("matchers", []), "matchers", lambda x: x))]
     transforms = [_component(e, f"{where}: transforms[{i}]", True) for i, e in enumerate(_list(raw.get("transforms", []), "transforms", lambda x: x))]
     if not matchers or not transforms:
         raise ConfigError(f"{where}: a grid needs at least one matcher and one transform "
                           "(--matcher/--transform, or matchers = [...] and transforms = [...] in the experiment file)")
-    for label, comps in (("matcher", matchers), ("transform", transforms)):
+    for label, comps in (("matcher", matchers), ("transform", transforms)) if distinct_names else ():
         keys = [c.label or c.name for c in comps]
         dup = sorted({k for k in keys if keys.count(k) > 1})
         if dup:

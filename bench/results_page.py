@@ -1,8 +1,10 @@
 """``docs/results.md`` from run folders: ``make results`` / ``python -m bench.results_page``.
 
-The page is generated, never edited by hand. ``docs/results.toml`` lists its tables
-(dataset, matcher, transforms) and the paper's figures they are compared with; for each
-table this module runs the missing runs through :func:`bench.evaluate.run` (finished
+The page is generated, never edited by hand. ``docs/results.toml`` lists its tables, each
+a grid section (``datasets``, ``matchers``, ``transforms`` as ``bench grid`` reads them:
+one dataset, one front end) with a heading and the paper's figures they are compared
+with; for each table this module runs the missing cells as ``bench grid`` does
+(:func:`bench.grid.train_cell`, :func:`bench.grid.run_cell`; finished
 run folders are reused by the run store), merges them with :func:`bench.report.tables`
 (the Tables I and II of ``bench table``), adds each transform's mean inliers as a ratio
 to Gray's (a table of the same module), and writes the page with the
@@ -41,7 +43,6 @@ from bench.learn.recipes import (
     command_options,
     default_recipe,
     options_text,
-    parse_recipe,
     train_command,
     train_config,
 )
@@ -52,59 +53,87 @@ DEFAULT_CONFIG = ROOT / "docs" / "results.toml"
 DEFAULT_OUTPUT = ROOT / "docs" / "results.md"
 #: ``metrics``: which of :data:`bench.report.METRICS` the table shows (default: inliers only)
 #: ``label``: the table's name in the summary matrix (default ``matcher · dataset``)
-TABLE_FIELDS = {"heading", "dataset", "matcher", "transforms", "text", "paper", "metrics", "label"}
+#: A section's grid (:func:`bench.grid.spec_from_dict`): one dataset, one front end, its columns
+SECTION_GRID_KEYS = ("datasets", "matchers", "transforms")
+TABLE_FIELDS = {"heading", *SECTION_GRID_KEYS, "text", "paper", "metrics", "label"}
 #: Top-level fields of a page's config: ``readme_block`` names the generated block of
 #: README.md (``<!-- generated:NAME ... -->`` to ``<!-- /generated:NAME -->``) that gets
 #: the page's summary matrix.
 PAGE_FIELDS = {"title", "intro", "outro", "table", "readme_block"}
 
 
-def _recipe(entry: Any, where: str, matcher: str | None = None) -> str | Recipe:
-    """A ``transforms`` entry: a fixed transform's name, else the learned column's
-    :class:`Recipe`; a bare learned name is the recipe ``bench run`` trains for the
-    table's ``matcher`` (:func:`bench.learn.recipes.default_recipe`)."""
+def _column(name: str, where: str, matcher: str) -> str | Recipe:
+    """A column given by name: a fixed transform's name, else the recipe ``bench run``
+    trains for ``matcher`` (:func:`bench.learn.recipes.default_recipe`)."""
     from bench.plugins import transform_class
 
-    if isinstance(entry, str):
-        try:
-            trainable = transform_class(entry).trainable
-        except (ConfigError, KeyError, LookupError) as exc:
-            raise ConfigError(f"{where}: {exc}") from None
-        if not trainable:
-            return entry
-        return default_recipe(entry, matcher) if matcher else Recipe(entry)
-    return parse_recipe(entry, where)
+    try:
+        trainable = transform_class(name).trainable
+    except (ConfigError, KeyError, LookupError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return default_recipe(name, matcher) if trainable else name
+
+
+def _section_spec(t: dict, where: str):
+    """A ``[[table]]`` section's grid (:func:`bench.grid.spec_from_dict`): one dataset, one
+    front end by its name, and the columns."""
+    from bench.grid import GRID_KEYS, spec_from_dict
+
+    unknown = set(t) - TABLE_FIELDS
+    if unknown & GRID_KEYS:
+        raise ConfigError(f"{where} sets {sorted(unknown & GRID_KEYS)}: a page's section evaluates every test pair "
+                          "once, at seed 0, so its tables compare; run a `bench grid` for other settings")
+    if unknown & {"dataset", "matcher"}:
+        raise ConfigError(f"{where} has {' and '.join(sorted(unknown & {'dataset', 'matcher'}))}: a section is a grid "
+                          "of one dataset and one front end, written datasets = [\"...\"] and matchers = [\"...\"]")
+    if unknown:
+        raise ConfigError(f"{where} has unknown fields {sorted(unknown)}; allowed: {sorted(TABLE_FIELDS)}")
+    for key in ("heading", *SECTION_GRID_KEYS):
+        if key not in t:
+            raise ConfigError(f"{where} is missing '{key}'")
+    if not isinstance(t["transforms"], list) or not t["transforms"]:
+        raise ConfigError(f"{where} field 'transforms': expected a list of transform names or recipes")
+    spec = spec_from_dict({k: t[k] for k in SECTION_GRID_KEYS}, where, distinct_names=False)
+    if len(spec.datasets) != 1 or len(spec.matchers) != 1:
+        raise ConfigError(f"{where}: a section is one dataset and one front end, got datasets = {spec.datasets} and "
+                          f"{len(spec.matchers)} matchers; give each pair its own [[table]]")
+    if spec.matchers[0] != type(spec.matchers[0])(spec.matchers[0].name):
+        raise ConfigError(f"{where} matchers[0]: a section's front end is a registry name (its default_conf); "
+                          f"got {t['matchers'][0]!r}")
+    for j, c in enumerate(spec.transforms):
+        if c.weights or c.label or (c.conf and c.recipe is None):
+            raise ConfigError(f"{where} transforms[{j}]: a column is a transform's name or a learned transform's "
+                              f"training recipe (its columns are labelled by what ran); got {t['transforms'][j]!r}")
+    return spec
 
 
 def _tables(config: dict, path: Path) -> list[dict[str, Any]]:
-    """The ``[[table]]`` entries, each with ``columns``: its ``transforms`` parsed (:func:`_recipe`)."""
+    """The ``[[table]]`` sections, each with its ``dataset`` and ``matcher`` and its
+    ``columns``: its ``transforms``: a :class:`Recipe` per learned column (:func:`_column`)."""
     from bench.report import METRICS
 
     tables = config.get("table")
     if not isinstance(tables, list) or not tables:
-        raise ConfigError(f"{path}: no [[table]] entries; each needs heading, dataset, matcher, transforms")
+        raise ConfigError(f"{path}: no [[table]] entries; each needs heading, {', '.join(SECTION_GRID_KEYS)}")
     out = []
     for i, t in enumerate(tables):
-        unknown = set(t) - TABLE_FIELDS
-        if unknown:
-            raise ConfigError(f"{path}: table[{i}] has unknown fields {sorted(unknown)}; allowed: {sorted(TABLE_FIELDS)}")
-        for key in ("heading", "dataset", "matcher", "transforms"):
-            if key not in t:
-                raise ConfigError(f"{path}: table[{i}] is missing '{key}'")
-        if not isinstance(t["transforms"], list) or not t["transforms"]:
-            raise ConfigError(f"{path}: table[{i}] field 'transforms': expected a list of transform names or recipes")
+        where = f"{path}: table[{i}]"
+        spec = _section_spec(t, where)
         metrics = t.get("metrics", ["inliers"])
         if (not isinstance(metrics, list) or not metrics or "inliers" not in metrics
                 or any(m not in METRICS for m in metrics)):
-            raise ConfigError(f"{path}: table[{i}] field 'metrics': expected a list holding 'inliers' and any of "
+            raise ConfigError(f"{where} field 'metrics': expected a list holding 'inliers' and any of "
                               f"{', '.join(repr(m) for m in METRICS if m != 'inliers')}, got {metrics!r}")
-        columns = [_recipe(e, f"{path}: table[{i}] transforms[{j}]", t["matcher"]) for j, e in enumerate(t["transforms"])]
+        matcher = spec.matchers[0].name
+        columns = [c.recipe or _column(c.name, f"{where} transforms[{j}]", matcher)
+                   for j, c in enumerate(spec.transforms)]
         if "gray" not in columns:
-            raise ConfigError(f"{path}: table[{i}] must include 'gray' (the ratios are to Gray)")
+            raise ConfigError(f"{where} must include 'gray' (the ratios are to Gray)")
         twice = sorted({c.name if isinstance(c, Recipe) else c for c in columns if columns.count(c) > 1})
         if twice:
-            raise ConfigError(f"{path}: table[{i}] lists {', '.join(twice)} more than once; each column once")
-        out.append({**t, "columns": columns, "metrics": tuple(metrics)})
+            raise ConfigError(f"{where} lists {', '.join(twice)} more than once; each column once")
+        out.append({**t, "dataset": spec.datasets[0], "matcher": matcher, "columns": columns,
+                    "metrics": tuple(metrics)})
     return out
 
 
@@ -162,7 +191,8 @@ def learned_column(recipe: Recipe, table: dict, ds, workers: int | None, run_mis
     def log(message: str) -> None:
         print(message, file=sys.stderr)
 
-    train_ds, train_split, test_split = training_dataset(ds, None, "test", log)
+    # with run_missing, train_cell's find-or-train step says which training split it takes
+    train_ds, train_split, test_split = training_dataset(ds, None, "test", (lambda _: None) if run_missing else log)
     dataset_arg = table["dataset"] if train_ds is ds else train_ds.name  # as `bench train --dataset` takes it
     cfg = train_config(recipe, table["matcher"], train_ds, train_split, test_split, workers)
     expected = best_checkpoint(cfg, dataset_id(train_ds))

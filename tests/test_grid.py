@@ -89,6 +89,12 @@ class TestSpec:
         with pytest.raises(ConfigError, match=match):
             load_spec(None, {"matchers": ["orb"], "transforms": [entry]})
 
+    def test_a_results_page_is_refused_with_the_command_that_builds_it(self):
+        page = ROOT / "docs" / "results.toml"
+        with pytest.raises(ConfigError, match=r"results.toml is a results page: each of its \[\[table\]\] sections "
+                                              r"is a grid .* `python -m bench results --config .*results.toml`"):
+            load_spec(page)
+
     def test_documented_example_parses(self):
         spec = load_spec(ROOT / "docs" / "grid-example.toml")
         assert {m.name for m in spec.matchers} >= {"orb", "viso2"} and any(t.name == "mlp-e" for t in spec.transforms)

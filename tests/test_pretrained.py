@@ -193,10 +193,10 @@ class TestFindOrTrain:
 
 
 def test_a_bare_learned_name_on_a_results_page_is_the_default_recipe():
-    from bench.results_page import _recipe
+    from bench.results_page import _column
 
-    assert _recipe("mlp-e", "here", "orb") == default_recipe("mlp-e", "orb")
-    assert _recipe("clahe", "here", "orb") == "clahe"
+    assert _column("mlp-e", "here", "orb") == default_recipe("mlp-e", "orb")
+    assert _column("clahe", "here", "orb") == "clahe"
 
 
 def test_bench_list_says_which_front_ends_a_transform_ships_for(capsys):

@@ -21,8 +21,8 @@ intro = "Intro text."
 
 [[table]]
 heading = "Shipped RobotCar pairs, ORB"
-dataset = "robotcar-pairs"
-matcher = "orb"
+datasets = ["robotcar-pairs"]
+matchers = ["orb"]
 transforms = ["gray", "clahe"]
 text = "Table text."
 paper = "| paper | 1 |"
@@ -133,8 +133,8 @@ def learned_config(spec: Path, column: str = RECIPE, matcher: str = "orb") -> st
     return f"""
 [[table]]
 heading = "Tiny routes, {matcher}"
-dataset = "{spec}"
-matcher = "{matcher}"
+datasets = ["{spec}"]
+matchers = ["{matcher}"]
 transforms = ["gray", {column}]
 """
 
@@ -381,12 +381,11 @@ def test_no_run_without_the_recipes_checkpoint_says_how_to_train_it(tmp_path, ca
 
 def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
     """``lr`` is ``bench train --lr``: both rates of the config, the command and the record."""
-    from bench.learn.recipes import train_command, train_config
-    from bench.results_page import _recipe
+    from bench.learn.recipes import parse_recipe, train_command, train_config
 
-    recipe = _recipe({"name": "mlp-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
+    recipe = parse_recipe({"name": "mlp-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
                       "lr": 1e-2}, "here")
-    assert recipe.lr == 0.01 and _recipe({"name": "mlp-e", "lr": 1}, "here").lr == 1.0
+    assert recipe.lr == 0.01 and parse_recipe({"name": "mlp-e", "lr": 1}, "here").lr == 1.0
     assert train_command(recipe, "orb", "synth").endswith(" --preset cpu --lr 0.01")
 
     class _Spec:
@@ -394,16 +393,15 @@ def test_a_recipes_learning_rate_trains_and_reads_as_bench_train_would():
 
     cfg = train_config(recipe, "orb", _Spec(), "train", "test", None).resolved()
     assert (cfg.lr, cfg.proxy_lr, cfg.epochs) == (0.01, 0.01, 4)  # the rest of the schedule stays the preset's
-    assert train_config(_recipe({"name": "mlp-e"}, "here"), "orb", _Spec(), "train", "test", None).resolved().lr == 1e-3
+    assert train_config(parse_recipe({"name": "mlp-e"}, "here"), "orb", _Spec(), "train", "test", None).resolved().lr == 1e-3
 
 
 def test_an_es_recipe_trains_and_reads_as_bench_train_would():
     """``objective = "es"`` with ``es_opt``: the command, the config, the record's step."""
     from bench.learn.objectives.es import ES_LR
-    from bench.learn.recipes import train_command, train_config
-    from bench.results_page import _recipe
+    from bench.learn.recipes import parse_recipe, train_command, train_config
 
-    recipe = _recipe({"name": "mlp", "objective": "es", "preset": "cpu", "es_opt": {"sigma": 0.2}}, "here")
+    recipe = parse_recipe({"name": "mlp", "objective": "es", "preset": "cpu", "es_opt": {"sigma": 0.2}}, "here")
     assert recipe.es_opt == {"sigma": 0.2}
     assert train_command(recipe, "orb", "synth") == ("python -m bench train --dataset synth --matcher orb --transform mlp "
                                                      "--objective es --es-opt sigma=0.2 --preset cpu")
@@ -417,10 +415,9 @@ def test_an_es_recipe_trains_and_reads_as_bench_train_would():
 
 def test_a_recipes_epochs_train_and_read_as_bench_train_would():
     """``epochs`` is ``bench train --epochs``: the transform's epochs only, the rates stay the preset's."""
-    from bench.learn.recipes import train_command, train_config
-    from bench.results_page import _recipe
+    from bench.learn.recipes import parse_recipe, train_command, train_config
 
-    recipe = _recipe({"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
+    recipe = parse_recipe({"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu",
                       "epochs": 8}, "here")
     assert recipe.epochs == 8
     assert train_command(recipe, "orb", "synth").endswith(" --preset cpu --epochs 8")
@@ -430,44 +427,43 @@ def test_a_recipes_epochs_train_and_read_as_bench_train_would():
 
     cfg = train_config(recipe, "orb", _Spec(), "train", "test", None).resolved()
     assert (cfg.epochs, cfg.proxy_epochs, cfg.lr) == (8, 6, 1e-3)
-    assert train_config(_recipe({"name": "sumlog-e", "preset": "cpu"}, "here"), "orb", _Spec(), "train", "test",
+    assert train_config(parse_recipe({"name": "sumlog-e", "preset": "cpu"}, "here"), "orb", _Spec(), "train", "test",
                         None).resolved().epochs == 4
 
 
 def test_a_recipes_select_trains_and_reads_as_bench_train_would(tmp_path):
     """``select`` is ``bench train --select``: the config, the command, the record, its own folder."""
     from bench.learn.paths import transform_dir
-    from bench.learn.recipes import train_command, train_config
-    from bench.results_page import _recipe
+    from bench.learn.recipes import parse_recipe, train_command, train_config
 
     entry = {"name": "sumlog-e", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
-    recipe = _recipe({**entry, "select": "cross-condition"}, "here")
-    assert recipe.select == "cross-condition" and _recipe(entry, "here").select == "all"
+    recipe = parse_recipe({**entry, "select": "cross-condition"}, "here")
+    assert recipe.select == "cross-condition" and parse_recipe(entry, "here").select == "all"
     assert train_command(recipe, "orb", "synth").endswith(" --preset cpu --select cross-condition")
-    assert "--select" not in train_command(_recipe(entry, "here"), "orb", "synth")
+    assert "--select" not in train_command(parse_recipe(entry, "here"), "orb", "synth")
 
     class _Spec:
         spec_path = "synth"
 
     cfg = train_config(recipe, "orb", _Spec(), "train", "test", None).resolved()
-    plain = train_config(_recipe(entry, "here"), "orb", _Spec(), "train", "test", None).resolved()
+    plain = train_config(parse_recipe(entry, "here"), "orb", _Spec(), "train", "test", None).resolved()
     assert cfg.select == "cross-condition" and plain.select == "all"
     assert transform_dir(cfg, tmp_path) != transform_dir(plain, tmp_path)
 
 
 def test_an_epochs_0_recipe_is_the_warm_start_of_the_trained_recipes_of_its_transform_and_options():
-    from bench.learn.recipes import train_command
-    from bench.results_page import _recipe, warm_starts
+    from bench.learn.recipes import parse_recipe, train_command
+    from bench.results_page import warm_starts
 
     base = {"objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
     columns = ["gray", "clahe",
-               _recipe({"name": "mlp", **base, "epochs": 0}, "here"),                                # 2
-               _recipe({"name": "mlp", **base, "lr": 1e-2}, "here"),                                 # 3
-               _recipe({"name": "mlp", **base, "transform_opt": {"local_contrast": True}}, "here"),  # 4: no start listed
-               _recipe({"name": "mlp-e", **base, "select": "cross-condition"}, "here"),              # 5
-               _recipe({"name": "mlp-e", **base, "epochs": 0, "select": "cross-condition"}, "here"),  # 6
-               _recipe({"name": "mlp", "epochs": 0, "transform_opt": {"local_contrast": True}}, "here"),  # 7: proxy's
-               _recipe({"name": "mlp", **base, "epochs": 0, "transform_opt": {"local_contrast": True}}, "here")]  # 8
+               parse_recipe({"name": "mlp", **base, "epochs": 0}, "here"),                                # 2
+               parse_recipe({"name": "mlp", **base, "lr": 1e-2}, "here"),                                 # 3
+               parse_recipe({"name": "mlp", **base, "transform_opt": {"local_contrast": True}}, "here"),  # 4: no start listed
+               parse_recipe({"name": "mlp-e", **base, "select": "cross-condition"}, "here"),              # 5
+               parse_recipe({"name": "mlp-e", **base, "epochs": 0, "select": "cross-condition"}, "here"),  # 6
+               parse_recipe({"name": "mlp", "epochs": 0, "transform_opt": {"local_contrast": True}}, "here"),  # 7: proxy's
+               parse_recipe({"name": "mlp", **base, "epochs": 0, "transform_opt": {"local_contrast": True}}, "here")]  # 8
     # only the rate and the epochs may differ: the objective's data draws come before the networks' first weights
     assert warm_starts(columns) == {3: 2, 4: 8, 5: 6}
     assert warm_starts(columns[:2] + columns[3:6]) == {}
@@ -477,50 +473,53 @@ def test_an_epochs_0_recipe_is_the_warm_start_of_the_trained_recipes_of_its_tran
 
 def test_a_warm_start_columns_record_says_no_epoch_was_trained(tmp_path):
     from bench.learn.checkpoint import save_checkpoint
+    from bench.learn.recipes import parse_recipe
     from bench.plugins import build_transform
-    from bench.results_page import Trained, _recipe, training_record
+    from bench.results_page import Trained, training_record
 
     base = {"name": "mlp", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
     best = tmp_path / "best.pt"
     save_checkpoint(best, build_transform("mlp"), {"epoch": 0, "seed": 0, "git": {"commit": "0123456789abcdef"}})
     (tmp_path / "history.json").write_text(json.dumps([{"epoch": 0, "val_cross_inliers": 1.0}]))
-    start = training_record(Trained(_recipe({**base, "epochs": 0}, "here"), best, "synth", "train", 0.0, True),
+    start = training_record(Trained(parse_recipe({**base, "epochs": 0}, "here"), best, "synth", "train", 0.0, True),
                             "orb", "warm")
     assert "0 epochs (the preset's are 4)" in start and "(the warm start alone, epoch 0)" in start
     assert "training took no time: no epoch was trained" in start and "no epoch beat it" not in start
-    trained = training_record(Trained(_recipe(base, "here"), best, "synth", "train", 0.0, True), "orb", "trained")
+    trained = training_record(Trained(parse_recipe(base, "here"), best, "synth", "train", 0.0, True), "orb", "trained")
     assert "(best epoch 0: the warm start, no epoch beat it on validation)" in trained
     assert "training took not recorded" in trained
 
 
 def test_an_es_columns_record_says_what_steered_it_and_its_step(tmp_path):
     from bench.learn.checkpoint import save_checkpoint
+    from bench.learn.recipes import parse_recipe
     from bench.plugins import build_transform
-    from bench.results_page import Trained, _recipe, training_record
+    from bench.results_page import Trained, training_record
 
     best = tmp_path / "best.pt"
     save_checkpoint(best, build_transform("mlp"), {"epoch": 3, "seed": 0, "git": {"commit": "0123456789abcdef"}})
     entry = {"name": "mlp", "objective": "es", "preset": "cpu", "select": "cross-condition"}
-    record = training_record(Trained(_recipe({**entry, "es_opt": {"directions": 4}}, "here"), best, "synth", "train",
+    record = training_record(Trained(parse_recipe({**entry, "es_opt": {"directions": 4}}, "here"), best, "synth", "train",
                                      0.0, True), "viso2", "es")
     assert ("objective es (evolution strategies on viso2's real inliers of the training cross-condition pairs, "
             "directions=4 sigma=0.1, step 0.05 in units of each weight tensor's RMS), best epoch on the real inliers "
             "of the cross-condition validation pairs") in record
     assert "learning rate" not in record  # es's step is said once, in its own units
-    stepped = training_record(Trained(_recipe({**entry, "lr": 0.2}, "here"), best, "synth", "train", 0.0, True),
+    stepped = training_record(Trained(parse_recipe({**entry, "lr": 0.2}, "here"), best, "synth", "train", 0.0, True),
                               "viso2", "es")
     assert "directions=6 sigma=0.1, step 0.2 in units" in stepped
 
 
 def test_a_warm_start_whose_epoch_0_differs_from_the_trained_runs_is_refused(tmp_path):
-    from bench.results_page import Trained, _recipe, check_warm_start
+    from bench.learn.recipes import parse_recipe
+    from bench.results_page import Trained, check_warm_start
 
     def trained(name: str, start: float, epochs: int | None) -> Trained:
         folder = tmp_path / name
         folder.mkdir()
         rows = [{"epoch": 0, "val_cross_inliers": start}] + [{"epoch": 1, "val_cross_inliers": start + 9}] * bool(epochs)
         (folder / "history.json").write_text(json.dumps(rows))
-        return Trained(_recipe({"name": "mlp", "epochs": epochs} if epochs is not None else {"name": "mlp"}, "here"),
+        return Trained(parse_recipe({"name": "mlp", "epochs": epochs} if epochs is not None else {"name": "mlp"}, "here"),
                        folder / "best.pt", "synth", "train", 0.0, True)
 
     check_warm_start(trained("a", 172.9, None), trained("a0", 172.9, 0))
@@ -554,9 +553,13 @@ def test_another_config_names_its_own_command_and_title(tmp_path):
 
 
 @pytest.mark.parametrize(("column", "error"), [
-    ('{ name = "sumlog-e", rounds = 1 }', "transforms[1]: unknown fields ['rounds']"),
-    ('{ objective = "direct" }', "transforms[1]: field 'name' is missing"),
-    ('{ name = "clahe" }', "transforms[1]: field 'name': transform 'clahe' has nothing to train"),
+    ('{ name = "sumlog-e", rounds = 1 }', "transforms[1]: unknown key(s) ['rounds']"),
+    ('{ name = "sumlog-e", preset = "cpu", rounds = 1 }', "transforms[1]: unknown fields ['rounds']"),
+    ('{ objective = "direct" }', "transforms[1]: expected a registry name or a table with 'name'"),
+    ('{ name = "clahe", preset = "cpu" }', "transforms[1]: field 'name': transform 'clahe' has nothing to train"),
+    ('{ name = "clahe", conf = { clip_limit = 3.0 } }', "transforms[1]: a column is a transform's name or a learned"),
+    ('{ name = "sumlog", weights = "best.pt" }', "transforms[1]: a column is a transform's name or a learned"),
+    ('{ name = "clahe", label = "mine" }', "transforms[1]: a column is a transform's name or a learned"),
     ('{ name = "sumlog-e", objective = "fast" }', "transforms[1]: field 'objective' is 'fast'; expected one of"),
     ('{ name = "sumlog-e", preset = "fast" }', "transforms[1]: field 'preset' is 'fast'; expected one of"),
     ('{ name = "sumlog-e", teacher = "kornia-dense-sift" }', "options of the direct objective; add objective"),
@@ -584,6 +587,49 @@ def test_bad_recipes_are_refused_naming_the_file_table_and_field(tmp_path, capsy
     err = capsys.readouterr().err
     assert rc == 2 and f"{config}: table[0]" in err and error in err, err
     assert not (tmp_path / "p.md").exists()
+
+
+@pytest.mark.parametrize(("section", "error"), [
+    ('dataset = "synth-tiny"\nmatchers = ["orb"]', ("has dataset: a section is a grid of one dataset and one front "
+                                                    'end, written datasets = ["..."] and matchers = ["..."]')),
+    ('datasets = ["a", "b"]\nmatchers = ["orb"]', ("a section is one dataset and one front end, got datasets = "
+                                                  "['a', 'b'] and 1 matchers")),
+    ('datasets = ["synth-tiny"]\nmatchers = ["orb", "sift"]', "got datasets = ['synth-tiny'] and 2 matchers"),
+    ('datasets = ["synth-tiny"]\nmatchers = [{ name = "orb", conf = { max_features = 100 } }]',
+     "matchers[0]: a section's front end is a registry name"),
+    ('datasets = ["synth-tiny"]\nmatchers = ["orb"]\nseeds = [1]', ("sets ['seeds']: a page's section evaluates "
+                                                                    "every test pair once, at seed 0")),
+    ('datasets = ["synth-tiny"]', "is missing 'matchers'"),
+])
+def test_a_section_is_a_grid_of_one_dataset_and_one_front_end(tmp_path, capsys, section, error):
+    config = tmp_path / "results.toml"
+    config.write_text(f'[[table]]\nheading = "h"\n{section}\ntransforms = ["gray"]\n')
+    rc = results_page.main(["--config", str(config), "--output", str(tmp_path / "p.md"), "--results", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"{config}: table[0]" in err and error in err, err
+    assert not (tmp_path / "p.md").exists()
+
+
+@pytest.mark.parametrize("page", ["results.toml", "results-learned.toml", "learning.toml"])
+def test_each_shipped_pages_sections_are_the_grids_it_runs(page):
+    """Every section of the shipped pages parses as a grid (:func:`bench.grid.spec_from_dict`),
+    and the grid the page runs for it has those very cells, recipes included."""
+    from bench.config import load_toml
+    from bench.grid import spec_from_dict
+    from bench.results_page import ROOT, SECTION_GRID_KEYS, _tables, table_grid
+
+    path = ROOT / "docs" / page
+    raw = load_toml(path)["table"]
+    tables = _tables(load_toml(path), path)
+    assert len(tables) == len(raw) > 0
+    for written, table in zip(raw, tables):
+        section = spec_from_dict({k: written[k] for k in SECTION_GRID_KEYS}, page, distinct_names=False)
+        spec, cells = table_grid(table, table["columns"], None)
+        assert [m.name for m in spec.matchers] == [m.name for m in section.matchers] and spec.datasets == section.datasets
+        for cell, written_entry in zip(cells, section.transforms):
+            assert cell.transform.name == written_entry.name and cell.transform.conf == written_entry.conf
+            if written_entry.recipe is not None:
+                assert cell.transform.recipe == written_entry.recipe
 
 
 @pytest.mark.slow
@@ -615,7 +661,7 @@ def test_a_tables_metrics_add_the_verified_tables_and_are_checked(tmp_path, caps
     without it the page shows the inlier tables only; a bad list names the field."""
     def build(extra: str) -> tuple[int, str, str]:
         config = tmp_path / "results.toml"
-        config.write_text('[[table]]\nheading = "HPatches, ORB"\ndataset = "hpatches-pairs"\nmatcher = "orb"\n'
+        config.write_text('[[table]]\nheading = "HPatches, ORB"\ndatasets = ["hpatches-pairs"]\nmatchers = ["orb"]\n'
                           f'transforms = ["gray"]\n{extra}\n')
         out = tmp_path / "p.md"
         rc = results_page.main(["--config", str(config), "--output", str(out), "--results", str(tmp_path / "results"),
