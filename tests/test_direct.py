@@ -325,6 +325,32 @@ class TestDirectTraining:
 
     @pytest.mark.usefixtures("synth_tiny")
     @pytest.mark.slow
+    @pytest.mark.parametrize("objective", ["direct", "es"])
+    def test_an_encoders_random_start_is_drawn_from_the_seed_alone(self, tmp_path, objective):
+        """An encoder starts from random weights: they must come from ``cfg.seed``
+        alone, not from whatever drew from torch's generator before the transform was
+        built. A draw added on the way (a plugin built to read its options, once) moves
+        every trajectory, and a cached one then no longer matches a retrain."""
+        import torch
+
+        from bench.checkpoints import load_trained_transform
+        from bench.learn.loop import new_transform
+        from bench.learn.runner import train
+
+        ds = bench.dataset("synth-tiny", resize="48x160")
+        # es perturbs a pixel network, so MLP-E (whose encoder es leaves at its start)
+        trained_by = ({"objective": "es", "transform": "mlp-e", "matcher": "orb", "matcher_conf": {}}
+                      if objective == "es" else {"transform": "sumlog-e"})
+        cfg = self._cfg(tmp_path, epochs=0, seed=3, **trained_by)
+        path = train(cfg, dataset=ds, log=lambda _: None)
+        torch.manual_seed(3)
+        start, _ = new_transform(cfg.resolved(), (48, 160))
+        trained = load_trained_transform(path).state_dict()
+        encoder = [name for name in trained if name.startswith("encoder.") and trained[name].is_floating_point()]
+        assert encoder and all(torch.equal(start.state_dict()[name], trained[name]) for name in encoder)
+
+    @pytest.mark.usefixtures("synth_tiny")
+    @pytest.mark.slow
     def test_surrogate_grid_scores_the_validation_pairs(self, tmp_path):
         from bench.learn.direct import tune_surrogate
 
