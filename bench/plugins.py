@@ -8,8 +8,9 @@ the public API) builds its plugins here, so each gets the same three rules:
   the transform's) gives a reason is refused with :class:`PluginUnavailable`, naming
   the plugin and the reason, before it is instantiated;
 * **seed**: a matcher is built with the run's seed (checked by
-  :func:`bench.config.check_seed`), passed as ``seed=``; a transform has no seed of its
-  own (a learned one starts from ``warm_start(seed)``, called by the trainer);
+  :func:`bench.config.check_seed`), passed as ``seed=``, and its building leaves torch's
+  generator as it found it; a transform has no seed of its own (a learned one starts
+  from ``warm_start(seed)``, called by the trainer);
 * **device**: :func:`resolve_device` turns ``"auto"``/``"cpu"``/``"cuda[:n]"`` into a
   ``torch.device`` the same way for a matcher's ``device`` option, a transform and the
   trainer; ``"auto"`` is CUDA when torch sees one.
@@ -62,12 +63,22 @@ def build_matcher(name: str, seed: int = 0, conf: dict[str, Any] | None = None, 
     """A ready matcher: ``conf`` merged over its ``default_conf`` (unknown keys refused),
     seeded with ``seed``. ``device`` moves a matcher that has a ``device`` option there
     (direct training puts its front end on the training device) and is ignored by one
-    that has none (it runs on the CPU anyway)."""
+    that has none (it runs on the CPU anyway).
+
+    It is built on a fork of torch's generators: a network built with random weights
+    before its trained ones load (DISK, LightGlue) would otherwise draw from the
+    caller's stream, and a learned transform built after it would start elsewhere for
+    that front end (a teacher trajectory, shared by every target, started where its
+    first target left the generator)."""
+    import torch
+
     cls = matcher_class(name)
     conf = dict(conf or {})
     if device is not None and "device" in cls.default_conf:
         conf["device"] = str(device)
-    return cls(seed=check_seed(seed), **conf)
+    cuda = list(range(torch.cuda.device_count())) if torch.cuda.is_initialized() else []
+    with torch.random.fork_rng(devices=cuda):
+        return cls(seed=check_seed(seed), **conf)
 
 
 def build_transform(name: str, conf: dict[str, Any] | None = None, state: dict[str, Any] | None = None,

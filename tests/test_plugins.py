@@ -32,10 +32,24 @@ class _Counting(Matcher):
         return MatchResult.empty()
 
 
+class _RandomStart(Matcher):
+    """Builds a network with random weights, as DISK and LightGlue do before loading theirs."""
+
+    name = "test-random-start-matcher"
+
+    def __init__(self, seed: int = 0, **conf) -> None:
+        super().__init__(seed=seed, **conf)
+        self.net = torch.nn.Linear(16, 16)
+
+    def _match(self, img1: np.ndarray, img2: np.ndarray) -> MatchResult:
+        return MatchResult.empty()
+
+
 @pytest.fixture
 def registered():
     registry.register("transform")(_Refused)
     registry.register("matcher")(_Counting)
+    registry.register("matcher")(_RandomStart)
     yield
 
 
@@ -56,6 +70,19 @@ def test_matcher_seed_and_device_rules(registered):
             plugins.build_matcher("test-counting-matcher", bad)
     # A matcher without a device option runs where it runs; the device is not forced on it.
     assert "device" not in plugins.build_matcher("orb", 0, device="cpu").conf
+
+
+def test_building_a_matcher_leaves_torchs_generator_where_it_was(registered):
+    """A learned transform built after a front end starts where the seed says, whatever
+    that front end draws while it is built (a teacher trajectory is shared by all its targets)."""
+    torch.manual_seed(5)
+    expected = torch.rand(3)
+    torch.manual_seed(5)
+    plugins.build_matcher("test-random-start-matcher", 0)
+    assert torch.equal(torch.rand(3), expected)
+    torch.manual_seed(5)
+    _RandomStart()  # built directly, it does move the caller's generator
+    assert not torch.equal(torch.rand(3), expected)
 
 
 def test_transform_modes_and_device():
