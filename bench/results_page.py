@@ -97,7 +97,7 @@ def _section_spec(t: dict, where: str):
     if len(spec.datasets) != 1 or len(spec.matchers) != 1:
         raise ConfigError(f"{where}: a section is one dataset and one front end, got datasets = {spec.datasets} and "
                           f"{len(spec.matchers)} matchers; give each pair its own [[table]]")
-    if spec.matchers[0] != type(spec.matchers[0])(spec.matchers[0].name):
+    if spec.matchers[0].conf or spec.matchers[0].label:
         raise ConfigError(f"{where} matchers[0]: a section's front end is a registry name (its default_conf); "
                           f"got {t['matchers'][0]!r}")
     for j, c in enumerate(spec.transforms):
