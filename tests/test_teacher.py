@@ -259,6 +259,51 @@ class TestTeacherRoute:
         assert best_row["val_cross_condition_inliers"] == pytest.approx(counts[val.cross].mean())
         assert best_row["val_cross_inliers"] == pytest.approx(counts.mean())
 
+    @pytest.mark.slow
+    @pytest.mark.usefixtures("synth_tiny")
+    def test_a_trajectory_from_another_start_is_refused_not_reused(self, tmp_path):
+        """A trajectory is keyed by its recipe, not by where its start came from: one
+        trained from another start (other code, a moved generator) must not be passed
+        off as this recipe's weights. Same start: reused; another: refused, naming the
+        folder and the way out; --no-resume trains it anew; no record: reused, said so."""
+        from bench.checkpoints import load_checkpoint
+        from bench.config import ConfigError
+        from bench.learn.checkpoint import start_fingerprint, torch_save_atomic
+        from bench.learn.config import TrainConfig
+        from bench.learn.loop import new_transform
+        from bench.learn.paths import dataset_id, resolved_training_config, trajectory_dir
+        from bench.learn.runner import train
+
+        ds = bench.dataset("synth-tiny", resize="48x160")
+
+        def cfg(matcher, **kw):
+            return TrainConfig(transform="sumlog", matcher=matcher, teacher="kornia-dense-sift",
+                               teacher_conf={"max_features": 150, "device": "cpu"}, objective="direct",
+                               dataset="synth-tiny", epochs=1, batch_size=2, lr=1e-2, max_train_pairs=4,
+                               max_val_pairs=3, max_fidelity_pairs=2, workers=0, out=str(tmp_path / "models"),
+                               transform_conf={"local_contrast": True}, **kw)
+
+        train(cfg("orb"), dataset=ds, log=lambda m: None)
+        epoch1 = trajectory_dir(resolved_training_config(cfg("orb")), dataset_id(ds)) / "epoch-1.pt"
+        obj = load_checkpoint(epoch1)
+        start = start_fingerprint(new_transform(cfg("orb").resolved(), (48, 160))[0])
+        assert obj["meta"]["start"] == pytest.approx(start)
+
+        obj["meta"]["start"] = [v + 0.5 for v in start]  # as if another draw had made the start
+        torch_save_atomic(obj, epoch1)
+        with pytest.raises(ConfigError, match=r"trained from another start.*--no-resume"):
+            train(cfg("sift"), dataset=ds, log=lambda m: None)
+        logs: list[str] = []
+        train(cfg("sift", resume=False), dataset=ds, log=logs.append)
+        assert not any("reused from" in m for m in logs)
+        assert load_checkpoint(epoch1)["meta"]["start"] == pytest.approx(start)  # written anew from this start
+
+        del obj["meta"]["start"]
+        torch_save_atomic(obj, epoch1)
+        logs = []
+        train(cfg("orb", select="cross-condition"), dataset=ds, log=logs.append)  # its own folder, the same trajectory
+        assert any("records no start" in m for m in logs) and any("reused from" in m for m in logs)
+
     def test_select_is_checked_and_needs_cross_condition_validation_pairs(self, tmp_path):
         from bench.learn.config import TrainConfig
         from bench.learn.loop import TransformTrainer

@@ -17,6 +17,8 @@ from bench.config import ConfigError
 from bench.store import atomic_write
 
 if TYPE_CHECKING:
+    import torch
+
     from bench.learn.proxy import MatcherProxy
     from bench.transform_base import Transform
 
@@ -72,6 +74,28 @@ def save_checkpoint(path: PathArg, transform: Transform, meta: dict[str, Any] | 
         obj["state"] = state
     torch_save_atomic(obj, path)
     return path
+
+
+def start_fingerprint(module: torch.nn.Module, size: int = 64) -> list[float]:
+    """``size`` of a module's floating-point weights, at evenly spaced positions of its
+    state in order: what a teacher's trajectory records of the start it was trained from.
+    Another random draw changes nearly every value; the same start on another thread
+    count changes them in the last digits (:func:`same_start` allows for it)."""
+    import torch
+
+    flat = torch.cat([t.detach().flatten().double().cpu() for t in module.state_dict().values()
+                      if t.is_floating_point()] or [torch.zeros(0, dtype=torch.float64)])
+    if not flat.numel():
+        return []
+    picks = torch.linspace(0, flat.numel() - 1, min(size, flat.numel())).round().long()
+    return [float(v) for v in flat[picks]]
+
+
+def same_start(recorded: list[float], current: list[float]) -> bool:
+    """Whether two :func:`start_fingerprint` samples are of the same start (to float32 precision)."""
+    import numpy as np
+
+    return len(recorded) == len(current) and bool(np.allclose(recorded, current, rtol=1e-4, atol=1e-6))
 
 
 def load_proxy(path: PathArg, device: str = "cpu") -> MatcherProxy:

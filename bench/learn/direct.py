@@ -37,7 +37,7 @@ import numpy as np
 from bench.checkpoints import load_checkpoint
 from bench.config import ConfigError
 from bench.geometry import Geometry, geometry_from_poses
-from bench.learn.checkpoint import save_checkpoint
+from bench.learn.checkpoint import same_start, save_checkpoint, start_fingerprint
 from bench.learn.config import TrainConfig, scheduled
 from bench.learn.loop import TrainingJob, TransformTrainer, batches, check_finite_loss
 from bench.learn.objectives.direct import SURROGATE_CONF, Direct
@@ -298,6 +298,8 @@ class DirectTrainer(TransformTrainer):
         self.chunk: int | None = None
         #: seconds of one training pair's counts and backward pass, measured by :meth:`plan_memory`
         self.pair_step_seconds: float | None = None
+        #: :func:`start_fingerprint` of the transform this run starts from (set by :meth:`run`)
+        self.start: list[float] | None = None
         self.geo = {name: _Geometries(ds, ps) for name, ps in (("train", train), ("val", val), ("held", heldout))}
 
     # -- real counts and surrogate counts ----------------------------------------------------
@@ -398,11 +400,17 @@ class DirectTrainer(TransformTrainer):
         import torch
 
         transform = self.make_transform().to(self.device)
+        #: where this run starts, before a resume loads its own state: a teacher's shared
+        #: epochs are reused only when they were trained from the same start
+        self.start = start_fingerprint(transform)
         opt = torch.optim.Adam(transform.param_groups(scheduled(self.cfg.lr, "lr")))
         return self.fit(transform, {"t_opt": opt})
 
     def begin(self, transform: LearnedTransform, start_epoch: int, history: list[dict[str, Any]], best: float) -> float:
-        trained = [e for e in range(start_epoch, scheduled(self.cfg.epochs, "epochs")) if not self._epoch_reused(e)]
+        epochs = range(start_epoch, scheduled(self.cfg.epochs, "epochs"))
+        if any(self._epoch_reused(e) for e in epochs):
+            self.check_trajectory_start()
+        trained = [e for e in epochs if not self._epoch_reused(e)]
         if trained:
             self.chunk = self.plan_memory(transform)
             if self.pair_step_seconds is not None:
@@ -421,6 +429,30 @@ class DirectTrainer(TransformTrainer):
         self.log(f"direct start: val cross-pair inliers {row['val_cross_inliers']:.1f} "
                  f"(cross-condition {row['val_cross_condition_inliers']:.1f}), surrogate {row['val_cross_soft']:.1f}")
         return self.start_candidate(transform, row, history)
+
+    def check_trajectory_start(self) -> None:
+        """Refuse a teacher's trajectory trained from another start than this run's.
+
+        Its epochs are keyed by the recipe, not by the code or the random stream that made
+        the start: a trajectory first trained where something had moved torch's generator
+        (an earlier session's code) starts elsewhere than this run, and reusing it would
+        give weights this recipe does not train. A trajectory written before starts were
+        recorded is reused as before, with a note."""
+        assert self.trajectory is not None
+        first = self.trajectory / "epoch-1.pt"
+        if self.start is None or not first.is_file():
+            return
+        recorded = load_checkpoint(first)["meta"].get("start")
+        if recorded is None:
+            self.log(f"direct: {self.trajectory} records no start (trained before starts were recorded); "
+                     "reused unchecked")
+            return
+        if not same_start(recorded, self.start):
+            raise ConfigError(
+                f"{self.trajectory}: this teacher's trajectory was trained from another start than this run's (its "
+                f"first weights {recorded[:3]}..., this run's {self.start[:3]}...): other code or another seed made "
+                "it. Train it anew with --no-resume, or remove the folder (the targets already trained from it keep "
+                "their best.pt)")
 
     def _epoch_reused(self, epoch: int) -> bool:
         """Whether epoch ``epoch`` (0-based) takes a teacher's shared weights instead of steps."""
@@ -523,7 +555,7 @@ class DirectTrainer(TransformTrainer):
             if shared is not None:
                 self._check_finite(transform, None, epoch)  # a diverged epoch is no teacher's trajectory
                 save_checkpoint(shared, transform, {"epoch": epoch + 1, "trained_for": cfg.matcher, "git": self.git,
-                                                    **self.checkpoint_meta()},
+                                                    "start": self.start, **self.checkpoint_meta()},
                                 state={"t_opt": opt.state_dict(), "train_soft_mean": train_soft})
         row: dict[str, Any] = {**self.validation_row(transform, epoch + 1, self._val_counts, "val_cross_soft"),
                "train_soft_mean": train_soft}
