@@ -200,7 +200,9 @@ TEACHER_ROUTE: dict[str, Any] = {
 #: ``history.json``), never on the test route. For ORB that is the teacher route from
 #: init_weights (-0.4, 0.2, 0.4) for sumlog and sumlog-e, and at lr 1e-2 for mlp-e; the
 #: other pairs have one recipe on the page. The scores the choice was made on:
-#: docs/experiments/2026-12-25-default-recipes.md.
+#: docs/experiments/2026-12-25-default-recipes.md. Scored on cross-condition pairs, a
+#: default may lose same-condition inliers to CLAHE, as ORB's MLP-E does on clone-clone:
+#: docs/experiments/2026-12-25-orb-mlp-e-same-condition.md.
 DEFAULT_RECIPES: dict[tuple[str, str], dict[str, Any]] = {
     **{(t, m): TEACHER_ROUTE for t in ("sumlog", "sumlog-e", "mlp", "mlp-e") for m in ("viso2", "orb", "sift")},
     ("sumlog", "orb"): {**TEACHER_ROUTE, "transform_opt": {"local_contrast": True, "init_weights": [-0.4, 0.2, 0.4]}},
