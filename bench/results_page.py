@@ -311,9 +311,10 @@ def ratios_to_best_untrained(runs: list[tuple[str, pd.DataFrame]], learned: list
     best = means[baselines].max(axis=1)
     ratio = pd.DataFrame({c: means[c] / best.where(best > 0) for c in learned})
     cells = ratio.map(lambda v: "-" if pd.isna(v) else f"{v:.2f}x")
+    reference = f"the better of {' and '.join(baselines)}" if len(baselines) > 1 else baselines[0]
     return render(cells, cells.map(lambda _: False), "md",
-                  f"Learned / best untrained: each learned column's mean inliers over the better of "
-                  f"{' and '.join(baselines)} on the same row (what learning adds to the best pipeline without it)")
+                  f"Learned / best untrained: each learned column's mean inliers over {reference} on the same row "
+                  "(what learning adds to the best pipeline without it)")
 
 
 #: The kinds of rows the summary matrix averages over (:func:`bench.datasets.condition_kind`).
@@ -383,6 +384,15 @@ def _start_key(recipe: Recipe) -> str:
     # everything but the rate and the epochs: what runs before the first step (the objective
     # and its data draw the random numbers the networks' initial weights come from)
     return repr(dataclasses.replace(recipe, lr=None, epochs=None))
+
+
+def learned_labels(columns: list[str | Recipe], labels: list[str], learned_at: list[int]) -> list[str]:
+    """The labels of the columns ``learned_at`` (those of learned transforms) that learned:
+    a recipe of ``epochs = 0`` is its transform's warm start, untrained, and is left out."""
+    def warm_start(column: str | Recipe) -> bool:
+        return isinstance(column, Recipe) and column.epochs == 0
+
+    return [labels[i] for i in learned_at if not warm_start(columns[i])]
 
 
 def warm_starts(columns: list[str | Recipe]) -> dict[int, int]:
@@ -481,7 +491,7 @@ def build_table(table: dict, results: Path, workers: int | None, run_missing: bo
     if table.get("text"):
         parts.append(table["text"].strip() + "\n")
     parts.append(ratios_to_gray(runs))
-    parts.append(ratios_to_best_untrained(runs, [labels[i] for i in learned_at]))
+    parts.append(ratios_to_best_untrained(runs, learned_labels(table["columns"], labels, learned_at)))
     parts.append(tables(runs, "md", metrics=table["metrics"]))
     if notes:
         parts.append(notes)

@@ -471,6 +471,15 @@ def test_an_epochs_0_recipe_is_the_warm_start_of_the_trained_recipes_of_its_tran
     assert train_command(columns[2], "orb", "synth").endswith(" --preset cpu --epochs 0")
 
 
+def test_a_warm_start_column_is_not_counted_as_learned():
+    from bench.learn.recipes import parse_recipe
+
+    base = {"name": "mlp", "objective": "direct", "teacher": "kornia-dense-sift", "preset": "cpu"}
+    columns = ["gray", "clahe", parse_recipe({**base, "epochs": 0}, "here"), parse_recipe({**base, "lr": 1e-2}, "here")]
+    labels = ["gray", "clahe", "mlp", "mlp (a)"]
+    assert results_page.learned_labels(columns, labels, [2, 3]) == ["mlp (a)"]
+
+
 def test_a_warm_start_columns_record_says_no_epoch_was_trained(tmp_path):
     from bench.learn.checkpoint import save_checkpoint
     from bench.learn.recipes import parse_recipe
@@ -715,3 +724,5 @@ def test_learned_over_the_best_untrained_pipeline_per_row():
     # per row the better of clahe and gray-lc: 20 on a-b, 8 on a-c
     assert "| r / a-b | 1.50x |" in md and "| r / a-c | 2.00x |" in md and "better of clahe and gray-lc" in md
     assert results_page.ratios_to_best_untrained(runs[:1] + runs[3:], ["mlp+lc"]) == ""
+    alone = results_page.ratios_to_best_untrained(runs[:2] + runs[3:], ["mlp+lc"])  # CLAHE the only baseline
+    assert "over clahe on the same row" in alone and "better of" not in alone and "| r / a-c | 3.20x |" in alone

@@ -267,6 +267,11 @@ class _Geometries:
         return [self.pairs[i] for i in idx]
 
 
+def _few(values: Sequence[float]) -> str:
+    """The first weights of a :func:`start_fingerprint`, for a message."""
+    return ", ".join(f"{v:.4g}" for v in values[:3]) + ", ..."
+
+
 class DirectTrainer(TransformTrainer):
     """Trains a learned transform by gradient ascent on :func:`soft_counts` of a
     differentiable front end, with no proxy and no label pool. The loop is the proxy
@@ -435,7 +440,7 @@ class DirectTrainer(TransformTrainer):
 
         Its epochs are keyed by the recipe, not by the code or the random stream that made
         the start: a trajectory first trained where something had moved torch's generator
-        (an earlier session's code) starts elsewhere than this run, and reusing it would
+        (by earlier code) starts elsewhere than this run, and reusing it would
         give weights this recipe does not train. A trajectory written before starts were
         recorded is reused as before, with a note."""
         assert self.trajectory is not None
@@ -450,7 +455,7 @@ class DirectTrainer(TransformTrainer):
         if not same_start(recorded, self.start):
             raise ConfigError(
                 f"{self.trajectory}: this teacher's trajectory was trained from another start than this run's (its "
-                f"first weights {recorded[:3]}..., this run's {self.start[:3]}...): other code or another seed made "
+                f"first weights {_few(recorded)}, this run's {_few(self.start)}): other code or another seed made "
                 "it. Train it anew with --no-resume, or remove the folder (the targets already trained from it keep "
                 "their best.pt)")
 
