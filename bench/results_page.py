@@ -386,13 +386,15 @@ def _start_key(recipe: Recipe) -> str:
     return repr(dataclasses.replace(recipe, lr=None, epochs=None))
 
 
+def is_warm_start(column: str | Recipe) -> bool:
+    """Whether a column is a recipe of ``epochs = 0``: its transform's warm start alone, untrained."""
+    return isinstance(column, Recipe) and column.epochs == 0
+
+
 def learned_labels(columns: list[str | Recipe], labels: list[str], learned_at: list[int]) -> list[str]:
     """The labels of the columns ``learned_at`` (those of learned transforms) that learned:
-    a recipe of ``epochs = 0`` is its transform's warm start, untrained, and is left out."""
-    def warm_start(column: str | Recipe) -> bool:
-        return isinstance(column, Recipe) and column.epochs == 0
-
-    return [labels[i] for i in learned_at if not warm_start(columns[i])]
+    a warm start (:func:`is_warm_start`) is left out."""
+    return [labels[i] for i in learned_at if not is_warm_start(columns[i])]
 
 
 def warm_starts(columns: list[str | Recipe]) -> dict[int, int]:
@@ -400,9 +402,9 @@ def warm_starts(columns: list[str | Recipe]) -> dict[int, int]:
     ``epochs = 0`` is its transform's warm start alone (epoch 0 of its training, validated),
     so it is the start of each trained recipe that differs from it only in ``lr`` and
     ``epochs``; :func:`check_warm_start` confirms it on their validation at epoch 0."""
-    starts = {_start_key(c): j for j, c in enumerate(columns) if isinstance(c, Recipe) and c.epochs == 0}
+    starts = {_start_key(c): j for j, c in enumerate(columns) if isinstance(c, Recipe) and is_warm_start(c)}
     return {i: starts[_start_key(c)] for i, c in enumerate(columns)
-            if isinstance(c, Recipe) and c.epochs != 0 and _start_key(c) in starts}
+            if isinstance(c, Recipe) and not is_warm_start(c) and _start_key(c) in starts}
 
 
 def check_warm_start(trained: Trained, start: Trained) -> None:
